@@ -1,0 +1,21 @@
+"""branchfilter: real-time topology-guided structural filtering of tree-branch masks.
+
+The filter of the paper's Algorithm A1 in Rust (``branchfilter._core``), bit-identical to the
+plain numpy + OpenCV + scikit-image implementation in :mod:`branchfilter.reference`.
+"""
+
+from ._api import default_threads, filter_mask, skeletonize, thin
+from ._core import __version__
+from ._types import LAYER_NAMES, STAT_NAMES, FilterParams, FilterResult
+
+__all__ = [
+    "LAYER_NAMES",
+    "STAT_NAMES",
+    "FilterParams",
+    "FilterResult",
+    "__version__",
+    "default_threads",
+    "filter_mask",
+    "skeletonize",
+    "thin",
+]

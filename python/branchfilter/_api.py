@@ -1,0 +1,139 @@
+"""The public functions, backed by the Rust core: validate in Python, compute in Rust."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import _core
+from ._types import FilterParams, FilterResult
+from ._validation import as_mask, check_max_num_iter, check_threads
+
+SKELETONIZE_METHODS = (None, "zhang")
+THIN_METHODS = ("guo-hall",)
+
+
+def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -> FilterResult:
+    """Run the topology-guided structural filter (the paper's Algorithm A1) on a binary mask.
+
+    Parameters
+    ----------
+    mask : array_like, shape (H, W)
+        Binary mask; any non-zero value is foreground. bool, any integer type, float16/32/64
+        (finite), any memory layout. Never modified.
+    threads : int, optional
+        Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
+        environment variable, else the available cores). The result does not depend on it.
+    **params : int
+        Any of :class:`FilterParams`' fields (``min_area``, ``junction_threshold``,
+        ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``).
+
+    Returns
+    -------
+    FilterResult
+        Every layer of the filter and its statistics.
+
+    Raises
+    ------
+    TypeError
+        Wrong mask type or dtype, a parameter that is not an integer, an unknown parameter.
+    ValueError
+        Mask not 2-D, an empty axis, NaN/inf, or a parameter outside its range.
+
+    References
+    ----------
+    .. [1] Algorithm A1 and section 2.3 of the branch-perception paper in
+       ``shared/paper``; every convention is pinned by ``shared/spec/topology-filter.md``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> bar = np.zeros((60, 40), bool)
+    >>> bar[5:55, 18:23] = True
+    >>> result = filter_mask(bar)
+    >>> result.stats["junction_count"], result.stats["safe_ratio"]
+    (0, 1.0)
+    """
+    chosen = FilterParams(**params)
+    array = as_mask(mask)
+    layers, stats = _core.filter_mask(
+        array,
+        chosen.min_area,
+        chosen.junction_threshold,
+        chosen.overlap_min_runs,
+        chosen.overlap_radius,
+        chosen.junction_box,
+        chosen.min_spur_area,
+        threads=check_threads(threads),
+    )
+    return FilterResult(**layers, stats=stats, params=chosen)
+
+
+def skeletonize(
+    image: ArrayLike, *, method: str | None = None, threads: int | None = None
+) -> NDArray[np.bool_]:
+    """Skeleton of a 2-D binary image, a drop-in for ``skimage.morphology.skeletonize``.
+
+    Parameters
+    ----------
+    image : array_like, shape (H, W)
+        Non-zero is foreground; input rules as :func:`filter_mask` (NaN is an error).
+    method : {None, "zhang"}
+        Zhang–Suen thinning as scikit-image 0.26 implements it (bit for bit).
+    threads : int, optional
+        Worker threads, as for :func:`filter_mask`.
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+
+    References
+    ----------
+    .. [1] T. Y. Zhang and C. Y. Suen, "A fast parallel algorithm for thinning digital
+       patterns", Comm. ACM 27(3), 1984. :DOI:`10.1145/357994.358023`
+    """
+    if method not in SKELETONIZE_METHODS:
+        raise ValueError(f"skeletonize method must be one of {SKELETONIZE_METHODS}, got {method!r}")
+    return _core.skeletonize(as_mask(image, "image"), threads=check_threads(threads))
+
+
+def thin(
+    image: ArrayLike,
+    max_num_iter: int | None = None,
+    *,
+    method: str = "guo-hall",
+    threads: int | None = None,
+) -> NDArray[np.bool_]:
+    """Guo–Hall thinning of a 2-D binary image, a drop-in for ``skimage.morphology.thin``.
+
+    Parameters
+    ----------
+    image : array_like, shape (H, W)
+        Non-zero is foreground; input rules as :func:`filter_mask`.
+    max_num_iter : int, optional
+        At most this many iterations (>= 1); None thins until nothing changes. Unlike
+        scikit-image, 0 is an error rather than "unlimited".
+    method : {"guo-hall"}
+        Guo and Hall's algorithm A1 as scikit-image 0.26 implements it (bit for bit).
+    threads : int, optional
+        Worker threads, as for :func:`filter_mask`.
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+
+    References
+    ----------
+    .. [1] Z. Guo and R. W. Hall, "Parallel thinning with two-subiteration algorithms",
+       Comm. ACM 32(3), 1989. :DOI:`10.1145/62065.62074`
+    """
+    if method not in THIN_METHODS:
+        raise ValueError(f"thin method must be one of {THIN_METHODS}, got {method!r}")
+    return _core.thin(
+        as_mask(image, "image"), check_max_num_iter(max_num_iter), threads=check_threads(threads)
+    )
+
+
+def default_threads() -> int:
+    """Threads used when ``threads=None``: ``$BRANCHFILTER_NUM_THREADS`` or the available cores."""
+    return _core.default_threads()

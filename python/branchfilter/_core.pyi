@@ -1,0 +1,26 @@
+"""Type stubs of the compiled Rust core (checked against it by ``mypy.stubtest``)."""
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__version__: str
+THREADS_ENV: str
+
+def skeletonize(image: NDArray[np.uint8], *, threads: int | None = None) -> NDArray[np.bool_]: ...
+def thin(
+    image: NDArray[np.uint8], max_num_iter: int | None = None, *, threads: int | None = None
+) -> NDArray[np.bool_]: ...
+def filter_mask(
+    mask: NDArray[np.uint8],
+    min_area: int,
+    junction_threshold: int,
+    overlap_min_runs: int,
+    overlap_radius: int,
+    junction_box: int,
+    min_spur_area: int,
+    *,
+    threads: int | None = None,
+) -> tuple[dict[str, NDArray[Any]], dict[str, int | float]]: ...
+def default_threads() -> int: ...

@@ -1,0 +1,135 @@
+"""The filter's parameters and result, shared by the Rust-backed API and the reference."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._validation import INT31_MAX, check_int
+
+#: Allowed ``(low, high)`` of every parameter (``shared/spec/topology-filter.md``).
+PARAM_RANGES: dict[str, tuple[int, int]] = {
+    "min_area": (0, INT31_MAX),
+    "junction_threshold": (9, 18),
+    "overlap_min_runs": (1, INT31_MAX),
+    "overlap_radius": (0, INT31_MAX),
+    "junction_box": (1, INT31_MAX),
+    "min_spur_area": (0, INT31_MAX),
+}
+
+#: Names of the entries of :attr:`FilterResult.stats`.
+STAT_NAMES = (
+    "skeleton_length",
+    "refined_length",
+    "safe_ratio",
+    "junction_pixels",
+    "junction_count",
+    "overlap_columns",
+    "removed_overlap_area",
+    "removed_area",
+)
+
+#: The image layers of a :class:`FilterResult`, in pipeline order.
+LAYER_NAMES = (
+    "mask_clean",
+    "skeleton",
+    "junctions",
+    "overlap_buffer",
+    "junction_buffer",
+    "skeleton_refined",
+    "mask_filtered",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FilterParams:
+    """Parameters of the topology-guided structural filter; the defaults are the paper's.
+
+    Parameters
+    ----------
+    min_area : int, default 150
+        Stage 2: 8-connected components with at most this many pixels are removed.
+    junction_threshold : int, default 13
+        Stage 4: response of ``[[1,1,1],[1,10,1],[1,1,1]]`` that marks a junction, 9..18
+        (13: a skeleton pixel with at least three skeleton neighbours).
+    overlap_min_runs : int, default 2
+        Stage 5: a column with at least this many vertical foreground runs is an overlap column.
+    overlap_radius : int, default 30
+        Stage 5: overlap columns are widened by this many columns on each side.
+    junction_box : int, default 30
+        Stage 6: side of the square (OpenCV anchor ``k // 2``) stamped around each junction pixel.
+    min_spur_area : int, default 20
+        Stage 8: 8-connected skeleton pieces with at most this many pixels are removed.
+
+    Raises
+    ------
+    TypeError
+        For a value that is not an integer (bool included) or an unknown parameter name.
+    ValueError
+        For an integer outside its range.
+    """
+
+    min_area: int = 150
+    junction_threshold: int = 13
+    overlap_min_runs: int = 2
+    overlap_radius: int = 30
+    junction_box: int = 30
+    min_spur_area: int = 20
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            low, high = PARAM_RANGES[field.name]
+            value = check_int(field.name, getattr(self, field.name), low, high)
+            object.__setattr__(self, field.name, value)
+
+    def as_dict(self) -> dict[str, int]:
+        """The parameters as a plain, JSON-ready dict."""
+        return asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class FilterResult:
+    """Every layer of the filter for one mask (all ``(H, W)`` C-contiguous ``bool``).
+
+    Attributes
+    ----------
+    mask_clean : ndarray of bool
+        The input after the opening and small-component removal (stages 1 and 2).
+    skeleton : ndarray of bool
+        Zhang–Suen skeleton of ``mask_clean`` (stage 3, scikit-image's variant).
+    junctions : ndarray of bool
+        Skeleton pixels whose junction response reaches the threshold (stage 4).
+    overlap_buffer : ndarray of bool
+        Every pixel of the columns within ``overlap_radius`` of an overlap column (stage 5).
+    junction_buffer : ndarray of bool
+        ``junctions`` dilated by a ``junction_box`` square (stage 6).
+    skeleton_refined : ndarray of bool
+        The safe skeleton without spurs (stages 7 and 8).
+    mask_filtered : ndarray of bool
+        Components of the safe mask that hold refined skeleton (stage 9).
+    column_runs : ndarray of int32
+        ``N(x)``, the number of vertical foreground runs of ``mask_clean`` in each column.
+    stats : dict
+        ``skeleton_length``, ``refined_length``, ``safe_ratio``, ``junction_pixels``,
+        ``junction_count``, ``overlap_columns``, ``removed_overlap_area``, ``removed_area``.
+    params : FilterParams
+        The parameters that produced this result.
+    """
+
+    mask_clean: NDArray[np.bool_]
+    skeleton: NDArray[np.bool_]
+    junctions: NDArray[np.bool_]
+    overlap_buffer: NDArray[np.bool_]
+    junction_buffer: NDArray[np.bool_]
+    skeleton_refined: NDArray[np.bool_]
+    mask_filtered: NDArray[np.bool_]
+    column_runs: NDArray[np.int32]
+    stats: dict[str, Any]
+    params: FilterParams
+
+    def layers(self) -> dict[str, NDArray[np.bool_]]:
+        """The seven image layers by name, in pipeline order."""
+        return {name: getattr(self, name) for name in LAYER_NAMES}

@@ -1,0 +1,76 @@
+"""Input checks shared by the Rust-backed API and the reference (the spec's Input section)."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+from numpy.typing import NDArray
+
+_DTYPES = "bool, an integer type, float16, float32 or float64"
+INT31_MAX = 2**31 - 1
+
+
+def as_mask(mask: object, name: str = "mask") -> NDArray[np.uint8]:
+    """Return ``mask`` as a 2-D ``uint8`` array whose non-zero bytes are foreground.
+
+    One-byte inputs (bool, int8, uint8) come back as views in their own memory layout, so the
+    Rust core reads them without a copy; wider types are compared with zero. The input is never
+    modified.
+
+    Raises
+    ------
+    TypeError
+        For None, objects numpy cannot turn into a numeric array, and object, complex, string,
+        datetime or extended-precision float dtypes.
+    ValueError
+        For arrays that are not 2-D, have an empty axis, or hold NaN or infinity.
+    """
+    if mask is None:
+        raise TypeError(f"{name} must be a 2-D array, got None")
+    try:
+        array = np.asarray(mask)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} could not be read as a 2-D array: {exc}") from exc
+    dtype = array.dtype
+    if dtype.kind not in "biuf" or (dtype.kind == "f" and dtype.itemsize > 8):
+        raise TypeError(f"{name} must have dtype {_DTYPES}; got dtype {dtype}")
+    if array.ndim != 2:
+        raise ValueError(f"{name} must be 2-D, got a {array.ndim}-D array of shape {array.shape}")
+    if 0 in array.shape:
+        raise ValueError(
+            f"{name} must have at least one row and one column, got shape {array.shape}"
+        )
+    if dtype.kind == "f" and not np.isfinite(array).all():
+        raise ValueError(
+            f"{name} contains NaN or infinity; threshold probability maps before filtering"
+        )
+    if dtype.itemsize == 1:
+        return array.view(np.uint8)
+    return (array != 0).view(np.uint8)
+
+
+def check_int(name: str, value: object, low: int, high: int = INT31_MAX) -> int:
+    """Return ``value`` as a Python int after checking its type and that ``low <= value <= high``.
+
+    Python and numpy integers are accepted; bool is not an integer here.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+    value = int(value)
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be an integer in {low}..{high}, got {value}")
+    return value
+
+
+def check_threads(threads: object) -> int | None:
+    """``threads`` is None (the default: see ``default_threads``) or an integer >= 1."""
+    return None if threads is None else check_int("threads", threads, 1, 1024)
+
+
+def check_max_num_iter(max_num_iter: object) -> int | None:
+    """None or an integer >= 1; counts beyond 32 bits cannot be reached and mean "until done"."""
+    if max_num_iter is None:
+        return None
+    value = check_int("max_num_iter", max_num_iter, 1, high=2**63 - 1)
+    return None if value > 2**32 - 1 else value

@@ -1,0 +1,21 @@
+//! The crate's one error type; the Python layer maps every variant to `ValueError`.
+
+/// Why a kernel refused its input. Kernels never panic on user input: they return one of these.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Error {
+    /// An image with a zero-length axis has no pixels to filter.
+    #[error("image must have at least one row and one column, got shape ({rows}, {cols})")]
+    EmptyImage { rows: usize, cols: usize },
+    /// Pixel indices are 32-bit; a padded image beyond that cannot be addressed.
+    #[error("image of shape ({rows}, {cols}) is too large: at most {max} pixels including a 1-pixel border")]
+    ImageTooLarge { rows: usize, cols: usize, max: u64 },
+    /// A parameter outside the range the specification allows.
+    #[error("{name} must be {allowed}, got {value}")]
+    InvalidParameter {
+        name: &'static str,
+        value: u64,
+        allowed: &'static str,
+    },
+}
+
+pub type Result<T> = std::result::Result<T, Error>;

@@ -1,0 +1,253 @@
+//! The topology-guided structural filter (Algorithm A1 of the paper), stage by stage as
+//! `shared/spec/topology-filter.md` pins it.
+
+use ndarray::{Array1, Array2, ArrayView2};
+
+use crate::error::{Error, Result};
+use crate::image::BinaryImage;
+use crate::label::{components_touching, label8, remove_small_components};
+use crate::morphology::{dilate_box, open_cross};
+use crate::thinning::{lut, thin_in_place};
+use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
+
+/// The filter's parameters; the defaults are the paper's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FilterParams {
+    /// Stage 2: 8-connected components of at most this many pixels are removed.
+    pub min_area: u32,
+    /// Stage 4: junction response threshold, 9..=18.
+    pub junction_threshold: u32,
+    /// Stage 5: a column with at least this many vertical runs is an overlap column (>= 1).
+    pub overlap_min_runs: u32,
+    /// Stage 5: overlap columns are widened by this many columns on each side.
+    pub overlap_radius: u32,
+    /// Stage 6: side of the square stamped around each junction pixel (>= 1).
+    pub junction_box: u32,
+    /// Stage 8: skeleton pieces of at most this many pixels are removed.
+    pub min_spur_area: u32,
+}
+
+impl Default for FilterParams {
+    fn default() -> Self {
+        Self {
+            min_area: 150,
+            junction_threshold: 13,
+            overlap_min_runs: 2,
+            overlap_radius: 30,
+            junction_box: 30,
+            min_spur_area: 20,
+        }
+    }
+}
+
+impl FilterParams {
+    /// Checks every value against the range the specification allows.
+    pub fn validate(&self) -> Result<()> {
+        const MAX: u32 = i32::MAX as u32;
+        let checks: [(&'static str, u32, u32, u32, &'static str); 6] = [
+            ("min_area", self.min_area, 0, MAX, "an integer in 0..=2147483647"),
+            ("junction_threshold", self.junction_threshold, 9, 18, "an integer in 9..=18"),
+            ("overlap_min_runs", self.overlap_min_runs, 1, MAX, "an integer in 1..=2147483647"),
+            ("overlap_radius", self.overlap_radius, 0, MAX, "an integer in 0..=2147483647"),
+            ("junction_box", self.junction_box, 1, MAX, "an integer in 1..=2147483647"),
+            ("min_spur_area", self.min_spur_area, 0, MAX, "an integer in 0..=2147483647"),
+        ];
+        for (name, value, lo, hi, allowed) in checks {
+            if !(lo..=hi).contains(&value) {
+                return Err(Error::InvalidParameter { name, value: u64::from(value), allowed });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Summary numbers of one filtered mask (the spec's Output section).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FilterStats {
+    pub skeleton_length: u64,
+    pub refined_length: u64,
+    pub safe_ratio: f64,
+    pub junction_pixels: u64,
+    pub junction_count: u64,
+    pub overlap_columns: u64,
+    pub removed_overlap_area: u64,
+    pub removed_area: u64,
+}
+
+/// Every layer of the filter, as `rows x cols` boolean images, plus `N(x)` and the statistics.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FilterOutput {
+    pub mask_clean: Array2<bool>,
+    pub skeleton: Array2<bool>,
+    pub junctions: Array2<bool>,
+    pub overlap_buffer: Array2<bool>,
+    pub junction_buffer: Array2<bool>,
+    pub skeleton_refined: Array2<bool>,
+    pub mask_filtered: Array2<bool>,
+    pub column_runs: Array1<i32>,
+    pub stats: FilterStats,
+}
+
+/// Runs the whole filter on a mask whose non-zero bytes are foreground.
+///
+/// # Examples
+/// ```
+/// use branchfilter::filter::{filter_mask, FilterParams};
+/// // A lone vertical bar: no junction, no overlap, so everything survives.
+/// let bar = ndarray::Array2::from_shape_fn((60, 40), |(y, x)| u8::from((5..55).contains(&y) && (18..23).contains(&x)));
+/// let out = filter_mask(bar.view(), &FilterParams::default()).unwrap();
+/// assert_eq!(out.stats.junction_count, 0);
+/// assert_eq!(out.stats.safe_ratio, 1.0);
+/// assert_eq!(out.mask_filtered, out.mask_clean);
+/// ```
+pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<FilterOutput> {
+    params.validate()?;
+    let mask = BinaryImage::from_view(mask)?;
+
+    let mask_clean = remove_small_components(&open_cross(&mask), params.min_area);
+    let mut skeleton = mask_clean.clone();
+    thin_in_place(&mut skeleton, &lut::ZHANG, None);
+    let junction = junctions(&skeleton, params.junction_threshold);
+
+    let runs = column_runs(&mask_clean);
+    let columns = overlap_columns(&runs, params.overlap_min_runs, params.overlap_radius);
+    let overlap_buffer = fill_columns(&mask_clean, &columns);
+    let junction_buffer = dilate_box(&junction, params.junction_box);
+
+    let unsafe_area = overlap_buffer.or(&junction_buffer);
+    let skeleton_safe = skeleton.and_not(&unsafe_area);
+    let skeleton_refined = remove_small_components(&skeleton_safe, params.min_spur_area);
+    let mask_filtered = components_touching(&mask_clean.and_not(&unsafe_area), &skeleton_refined);
+
+    let skeleton_length = skeleton.count();
+    let refined_length = skeleton_refined.count();
+    let stats = FilterStats {
+        skeleton_length,
+        refined_length,
+        safe_ratio: if skeleton_length == 0 { 0.0 } else { refined_length as f64 / skeleton_length as f64 },
+        junction_pixels: junction.count(),
+        junction_count: label8(&junction).count() as u64,
+        overlap_columns: runs.iter().filter(|&&n| n as i64 >= i64::from(params.overlap_min_runs)).count() as u64,
+        removed_overlap_area: mask_clean.and(&overlap_buffer).count(),
+        removed_area: mask_clean.count() - mask_filtered.count(),
+    };
+    Ok(FilterOutput {
+        mask_clean: mask_clean.to_array(),
+        skeleton: skeleton.to_array(),
+        junctions: junction.to_array(),
+        overlap_buffer: overlap_buffer.to_array(),
+        junction_buffer: junction_buffer.to_array(),
+        skeleton_refined: skeleton_refined.to_array(),
+        mask_filtered: mask_filtered.to_array(),
+        column_runs: Array1::from(runs),
+        stats,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{parse, render, BinaryImage};
+
+    fn run(art: &str, params: FilterParams) -> FilterOutput {
+        let img = parse(art);
+        filter_mask(img_view(&img).view(), &params).unwrap()
+    }
+
+    fn img_view(img: &BinaryImage) -> Array2<u8> {
+        img.to_array().mapv(u8::from)
+    }
+
+    fn art(a: &Array2<bool>) -> String {
+        let img = BinaryImage::from_view(a.mapv(u8::from).view()).unwrap();
+        render(&img)
+    }
+
+    const SMALL: FilterParams = FilterParams {
+        min_area: 3,
+        junction_threshold: 13,
+        overlap_min_runs: 2,
+        overlap_radius: 1,
+        junction_box: 3,
+        min_spur_area: 2,
+    };
+
+    #[test]
+    fn a_fork_loses_its_junction_and_keeps_its_arms() {
+        let fork = "
+            ..............................
+            .###......................###.
+            ..###....................###..
+            ...###..................###...
+            ....###................###....
+            .....###..............###.....
+            ......###............###......
+            .......###..........###.......
+            ........###........###........
+            .........###......###.........
+            ..........###....###..........
+            ...........###..###...........
+            ............######............
+            .............####.............
+            .............####.............
+            .............####.............
+            .............####.............
+            .............####.............
+            .............####.............
+            .............####.............
+            ..............................";
+        let params = FilterParams { overlap_min_runs: 3, min_spur_area: 1, ..SMALL };
+        let out = run(fork, params);
+        assert_eq!(out.stats.junction_count, 1);
+        assert!(out.stats.junction_pixels >= 1);
+        assert_eq!(out.stats.overlap_columns, 0);
+        assert!(out.stats.refined_length > 0 && out.stats.refined_length < out.stats.skeleton_length);
+        // The box around the junction cuts the fork into three pieces of mask.
+        let pieces = label8(&BinaryImage::from_view(out.mask_filtered.mapv(u8::from).view()).unwrap());
+        assert_eq!(pieces.count(), 3);
+        assert!(out.skeleton_refined.iter().zip(&out.skeleton).all(|(&r, &s)| !r || s));
+    }
+
+    #[test]
+    fn two_stacked_bars_are_an_overlap() {
+        let stacked = "
+            ..........
+            .########.
+            .########.
+            .########.
+            ..........
+            .########.
+            .########.
+            .########.
+            ..........";
+        let out = run(stacked, FilterParams { min_area: 0, ..SMALL });
+        assert_eq!(out.column_runs.to_vec(), vec![0, 2, 2, 2, 2, 2, 2, 2, 2, 0]);
+        assert_eq!(out.stats.overlap_columns, 8);
+        assert_eq!(art(&out.overlap_buffer), "##########\n".repeat(9).trim_end());
+        assert_eq!(out.stats.refined_length, 0);
+        assert_eq!(out.stats.removed_area, out.mask_clean.iter().filter(|&&v| v).count() as u64);
+        assert_eq!(out.stats.safe_ratio, 0.0);
+    }
+
+    #[test]
+    fn empty_mask_gives_empty_layers() {
+        let out = run(".....\n.....", FilterParams::default());
+        assert_eq!(out.stats.skeleton_length, 0);
+        assert_eq!(out.stats.safe_ratio, 0.0);
+        assert!(!out.mask_filtered.iter().any(|&v| v));
+    }
+
+    #[test]
+    fn invalid_parameters_are_rejected() {
+        let mask = Array2::<u8>::zeros((4, 4));
+        for params in [
+            FilterParams { junction_threshold: 8, ..Default::default() },
+            FilterParams { junction_threshold: 19, ..Default::default() },
+            FilterParams { overlap_min_runs: 0, ..Default::default() },
+            FilterParams { junction_box: 0, ..Default::default() },
+            FilterParams { min_area: u32::MAX, ..Default::default() },
+        ] {
+            assert!(matches!(filter_mask(mask.view(), &params), Err(Error::InvalidParameter { .. })));
+        }
+    }
+}

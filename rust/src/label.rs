@@ -1,0 +1,170 @@
+//! 8-connected component labelling on runs of foreground pixels (union–find over row runs).
+//!
+//! Branch masks and skeletons are long thin shapes: a row holds few runs, so labelling runs
+//! instead of pixels makes the union–find small and the painting a handful of `fill` calls.
+
+use crate::image::BinaryImage;
+
+/// A horizontal run of foreground pixels `start..end` in one row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Run {
+    pub row: u32,
+    pub start: u32,
+    pub end: u32,
+}
+
+/// The 8-connected components of an image: each run carries a label `0..count`.
+pub(crate) struct Components {
+    pub runs: Vec<Run>,
+    pub labels: Vec<u32>,
+    pub sizes: Vec<u64>,
+}
+
+impl Components {
+    pub fn count(&self) -> usize {
+        self.sizes.len()
+    }
+
+    /// The image of the components whose label `keep` accepts.
+    pub fn paint(&self, like: &BinaryImage, keep: impl Fn(usize) -> bool) -> BinaryImage {
+        let mut out = like.zeros_like();
+        for (run, &label) in self.runs.iter().zip(&self.labels) {
+            if keep(label as usize) {
+                out.row_mut(run.row as usize)[run.start as usize..run.end as usize].fill(1);
+            }
+        }
+        out
+    }
+}
+
+/// Labels the 8-connected components of `image`, numbered in raster order of their first pixel.
+pub(crate) fn label8(image: &BinaryImage) -> Components {
+    let mut runs = Vec::new();
+    let mut parent: Vec<u32> = Vec::new();
+    let mut previous = 0..0;
+    for y in 0..image.rows {
+        let first = runs.len();
+        let row = image.row(y);
+        let mut x = 0;
+        while x < row.len() {
+            if row[x] == 0 {
+                x += 1;
+                continue;
+            }
+            let start = x;
+            while x < row.len() && row[x] != 0 {
+                x += 1;
+            }
+            parent.push(runs.len() as u32);
+            runs.push(Run { row: y as u32, start: start as u32, end: x as u32 });
+        }
+        let current = first..runs.len();
+        // Runs in adjacent rows touch (8-connectivity) when their spans, widened by one, overlap.
+        let (mut i, mut j) = (previous.start, current.start);
+        while i < previous.end && j < current.end {
+            let (a, b) = (runs[i], runs[j]);
+            if a.start <= b.end && b.start <= a.end {
+                union(&mut parent, i as u32, j as u32);
+            }
+            if a.end < b.end {
+                i += 1;
+            } else {
+                j += 1;
+            }
+        }
+        previous = current;
+    }
+    let mut labels = vec![0u32; runs.len()];
+    let mut label_of_root = vec![u32::MAX; runs.len()];
+    let mut sizes = Vec::new();
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        if label_of_root[root] == u32::MAX {
+            label_of_root[root] = sizes.len() as u32;
+            sizes.push(0);
+        }
+        let label = label_of_root[root];
+        labels[i] = label;
+        sizes[label as usize] += u64::from(runs[i].end - runs[i].start);
+    }
+    Components { runs, labels, sizes }
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let grandparent = parent[parent[i as usize] as usize];
+        parent[i as usize] = grandparent;
+        i = grandparent;
+    }
+    i
+}
+
+fn union(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+        parent[hi as usize] = lo;
+    }
+}
+
+/// `image` without its components of at most `max_removed` pixels.
+pub(crate) fn remove_small_components(image: &BinaryImage, max_removed: u32) -> BinaryImage {
+    let components = label8(image);
+    components.paint(image, |l| components.sizes[l] > u64::from(max_removed))
+}
+
+/// The components of `image` that contain at least one foreground pixel of `seeds`.
+pub(crate) fn components_touching(image: &BinaryImage, seeds: &BinaryImage) -> BinaryImage {
+    let components = label8(image);
+    let mut touched = vec![false; components.count()];
+    for (run, &label) in components.runs.iter().zip(&components.labels) {
+        let seeded = &seeds.row(run.row as usize)[run.start as usize..run.end as usize];
+        if seeded.contains(&1) {
+            touched[label as usize] = true;
+        }
+    }
+    components.paint(image, |l| touched[l])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{parse, render};
+
+    #[test]
+    fn diagonal_neighbours_are_connected() {
+        let img = parse(
+            "
+            #...#
+            .#.#.
+            ..#..
+            .....
+            ##..#",
+        );
+        let c = label8(&img);
+        assert_eq!(c.count(), 3);
+        assert_eq!(c.sizes, vec![5, 2, 1]);
+    }
+
+    #[test]
+    fn u_shape_merges_late() {
+        let img = parse("#...#\n#...#\n#####");
+        let c = label8(&img);
+        assert_eq!(c.count(), 1);
+        assert_eq!(c.sizes, vec![9]);
+    }
+
+    #[test]
+    fn small_components_go_at_or_below_the_threshold() {
+        let img = parse("##...\n##..#\n.....\n###..");
+        assert_eq!(render(&remove_small_components(&img, 3)), "##...\n##...\n.....\n.....");
+        assert_eq!(render(&remove_small_components(&img, 0)), render(&img));
+    }
+
+    #[test]
+    fn seeded_components_survive() {
+        let img = parse("##..#\n....#\n##...");
+        let seeds = parse(".....\n....#\n.#...");
+        assert_eq!(render(&components_touching(&img, &seeds)), "....#\n....#\n##...");
+    }
+}

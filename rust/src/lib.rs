@@ -1,0 +1,24 @@
+//! branchfilter: real-time topology-guided structural filtering of tree-branch masks.
+//!
+//! The filter of the paper's Algorithm A1 (opening, small-component removal, Zhang–Suen
+//! skeleton, junction and overlap buffers, spur removal), bit-identical to the reference
+//! `branchfilter.reference` built from OpenCV and scikit-image, with rayon-parallel thinning.
+//!
+//! Modules are algorithm families; [`filter`] chains them. The Python bindings live in
+//! `python/` behind the `python` feature, so `cargo test` and `cargo bench` need no Python.
+
+pub mod error;
+pub mod filter;
+mod image;
+mod label;
+mod morphology;
+pub mod parallel;
+pub mod thinning;
+mod topology;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use error::{Error, Result};
+pub use filter::{filter_mask, FilterOutput, FilterParams, FilterStats};
+pub use thinning::{skeletonize, thin};

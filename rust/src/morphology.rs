@@ -1,0 +1,166 @@
+//! Binary morphology with OpenCV's border conventions: the 3x3-cross opening of stage 1 and the
+//! k x k box dilation (anchor `k / 2`) of stage 6, both in time independent of the kernel size.
+
+use crate::image::BinaryImage;
+use crate::parallel;
+
+/// Opening by the 3x3 cross, equal to `cv2.morphologyEx(m, cv2.MORPH_OPEN, cross)`.
+///
+/// OpenCV's default border makes pixels outside the image foreground for the erosion (so the
+/// image edge erodes nothing) and background for the dilation.
+pub(crate) fn open_cross(image: &BinaryImage) -> BinaryImage {
+    let mut outside_foreground = image.clone();
+    let (rows, stride) = (image.rows, image.stride);
+    let last_row = (rows + 1) * stride;
+    outside_foreground.data[..stride].fill(1);
+    outside_foreground.data[last_row..].fill(1);
+    for y in 1..=rows {
+        outside_foreground.data[y * stride] = 1;
+        outside_foreground.data[y * stride + stride - 1] = 1;
+    }
+    let eroded = cross_filter(&outside_foreground, |c, l, r, u, d| c & l & r & u & d);
+    cross_filter(&eroded, |c, l, r, u, d| c | l | r | u | d)
+}
+
+/// Applies `op(centre, left, right, up, down)` at every pixel; the border of the output is 0.
+fn cross_filter(image: &BinaryImage, op: impl Fn(u8, u8, u8, u8, u8) -> u8 + Sync + Send) -> BinaryImage {
+    let mut out = image.zeros_like();
+    let (s, cols, data) = (image.stride, image.cols, &image.data);
+    parallel::for_each_row(&mut out.data, s, image.rows, |y, row| {
+        let c = (y + 1) * s + 1;
+        let (mid, up, down) = (&data[c - 1..c + cols + 1], &data[c - s..c - s + cols], &data[c + s..c + s + cols]);
+        for x in 0..cols {
+            row[x] = op(mid[x + 1], mid[x], mid[x + 2], up[x], down[x]);
+        }
+    });
+    out
+}
+
+/// Dilation by a `k x k` square anchored at `(k / 2, k / 2)`, equal to `cv2.dilate(m, np.ones((k, k)))`.
+///
+/// A foreground pixel at `(y, x)` marks rows `y - (k - 1 - k / 2) ..= y + k / 2` and the same
+/// columns, clipped to the image. Separable: rows first, then a sliding count down the columns.
+pub(crate) fn dilate_box(image: &BinaryImage, k: u32) -> BinaryImage {
+    let (before, after) = box_reach(k);
+    let mut horizontal = image.zeros_like();
+    let (rows, cols, stride) = (image.rows, image.cols, image.stride);
+    let mut occupied = vec![false; rows];
+    for (y, busy) in occupied.iter_mut().enumerate() {
+        *busy = image.row(y).contains(&1);
+        if *busy {
+            let src = &image.data[image.index(y, 0)..image.index(y, 0) + cols];
+            dilate_line(src, horizontal.row_mut(y), before, after);
+        }
+    }
+    // Output row y is the OR of horizontal rows y - after ..= y + before.
+    let mut out = image.zeros_like();
+    let mut counts = vec![0u32; cols];
+    let mut busy_in_window = 0usize;
+    let update = |counts: &mut [u32], row: &[u8], add: bool| {
+        for (c, &v) in counts.iter_mut().zip(row) {
+            if add {
+                *c += u32::from(v);
+            } else {
+                *c -= u32::from(v);
+            }
+        }
+    };
+    for r in 0..=before.min(rows - 1) {
+        if occupied[r] {
+            update(&mut counts, horizontal.row(r), true);
+            busy_in_window += 1;
+        }
+    }
+    for y in 0..rows {
+        if busy_in_window > 0 {
+            let start = (y + 1) * stride + 1;
+            for (o, &c) in out.data[start..start + cols].iter_mut().zip(&counts) {
+                *o = u8::from(c > 0);
+            }
+        }
+        if let Some(enter) = y.checked_add(before + 1).filter(|&r| r < rows) {
+            if occupied[enter] {
+                update(&mut counts, horizontal.row(enter), true);
+                busy_in_window += 1;
+            }
+        }
+        if let Some(leave) = y.checked_sub(after) {
+            if occupied[leave] {
+                update(&mut counts, horizontal.row(leave), false);
+                busy_in_window -= 1;
+            }
+        }
+    }
+    out
+}
+
+/// How far a `k x k` box with OpenCV's anchor reaches before and after its pixel.
+fn box_reach(k: u32) -> (usize, usize) {
+    let k = k as usize;
+    (k - 1 - k / 2, k / 2)
+}
+
+/// 1-D dilation: each set `src[j]` sets `dst[j - before ..= j + after]`, clipped.
+pub(crate) fn dilate_line(src: &[u8], dst: &mut [u8], before: usize, after: usize) {
+    let n = dst.len();
+    let mut filled = 0;
+    for (j, _) in src.iter().enumerate().filter(|(_, &v)| v != 0) {
+        let start = j.saturating_sub(before).max(filled);
+        let end = j.saturating_add(after).saturating_add(1).min(n);
+        if start < end {
+            dst[start..end].fill(1);
+            filled = end;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{parse, render};
+
+    #[test]
+    fn opening_keeps_the_image_edge_and_removes_spurs() {
+        // The bar touching the top edge survives (outside is foreground for the erosion);
+        // the one-pixel line and the lone pixel do not.
+        let img = parse(
+            "
+            ####....
+            ####...#
+            ####....
+            ........
+            .######.
+            ........",
+        );
+        assert_eq!(render(&open_cross(&img)), "####....\n####....\n###.....\n........\n........\n........");
+    }
+
+    #[test]
+    fn opening_a_plus_keeps_it() {
+        let plus = ".#.\n###\n.#.";
+        assert_eq!(render(&open_cross(&parse(plus))), plus);
+    }
+
+    #[test]
+    fn box_dilation_uses_opencv_anchor() {
+        let img = parse(".....\n.....\n..#..\n.....\n.....");
+        // k = 2: anchor 1, the box reaches 0 before and 1 after.
+        assert_eq!(render(&dilate_box(&img, 2)), ".....\n.....\n..##.\n..##.\n.....");
+        // k = 4: anchor 2, reaches 1 before and 2 after, clipped at the edge.
+        assert_eq!(render(&dilate_box(&img, 4)), ".....\n.####\n.####\n.####\n.####");
+        assert_eq!(render(&dilate_box(&img, 1)), render(&img));
+    }
+
+    #[test]
+    fn huge_boxes_cover_everything_in_linear_time() {
+        let img = parse("....\n...#\n....");
+        assert_eq!(render(&dilate_box(&img, i32::MAX as u32)), "####\n####\n####");
+    }
+
+    #[test]
+    fn line_dilation_merges_overlapping_spans() {
+        let mut dst = [0u8; 10];
+        dilate_line(&[0, 1, 0, 1, 0, 0, 0, 0, 0, 1], &mut dst, 1, 2);
+        assert_eq!(dst, [1, 1, 1, 1, 1, 1, 0, 0, 1, 1]);
+    }
+}

@@ -1,0 +1,119 @@
+//! The PyO3 layer of `branchfilter._core`: it borrows numpy arrays, releases the GIL while the
+//! kernels run, maps [`Error`] to Python exceptions and hands owned arrays back without copying.
+//! Validation of Python-level types and values happens in `python/branchfilter`, before this.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::error::Error;
+use crate::filter::{FilterParams, FilterStats};
+use crate::parallel;
+
+impl From<Error> for PyErr {
+    fn from(err: Error) -> PyErr {
+        match err {
+            Error::EmptyImage { .. } | Error::ImageTooLarge { .. } | Error::InvalidParameter { .. } => {
+                PyValueError::new_err(err.to_string())
+            }
+        }
+    }
+}
+
+/// Runs a kernel without the GIL on `threads` threads; a panic becomes a `RuntimeError`.
+fn compute<T: Send>(py: Python<'_>, threads: Option<usize>, kernel: impl FnOnce() -> crate::Result<T> + Send) -> PyResult<T> {
+    let threads = threads.unwrap_or_else(parallel::default_threads);
+    let outcome = py.detach(|| catch_unwind(AssertUnwindSafe(|| parallel::run(threads, kernel))));
+    match outcome {
+        Ok(result) => Ok(result?),
+        Err(_) => Err(PyRuntimeError::new_err(
+            "branchfilter internal error (a Rust panic); please report it with the input that caused it",
+        )),
+    }
+}
+
+#[pyfunction]
+#[pyo3(signature = (image, *, threads = None))]
+fn skeletonize<'py>(py: Python<'py>, image: PyReadonlyArray2<'py, u8>, threads: Option<usize>) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let view = image.as_array();
+    let out = compute(py, threads, || crate::thinning::skeletonize(view))?;
+    Ok(out.into_pyarray(py))
+}
+
+#[pyfunction]
+#[pyo3(signature = (image, max_num_iter = None, *, threads = None))]
+fn thin<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArray2<'py, u8>,
+    max_num_iter: Option<u32>,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let view = image.as_array();
+    let out = compute(py, threads, || crate::thinning::thin(view, max_num_iter))?;
+    Ok(out.into_pyarray(py))
+}
+
+#[pyfunction]
+#[pyo3(signature = (mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box, min_spur_area, *, threads = None))]
+#[allow(clippy::too_many_arguments)]
+fn filter_mask<'py>(
+    py: Python<'py>,
+    mask: PyReadonlyArray2<'py, u8>,
+    min_area: u32,
+    junction_threshold: u32,
+    overlap_min_runs: u32,
+    overlap_radius: u32,
+    junction_box: u32,
+    min_spur_area: u32,
+    threads: Option<usize>,
+) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+    let params = FilterParams { min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box, min_spur_area };
+    let view = mask.as_array();
+    let out = compute(py, threads, || crate::filter::filter_mask(view, &params))?;
+    let layers = PyDict::new(py);
+    let layer = |name: &str, a: Array2<bool>| layers.set_item(name, a.into_pyarray(py));
+    layer("mask_clean", out.mask_clean)?;
+    layer("skeleton", out.skeleton)?;
+    layer("junctions", out.junctions)?;
+    layer("overlap_buffer", out.overlap_buffer)?;
+    layer("junction_buffer", out.junction_buffer)?;
+    layer("skeleton_refined", out.skeleton_refined)?;
+    layer("mask_filtered", out.mask_filtered)?;
+    let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
+    layers.set_item("column_runs", runs)?;
+    Ok((layers, stats_dict(py, &out.stats)?))
+}
+
+fn stats_dict<'py>(py: Python<'py>, s: &FilterStats) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("skeleton_length", s.skeleton_length)?;
+    d.set_item("refined_length", s.refined_length)?;
+    d.set_item("safe_ratio", s.safe_ratio)?;
+    d.set_item("junction_pixels", s.junction_pixels)?;
+    d.set_item("junction_count", s.junction_count)?;
+    d.set_item("overlap_columns", s.overlap_columns)?;
+    d.set_item("removed_overlap_area", s.removed_overlap_area)?;
+    d.set_item("removed_area", s.removed_area)?;
+    Ok(d)
+}
+
+/// The number of threads used when a call passes `threads=None`.
+#[pyfunction]
+fn default_threads() -> usize {
+    parallel::default_threads()
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("THREADS_ENV", parallel::THREADS_ENV)?;
+    m.add_function(wrap_pyfunction!(skeletonize, m)?)?;
+    m.add_function(wrap_pyfunction!(thin, m)?)?;
+    m.add_function(wrap_pyfunction!(filter_mask, m)?)?;
+    m.add_function(wrap_pyfunction!(default_threads, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,87 @@
+//! Structural analysis of a skeleton and its mask: junction response (stage 4) and the paper's
+//! column-wise overlap count (stage 5).
+
+use crate::image::BinaryImage;
+use crate::morphology::dilate_line;
+use crate::parallel;
+
+/// Skeleton pixels whose response `R = correlate(S, [[1,1,1],[1,10,1],[1,1,1]])` reaches `threshold`.
+///
+/// For thresholds of 9 or more only skeleton pixels qualify (their own weight is 10, the eight
+/// neighbours together give at most 8); 13 means at least three skeleton neighbours.
+pub(crate) fn junctions(skeleton: &BinaryImage, threshold: u32) -> BinaryImage {
+    let mut out = skeleton.zeros_like();
+    let (s, cols, data) = (skeleton.stride, skeleton.cols, &skeleton.data);
+    parallel::for_each_row(&mut out.data, s, skeleton.rows, |y, row| {
+        let start = (y + 1) * s + 1;
+        for (x, o) in row.iter_mut().enumerate().take(cols) {
+            let p = start + x;
+            if data[p] != 0 {
+                let response = 10 + crate::image::neighbourhood(data, p, s).count_ones();
+                *o = u8::from(response >= threshold);
+            }
+        }
+    });
+    out
+}
+
+/// `N(x)`: the number of vertical runs of foreground in each column.
+pub(crate) fn column_runs(mask: &BinaryImage) -> Vec<i32> {
+    let mut runs: Vec<i32> = mask.row(0).iter().map(|&v| i32::from(v)).collect();
+    for y in 1..mask.rows {
+        for ((n, &above), &here) in runs.iter_mut().zip(mask.row(y - 1)).zip(mask.row(y)) {
+            *n += i32::from(here & !above & 1);
+        }
+    }
+    runs
+}
+
+/// Columns within `radius` of a column with at least `min_runs` runs, as 0/1 per column.
+pub(crate) fn overlap_columns(runs: &[i32], min_runs: u32, radius: u32) -> Vec<u8> {
+    let overlap: Vec<u8> = runs.iter().map(|&n| u8::from(n as i64 >= i64::from(min_runs))).collect();
+    let mut widened = vec![0; runs.len()];
+    dilate_line(&overlap, &mut widened, radius as usize, radius as usize);
+    widened
+}
+
+/// Broadcasts a per-column 0/1 mask down every row.
+pub(crate) fn fill_columns(like: &BinaryImage, columns: &[u8]) -> BinaryImage {
+    let mut out = like.zeros_like();
+    if columns.contains(&1) {
+        parallel::for_each_row(&mut out.data, like.stride, like.rows, |_, row| row.copy_from_slice(columns));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{parse, render};
+
+    #[test]
+    fn a_fork_is_a_junction_and_a_line_is_not() {
+        let skeleton = parse(
+            "
+            #...#
+            .#.#.
+            ..#..
+            ..#..
+            ..#..",
+        );
+        assert_eq!(render(&junctions(&skeleton, 13)), ".....\n.....\n..#..\n.....\n.....");
+        // Threshold 12 also marks the pixels with exactly two neighbours.
+        assert_eq!(render(&junctions(&skeleton, 12)), ".....\n.#.#.\n..#..\n..#..\n.....");
+    }
+
+    #[test]
+    fn column_runs_count_runs_from_the_top_edge() {
+        let mask = parse("#..#\n#.#.\n..#.\n#..#");
+        assert_eq!(column_runs(&mask), vec![2, 0, 1, 2]);
+    }
+
+    #[test]
+    fn overlap_columns_widen_by_the_radius() {
+        assert_eq!(overlap_columns(&[0, 0, 2, 0, 0, 0, 1, 3], 2, 1), vec![0, 1, 1, 1, 0, 0, 1, 1]);
+        assert_eq!(overlap_columns(&[0, 1, 0], 2, 5), vec![0, 0, 0]);
+    }
+}
