@@ -5,6 +5,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = ["THREADS_ENV", "__version__", "default_threads", "filter_mask", "skeletonize", "thin"]
+
 __version__: str
 THREADS_ENV: str
 

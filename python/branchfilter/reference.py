@@ -9,6 +9,8 @@ Needs scikit-image 0.26 (``pip install 'branchfilter[reference]'``).
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,7 +39,8 @@ __all__ = [
     "thin",
 ]
 
-Mask = NDArray[np.uint8]
+#: A 2-D uint8 array of 0 and 1 (OpenCV's return types are too loose to say more).
+Mask = NDArray[Any]
 
 #: The 3x3 "ellipse" of OpenCV, which is the cross [[0,1,0],[1,1,1],[0,1,0]].
 CROSS = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
@@ -72,16 +75,18 @@ def column_runs(mask: Mask) -> NDArray[np.int32]:
     return (mask[0].astype(np.int32) + starts.sum(axis=0)).astype(np.int32)
 
 
-def overlap_buffer(runs: NDArray[np.int32], shape: tuple[int, int], min_runs: int, radius: int) -> Mask:
+def overlap_buffer(
+    runs: NDArray[np.int32], shape: tuple[int, int], min_runs: int, radius: int
+) -> Mask:
     """Stage 5: every pixel of the columns within ``radius`` of an overlap column."""
-    covered = np.zeros(shape[1], dtype=bool)
+    covered = np.zeros(shape[1], dtype=np.bool_)
     for x in np.flatnonzero(runs >= min_runs):
         covered[max(0, x - radius) : x + radius + 1] = True
     return np.broadcast_to(covered, shape).astype(np.uint8)
 
 
 def junction_buffer(junctions: Mask, box: int) -> Mask:
-    """Stage 6: ``cv2.dilate`` of the junctions by a ``box`` x ``box`` square (anchor ``box // 2``)."""
+    """Stage 6: ``cv2.dilate`` of the junctions by a ``box`` x ``box`` square (anchor box // 2)."""
     if box > 2 * max(junctions.shape) + 2:
         # The box reaches past every edge from any pixel: one junction covers the whole image
         # (and a kernel this large is not worth allocating).
@@ -92,7 +97,7 @@ def junction_buffer(junctions: Mask, box: int) -> Mask:
 def refine_mask(safe_mask: Mask, skeleton_refined: Mask) -> Mask:
     """Stage 9: components of the safe mask that contain a pixel of the refined skeleton."""
     count, labels = cv2.connectedComponents(safe_mask, connectivity=8)
-    keep = np.zeros(count, dtype=bool)
+    keep = np.zeros(count, dtype=np.bool_)
     keep[labels[skeleton_refined > 0]] = True
     keep[0] = False
     return keep[labels].astype(np.uint8)
@@ -114,7 +119,9 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
     unsafe = (b_overlap | b_junction).astype(bool)
     skeleton_safe = (skeleton.astype(bool) & ~unsafe).astype(np.uint8)
     skeleton_refined = remove_small_components(skeleton_safe, p.min_spur_area)
-    mask_filtered = refine_mask((mask_clean.astype(bool) & ~unsafe).astype(np.uint8), skeleton_refined)
+    mask_filtered = refine_mask(
+        (mask_clean.astype(bool) & ~unsafe).astype(np.uint8), skeleton_refined
+    )
 
     skeleton_length = int(skeleton.sum())
     refined_length = int(skeleton_refined.sum())
@@ -130,13 +137,13 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
     }
     as_bool = np.ascontiguousarray
     return FilterResult(
-        mask_clean=as_bool(mask_clean, dtype=bool),
-        skeleton=as_bool(skeleton, dtype=bool),
-        junctions=as_bool(junctions, dtype=bool),
-        overlap_buffer=as_bool(b_overlap, dtype=bool),
-        junction_buffer=as_bool(b_junction, dtype=bool),
-        skeleton_refined=as_bool(skeleton_refined, dtype=bool),
-        mask_filtered=as_bool(mask_filtered, dtype=bool),
+        mask_clean=as_bool(mask_clean, dtype=np.bool_),
+        skeleton=as_bool(skeleton, dtype=np.bool_),
+        junctions=as_bool(junctions, dtype=np.bool_),
+        overlap_buffer=as_bool(b_overlap, dtype=np.bool_),
+        junction_buffer=as_bool(b_junction, dtype=np.bool_),
+        skeleton_refined=as_bool(skeleton_refined, dtype=np.bool_),
+        mask_filtered=as_bool(mask_filtered, dtype=np.bool_),
         column_runs=runs,
         stats=stats,
         params=p,
@@ -147,7 +154,7 @@ def skeletonize(image: ArrayLike, *, method: str | None = None) -> NDArray[np.bo
     """``skimage.morphology.skeletonize`` behind the fast function's input rules."""
     if method not in (None, "zhang"):
         raise ValueError(f"skeletonize method must be one of (None, 'zhang'), got {method!r}")
-    return np.asarray(_skimage_skeletonize(as_mask(image, "image") != 0), dtype=bool)
+    return np.asarray(_skimage_skeletonize(as_mask(image, "image") != 0), dtype=np.bool_)
 
 
 def thin(
@@ -157,4 +164,6 @@ def thin(
     if method != "guo-hall":
         raise ValueError(f"thin method must be one of ('guo-hall',), got {method!r}")
     limit = check_max_num_iter(max_num_iter)
-    return np.asarray(_skimage_thin(as_mask(image, "image") != 0, max_num_iter=limit), dtype=bool)
+    return np.asarray(
+        _skimage_thin(as_mask(image, "image") != 0, max_num_iter=limit), dtype=np.bool_
+    )

@@ -45,16 +45,56 @@ impl FilterParams {
     pub fn validate(&self) -> Result<()> {
         const MAX: u32 = i32::MAX as u32;
         let checks: [(&'static str, u32, u32, u32, &'static str); 6] = [
-            ("min_area", self.min_area, 0, MAX, "an integer in 0..=2147483647"),
-            ("junction_threshold", self.junction_threshold, 9, 18, "an integer in 9..=18"),
-            ("overlap_min_runs", self.overlap_min_runs, 1, MAX, "an integer in 1..=2147483647"),
-            ("overlap_radius", self.overlap_radius, 0, MAX, "an integer in 0..=2147483647"),
-            ("junction_box", self.junction_box, 1, MAX, "an integer in 1..=2147483647"),
-            ("min_spur_area", self.min_spur_area, 0, MAX, "an integer in 0..=2147483647"),
+            (
+                "min_area",
+                self.min_area,
+                0,
+                MAX,
+                "an integer in 0..=2147483647",
+            ),
+            (
+                "junction_threshold",
+                self.junction_threshold,
+                9,
+                18,
+                "an integer in 9..=18",
+            ),
+            (
+                "overlap_min_runs",
+                self.overlap_min_runs,
+                1,
+                MAX,
+                "an integer in 1..=2147483647",
+            ),
+            (
+                "overlap_radius",
+                self.overlap_radius,
+                0,
+                MAX,
+                "an integer in 0..=2147483647",
+            ),
+            (
+                "junction_box",
+                self.junction_box,
+                1,
+                MAX,
+                "an integer in 1..=2147483647",
+            ),
+            (
+                "min_spur_area",
+                self.min_spur_area,
+                0,
+                MAX,
+                "an integer in 0..=2147483647",
+            ),
         ];
         for (name, value, lo, hi, allowed) in checks {
             if !(lo..=hi).contains(&value) {
-                return Err(Error::InvalidParameter { name, value: u64::from(value), allowed });
+                return Err(Error::InvalidParameter {
+                    name,
+                    value: u64::from(value),
+                    allowed,
+                });
             }
         }
         Ok(())
@@ -124,10 +164,17 @@ pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<Fi
     let stats = FilterStats {
         skeleton_length,
         refined_length,
-        safe_ratio: if skeleton_length == 0 { 0.0 } else { refined_length as f64 / skeleton_length as f64 },
+        safe_ratio: if skeleton_length == 0 {
+            0.0
+        } else {
+            refined_length as f64 / skeleton_length as f64
+        },
         junction_pixels: junction.count(),
         junction_count: label8(&junction).count() as u64,
-        overlap_columns: runs.iter().filter(|&&n| n as i64 >= i64::from(params.overlap_min_runs)).count() as u64,
+        overlap_columns: runs
+            .iter()
+            .filter(|&&n| n as i64 >= i64::from(params.overlap_min_runs))
+            .count() as u64,
         removed_overlap_area: mask_clean.and(&overlap_buffer).count(),
         removed_area: mask_clean.count() - mask_filtered.count(),
     };
@@ -196,16 +243,27 @@ mod tests {
             .............####.............
             .............####.............
             ..............................";
-        let params = FilterParams { overlap_min_runs: 3, min_spur_area: 1, ..SMALL };
+        let params = FilterParams {
+            overlap_min_runs: 3,
+            min_spur_area: 1,
+            ..SMALL
+        };
         let out = run(fork, params);
         assert_eq!(out.stats.junction_count, 1);
         assert!(out.stats.junction_pixels >= 1);
         assert_eq!(out.stats.overlap_columns, 0);
-        assert!(out.stats.refined_length > 0 && out.stats.refined_length < out.stats.skeleton_length);
+        assert!(
+            out.stats.refined_length > 0 && out.stats.refined_length < out.stats.skeleton_length
+        );
         // The box around the junction cuts the fork into three pieces of mask.
-        let pieces = label8(&BinaryImage::from_view(out.mask_filtered.mapv(u8::from).view()).unwrap());
+        let pieces =
+            label8(&BinaryImage::from_view(out.mask_filtered.mapv(u8::from).view()).unwrap());
         assert_eq!(pieces.count(), 3);
-        assert!(out.skeleton_refined.iter().zip(&out.skeleton).all(|(&r, &s)| !r || s));
+        assert!(out
+            .skeleton_refined
+            .iter()
+            .zip(&out.skeleton)
+            .all(|(&r, &s)| !r || s));
     }
 
     #[test]
@@ -220,12 +278,24 @@ mod tests {
             .########.
             .########.
             ..........";
-        let out = run(stacked, FilterParams { min_area: 0, ..SMALL });
+        let out = run(
+            stacked,
+            FilterParams {
+                min_area: 0,
+                ..SMALL
+            },
+        );
         assert_eq!(out.column_runs.to_vec(), vec![0, 2, 2, 2, 2, 2, 2, 2, 2, 0]);
         assert_eq!(out.stats.overlap_columns, 8);
-        assert_eq!(art(&out.overlap_buffer), "##########\n".repeat(9).trim_end());
+        assert_eq!(
+            art(&out.overlap_buffer),
+            "##########\n".repeat(9).trim_end()
+        );
         assert_eq!(out.stats.refined_length, 0);
-        assert_eq!(out.stats.removed_area, out.mask_clean.iter().filter(|&&v| v).count() as u64);
+        assert_eq!(
+            out.stats.removed_area,
+            out.mask_clean.iter().filter(|&&v| v).count() as u64
+        );
         assert_eq!(out.stats.safe_ratio, 0.0);
     }
 
@@ -241,13 +311,31 @@ mod tests {
     fn invalid_parameters_are_rejected() {
         let mask = Array2::<u8>::zeros((4, 4));
         for params in [
-            FilterParams { junction_threshold: 8, ..Default::default() },
-            FilterParams { junction_threshold: 19, ..Default::default() },
-            FilterParams { overlap_min_runs: 0, ..Default::default() },
-            FilterParams { junction_box: 0, ..Default::default() },
-            FilterParams { min_area: u32::MAX, ..Default::default() },
+            FilterParams {
+                junction_threshold: 8,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_threshold: 19,
+                ..Default::default()
+            },
+            FilterParams {
+                overlap_min_runs: 0,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_box: 0,
+                ..Default::default()
+            },
+            FilterParams {
+                min_area: u32::MAX,
+                ..Default::default()
+            },
         ] {
-            assert!(matches!(filter_mask(mask.view(), &params), Err(Error::InvalidParameter { .. })));
+            assert!(matches!(
+                filter_mask(mask.view(), &params),
+                Err(Error::InvalidParameter { .. })
+            ));
         }
     }
 }

@@ -127,7 +127,6 @@ impl BinaryImage {
         }
         Array2::from_shape_vec((self.rows, self.cols), out).expect("shape matches length")
     }
-
 }
 
 /// The 8-neighbourhood code of padded index `p`, bits clockwise from the north-west:

@@ -56,7 +56,11 @@ pub(crate) fn label8(image: &BinaryImage) -> Components {
                 x += 1;
             }
             parent.push(runs.len() as u32);
-            runs.push(Run { row: y as u32, start: start as u32, end: x as u32 });
+            runs.push(Run {
+                row: y as u32,
+                start: start as u32,
+                end: x as u32,
+            });
         }
         let current = first..runs.len();
         // Runs in adjacent rows touch (8-connectivity) when their spans, widened by one, overlap.
@@ -87,7 +91,11 @@ pub(crate) fn label8(image: &BinaryImage) -> Components {
         labels[i] = label;
         sizes[label as usize] += u64::from(runs[i].end - runs[i].start);
     }
-    Components { runs, labels, sizes }
+    Components {
+        runs,
+        labels,
+        sizes,
+    }
 }
 
 fn find(parent: &mut [u32], mut i: u32) -> u32 {
@@ -157,7 +165,10 @@ mod tests {
     #[test]
     fn small_components_go_at_or_below_the_threshold() {
         let img = parse("##...\n##..#\n.....\n###..");
-        assert_eq!(render(&remove_small_components(&img, 3)), "##...\n##...\n.....\n.....");
+        assert_eq!(
+            render(&remove_small_components(&img, 3)),
+            "##...\n##...\n.....\n....."
+        );
         assert_eq!(render(&remove_small_components(&img, 0)), render(&img));
     }
 
@@ -165,6 +176,9 @@ mod tests {
     fn seeded_components_survive() {
         let img = parse("##..#\n....#\n##...");
         let seeds = parse(".....\n....#\n.#...");
-        assert_eq!(render(&components_touching(&img, &seeds)), "....#\n....#\n##...");
+        assert_eq!(
+            render(&components_touching(&img, &seeds)),
+            "....#\n....#\n##..."
+        );
     }
 }

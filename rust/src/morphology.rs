@@ -23,12 +23,19 @@ pub(crate) fn open_cross(image: &BinaryImage) -> BinaryImage {
 }
 
 /// Applies `op(centre, left, right, up, down)` at every pixel; the border of the output is 0.
-fn cross_filter(image: &BinaryImage, op: impl Fn(u8, u8, u8, u8, u8) -> u8 + Sync + Send) -> BinaryImage {
+fn cross_filter(
+    image: &BinaryImage,
+    op: impl Fn(u8, u8, u8, u8, u8) -> u8 + Sync + Send,
+) -> BinaryImage {
     let mut out = image.zeros_like();
     let (s, cols, data) = (image.stride, image.cols, &image.data);
     parallel::for_each_row(&mut out.data, s, image.rows, |y, row| {
         let c = (y + 1) * s + 1;
-        let (mid, up, down) = (&data[c - 1..c + cols + 1], &data[c - s..c - s + cols], &data[c + s..c + s + cols]);
+        let (mid, up, down) = (
+            &data[c - 1..c + cols + 1],
+            &data[c - s..c - s + cols],
+            &data[c + s..c + s + cols],
+        );
         for x in 0..cols {
             row[x] = op(mid[x + 1], mid[x], mid[x + 2], up[x], down[x]);
         }
@@ -65,11 +72,9 @@ pub(crate) fn dilate_box(image: &BinaryImage, k: u32) -> BinaryImage {
             }
         }
     };
-    for r in 0..=before.min(rows - 1) {
-        if occupied[r] {
-            update(&mut counts, horizontal.row(r), true);
-            busy_in_window += 1;
-        }
+    for r in (0..rows.min(before.saturating_add(1))).filter(|&r| occupied[r]) {
+        update(&mut counts, horizontal.row(r), true);
+        busy_in_window += 1;
     }
     for y in 0..rows {
         if busy_in_window > 0 {
@@ -132,7 +137,10 @@ mod tests {
             .######.
             ........",
         );
-        assert_eq!(render(&open_cross(&img)), "####....\n####....\n###.....\n........\n........\n........");
+        assert_eq!(
+            render(&open_cross(&img)),
+            "####....\n####....\n###.....\n........\n........\n........"
+        );
     }
 
     #[test]
@@ -145,16 +153,25 @@ mod tests {
     fn box_dilation_uses_opencv_anchor() {
         let img = parse(".....\n.....\n..#..\n.....\n.....");
         // k = 2: anchor 1, the box reaches 0 before and 1 after.
-        assert_eq!(render(&dilate_box(&img, 2)), ".....\n.....\n..##.\n..##.\n.....");
+        assert_eq!(
+            render(&dilate_box(&img, 2)),
+            ".....\n.....\n..##.\n..##.\n....."
+        );
         // k = 4: anchor 2, reaches 1 before and 2 after, clipped at the edge.
-        assert_eq!(render(&dilate_box(&img, 4)), ".....\n.####\n.####\n.####\n.####");
+        assert_eq!(
+            render(&dilate_box(&img, 4)),
+            ".....\n.####\n.####\n.####\n.####"
+        );
         assert_eq!(render(&dilate_box(&img, 1)), render(&img));
     }
 
     #[test]
     fn huge_boxes_cover_everything_in_linear_time() {
         let img = parse("....\n...#\n....");
-        assert_eq!(render(&dilate_box(&img, i32::MAX as u32)), "####\n####\n####");
+        assert_eq!(
+            render(&dilate_box(&img, i32::MAX as u32)),
+            "####\n####\n####"
+        );
     }
 
     #[test]

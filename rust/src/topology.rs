@@ -38,7 +38,10 @@ pub(crate) fn column_runs(mask: &BinaryImage) -> Vec<i32> {
 
 /// Columns within `radius` of a column with at least `min_runs` runs, as 0/1 per column.
 pub(crate) fn overlap_columns(runs: &[i32], min_runs: u32, radius: u32) -> Vec<u8> {
-    let overlap: Vec<u8> = runs.iter().map(|&n| u8::from(n as i64 >= i64::from(min_runs))).collect();
+    let overlap: Vec<u8> = runs
+        .iter()
+        .map(|&n| u8::from(n as i64 >= i64::from(min_runs)))
+        .collect();
     let mut widened = vec![0; runs.len()];
     dilate_line(&overlap, &mut widened, radius as usize, radius as usize);
     widened
@@ -48,7 +51,9 @@ pub(crate) fn overlap_columns(runs: &[i32], min_runs: u32, radius: u32) -> Vec<u
 pub(crate) fn fill_columns(like: &BinaryImage, columns: &[u8]) -> BinaryImage {
     let mut out = like.zeros_like();
     if columns.contains(&1) {
-        parallel::for_each_row(&mut out.data, like.stride, like.rows, |_, row| row.copy_from_slice(columns));
+        parallel::for_each_row(&mut out.data, like.stride, like.rows, |_, row| {
+            row.copy_from_slice(columns)
+        });
     }
     out
 }
@@ -68,9 +73,15 @@ mod tests {
             ..#..
             ..#..",
         );
-        assert_eq!(render(&junctions(&skeleton, 13)), ".....\n.....\n..#..\n.....\n.....");
+        assert_eq!(
+            render(&junctions(&skeleton, 13)),
+            ".....\n.....\n..#..\n.....\n....."
+        );
         // Threshold 12 also marks the pixels with exactly two neighbours.
-        assert_eq!(render(&junctions(&skeleton, 12)), ".....\n.#.#.\n..#..\n..#..\n.....");
+        assert_eq!(
+            render(&junctions(&skeleton, 12)),
+            ".....\n.#.#.\n..#..\n..#..\n....."
+        );
     }
 
     #[test]
@@ -81,7 +92,10 @@ mod tests {
 
     #[test]
     fn overlap_columns_widen_by_the_radius() {
-        assert_eq!(overlap_columns(&[0, 0, 2, 0, 0, 0, 1, 3], 2, 1), vec![0, 1, 1, 1, 0, 0, 1, 1]);
+        assert_eq!(
+            overlap_columns(&[0, 0, 2, 0, 0, 0, 1, 3], 2, 1),
+            vec![0, 1, 1, 1, 0, 0, 1, 1]
+        );
         assert_eq!(overlap_columns(&[0, 1, 0], 2, 5), vec![0, 0, 0]);
     }
 }

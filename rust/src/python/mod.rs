@@ -17,15 +17,19 @@ use crate::parallel;
 impl From<Error> for PyErr {
     fn from(err: Error) -> PyErr {
         match err {
-            Error::EmptyImage { .. } | Error::ImageTooLarge { .. } | Error::InvalidParameter { .. } => {
-                PyValueError::new_err(err.to_string())
-            }
+            Error::EmptyImage { .. }
+            | Error::ImageTooLarge { .. }
+            | Error::InvalidParameter { .. } => PyValueError::new_err(err.to_string()),
         }
     }
 }
 
 /// Runs a kernel without the GIL on `threads` threads; a panic becomes a `RuntimeError`.
-fn compute<T: Send>(py: Python<'_>, threads: Option<usize>, kernel: impl FnOnce() -> crate::Result<T> + Send) -> PyResult<T> {
+fn compute<T: Send>(
+    py: Python<'_>,
+    threads: Option<usize>,
+    kernel: impl FnOnce() -> crate::Result<T> + Send,
+) -> PyResult<T> {
     let threads = threads.unwrap_or_else(parallel::default_threads);
     let outcome = py.detach(|| catch_unwind(AssertUnwindSafe(|| parallel::run(threads, kernel))));
     match outcome {
@@ -38,7 +42,11 @@ fn compute<T: Send>(py: Python<'_>, threads: Option<usize>, kernel: impl FnOnce(
 
 #[pyfunction]
 #[pyo3(signature = (image, *, threads = None))]
-fn skeletonize<'py>(py: Python<'py>, image: PyReadonlyArray2<'py, u8>, threads: Option<usize>) -> PyResult<Bound<'py, PyArray2<bool>>> {
+fn skeletonize<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArray2<'py, u8>,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray2<bool>>> {
     let view = image.as_array();
     let out = compute(py, threads, || crate::thinning::skeletonize(view))?;
     Ok(out.into_pyarray(py))
@@ -71,7 +79,14 @@ fn filter_mask<'py>(
     min_spur_area: u32,
     threads: Option<usize>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
-    let params = FilterParams { min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box, min_spur_area };
+    let params = FilterParams {
+        min_area,
+        junction_threshold,
+        overlap_min_runs,
+        overlap_radius,
+        junction_box,
+        min_spur_area,
+    };
     let view = mask.as_array();
     let out = compute(py, threads, || crate::filter::filter_mask(view, &params))?;
     let layers = PyDict::new(py);

@@ -115,7 +115,16 @@ const fn guo_hall_table() -> [u8; 256] {
 const fn guo_hall(code: u8) -> u8 {
     let n = bits(code);
     // Guo and Hall number the neighbours counter-clockwise from the east: x1 = E, x2 = NE, ...
-    let x = [n[3] == 1, n[2] == 1, n[1] == 1, n[0] == 1, n[7] == 1, n[6] == 1, n[5] == 1, n[4] == 1];
+    let x = [
+        n[3] == 1,
+        n[2] == 1,
+        n[1] == 1,
+        n[0] == 1,
+        n[7] == 1,
+        n[6] == 1,
+        n[5] == 1,
+        n[4] == 1,
+    ];
     // G1: exactly one 4-connected run of foreground around the ring (the crossing number is 1).
     let mut crossings = 0;
     let mut i = 0;

@@ -106,7 +106,15 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, table: &[u8; 256], max_iter
     while max_iter.is_none_or(|m| iterations < m) {
         let mut removed = 0;
         for stale in STALE {
-            judge(image, table, stale, &ranges, &mut flags, &mut active, &mut deleted);
+            judge(
+                image,
+                table,
+                stale,
+                &ranges,
+                &mut flags,
+                &mut active,
+                &mut deleted,
+            );
             removed += deleted.iter().map(Vec::len).sum::<usize>();
             apply(image, &ranges, &mut flags, &mut active, &deleted);
         }
@@ -182,7 +190,7 @@ fn apply(
         for list in &deleted[neighbours] {
             for &p in list {
                 let p = p as usize;
-                if p + stride + 1 < lo || p >= hi + stride + 1 {
+                if p + stride + 1 < lo || p > hi + stride {
                     continue;
                 }
                 for off in offsets {
@@ -281,8 +289,14 @@ mod tests {
 
     #[test]
     fn full_image_thins_from_its_border() {
-        assert_eq!(skeleton_art("#####\n#####\n#####\n#####", 1), ".....\n..#..\n.#...\n.....");
-        assert_eq!(thin_art("#####\n#####\n#####\n#####", None), ".....\n.....\n.##..\n.....");
+        assert_eq!(
+            skeleton_art("#####\n#####\n#####\n#####", 1),
+            ".....\n..#..\n.#...\n....."
+        );
+        assert_eq!(
+            thin_art("#####\n#####\n#####\n#####", None),
+            ".....\n.....\n.##..\n....."
+        );
     }
 
     #[test]
@@ -294,14 +308,18 @@ mod tests {
 
     #[test]
     fn thread_count_does_not_change_the_result() {
-        let rows: Vec<String> = (0..97)
+        let rows: Vec<String> = (0..97i32)
             .map(|y| {
-                (0..61)
+                (0..61i32)
                     .map(|x| {
-                        let (dy, dx) = (y as i32 - 48, x as i32 - 30);
+                        let (dy, dx) = (y - 48, x - 30);
                         let ring = (dy * dy + dx * dx - 900).abs() < 300;
                         let bar = (40..56).contains(&y) || (10..22).contains(&x);
-                        if ring || bar { '#' } else { '.' }
+                        if ring || bar {
+                            '#'
+                        } else {
+                            '.'
+                        }
                     })
                     .collect()
             })
@@ -318,7 +336,10 @@ mod tests {
         let image = ndarray::Array2::<u8>::ones((3, 3));
         assert!(matches!(
             thin(image.view(), Some(0)),
-            Err(Error::InvalidParameter { name: "max_num_iter", .. })
+            Err(Error::InvalidParameter {
+                name: "max_num_iter",
+                ..
+            })
         ));
     }
 }

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Creates .venv at the repository root (if missing) and builds and installs branchfilter into it
+# in release mode. Usage: scripts/setup.sh [EXTRAS]   e.g. scripts/setup.sh reference,test
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+extras=${1:-}
+python=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  echo "==> creating .venv with $($python --version)"
+  "$python" -m venv .venv
+fi
+export VIRTUAL_ENV="$PWD/.venv" PIP_DISABLE_PIP_VERSION_CHECK=1
+packages=(maturin numpy opencv-contrib-python-headless)
+if [[ ",$extras," == *",reference,"* ]]; then packages+=(scikit-image); fi
+if [[ ",$extras," == *",test,"* ]]; then packages+=(pytest hypothesis mypy ruff); fi
+echo "==> installing ${packages[*]} (versions from constraints.txt)"
+.venv/bin/python -m pip install --quiet --constraint constraints.txt "${packages[@]}"
+echo "==> building the Rust extension (release)"
+.venv/bin/maturin develop --release --quiet ${extras:+--extras "$extras"}

@@ -1,0 +1,87 @@
+"""Hypothesis strategies for branch-like masks and filter parameters.
+
+Noise alone rarely exercises a skeleton filter: its components are tiny and its skeletons are
+all junctions. These strategies draw what segmentation networks produce for trees: thick and
+thin polylines that fork, cross and leave the frame, rings (cycles), holes punched into thick
+branches, plus some noise; and 1xN, Nx1, empty and full images.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+MAX_SIDE = 160
+
+
+@st.composite
+def sides(draw: st.DrawFn, max_side: int = MAX_SIDE) -> tuple[int, int]:
+    side = st.one_of(st.integers(1, 3), st.integers(4, max_side), *[st.integers(32, max_side)] * 3)
+    return draw(side), draw(side)
+
+
+@st.composite
+def branch_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
+    """A uint8 0/1 mask of tree-like strokes."""
+    h, w = draw(sides(max_side))
+    kind = draw(st.sampled_from(["branches"] * 8 + ["empty", "full", "noise"]))
+    if kind == "empty":
+        return np.zeros((h, w), np.uint8)
+    if kind == "full":
+        return np.ones((h, w), np.uint8)
+    if kind == "noise":
+        density = draw(st.floats(0.05, 0.95))
+        seed = draw(st.integers(0, 2**32 - 1))
+        return (np.random.default_rng(seed).random((h, w)) < density).astype(np.uint8)
+
+    canvas = np.zeros((h, w), np.uint8)
+    # Points may lie a little outside the frame so that strokes cross its edges.
+    px = st.integers(-w // 4 - 2, w + w // 4 + 2)
+    py = st.integers(-h // 4 - 2, h + h // 4 + 2)
+    tips: list[tuple[int, int]] = []
+    for _ in range(draw(st.integers(1, 7))):
+        fork = tips and draw(st.booleans())
+        start = draw(st.sampled_from(tips)) if fork else (draw(px), draw(py))
+        points = [start] + [(draw(px), draw(py)) for _ in range(draw(st.integers(1, 3)))]
+        thickness = draw(st.sampled_from([1, 2, 3, 4, 5, 7, 9, 12]))
+        cv2.polylines(canvas, [np.array(points, np.int32)], False, 1, thickness)
+        tips.extend(points)
+    if draw(st.booleans()):  # a cycle
+        centre = (draw(px), draw(py))
+        radius = draw(st.integers(3, max(3, max(h, w) // 2)))
+        cv2.circle(canvas, centre, radius, 1, draw(st.integers(1, 6)))
+    for _ in range(draw(st.integers(0, 2))):  # holes in thick parts
+        cv2.circle(canvas, (draw(px), draw(py)), draw(st.integers(1, 4)), 0, -1)
+    if draw(st.booleans()):  # segmentation speckle
+        seed = draw(st.integers(0, 2**32 - 1))
+        speckle = np.random.default_rng(seed).random((h, w)) < draw(st.floats(0.0, 0.02))
+        canvas ^= speckle.astype(np.uint8)
+    return canvas
+
+
+def noise_masks(max_side: int = 64) -> st.SearchStrategy[np.ndarray]:
+    """Unstructured 0/1 arrays of any small shape."""
+    return hnp.arrays(
+        np.uint8,
+        hnp.array_shapes(min_dims=2, max_dims=2, max_side=max_side),
+        elements=st.integers(0, 1),
+    )
+
+
+def masks() -> st.SearchStrategy[np.ndarray]:
+    return st.one_of(branch_masks(), branch_masks(), branch_masks(), noise_masks())
+
+
+@st.composite
+def filter_params(draw: st.DrawFn) -> dict[str, int]:
+    """Parameters scaled to masks of a few hundred pixels a side, so that no stage is trivial."""
+    return {
+        "min_area": draw(st.one_of(st.integers(0, 30), st.integers(0, 30), st.integers(30, 200))),
+        "junction_threshold": draw(st.one_of(st.just(13), st.integers(9, 18))),
+        "overlap_min_runs": draw(st.one_of(st.integers(2, 4), st.integers(1, 6))),
+        "overlap_radius": draw(st.one_of(st.integers(0, 6), st.integers(0, 40))),
+        "junction_box": draw(st.one_of(st.integers(1, 12), st.integers(1, 40))),
+        "min_spur_area": draw(st.one_of(st.integers(0, 10), st.integers(0, 40))),
+    }
