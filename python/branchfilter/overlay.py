@@ -1,0 +1,73 @@
+"""A colour picture of one filter result, in the style of the paper's Figure 9."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ._types import FilterResult
+
+__all__ = ["render_overlay"]
+
+# BGR, as OpenCV writes them.
+BACKGROUND = (30, 30, 30)
+KEPT = (0, 215, 255)  # yellow
+REMOVED = (20, 20, 220)  # red
+SKELETON = (60, 230, 60)  # green
+JUNCTION = (203, 102, 255)  # pink
+#: Weight of red over yellow in removed areas: they stay recognisably mask, but read as dropped.
+REMOVED_ALPHA = 0.8
+
+
+def render_overlay(result: FilterResult) -> NDArray[np.uint8]:
+    """Draw what the filter kept and removed on a dark background.
+
+    Parameters
+    ----------
+    result : FilterResult
+        The output of :func:`branchfilter.filter_mask`.
+
+    Returns
+    -------
+    ndarray of uint8, shape (H, W, 3)
+        A BGR image (write it with OpenCV): ``mask_clean`` in yellow, the part of it that is not
+        in ``mask_filtered`` shaded red, ``skeleton_refined`` in green (thickened to about 3 px),
+        and one pink circle of radius ``max(4, junction_box // 2)`` around each 8-connected
+        cluster of ``junctions``.
+
+    Examples
+    --------
+    >>> import numpy as np, branchfilter
+    >>> from branchfilter.overlay import render_overlay
+    >>> bar = np.zeros((60, 40), bool)
+    >>> bar[5:55, 18:23] = True
+    >>> render_overlay(branchfilter.filter_mask(bar)).shape
+    (60, 40, 3)
+    """
+    kept_colour = np.array(KEPT, np.float64)
+    removed_colour = np.array(REMOVED, np.float64)
+    shaded = (REMOVED_ALPHA * removed_colour + (1 - REMOVED_ALPHA) * kept_colour).round()
+
+    image = np.empty((*result.mask_clean.shape, 3), np.uint8)
+    image[...] = BACKGROUND
+    image[result.mask_clean] = KEPT
+    image[result.mask_clean & ~result.mask_filtered] = shaded.astype(np.uint8)
+
+    # A 1-px skeleton vanishes once the image is scaled down for viewing; the cross widens it
+    # without rounding its corners into blobs.
+    cross = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    skeleton = cv2.dilate(result.skeleton_refined.view(np.uint8), cross)
+    image[skeleton != 0] = SKELETON
+
+    # One circle per cluster: a bifurcation often marks several adjacent junction pixels.
+    count, _, _, centroids = cv2.connectedComponentsWithStats(
+        result.junctions.view(np.uint8), connectivity=8
+    )
+    radius = max(4, result.params.junction_box // 2)
+    subpixel = 4  # cv2.circle's ``shift``: centres at 1/16 px keep the circles on the centroids
+    scale = 1 << subpixel
+    for cx, cy in centroids[1:count]:
+        centre = (round(cx * scale), round(cy * scale))
+        cv2.circle(image, centre, radius * scale, JUNCTION, 2, cv2.LINE_AA, subpixel)
+    return image
