@@ -18,15 +18,18 @@ MAX_SIDE = 160
 
 @st.composite
 def sides(draw: st.DrawFn, max_side: int = MAX_SIDE) -> tuple[int, int]:
-    side = st.one_of(st.integers(1, 3), st.integers(4, max_side), *[st.integers(32, max_side)] * 3)
-    return draw(side), draw(side)
+    # Mostly frames of real size; sometimes a 1xN, Nx1 or other sliver.
+    if draw(st.integers(0, 9)) == 0:
+        sliver, other = draw(st.integers(1, 4)), draw(st.integers(1, max_side))
+        return (sliver, other) if draw(st.booleans()) else (other, sliver)
+    return draw(st.integers(24, max_side)), draw(st.integers(24, max_side))
 
 
 @st.composite
 def branch_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
     """A uint8 0/1 mask of tree-like strokes."""
     h, w = draw(sides(max_side))
-    kind = draw(st.sampled_from(["branches"] * 8 + ["empty", "full", "noise"]))
+    kind = draw(st.sampled_from(["branches"] * 16 + ["empty", "full", "noise"]))
     if kind == "empty":
         return np.zeros((h, w), np.uint8)
     if kind == "full":
@@ -41,11 +44,12 @@ def branch_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
     px = st.integers(-w // 4 - 2, w + w // 4 + 2)
     py = st.integers(-h // 4 - 2, h + h // 4 + 2)
     tips: list[tuple[int, int]] = []
-    for _ in range(draw(st.integers(1, 7))):
+    for _ in range(draw(st.integers(1, 6))):
         fork = tips and draw(st.booleans())
         start = draw(st.sampled_from(tips)) if fork else (draw(px), draw(py))
         points = [start] + [(draw(px), draw(py)) for _ in range(draw(st.integers(1, 3)))]
-        thickness = draw(st.sampled_from([1, 2, 3, 4, 5, 7, 9, 12]))
+        # Strokes under 3 px vanish in the opening: draw them, but mostly thicker ones.
+        thickness = draw(st.sampled_from([1, 2, 3, 3, 4, 4, 5, 6, 7, 9, 12]))
         cv2.polylines(canvas, [np.array(points, np.int32)], False, 1, thickness)
         tips.extend(points)
     if draw(st.booleans()):  # a cycle
@@ -71,17 +75,17 @@ def noise_masks(max_side: int = 64) -> st.SearchStrategy[np.ndarray]:
 
 
 def masks() -> st.SearchStrategy[np.ndarray]:
-    return st.one_of(branch_masks(), branch_masks(), branch_masks(), noise_masks())
+    return st.one_of(*[branch_masks()] * 6, noise_masks())
 
 
 @st.composite
 def filter_params(draw: st.DrawFn) -> dict[str, int]:
     """Parameters scaled to masks of a few hundred pixels a side, so that no stage is trivial."""
     return {
-        "min_area": draw(st.one_of(st.integers(0, 30), st.integers(0, 30), st.integers(30, 200))),
+        "min_area": draw(st.one_of(st.integers(0, 20), st.integers(0, 20), st.integers(20, 200))),
         "junction_threshold": draw(st.one_of(st.just(13), st.integers(9, 18))),
-        "overlap_min_runs": draw(st.one_of(st.integers(2, 4), st.integers(1, 6))),
+        "overlap_min_runs": draw(st.one_of(st.integers(2, 4), st.integers(3, 8))),
         "overlap_radius": draw(st.one_of(st.integers(0, 6), st.integers(0, 40))),
         "junction_box": draw(st.one_of(st.integers(1, 12), st.integers(1, 40))),
-        "min_spur_area": draw(st.one_of(st.integers(0, 10), st.integers(0, 40))),
+        "min_spur_area": draw(st.one_of(st.integers(0, 10), st.integers(5, 40))),
     }

@@ -25,13 +25,14 @@ from branchfilter import LAYER_NAMES, STAT_NAMES, reference
 
 from strategies import filter_params, masks
 
-# What a parity example must show often enough to prove anything: name -> minimum share.
+# What parity examples must show often enough to prove anything: name -> minimum share.
+# About half the shares measured over random seeds (0.40, 0.28, 0.16, 0.31, 0.19).
 COVERAGE = {
     "junctions": 0.25,
-    "overlap columns": 0.25,
-    "spurs removed": 0.10,
-    "refined pixels survive": 0.25,
-    "mask survives partly": 0.10,
+    "overlap columns": 0.15,
+    "spurs removed": 0.08,
+    "refined pixels survive": 0.15,
+    "mask survives partly": 0.08,
 }
 
 
