@@ -104,6 +104,21 @@ def test_thin_matches_scikit_image(mask: np.ndarray, max_num_iter: int | None) -
     assert np.array_equal(branchfilter.thin(mask, max_num_iter), expected)
 
 
+@given(mask=masks(), threads=st.sampled_from([1, 2, 4]))
+def test_opencv_methods_match_cv2_ximgproc(mask: np.ndarray, threads: int) -> None:
+    as_255 = (mask != 0).astype(np.uint8) * 255
+    for kind, kernel in [
+        (cv2.ximgproc.THINNING_ZHANGSUEN, branchfilter.skeletonize),
+        (cv2.ximgproc.THINNING_GUOHALL, branchfilter.thin),
+    ]:
+        expected = cv2.ximgproc.thinning(as_255, thinningType=kind) != 0
+        assert np.array_equal(kernel(mask, method="opencv", threads=threads), expected)
+    assert np.array_equal(
+        branchfilter.skeletonize(mask, method="opencv"),
+        reference.skeletonize(mask, method="opencv"),
+    )
+
+
 @settings(max_examples=100)
 @given(mask=masks(), params=filter_params(), threads=st.sampled_from([2, 3, 4]))
 def test_result_does_not_depend_on_thread_count(
@@ -112,7 +127,10 @@ def test_result_does_not_depend_on_thread_count(
     serial = branchfilter.filter_mask(mask, threads=1, **params)
     assert_same_result(branchfilter.filter_mask(mask, threads=threads, **params), serial)
     for kernel in (branchfilter.skeletonize, branchfilter.thin):
-        assert np.array_equal(kernel(mask, threads=threads), kernel(mask, threads=1))
+        for method in ("opencv", None):
+            options = {"method": method} if method else {}
+            expected = kernel(mask, threads=1, **options)
+            assert np.array_equal(kernel(mask, threads=threads, **options), expected)
 
 
 def _real_masks() -> dict[str, np.ndarray]:

@@ -9,8 +9,8 @@ from . import _core
 from ._types import FilterParams, FilterResult
 from ._validation import as_mask, check_max_num_iter, check_threads
 
-SKELETONIZE_METHODS = (None, "zhang")
-THIN_METHODS = ("guo-hall",)
+SKELETONIZE_METHODS = (None, "zhang", "opencv")
+THIN_METHODS = ("guo-hall", "opencv")
 
 
 def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -> FilterResult:
@@ -78,8 +78,11 @@ def skeletonize(
     ----------
     image : array_like, shape (H, W)
         Non-zero is foreground; input rules as :func:`filter_mask` (NaN is an error).
-    method : {None, "zhang"}
-        Zhang–Suen thinning as scikit-image 0.26 implements it (bit for bit).
+    method : {None, "zhang", "opencv"}
+        None or "zhang": Zhang–Suen thinning as scikit-image 0.26 implements it (bit for bit).
+        "opencv": the 1984 rule exactly as ``cv2.ximgproc.thinning(m * 255,
+        thinningType=cv2.ximgproc.THINNING_ZHANGSUEN) // 255`` computes it, which never changes
+        the 1-pixel image border.
     threads : int, optional
         Worker threads, as for :func:`filter_mask`.
 
@@ -94,7 +97,9 @@ def skeletonize(
     """
     if method not in SKELETONIZE_METHODS:
         raise ValueError(f"skeletonize method must be one of {SKELETONIZE_METHODS}, got {method!r}")
-    return _core.skeletonize(as_mask(image, "image"), threads=check_threads(threads))
+    return _core.skeletonize(
+        as_mask(image, "image"), method or "zhang", threads=check_threads(threads)
+    )
 
 
 def thin(
@@ -113,8 +118,10 @@ def thin(
     max_num_iter : int, optional
         At most this many iterations (>= 1); None thins until nothing changes. Unlike
         scikit-image, 0 is an error rather than "unlimited".
-    method : {"guo-hall"}
-        Guo and Hall's algorithm A1 as scikit-image 0.26 implements it (bit for bit).
+    method : {"guo-hall", "opencv"}
+        "guo-hall": Guo and Hall's algorithm A1 as scikit-image 0.26 implements it (bit for bit).
+        "opencv": as ``cv2.ximgproc.thinning(m * 255, thinningType=THINNING_GUOHALL) // 255``
+        (the same conditions, sub-iterations in the other order, the image border untouched).
     threads : int, optional
         Worker threads, as for :func:`filter_mask`.
 
@@ -130,7 +137,10 @@ def thin(
     if method not in THIN_METHODS:
         raise ValueError(f"thin method must be one of {THIN_METHODS}, got {method!r}")
     return _core.thin(
-        as_mask(image, "image"), check_max_num_iter(max_num_iter), threads=check_threads(threads)
+        as_mask(image, "image"),
+        check_max_num_iter(max_num_iter),
+        method,
+        threads=check_threads(threads),
     )
 
 

@@ -10,9 +10,15 @@ __all__ = ["THREADS_ENV", "__version__", "default_threads", "filter_mask", "skel
 __version__: str
 THREADS_ENV: str
 
-def skeletonize(image: NDArray[np.uint8], *, threads: int | None = None) -> NDArray[np.bool_]: ...
+def skeletonize(
+    image: NDArray[np.uint8], method: str = "zhang", *, threads: int | None = None
+) -> NDArray[np.bool_]: ...
 def thin(
-    image: NDArray[np.uint8], max_num_iter: int | None = None, *, threads: int | None = None
+    image: NDArray[np.uint8],
+    max_num_iter: int | None = None,
+    method: str = "guo-hall",
+    *,
+    threads: int | None = None,
 ) -> NDArray[np.bool_]: ...
 def filter_mask(
     mask: NDArray[np.uint8],

@@ -151,19 +151,32 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
 
 
 def skeletonize(image: ArrayLike, *, method: str | None = None) -> NDArray[np.bool_]:
-    """``skimage.morphology.skeletonize`` behind the fast function's input rules."""
-    if method not in (None, "zhang"):
-        raise ValueError(f"skeletonize method must be one of (None, 'zhang'), got {method!r}")
-    return np.asarray(_skimage_skeletonize(as_mask(image, "image") != 0), dtype=np.bool_)
+    """``skimage.morphology.skeletonize`` (or ``cv2.ximgproc.thinning``) behind the input rules."""
+    if method not in (None, "zhang", "opencv"):
+        raise ValueError(
+            f"skeletonize method must be one of (None, 'zhang', 'opencv'), got {method!r}"
+        )
+    mask = as_mask(image, "image") != 0
+    if method == "opencv":
+        return _opencv_thinning(mask, cv2.ximgproc.THINNING_ZHANGSUEN)
+    return np.asarray(_skimage_skeletonize(mask), dtype=np.bool_)
 
 
 def thin(
     image: ArrayLike, max_num_iter: int | None = None, *, method: str = "guo-hall"
 ) -> NDArray[np.bool_]:
-    """``skimage.morphology.thin`` behind the fast function's input rules."""
-    if method != "guo-hall":
-        raise ValueError(f"thin method must be one of ('guo-hall',), got {method!r}")
+    """``skimage.morphology.thin`` (or ``cv2.ximgproc.thinning``) behind the input rules."""
+    if method not in ("guo-hall", "opencv"):
+        raise ValueError(f"thin method must be one of ('guo-hall', 'opencv'), got {method!r}")
     limit = check_max_num_iter(max_num_iter)
-    return np.asarray(
-        _skimage_thin(as_mask(image, "image") != 0, max_num_iter=limit), dtype=np.bool_
-    )
+    mask = as_mask(image, "image") != 0
+    if method == "opencv":
+        if limit is not None:
+            raise ValueError("cv2.ximgproc.thinning has no iteration limit: use max_num_iter=None")
+        return _opencv_thinning(mask, cv2.ximgproc.THINNING_GUOHALL)
+    return np.asarray(_skimage_thin(mask, max_num_iter=limit), dtype=np.bool_)
+
+
+def _opencv_thinning(mask: NDArray[np.bool_], kind: int) -> NDArray[np.bool_]:
+    """OpenCV's thinning fed the mask as 0/255, its output read back as bool."""
+    return cv2.ximgproc.thinning(mask.astype(np.uint8) * 255, thinningType=kind) != 0

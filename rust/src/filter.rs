@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{components_touching, label8, remove_small_components};
 use crate::morphology::{dilate_box, open_cross};
-use crate::thinning::{lut, thin_in_place};
+use crate::thinning::{thin_in_place, Method};
 use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 
 /// The filter's parameters; the defaults are the paper's.
@@ -146,7 +146,7 @@ pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<Fi
 
     let mask_clean = remove_small_components(&open_cross(&mask), params.min_area);
     let mut skeleton = mask_clean.clone();
-    thin_in_place(&mut skeleton, &lut::ZHANG, None);
+    thin_in_place(&mut skeleton, Method::Zhang, None);
     let junction = junctions(&skeleton, params.junction_threshold);
 
     let runs = column_runs(&mask_clean);

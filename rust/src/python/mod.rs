@@ -13,6 +13,7 @@ use pyo3::types::PyDict;
 use crate::error::Error;
 use crate::filter::{FilterParams, FilterStats};
 use crate::parallel;
+use crate::thinning::{thin_with, Method};
 
 impl From<Error> for PyErr {
     fn from(err: Error) -> PyErr {
@@ -40,28 +41,48 @@ fn compute<T: Send>(
     }
 }
 
+/// Parses a method name of `skeletonize` (`skeleton = true`) or `thin`.
+fn parse_method(name: &str, skeleton: bool) -> PyResult<Method> {
+    match (name, skeleton) {
+        ("zhang", true) => Ok(Method::Zhang),
+        ("opencv", true) => Ok(Method::OpenCvZhangSuen),
+        ("guo-hall", false) => Ok(Method::GuoHall),
+        ("opencv", false) => Ok(Method::OpenCvGuoHall),
+        (other, true) => Err(PyValueError::new_err(format!(
+            "skeletonize method must be 'zhang' or 'opencv', got {other:?}"
+        ))),
+        (other, false) => Err(PyValueError::new_err(format!(
+            "thin method must be 'guo-hall' or 'opencv', got {other:?}"
+        ))),
+    }
+}
+
 #[pyfunction]
-#[pyo3(signature = (image, *, threads = None))]
+#[pyo3(signature = (image, method = "zhang", *, threads = None))]
 fn skeletonize<'py>(
     py: Python<'py>,
     image: PyReadonlyArray2<'py, u8>,
+    method: &str,
     threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let method = parse_method(method, true)?;
     let view = image.as_array();
-    let out = compute(py, threads, || crate::thinning::skeletonize(view))?;
+    let out = compute(py, threads, || thin_with(view, method, None))?;
     Ok(out.into_pyarray(py))
 }
 
 #[pyfunction]
-#[pyo3(signature = (image, max_num_iter = None, *, threads = None))]
+#[pyo3(signature = (image, max_num_iter = None, method = "guo-hall", *, threads = None))]
 fn thin<'py>(
     py: Python<'py>,
     image: PyReadonlyArray2<'py, u8>,
     max_num_iter: Option<u32>,
+    method: &str,
     threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray2<bool>>> {
+    let method = parse_method(method, false)?;
     let view = image.as_array();
-    let out = compute(py, threads, || crate::thinning::thin(view, max_num_iter))?;
+    let out = compute(py, threads, || thin_with(view, method, max_num_iter))?;
     Ok(out.into_pyarray(py))
 }
 

@@ -83,12 +83,7 @@ pub const fn zhang_suen_1984(code: u8) -> u8 {
 
 /// The 1984 rule with scikit-image's changes applied: equals [`ZHANG`].
 pub const fn zhang_table() -> [u8; 256] {
-    let mut table = [0u8; 256];
-    let mut code = 0;
-    while code < 256 {
-        table[code] = zhang_suen_1984(code as u8);
-        code += 1;
-    }
+    let mut table = ZHANG_SUEN_1984;
     let mut i = 0;
     while i < ZHANG_SCIKIT_IMAGE_CHANGES.len() {
         let (code, value) = ZHANG_SCIKIT_IMAGE_CHANGES[i];
@@ -96,6 +91,33 @@ pub const fn zhang_table() -> [u8; 256] {
         i += 1;
     }
     table
+}
+
+/// The 1984 rule alone, as `cv2.ximgproc.thinning(THINNING_ZHANGSUEN)` applies it.
+pub const ZHANG_SUEN_1984: [u8; 256] = zhang_suen_1984_table();
+
+const fn zhang_suen_1984_table() -> [u8; 256] {
+    let mut table = [0u8; 256];
+    let mut code = 0;
+    while code < 256 {
+        table[code] = zhang_suen_1984(code as u8);
+        code += 1;
+    }
+    table
+}
+
+/// `cv2.ximgproc.thinning(THINNING_GUOHALL)`: scikit-image's Guo–Hall conditions with the two
+/// sub-iterations in the other order (OpenCV's first removes south-west boundary pixels).
+pub const OPENCV_GUO_HALL: [u8; 256] = swap_sub_iterations(GUO_HALL);
+
+const fn swap_sub_iterations(table: [u8; 256]) -> [u8; 256] {
+    let mut out = [0u8; 256];
+    let mut code = 0;
+    while code < 256 {
+        out[code] = (table[code] >> 1) | ((table[code] & 1) << 1);
+        code += 1;
+    }
+    out
 }
 
 /// Guo and Hall's algorithm A1 (Comm. ACM 32(3), 1989) as scikit-image 0.26's `thin` builds it
@@ -172,7 +194,7 @@ mod tests {
 
     #[test]
     fn interior_and_isolated_pixels_are_never_deleted() {
-        for table in [ZHANG, GUO_HALL] {
+        for table in [ZHANG, GUO_HALL, ZHANG_SUEN_1984, OPENCV_GUO_HALL] {
             assert_eq!(table[0], 0);
             assert_eq!(table[255], 0);
         }

@@ -36,9 +36,7 @@ use crate::parallel;
 /// assert_eq!(pixels, [(1, 6), (2, 1), (2, 2), (2, 3), (2, 4), (2, 5)]);
 /// ```
 pub fn skeletonize(image: ArrayView2<'_, u8>) -> Result<Array2<bool>> {
-    let mut image = BinaryImage::from_view(image)?;
-    thin_in_place(&mut image, &lut::ZHANG, None);
-    Ok(image.to_array())
+    thin_with(image, Method::Zhang, None)
 }
 
 /// Guo–Hall thinning, bit-identical to `skimage.morphology.thin`.
@@ -46,6 +44,44 @@ pub fn skeletonize(image: ArrayView2<'_, u8>) -> Result<Array2<bool>> {
 /// `max_num_iter` bounds the number of full iterations (both sub-iterations); `None` runs to
 /// convergence. Zero is an error rather than scikit-image's "unlimited".
 pub fn thin(image: ArrayView2<'_, u8>, max_num_iter: Option<u32>) -> Result<Array2<bool>> {
+    thin_with(image, Method::GuoHall, max_num_iter)
+}
+
+/// Which thinning: the deletion table and what happens at the image border.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// scikit-image's `skeletonize` (its variant of Zhang–Suen); outside the image is background.
+    Zhang,
+    /// scikit-image's `thin` (Guo–Hall); outside the image is background.
+    GuoHall,
+    /// `cv2.ximgproc.thinning(THINNING_ZHANGSUEN)`: the 1984 conditions, border pixels never change.
+    OpenCvZhangSuen,
+    /// `cv2.ximgproc.thinning(THINNING_GUOHALL)`: border pixels never change.
+    OpenCvGuoHall,
+}
+
+impl Method {
+    fn table(self) -> &'static [u8; 256] {
+        match self {
+            Method::Zhang => &lut::ZHANG,
+            Method::GuoHall => &lut::GUO_HALL,
+            Method::OpenCvZhangSuen => &lut::ZHANG_SUEN_1984,
+            Method::OpenCvGuoHall => &lut::OPENCV_GUO_HALL,
+        }
+    }
+
+    /// OpenCV only thins pixels off the image border, whose neighbourhoods it can read.
+    fn frozen_border(self) -> bool {
+        matches!(self, Method::OpenCvZhangSuen | Method::OpenCvGuoHall)
+    }
+}
+
+/// Thins with any [`Method`], up to `max_num_iter` full iterations (`None`: until nothing changes).
+pub fn thin_with(
+    image: ArrayView2<'_, u8>,
+    method: Method,
+    max_num_iter: Option<u32>,
+) -> Result<Array2<bool>> {
     if max_num_iter == Some(0) {
         return Err(Error::InvalidParameter {
             name: "max_num_iter",
@@ -54,7 +90,7 @@ pub fn thin(image: ArrayView2<'_, u8>, max_num_iter: Option<u32>) -> Result<Arra
         });
     }
     let mut image = BinaryImage::from_view(image)?;
-    thin_in_place(&mut image, &lut::GUO_HALL, max_num_iter);
+    thin_in_place(&mut image, method, max_num_iter);
     Ok(image.to_array())
 }
 
@@ -64,10 +100,17 @@ const STALE: [u8; 2] = [1, 2];
 /// Bands of fewer rows than this cost more in scheduling than they save.
 const MIN_BAND_ROWS: usize = 16;
 
-/// Thins `image` with a deletion table of [`lut`]'s form, up to `max_iter` full iterations.
-pub(crate) fn thin_in_place(image: &mut BinaryImage, table: &[u8; 256], max_iter: Option<u32>) {
+/// Thins `image` in place with `method`, up to `max_iter` full iterations.
+pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
+    let table = method.table();
     debug_assert_eq!(table[255], 0, "interior pixels must never be deletable");
-    let stride = image.stride;
+    let (stride, rows, cols) = (image.stride, image.rows, image.cols);
+    // Pixels that may ever be deleted (all but the border for OpenCV's methods).
+    let frozen = method.frozen_border();
+    let movable = move |p: usize| {
+        let (r, c) = (p / stride, p % stride);
+        !frozen || (r > 1 && r < rows && c > 1 && c < cols)
+    };
     let threads = parallel::current_threads();
     let parts = if threads == 1 {
         1
@@ -91,7 +134,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, table: &[u8; 256], max_iter
         parallel::for_each_mut(&mut work, |_, ((flags, active), rows)| {
             let base = (rows.start + 1) * stride;
             for p in base + 1..base + flags.len() - 1 {
-                if data[p] != 0 {
+                if data[p] != 0 && movable(p) {
                     let verdict = table[neighbourhood(data, p, stride) as usize];
                     if verdict != 0 {
                         flags[p - base] = verdict;
@@ -116,7 +159,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, table: &[u8; 256], max_iter
                 &mut deleted,
             );
             removed += deleted.iter().map(Vec::len).sum::<usize>();
-            apply(image, &ranges, &mut flags, &mut active, &deleted);
+            apply(image, &ranges, &mut flags, &mut active, &deleted, &movable);
         }
         iterations += 1;
         if removed == 0 {
@@ -169,6 +212,7 @@ fn apply(
     flags: &mut [u8],
     active: &mut [Vec<u32>],
     deleted: &[Vec<u32>],
+    movable: &(impl Fn(usize) -> bool + Sync),
 ) {
     let stride = image.stride;
     let s = stride as isize;
@@ -195,7 +239,7 @@ fn apply(
                 }
                 for off in offsets {
                     let q = p.wrapping_add_signed(off);
-                    if (lo..hi).contains(&q) && data[q - lo] != 0 {
+                    if (lo..hi).contains(&q) && data[q - lo] != 0 && movable(q) {
                         let flag = &mut flags[q - lo];
                         if *flag == 0 {
                             active.push(q as u32);
@@ -227,13 +271,13 @@ mod tests {
 
     fn skeleton_art(art: &str, threads: usize) -> String {
         let mut img = parse(art);
-        parallel::run(threads, || thin_in_place(&mut img, &lut::ZHANG, None));
+        parallel::run(threads, || thin_in_place(&mut img, Method::Zhang, None));
         render(&img)
     }
 
     fn thin_art(art: &str, max_iter: Option<u32>) -> String {
         let mut img = parse(art);
-        thin_in_place(&mut img, &lut::GUO_HALL, max_iter);
+        thin_in_place(&mut img, Method::GuoHall, max_iter);
         render(&img)
     }
 
@@ -329,6 +373,20 @@ mod tests {
         for threads in [2, 3, 4] {
             assert_eq!(skeleton_art(&art, threads), serial, "{threads} threads");
         }
+    }
+
+    #[test]
+    fn opencv_methods_never_touch_the_border() {
+        let full = "#####\n#####\n#####\n#####";
+        for method in [Method::OpenCvZhangSuen, Method::OpenCvGuoHall] {
+            let mut img = parse(full);
+            thin_in_place(&mut img, method, None);
+            // The inner 2 x 3 block is all that may change, and its pixels all have 8 neighbours.
+            assert_eq!(render(&img), full.replace(' ', ""), "{method:?}");
+        }
+        let mut img = parse("......\n.####.\n.####.\n.####.\n......");
+        thin_in_place(&mut img, Method::OpenCvZhangSuen, None);
+        assert!(img.count() < 12 && img.count() > 0);
     }
 
     #[test]
