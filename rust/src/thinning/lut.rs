@@ -42,6 +42,20 @@ pub const ZHANG_SCIKIT_IMAGE_CHANGES: [(u8, u8); 25] = [
     (176, 2), (192, 2), (194, 1), (198, 1), (224, 2),
 ];
 
+/// The table of a `const fn(u8) -> u8` over all 256 codes (a macro: const fns cannot take
+/// function pointers).
+macro_rules! tabulate {
+    ($rule:ident) => {{
+        let mut table = [0u8; 256];
+        let mut code = 0;
+        while code < 256 {
+            table[code] = $rule(code as u8);
+            code += 1;
+        }
+        table
+    }};
+}
+
 /// The eight neighbour bits of a code, NW first, clockwise.
 const fn bits(code: u8) -> [u8; 8] {
     let mut out = [0; 8];
@@ -94,17 +108,7 @@ pub const fn zhang_table() -> [u8; 256] {
 }
 
 /// The 1984 rule alone, as `cv2.ximgproc.thinning(THINNING_ZHANGSUEN)` applies it.
-pub const ZHANG_SUEN_1984: [u8; 256] = zhang_suen_1984_table();
-
-const fn zhang_suen_1984_table() -> [u8; 256] {
-    let mut table = [0u8; 256];
-    let mut code = 0;
-    while code < 256 {
-        table[code] = zhang_suen_1984(code as u8);
-        code += 1;
-    }
-    table
-}
+pub const ZHANG_SUEN_1984: [u8; 256] = tabulate!(zhang_suen_1984);
 
 /// `cv2.ximgproc.thinning(THINNING_GUOHALL)`: scikit-image's Guo–Hall conditions with the two
 /// sub-iterations in the other order (OpenCV's first removes south-west boundary pixels).
@@ -122,17 +126,7 @@ const fn swap_sub_iterations(table: [u8; 256]) -> [u8; 256] {
 
 /// Guo and Hall's algorithm A1 (Comm. ACM 32(3), 1989) as scikit-image 0.26's `thin` builds it
 /// (`_generate_thin_luts`): conditions G1, G2 and G3 (first sub-iteration) or G3' (second).
-pub const GUO_HALL: [u8; 256] = guo_hall_table();
-
-const fn guo_hall_table() -> [u8; 256] {
-    let mut table = [0u8; 256];
-    let mut code = 0;
-    while code < 256 {
-        table[code] = guo_hall(code as u8);
-        code += 1;
-    }
-    table
-}
+pub const GUO_HALL: [u8; 256] = tabulate!(guo_hall);
 
 const fn guo_hall(code: u8) -> u8 {
     let n = bits(code);
