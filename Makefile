@@ -2,10 +2,10 @@
 .PHONY: test demo lint format bench
 
 test:  ## set up .venv and run every check (what CI runs)
-	./scripts/test.sh
+	bash scripts/test.sh
 
 demo:  ## run the filter on the shipped sample mask
-	./scripts/demo.sh
+	bash scripts/demo.sh
 
 lint:  ## formatting and lints only
 	cargo fmt --check
