@@ -56,7 +56,7 @@ def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -
     """
     chosen = FilterParams(**params)
     array = as_mask(mask)
-    layers, stats = _core.filter_mask(
+    layers, stats, timings = _core.filter_mask(
         array,
         chosen.min_area,
         chosen.junction_threshold,
@@ -66,7 +66,7 @@ def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -
         chosen.min_spur_area,
         threads=check_threads(threads),
     )
-    return FilterResult(**layers, stats=stats, params=chosen)
+    return FilterResult(**layers, stats=stats, params=chosen, timings=timings)
 
 
 def skeletonize(

@@ -5,7 +5,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["THREADS_ENV", "__version__", "default_threads", "filter_mask", "skeletonize", "thin"]
+__all__ = [
+    "THREADS_ENV",
+    "__version__",
+    "branch_scene",
+    "default_threads",
+    "filter_mask",
+    "skeletonize",
+    "text_scene",
+    "thin",
+    "vessel_scene",
+]
 
 __version__: str
 THREADS_ENV: str
@@ -30,5 +40,10 @@ def filter_mask(
     min_spur_area: int,
     *,
     threads: int | None = None,
-) -> tuple[dict[str, NDArray[Any]], dict[str, int | float]]: ...
+) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...
 def default_threads() -> int: ...
+def branch_scene(
+    rows: int, cols: int, branches: int, foreground: float, seed: int = 0
+) -> NDArray[np.uint8]: ...
+def vessel_scene(rows: int, cols: int, seed: int = 0) -> NDArray[np.uint8]: ...
+def text_scene(rows: int, cols: int, seed: int = 0) -> NDArray[np.uint8]: ...

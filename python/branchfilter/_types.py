@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -117,6 +117,10 @@ class FilterResult:
         ``junction_count``, ``overlap_columns``, ``removed_overlap_area``, ``removed_area``.
     params : FilterParams
         The parameters that produced this result.
+    timings : dict
+        Milliseconds per step, as the columns of the paper's Table 5: ``preprocess``
+        (stages 1-2), ``skeletonize`` (3), ``junction`` (4), ``overlap`` (5), ``removal``
+        (6-9) and ``output`` (statistics and output arrays).
     """
 
     mask_clean: NDArray[np.bool_]
@@ -129,6 +133,7 @@ class FilterResult:
     column_runs: NDArray[np.int32]
     stats: dict[str, Any]
     params: FilterParams
+    timings: dict[str, float] = field(default_factory=dict)
 
     def layers(self) -> dict[str, NDArray[np.bool_]]:
         """The seven image layers by name, in pipeline order."""

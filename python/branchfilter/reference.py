@@ -9,6 +9,7 @@ Needs scikit-image 0.26 (``pip install 'branchfilter[reference]'``).
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import cv2
@@ -106,14 +107,17 @@ def refine_mask(safe_mask: Mask, skeleton_refined: Mask) -> Mask:
 def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
     """The whole filter, stage by stage; the same signature and result as the fast one."""
     p = FilterParams(**params)
+    laps = _Laps()
     m = (as_mask(mask) != 0).astype(np.uint8)
-
     mask_clean = remove_small_components(open_mask(m), p.min_area)
+    laps.lap("preprocess")
     skeleton = _skimage_skeletonize(mask_clean.astype(bool)).astype(np.uint8)
+    laps.lap("skeletonize")
     junctions = junction_map(skeleton, p.junction_threshold)
-
+    laps.lap("junction")
     runs = column_runs(mask_clean)
     b_overlap = overlap_buffer(runs, m.shape, p.overlap_min_runs, p.overlap_radius)
+    laps.lap("overlap")
     b_junction = junction_buffer(junctions, p.junction_box)
 
     unsafe = (b_overlap | b_junction).astype(bool)
@@ -122,6 +126,7 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
     mask_filtered = refine_mask(
         (mask_clean.astype(bool) & ~unsafe).astype(np.uint8), skeleton_refined
     )
+    laps.lap("removal")
 
     skeleton_length = int(skeleton.sum())
     refined_length = int(skeleton_refined.sum())
@@ -136,7 +141,7 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
         "removed_area": int(mask_clean.sum()) - int(mask_filtered.sum()),
     }
     as_bool = np.ascontiguousarray
-    return FilterResult(
+    result = FilterResult(
         mask_clean=as_bool(mask_clean, dtype=np.bool_),
         skeleton=as_bool(skeleton, dtype=np.bool_),
         junctions=as_bool(junctions, dtype=np.bool_),
@@ -147,7 +152,23 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
         column_runs=runs,
         stats=stats,
         params=p,
+        timings=laps.times,
     )
+    laps.lap("output")
+    return result
+
+
+class _Laps:
+    """Milliseconds between successive calls of :meth:`lap`, by name."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.times[name] = (now - self._last) * 1e3
+        self._last = now
 
 
 def skeletonize(image: ArrayLike, *, method: str | None = None) -> NDArray[np.bool_]:

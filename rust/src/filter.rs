@@ -1,6 +1,8 @@
 //! The topology-guided structural filter (Algorithm A1 of the paper), stage by stage as
 //! `shared/spec/topology-filter.md` pins it.
 
+use std::time::Instant;
+
 use ndarray::{Array1, Array2, ArrayView2};
 
 use crate::error::{Error, Result};
@@ -114,6 +116,23 @@ pub struct FilterStats {
     pub removed_area: u64,
 }
 
+/// Wall-clock milliseconds of the filter's steps, grouped as the paper's Table 5 columns.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    /// Stages 1 and 2: opening and small-component removal.
+    pub preprocess: f64,
+    /// Stage 3: the skeleton.
+    pub skeletonize: f64,
+    /// Stage 4: the junction response.
+    pub junction: f64,
+    /// Stage 5: column runs and the overlap buffer.
+    pub overlap: f64,
+    /// Stages 6 to 9: junction buffer, safe skeleton, spurs, refined mask.
+    pub removal: f64,
+    /// Statistics and the conversion of the layers to output arrays.
+    pub output: f64,
+}
+
 /// Every layer of the filter, as `rows x cols` boolean images, plus `N(x)` and the statistics.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilterOutput {
@@ -126,6 +145,7 @@ pub struct FilterOutput {
     pub mask_filtered: Array2<bool>,
     pub column_runs: Array1<i32>,
     pub stats: FilterStats,
+    pub timings: StageTimings,
 }
 
 /// Runs the whole filter on a mask whose non-zero bytes are foreground.
@@ -142,22 +162,32 @@ pub struct FilterOutput {
 /// ```
 pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<FilterOutput> {
     params.validate()?;
+    let mut timings = StageTimings::default();
+    let mut clock = Instant::now();
+    let mut lap = |slot: &mut f64| {
+        let now = Instant::now();
+        *slot = (now - clock).as_secs_f64() * 1e3;
+        clock = now;
+    };
     let mask = BinaryImage::from_view(mask)?;
-
     let mask_clean = remove_small_components(&open_cross(&mask), params.min_area);
+    lap(&mut timings.preprocess);
     let mut skeleton = mask_clean.clone();
     thin_in_place(&mut skeleton, Method::Zhang, None);
+    lap(&mut timings.skeletonize);
     let junction = junctions(&skeleton, params.junction_threshold);
-
+    lap(&mut timings.junction);
     let runs = column_runs(&mask_clean);
     let columns = overlap_columns(&runs, params.overlap_min_runs, params.overlap_radius);
     let overlap_buffer = fill_columns(&mask_clean, &columns);
+    lap(&mut timings.overlap);
     let junction_buffer = dilate_box(&junction, params.junction_box);
 
     let unsafe_area = overlap_buffer.or(&junction_buffer);
     let skeleton_safe = skeleton.and_not(&unsafe_area);
     let skeleton_refined = remove_small_components(&skeleton_safe, params.min_spur_area);
     let mask_filtered = components_touching(&mask_clean.and_not(&unsafe_area), &skeleton_refined);
+    lap(&mut timings.removal);
 
     let skeleton_length = skeleton.count();
     let refined_length = skeleton_refined.count();
@@ -178,7 +208,7 @@ pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<Fi
         removed_overlap_area: mask_clean.and(&overlap_buffer).count(),
         removed_area: mask_clean.count() - mask_filtered.count(),
     };
-    Ok(FilterOutput {
+    let mut output = FilterOutput {
         mask_clean: mask_clean.to_array(),
         skeleton: skeleton.to_array(),
         junctions: junction.to_array(),
@@ -188,7 +218,10 @@ pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<Fi
         mask_filtered: mask_filtered.to_array(),
         column_runs: Array1::from(runs),
         stats,
-    })
+        timings,
+    };
+    lap(&mut output.timings.output);
+    Ok(output)
 }
 
 #[cfg(test)]

@@ -13,6 +13,7 @@ mod image;
 mod label;
 mod morphology;
 pub mod parallel;
+pub mod synth;
 pub mod thinning;
 mod topology;
 
@@ -20,5 +21,5 @@ mod topology;
 mod python;
 
 pub use error::{Error, Result};
-pub use filter::{filter_mask, FilterOutput, FilterParams, FilterStats};
+pub use filter::{filter_mask, FilterOutput, FilterParams, FilterStats, StageTimings};
 pub use thinning::{skeletonize, thin};

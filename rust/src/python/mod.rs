@@ -13,6 +13,7 @@ use pyo3::types::PyDict;
 use crate::error::Error;
 use crate::filter::{FilterParams, FilterStats};
 use crate::parallel;
+use crate::synth;
 use crate::thinning::{thin_with, Method};
 
 impl From<Error> for PyErr {
@@ -99,7 +100,7 @@ fn filter_mask<'py>(
     junction_box: u32,
     min_spur_area: u32,
     threads: Option<usize>,
-) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let params = FilterParams {
         min_area,
         junction_threshold,
@@ -121,7 +122,19 @@ fn filter_mask<'py>(
     layer("mask_filtered", out.mask_filtered)?;
     let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
     layers.set_item("column_runs", runs)?;
-    Ok((layers, stats_dict(py, &out.stats)?))
+    let t = &out.timings;
+    let timings = PyDict::new(py);
+    for (name, ms) in [
+        ("preprocess", t.preprocess),
+        ("skeletonize", t.skeletonize),
+        ("junction", t.junction),
+        ("overlap", t.overlap),
+        ("removal", t.removal),
+        ("output", t.output),
+    ] {
+        timings.set_item(name, ms)?;
+    }
+    Ok((layers, stats_dict(py, &out.stats)?, timings))
 }
 
 fn stats_dict<'py>(py: Python<'py>, s: &FilterStats) -> PyResult<Bound<'py, PyDict>> {
@@ -135,6 +148,32 @@ fn stats_dict<'py>(py: Python<'py>, s: &FilterStats) -> PyResult<Bound<'py, PyDi
     d.set_item("removed_overlap_area", s.removed_overlap_area)?;
     d.set_item("removed_area", s.removed_area)?;
     Ok(d)
+}
+
+#[pyfunction]
+#[pyo3(signature = (rows, cols, branches, foreground, seed = 0))]
+fn branch_scene<'py>(
+    py: Python<'py>,
+    rows: usize,
+    cols: usize,
+    branches: usize,
+    foreground: f64,
+    seed: u64,
+) -> Bound<'py, PyArray2<u8>> {
+    let scene = py.detach(|| synth::branch_scene(rows, cols, branches, foreground, seed));
+    scene.into_pyarray(py)
+}
+
+#[pyfunction]
+#[pyo3(signature = (rows, cols, seed = 0))]
+fn vessel_scene(py: Python<'_>, rows: usize, cols: usize, seed: u64) -> Bound<'_, PyArray2<u8>> {
+    py.detach(|| synth::vessel_scene(rows, cols, seed)).into_pyarray(py)
+}
+
+#[pyfunction]
+#[pyo3(signature = (rows, cols, seed = 0))]
+fn text_scene(py: Python<'_>, rows: usize, cols: usize, seed: u64) -> Bound<'_, PyArray2<u8>> {
+    py.detach(|| synth::text_scene(rows, cols, seed)).into_pyarray(py)
 }
 
 /// The number of threads used when a call passes `threads=None`.
@@ -151,5 +190,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(thin, m)?)?;
     m.add_function(wrap_pyfunction!(filter_mask, m)?)?;
     m.add_function(wrap_pyfunction!(default_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(branch_scene, m)?)?;
+    m.add_function(wrap_pyfunction!(vessel_scene, m)?)?;
+    m.add_function(wrap_pyfunction!(text_scene, m)?)?;
     Ok(())
 }
