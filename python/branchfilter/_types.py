@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -80,10 +80,8 @@ class FilterParams:
     min_spur_area: int = 20
 
     def __post_init__(self) -> None:
-        for field in fields(self):
-            low, high = PARAM_RANGES[field.name]
-            value = check_int(field.name, getattr(self, field.name), low, high)
-            object.__setattr__(self, field.name, value)
+        for name, (low, high) in PARAM_RANGES.items():
+            object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
 
     def as_dict(self) -> dict[str, int]:
         """The parameters as a plain, JSON-ready dict."""

@@ -131,7 +131,7 @@ impl BinaryImage {
 
 /// The 8-neighbourhood code of padded index `p`, bits clockwise from the north-west:
 /// 1 NW, 2 N, 4 NE, 8 E, 16 SE, 32 S, 64 SW, 128 W (scikit-image's skeletonize order).
-#[inline]
+#[inline(always)]
 pub(crate) fn neighbourhood(data: &[u8], p: usize, stride: usize) -> u8 {
     data[p - stride - 1]
         | data[p - stride] << 1

@@ -101,9 +101,14 @@ fn register_fork_handler() {
 #[cfg(not(unix))]
 fn register_fork_handler() {}
 
-/// Applies `f` to every item, in parallel unless the current call is serial.
-pub(crate) fn for_each_mut<T: Send>(items: &mut [T], f: impl Fn(usize, &mut T) + Sync + Send) {
-    if current_threads() == 1 || items.len() <= 1 {
+/// Applies `f(index, item)` to every item, in parallel when `parallel` is set and the current
+/// call is not serial.
+pub(crate) fn for_each_mut<T: Send>(
+    parallel: bool,
+    items: &mut [T],
+    f: impl Fn(usize, &mut T) + Sync + Send,
+) {
+    if !parallel || current_threads() == 1 || items.len() <= 1 {
         items.iter_mut().enumerate().for_each(|(i, t)| f(i, t));
     } else {
         items.par_iter_mut().enumerate().for_each(|(i, t)| f(i, t));

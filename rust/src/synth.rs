@@ -55,8 +55,14 @@ fn paint(mask: &mut Array2<u8>, strokes: &[Stroke], scale: f64) {
         if y1 < 0.0 || x1 < 0.0 || y0 > (rows - 1) as f64 || x0 > (cols - 1) as f64 {
             continue;
         }
-        let (y_lo, y_hi) = (y0.floor().max(0.0) as usize, y1.ceil().min((rows - 1) as f64) as usize);
-        let (x_lo, x_hi) = (x0.floor().max(0.0) as usize, x1.ceil().min((cols - 1) as f64) as usize);
+        let (y_lo, y_hi) = (
+            y0.floor().max(0.0) as usize,
+            y1.ceil().min((rows - 1) as f64) as usize,
+        );
+        let (x_lo, x_hi) = (
+            x0.floor().max(0.0) as usize,
+            x1.ceil().min((cols - 1) as f64) as usize,
+        );
         for y in y_lo..=y_hi {
             for x in x_lo..=x_hi {
                 let (px, py) = (x as f64 - s.a.0, y as f64 - s.a.1);
@@ -76,7 +82,8 @@ fn fit_density(rows: usize, cols: usize, strokes: &[Stroke], foreground: f64) ->
     if mask.is_empty() {
         return mask;
     }
-    let share = |m: &Array2<u8>| m.iter().filter(|&&v| v != 0).count() as f64 / (rows * cols) as f64;
+    let share =
+        |m: &Array2<u8>| m.iter().filter(|&&v| v != 0).count() as f64 / (rows * cols) as f64;
     let (mut lo, mut hi) = (0.0f64, 1.0f64);
     paint(&mut mask, strokes, hi);
     while share(&mask) < foreground && hi < 1e4 {
@@ -99,29 +106,61 @@ fn fit_density(rows: usize, cols: usize, strokes: &[Stroke], foreground: f64) ->
 
 /// Grows one branch upward from `(x, y)`: a wavy polyline that tapers and forks `forks` times.
 #[allow(clippy::too_many_arguments)]
-fn grow(rng: &mut Rng, strokes: &mut Vec<Stroke>, x: f64, y: f64, heading: f64, radius: f64, length: f64, forks: u32) {
+fn grow(
+    rng: &mut Rng,
+    strokes: &mut Vec<Stroke>,
+    x: f64,
+    y: f64,
+    heading: f64,
+    radius: f64,
+    length: f64,
+    forks: u32,
+) {
     let steps = 12;
     let step = length / steps as f64;
     let (mut x, mut y, mut heading, mut radius) = (x, y, heading, radius);
-    let fork_at = if forks > 0 { (rng.range(0.3, 0.7) * steps as f64) as usize } else { usize::MAX };
+    let fork_at = if forks > 0 {
+        (rng.range(0.3, 0.7) * steps as f64) as usize
+    } else {
+        usize::MAX
+    };
     for i in 0..steps {
         heading += rng.range(-0.18, 0.18);
         let (nx, ny) = (x + step * heading.sin(), y - step * heading.cos());
-        strokes.push(Stroke { a: (x, y), b: (nx, ny), radius });
+        strokes.push(Stroke {
+            a: (x, y),
+            b: (nx, ny),
+            radius,
+        });
         (x, y) = (nx, ny);
         radius *= 0.96;
         if i == fork_at {
             let side = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
             let remaining = length * (1.0 - i as f64 / steps as f64);
             let turn = side * rng.range(0.4, 0.9);
-            grow(rng, strokes, x, y, heading + turn, radius * 0.7, remaining * 0.8, forks - 1);
+            grow(
+                rng,
+                strokes,
+                x,
+                y,
+                heading + turn,
+                radius * 0.7,
+                remaining * 0.8,
+                forks - 1,
+            );
         }
     }
 }
 
 /// A tree-branch scene: `branches` branches rising from below the frame, each forking a few
 /// times (more forks when there are many thin branches), drawn at `foreground` density.
-pub fn branch_scene(rows: usize, cols: usize, branches: usize, foreground: f64, seed: u64) -> Array2<u8> {
+pub fn branch_scene(
+    rows: usize,
+    cols: usize,
+    branches: usize,
+    foreground: f64,
+    seed: u64,
+) -> Array2<u8> {
     let mut rng = Rng::new(seed ^ (branches as u64) << 32);
     let mut strokes = Vec::new();
     let forks = (branches as u32 / 3).clamp(1, 4);
@@ -129,7 +168,16 @@ pub fn branch_scene(rows: usize, cols: usize, branches: usize, foreground: f64, 
         let x = (b as f64 + rng.range(0.2, 0.8)) * cols as f64 / branches.max(1) as f64;
         let heading = rng.range(-0.35, 0.35);
         let length = rows as f64 * rng.range(0.8, 1.3);
-        grow(&mut rng, &mut strokes, x, rows as f64 + 5.0, heading, 1.0, length, forks);
+        grow(
+            &mut rng,
+            &mut strokes,
+            x,
+            rows as f64 + 5.0,
+            heading,
+            1.0,
+            length,
+            forks,
+        );
     }
     fit_density(rows, cols, &strokes, foreground)
 }
@@ -181,14 +229,24 @@ mod tests {
     fn branch_scenes_hit_their_density() {
         for (density, branches) in TABLE5 {
             let m = branch_scene(180, 320, branches, density, 1);
-            assert!((share(&m) - density).abs() < 0.01, "{density}: {}", share(&m));
+            assert!(
+                (share(&m) - density).abs() < 0.01,
+                "{density}: {}",
+                share(&m)
+            );
         }
     }
 
     #[test]
     fn scenes_are_deterministic() {
-        assert_eq!(branch_scene(90, 160, 6, 0.3, 7), branch_scene(90, 160, 6, 0.3, 7));
-        assert_ne!(branch_scene(90, 160, 6, 0.3, 7), branch_scene(90, 160, 6, 0.3, 8));
+        assert_eq!(
+            branch_scene(90, 160, 6, 0.3, 7),
+            branch_scene(90, 160, 6, 0.3, 7)
+        );
+        assert_ne!(
+            branch_scene(90, 160, 6, 0.3, 7),
+            branch_scene(90, 160, 6, 0.3, 8)
+        );
         assert!((share(&vessel_scene(200, 200, 1)) - 0.08).abs() < 0.01);
         assert!((share(&text_scene(200, 300, 1)) - 0.15).abs() < 0.01);
     }

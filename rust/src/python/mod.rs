@@ -167,13 +167,15 @@ fn branch_scene<'py>(
 #[pyfunction]
 #[pyo3(signature = (rows, cols, seed = 0))]
 fn vessel_scene(py: Python<'_>, rows: usize, cols: usize, seed: u64) -> Bound<'_, PyArray2<u8>> {
-    py.detach(|| synth::vessel_scene(rows, cols, seed)).into_pyarray(py)
+    py.detach(|| synth::vessel_scene(rows, cols, seed))
+        .into_pyarray(py)
 }
 
 #[pyfunction]
 #[pyo3(signature = (rows, cols, seed = 0))]
 fn text_scene(py: Python<'_>, rows: usize, cols: usize, seed: u64) -> Bound<'_, PyArray2<u8>> {
-    py.detach(|| synth::text_scene(rows, cols, seed)).into_pyarray(py)
+    py.detach(|| synth::text_scene(rows, cols, seed))
+        .into_pyarray(py)
 }
 
 /// The number of threads used when a call passes `threads=None`.

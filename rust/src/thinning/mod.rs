@@ -100,6 +100,13 @@ const STALE: [u8; 2] = [1, 2];
 /// Bands of fewer rows than this cost more in scheduling than they save.
 const MIN_BAND_ROWS: usize = 16;
 
+/// Below this many active pixels a sub-iteration runs serially: late sub-iterations touch a few
+/// pixels each, and waking the pool would cost more than the work.
+const MIN_PARALLEL_ACTIVE: usize = 4096;
+
+/// A pixel deleted in the current sub-iteration, with its neighbourhood code at the time.
+type Deletion = (u32, u8);
+
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.
 pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
     let table = method.table();
@@ -108,8 +115,10 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
     // Pixels that may ever be deleted (all but the border for OpenCV's methods).
     let frozen = method.frozen_border();
     let movable = move |p: usize| {
-        let (r, c) = (p / stride, p % stride);
-        !frozen || (r > 1 && r < rows && c > 1 && c < cols)
+        !frozen || {
+            let (r, c) = (p / stride, p % stride);
+            r > 1 && r < rows && c > 1 && c < cols
+        }
     };
     let threads = parallel::current_threads();
     let parts = if threads == 1 {
@@ -120,7 +129,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
     let ranges = parallel::bands(image.rows, parts);
     let mut flags = vec![0u8; image.data.len()];
     let mut active: Vec<Vec<u32>> = vec![Vec::new(); ranges.len()];
-    let mut deleted: Vec<Vec<u32>> = vec![Vec::new(); ranges.len()];
+    let mut deleted: Vec<Vec<Deletion>> = vec![Vec::new(); ranges.len()];
 
     // A pixel starts stale only for the sub-iterations that would delete it now: judging it in
     // the others would just clear the flag.
@@ -131,7 +140,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
             .zip(active.iter_mut())
             .zip(&ranges)
             .collect();
-        parallel::for_each_mut(&mut work, |_, ((flags, active), rows)| {
+        parallel::for_each_mut(true, &mut work, |_, ((flags, active), rows)| {
             let base = (rows.start + 1) * stride;
             for p in base + 1..base + flags.len() - 1 {
                 if data[p] != 0 && movable(p) {
@@ -149,6 +158,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
     while max_iter.is_none_or(|m| iterations < m) {
         let mut removed = 0;
         for stale in STALE {
+            let parallel = active.iter().map(Vec::len).sum::<usize>() >= MIN_PARALLEL_ACTIVE;
             judge(
                 image,
                 table,
@@ -157,9 +167,18 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
                 &mut flags,
                 &mut active,
                 &mut deleted,
+                parallel,
             );
             removed += deleted.iter().map(Vec::len).sum::<usize>();
-            apply(image, &ranges, &mut flags, &mut active, &deleted, &movable);
+            apply(
+                image,
+                &ranges,
+                &mut flags,
+                &mut active,
+                &deleted,
+                &movable,
+                parallel,
+            );
         }
         iterations += 1;
         if removed == 0 {
@@ -169,6 +188,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
 }
 
 /// Judges every pixel that is stale for this sub-iteration; deletable ones go to `deleted`.
+#[allow(clippy::too_many_arguments)]
 fn judge(
     image: &BinaryImage,
     table: &[u8; 256],
@@ -176,7 +196,8 @@ fn judge(
     ranges: &[Range<usize>],
     flags: &mut [u8],
     active: &mut [Vec<u32>],
-    deleted: &mut [Vec<u32>],
+    deleted: &mut [Vec<Deletion>],
+    parallel: bool,
 ) {
     let (data, stride) = (&image.data, image.stride);
     let mut work: Vec<_> = split_rows(flags, ranges, stride)
@@ -185,21 +206,29 @@ fn judge(
         .zip(deleted.iter_mut())
         .zip(ranges)
         .collect();
-    parallel::for_each_mut(&mut work, |_, (((flags, active), deleted), rows)| {
-        let base = (rows.start + 1) * stride;
-        deleted.clear();
-        active.retain(|&p| {
-            let flag = &mut flags[p as usize - base];
-            if *flag & stale != 0 {
-                if table[neighbourhood(data, p as usize, stride) as usize] & stale != 0 {
-                    deleted.push(p);
-                    return false;
+    parallel::for_each_mut(
+        parallel,
+        &mut work,
+        |_, (((flags, active), deleted), rows)| {
+            let base = (rows.start + 1) * stride;
+            deleted.clear();
+            active.retain(|&p| {
+                let flag = &mut flags[p as usize - base];
+                if *flag & stale != 0 {
+                    let code = neighbourhood(data, p as usize, stride);
+                    let verdict = table[code as usize];
+                    if verdict & stale != 0 {
+                        deleted.push((p, code));
+                        return false;
+                    }
+                    // Unless a neighbour goes first (which makes the pixel stale again), the other
+                    // sub-iteration sees this same neighbourhood: keep it only if that one deletes it.
+                    *flag = verdict & !stale;
                 }
-                *flag &= !stale;
-            }
-            *flag != 0
-        });
-    });
+                *flag != 0
+            });
+        },
+    );
 }
 
 /// Removes the deleted pixels and marks their surviving neighbours stale for both sub-iterations.
@@ -211,45 +240,54 @@ fn apply(
     ranges: &[Range<usize>],
     flags: &mut [u8],
     active: &mut [Vec<u32>],
-    deleted: &[Vec<u32>],
+    deleted: &[Vec<Deletion>],
     movable: &(impl Fn(usize) -> bool + Sync),
+    parallel: bool,
 ) {
     let stride = image.stride;
     let s = stride as isize;
-    let offsets = [-s - 1, -s, -s + 1, -1, 1, s - 1, s, s + 1];
+    // Offsets of the neighbours in the bit order of the neighbourhood code.
+    let offsets = [-s - 1, -s, -s + 1, 1, s + 1, s, s - 1, -1];
     let mut work: Vec<_> = split_rows(&mut image.data, ranges, stride)
         .into_iter()
         .zip(split_rows(flags, ranges, stride))
         .zip(active.iter_mut())
         .zip(ranges)
         .collect();
-    parallel::for_each_mut(&mut work, |band, (((data, flags), active), rows)| {
-        let base = (rows.start + 1) * stride;
-        for &p in &deleted[band] {
-            data[p as usize - base] = 0;
-            flags[p as usize - base] = 0;
-        }
-        let (lo, hi) = (base, base + data.len());
-        let neighbours = band.saturating_sub(1)..(band + 2).min(deleted.len());
-        for list in &deleted[neighbours] {
-            for &p in list {
-                let p = p as usize;
-                if p + stride + 1 < lo || p > hi + stride {
-                    continue;
-                }
-                for off in offsets {
-                    let q = p.wrapping_add_signed(off);
-                    if (lo..hi).contains(&q) && data[q - lo] != 0 && movable(q) {
-                        let flag = &mut flags[q - lo];
-                        if *flag == 0 {
-                            active.push(q as u32);
+    parallel::for_each_mut(
+        parallel,
+        &mut work,
+        |band, (((data, flags), active), rows)| {
+            let base = (rows.start + 1) * stride;
+            for &(p, _) in &deleted[band] {
+                data[p as usize - base] = 0;
+                flags[p as usize - base] = 0;
+            }
+            let (lo, hi) = (base, base + data.len());
+            let neighbours = band.saturating_sub(1)..(band + 2).min(deleted.len());
+            for list in &deleted[neighbours] {
+                for &(p, code) in list {
+                    let p = p as usize;
+                    if p + stride + 1 < lo || p > hi + stride {
+                        continue;
+                    }
+                    // Only neighbours that were foreground can need judging again.
+                    let mut bits = code;
+                    while bits != 0 {
+                        let q = p.wrapping_add_signed(offsets[bits.trailing_zeros() as usize]);
+                        bits &= bits - 1;
+                        if (lo..hi).contains(&q) && data[q - lo] != 0 && movable(q) {
+                            let flag = &mut flags[q - lo];
+                            if *flag == 0 {
+                                active.push(q as u32);
+                            }
+                            *flag = STALE[0] | STALE[1];
                         }
-                        *flag = STALE[0] | STALE[1];
                     }
                 }
             }
-        }
-    });
+        },
+    );
 }
 
 /// The padded rows of each band as disjoint mutable slices (band rows `r` are padded rows `r + 1`).
