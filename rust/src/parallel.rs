@@ -4,10 +4,16 @@
 //!
 //! The kernels are synchronous (each pass reads a snapshot), so their results do not depend on the
 //! thread count; only the speed does.
+//!
+//! Thinning runs hundreds of short phases (two per sub-iteration), too short to schedule as
+//! separate parallel loops. It runs as one [`spmd`] region instead: every pool thread works on
+//! its own band of rows and the phases are separated by a [`SpinBarrier`]. Spinning threads must
+//! not wait on each other's jobs, so a call holds its pool exclusively for its duration, and only
+//! then does [`spmd`] go parallel.
 
 use std::cell::Cell;
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, Once, OnceLock};
 
 use rayon::prelude::*;
@@ -21,6 +27,8 @@ static REGISTER_FORK_HANDLER: Once = Once::new();
 
 thread_local! {
     static SERIAL: Cell<bool> = const { Cell::new(false) };
+    /// Set on the pool thread that runs a [`run`] call, which holds that pool exclusively.
+    static EXCLUSIVE: Cell<bool> = const { Cell::new(false) };
 }
 
 /// Threads used when the caller does not say: `BRANCHFILTER_NUM_THREADS` if set to a positive
@@ -41,19 +49,30 @@ pub fn forked() -> bool {
 /// Runs `f` with `threads` worker threads (serially on the calling thread for 1 or after a fork).
 pub fn run<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
     if threads <= 1 || forked() {
-        let was = SERIAL.with(|s| s.replace(true));
-        let _restore = Restore(was);
+        let _serial = Flag::set(&SERIAL);
         f()
     } else {
-        pool(threads).install(f)
+        let (pool, lock) = &*pool(threads);
+        let _exclusive_use = lock.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        pool.install(|| {
+            let _exclusive = Flag::set(&EXCLUSIVE);
+            f()
+        })
     }
 }
 
-struct Restore(bool);
+/// Sets a thread-local flag for the life of the guard, restoring its previous value after.
+struct Flag(&'static std::thread::LocalKey<Cell<bool>>, bool);
 
-impl Drop for Restore {
+impl Flag {
+    fn set(key: &'static std::thread::LocalKey<Cell<bool>>) -> Self {
+        Self(key, key.with(|k| k.replace(true)))
+    }
+}
+
+impl Drop for Flag {
     fn drop(&mut self) {
-        SERIAL.with(|s| s.set(self.0));
+        self.0.with(|k| k.set(self.1));
     }
 }
 
@@ -66,9 +85,99 @@ pub(crate) fn current_threads() -> usize {
     }
 }
 
-fn pool(threads: usize) -> Arc<ThreadPool> {
+/// Threads a [`spmd`] region may use here: the pool's size inside [`run`], else 1.
+pub(crate) fn spmd_threads() -> usize {
+    if EXCLUSIVE.with(Cell::get) && !forked() {
+        rayon::current_num_threads()
+    } else {
+        1
+    }
+}
+
+/// Runs `f(worker, barrier)` for `worker` in `0..workers` at the same time, one per pool thread
+/// (at most [`spmd_threads`]); with one worker, on the calling thread.
+pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
+    let barrier = SpinBarrier::new(workers);
+    let work = |worker| {
+        // If a worker panics, the others must not spin at the barrier forever.
+        let _poison = PoisonOnPanic(&barrier);
+        f(worker, &barrier);
+    };
+    if workers <= 1 {
+        work(0);
+    } else {
+        assert!(
+            workers <= spmd_threads(),
+            "spmd needs an exclusive pool of {workers} threads"
+        );
+        rayon::broadcast(|ctx| {
+            if ctx.index() < workers {
+                work(ctx.index());
+            }
+        });
+    }
+}
+
+/// A barrier for threads that are known to be running: it spins, then yields the core.
+pub(crate) struct SpinBarrier {
+    workers: usize,
+    arrived: AtomicUsize,
+    generation: AtomicUsize,
+    poisoned: AtomicBool,
+}
+
+impl SpinBarrier {
+    fn new(workers: usize) -> Self {
+        Self {
+            workers,
+            arrived: AtomicUsize::new(0),
+            generation: AtomicUsize::new(0),
+            poisoned: AtomicBool::new(false),
+        }
+    }
+
+    /// Returns once all workers have called `wait` (as many times as this one).
+    pub fn wait(&self) {
+        if self.workers <= 1 {
+            return;
+        }
+        let generation = self.generation.load(Ordering::Acquire);
+        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.workers {
+            self.arrived.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::Release);
+            return;
+        }
+        let mut spins = 0u32;
+        while self.generation.load(Ordering::Acquire) == generation {
+            assert!(
+                !self.poisoned.load(Ordering::Relaxed),
+                "another worker panicked"
+            );
+            if spins < 1 << 14 {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+}
+
+struct PoisonOnPanic<'a>(&'a SpinBarrier);
+
+impl Drop for PoisonOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.poisoned.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+type Pool = (ThreadPool, Mutex<()>);
+
+fn pool(threads: usize) -> Arc<Pool> {
     REGISTER_FORK_HANDLER.call_once(register_fork_handler);
-    static POOLS: OnceLock<Mutex<HashMap<usize, Arc<ThreadPool>>>> = OnceLock::new();
+    static POOLS: OnceLock<Mutex<HashMap<usize, Arc<Pool>>>> = OnceLock::new();
     let mut pools = POOLS
         .get_or_init(Default::default)
         .lock()
@@ -76,13 +185,12 @@ fn pool(threads: usize) -> Arc<ThreadPool> {
     pools
         .entry(threads)
         .or_insert_with(|| {
-            Arc::new(
-                ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .thread_name(|i| format!("branchfilter-{i}"))
-                    .build()
-                    .expect("spawning rayon worker threads"),
-            )
+            let pool = ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("branchfilter-{i}"))
+                .build()
+                .expect("spawning rayon worker threads");
+            Arc::new((pool, Mutex::new(())))
         })
         .clone()
 }
@@ -101,17 +209,12 @@ fn register_fork_handler() {
 #[cfg(not(unix))]
 fn register_fork_handler() {}
 
-/// Applies `f(index, item)` to every item, in parallel when `parallel` is set and the current
-/// call is not serial.
-pub(crate) fn for_each_mut<T: Send>(
-    parallel: bool,
-    items: &mut [T],
-    f: impl Fn(usize, &mut T) + Sync + Send,
-) {
-    if !parallel || current_threads() == 1 || items.len() <= 1 {
-        items.iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+/// `items.map(f)`, in parallel unless the current call is serial.
+pub(crate) fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
+    if current_threads() == 1 || items.len() <= 1 {
+        items.into_iter().map(f).collect()
     } else {
-        items.par_iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+        items.into_par_iter().map(f).collect()
     }
 }
 
@@ -166,5 +269,31 @@ mod tests {
     fn serial_run_reports_one_thread() {
         assert_eq!(run(1, current_threads), 1);
         assert_eq!(run(3, current_threads), 3);
+        assert_eq!(run(3, spmd_threads), 3);
+        assert_eq!(spmd_threads(), 1, "outside run, spmd regions are serial");
+    }
+
+    #[test]
+    fn spmd_workers_meet_at_every_barrier() {
+        let counter = AtomicUsize::new(0);
+        run(3, || {
+            spmd(3, |_, barrier| {
+                for round in 0..200 {
+                    counter.fetch_add(1, Ordering::Relaxed);
+                    barrier.wait();
+                    assert_eq!(counter.load(Ordering::Relaxed), 3 * (round + 1));
+                    barrier.wait();
+                }
+            })
+        });
+    }
+
+    #[test]
+    fn concurrent_calls_on_one_pool_do_not_deadlock() {
+        std::thread::scope(|s| {
+            for _ in 0..4 {
+                s.spawn(|| run(2, || spmd(2, |_, b| (0..100).for_each(|_| b.wait()))));
+            }
+        });
     }
 }

@@ -20,7 +20,10 @@ use std::ops::Range;
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
-use crate::image::{neighbourhood, BinaryImage};
+use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
+use std::sync::{Mutex, RwLock};
+
+use crate::image::BinaryImage;
 use crate::parallel;
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
@@ -97,17 +100,17 @@ pub fn thin_with(
 /// One stale flag per sub-iteration.
 const STALE: [u8; 2] = [1, 2];
 
-/// Bands of fewer rows than this cost more in scheduling than they save.
-const MIN_BAND_ROWS: usize = 16;
-
-/// Below this many active pixels a sub-iteration runs serially: late sub-iterations touch a few
-/// pixels each, and waking the pool would cost more than the work.
-const MIN_PARALLEL_ACTIVE: usize = 4096;
+/// Bands of fewer rows than this cost more in synchronisation than they save.
+const MIN_BAND_ROWS: usize = 32;
 
 /// A pixel deleted in the current sub-iteration, with its neighbourhood code at the time.
 type Deletion = (u32, u8);
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.
+///
+/// Runs as one [`parallel::spmd`] region: worker `w` owns the rows of band `w` (their pixels,
+/// stale flags and active list). A sub-iteration is a judging phase, which reads the whole image,
+/// and an applying phase, which writes only the worker's own rows; a barrier separates them.
 pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
     let table = method.table();
     debug_assert_eq!(table[255], 0, "interior pixels must never be deletable");
@@ -120,174 +123,161 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
             r > 1 && r < rows && c > 1 && c < cols
         }
     };
-    let threads = parallel::current_threads();
-    let parts = if threads == 1 {
-        1
-    } else {
-        (threads * 8).min(image.rows / MIN_BAND_ROWS)
-    };
-    let ranges = parallel::bands(image.rows, parts);
+    let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
+    let ranges = parallel::bands(rows, workers);
     let mut flags = vec![0u8; image.data.len()];
-    let mut active: Vec<Vec<u32>> = vec![Vec::new(); ranges.len()];
-    let mut deleted: Vec<Vec<Deletion>> = vec![Vec::new(); ranges.len()];
-
-    // A pixel starts stale only for the sub-iterations that would delete it now: judging it in
-    // the others would just clear the flag.
-    {
-        let data = &image.data;
-        let mut work: Vec<_> = split_rows(&mut flags, &ranges, stride)
-            .into_iter()
-            .zip(active.iter_mut())
-            .zip(&ranges)
-            .collect();
-        parallel::for_each_mut(true, &mut work, |_, ((flags, active), rows)| {
-            let base = (rows.start + 1) * stride;
-            for p in base + 1..base + flags.len() - 1 {
-                if data[p] != 0 && movable(p) {
-                    let verdict = table[neighbourhood(data, p, stride) as usize];
-                    if verdict != 0 {
-                        flags[p - base] = verdict;
-                        active.push(p as u32);
-                    }
-                }
-            }
-        });
-    }
-
-    let mut iterations = 0;
-    while max_iter.is_none_or(|m| iterations < m) {
-        let mut removed = 0;
-        for stale in STALE {
-            let parallel = active.iter().map(Vec::len).sum::<usize>() >= MIN_PARALLEL_ACTIVE;
-            judge(
-                image,
-                table,
-                stale,
-                &ranges,
-                &mut flags,
-                &mut active,
-                &mut deleted,
-                parallel,
-            );
-            removed += deleted.iter().map(Vec::len).sum::<usize>();
-            apply(
-                image,
-                &ranges,
-                &mut flags,
-                &mut active,
-                &deleted,
-                &movable,
-                parallel,
-            );
-        }
-        iterations += 1;
-        if removed == 0 {
-            break;
-        }
-    }
-}
-
-/// Judges every pixel that is stale for this sub-iteration; deletable ones go to `deleted`.
-#[allow(clippy::too_many_arguments)]
-fn judge(
-    image: &BinaryImage,
-    table: &[u8; 256],
-    stale: u8,
-    ranges: &[Range<usize>],
-    flags: &mut [u8],
-    active: &mut [Vec<u32>],
-    deleted: &mut [Vec<Deletion>],
-    parallel: bool,
-) {
-    let (data, stride) = (&image.data, image.stride);
-    let mut work: Vec<_> = split_rows(flags, ranges, stride)
+    // A pixel starts stale only for the sub-iterations that would delete it now.
+    let image_ref = &*image;
+    let bands: Vec<_> = split_rows(&mut flags, &ranges, stride)
         .into_iter()
-        .zip(active.iter_mut())
-        .zip(deleted.iter_mut())
-        .zip(ranges)
+        .zip(&ranges)
         .collect();
-    parallel::for_each_mut(
-        parallel,
-        &mut work,
-        |_, (((flags, active), deleted), rows)| {
-            let base = (rows.start + 1) * stride;
-            deleted.clear();
-            active.retain(|&p| {
-                let flag = &mut flags[p as usize - base];
-                if *flag & stale != 0 {
-                    let code = neighbourhood(data, p as usize, stride);
-                    let verdict = table[code as usize];
-                    if verdict & stale != 0 {
-                        deleted.push((p, code));
-                        return false;
-                    }
-                    // Unless a neighbour goes first (which makes the pixel stale again), the other
-                    // sub-iteration sees this same neighbourhood: keep it only if that one deletes it.
-                    *flag = verdict & !stale;
+    let initial: Vec<Mutex<Vec<u32>>> = parallel::map(bands, |(flags, band)| {
+        let base = (band.start + 1) * stride;
+        let mut active = Vec::new();
+        for y in band.clone() {
+            let row = image_ref.index(y, 0);
+            for_each_foreground(image_ref.row(y), |x| {
+                let p = row + x;
+                let verdict =
+                    table[crate::image::neighbourhood(&image_ref.data, p, stride) as usize];
+                if verdict != 0 && movable(p) {
+                    flags[p - base] = verdict;
+                    active.push(p as u32);
                 }
-                *flag != 0
             });
-        },
-    );
+        }
+        Mutex::new(active)
+    });
+    let (data, flags) = (atomic(&mut image.data), atomic(&mut flags));
+    let deleted: Vec<RwLock<Vec<Deletion>>> = ranges.iter().map(|_| RwLock::default()).collect();
+    let total_deleted = AtomicUsize::new(0);
+
+    parallel::spmd(ranges.len(), |w, barrier| {
+        // Padded indices of this worker's rows.
+        let own = (ranges[w].start + 1) * stride..(ranges[w].end + 1) * stride;
+        let code = |p: usize| neighbourhood(data, p, stride);
+        let mut active = std::mem::take(&mut *initial[w].lock().unwrap_or_else(|e| e.into_inner()));
+        // Deletions so far, read where no worker can be adding to the count.
+        let (mut seen, mut removed) = (0, 0);
+        let mut iterations = 0;
+        while max_iter.is_none_or(|m| iterations < m) {
+            for stale in STALE {
+                // Judge: every pixel stale for this sub-iteration, against the image as it stands.
+                {
+                    let mut mine = deleted[w].write().unwrap_or_else(|e| e.into_inner());
+                    judge(
+                        &mut active,
+                        &mut mine,
+                        stale,
+                        |p| {
+                            let flag = load(flags, p);
+                            let c = code(p);
+                            (flag, c, table[c as usize])
+                        },
+                        |p, flag| store(flags, p, flag),
+                    );
+                    total_deleted.fetch_add(mine.len(), Ordering::Relaxed);
+                }
+                barrier.wait();
+                if stale == STALE[1] {
+                    let now = total_deleted.load(Ordering::Relaxed);
+                    (removed, seen) = (now - seen, now);
+                }
+                apply(
+                    data,
+                    flags,
+                    &deleted,
+                    w,
+                    own.clone(),
+                    stride,
+                    &movable,
+                    &mut active,
+                );
+                barrier.wait();
+            }
+            iterations += 1;
+            if removed == 0 {
+                break;
+            }
+        }
+    });
 }
 
-/// Removes the deleted pixels and marks their surviving neighbours stale for both sub-iterations.
+/// Judges the active pixels for sub-iteration `stale`: deletable ones move to `deleted`, the rest
+/// keep the flag of the other sub-iteration only if it would delete them.
 ///
-/// Each band touches only its own rows; deletions in the neighbouring bands' edge rows wake
-/// pixels across the boundary, so every band also reads the lists of the bands beside it.
-fn apply(
-    image: &mut BinaryImage,
-    ranges: &[Range<usize>],
-    flags: &mut [u8],
-    active: &mut [Vec<u32>],
-    deleted: &[Vec<Deletion>],
-    movable: &(impl Fn(usize) -> bool + Sync),
-    parallel: bool,
+/// Whether a pixel goes is data-dependent and unpredictable, so the loop has no branch on it:
+/// both lists are written at every step and their lengths advance by the outcome.
+fn judge(
+    active: &mut Vec<u32>,
+    deleted: &mut Vec<Deletion>,
+    stale: u8,
+    look: impl Fn(usize) -> (u8, u8, u8),
+    set_flag: impl Fn(usize, u8),
 ) {
-    let stride = image.stride;
+    deleted.clear();
+    deleted.resize(active.len(), (0, 0));
+    let (mut kept, mut gone) = (0, 0);
+    for i in 0..active.len() {
+        let p = active[i];
+        let (flag, code, verdict) = look(p as usize);
+        let judged = flag & stale != 0;
+        let goes = judged & (verdict & stale != 0);
+        // Unless a neighbour goes first (which makes the pixel stale again), the other
+        // sub-iteration sees this same neighbourhood.
+        let flag = if judged { verdict & !stale } else { flag };
+        set_flag(p as usize, flag);
+        deleted[gone] = (p, code);
+        gone += usize::from(goes);
+        active[kept] = p;
+        kept += usize::from(!goes & (flag != 0));
+    }
+    active.truncate(kept);
+    deleted.truncate(gone);
+}
+
+/// Removes this worker's deletions and marks the surviving neighbours of every deletion next to
+/// its rows stale for both sub-iterations (deletions in the bands beside it reach across).
+#[allow(clippy::too_many_arguments)]
+fn apply(
+    data: &[AtomicU8],
+    flags: &[AtomicU8],
+    deleted: &[RwLock<Vec<Deletion>>],
+    w: usize,
+    own: Range<usize>,
+    stride: usize,
+    movable: &impl Fn(usize) -> bool,
+    active: &mut Vec<u32>,
+) {
+    let read = |i: usize| deleted[i].read().unwrap_or_else(|e| e.into_inner());
+    for &(p, _) in read(w).iter() {
+        store(data, p as usize, 0);
+        store(flags, p as usize, 0);
+    }
     let s = stride as isize;
     // Offsets of the neighbours in the bit order of the neighbourhood code.
     let offsets = [-s - 1, -s, -s + 1, 1, s + 1, s, s - 1, -1];
-    let mut work: Vec<_> = split_rows(&mut image.data, ranges, stride)
-        .into_iter()
-        .zip(split_rows(flags, ranges, stride))
-        .zip(active.iter_mut())
-        .zip(ranges)
-        .collect();
-    parallel::for_each_mut(
-        parallel,
-        &mut work,
-        |band, (((data, flags), active), rows)| {
-            let base = (rows.start + 1) * stride;
-            for &(p, _) in &deleted[band] {
-                data[p as usize - base] = 0;
-                flags[p as usize - base] = 0;
+    for band in w.saturating_sub(1)..(w + 2).min(deleted.len()) {
+        for &(p, code) in read(band).iter() {
+            let p = p as usize;
+            if p + stride + 1 < own.start || p > own.end + stride {
+                continue;
             }
-            let (lo, hi) = (base, base + data.len());
-            let neighbours = band.saturating_sub(1)..(band + 2).min(deleted.len());
-            for list in &deleted[neighbours] {
-                for &(p, code) in list {
-                    let p = p as usize;
-                    if p + stride + 1 < lo || p > hi + stride {
-                        continue;
+            // Only neighbours that were foreground can need judging again.
+            let mut bits = code;
+            while bits != 0 {
+                let q = p.wrapping_add_signed(offsets[bits.trailing_zeros() as usize]);
+                bits &= bits - 1;
+                if own.contains(&q) && load(data, q) != 0 && movable(q) {
+                    if load(flags, q) == 0 {
+                        active.push(q as u32);
                     }
-                    // Only neighbours that were foreground can need judging again.
-                    let mut bits = code;
-                    while bits != 0 {
-                        let q = p.wrapping_add_signed(offsets[bits.trailing_zeros() as usize]);
-                        bits &= bits - 1;
-                        if (lo..hi).contains(&q) && data[q - lo] != 0 && movable(q) {
-                            let flag = &mut flags[q - lo];
-                            if *flag == 0 {
-                                active.push(q as u32);
-                            }
-                            *flag = STALE[0] | STALE[1];
-                        }
-                    }
+                    store(flags, q, STALE[0] | STALE[1]);
                 }
             }
-        },
-    );
+        }
+    }
 }
 
 /// The padded rows of each band as disjoint mutable slices (band rows `r` are padded rows `r + 1`).
@@ -300,6 +290,52 @@ fn split_rows<'a>(buf: &'a mut [u8], ranges: &[Range<usize>], stride: usize) -> 
         rest = tail;
     }
     out
+}
+
+/// Calls `f(x)` for every non-zero byte of `row`, skipping empty stretches eight bytes at a time.
+fn for_each_foreground(row: &[u8], mut f: impl FnMut(usize)) {
+    let mut x = 0;
+    for chunk in row.chunks(8) {
+        if chunk.len() < 8 || u64::from_ne_bytes(chunk.try_into().expect("8 bytes")) != 0 {
+            for (i, &v) in chunk.iter().enumerate() {
+                if v != 0 {
+                    f(x + i);
+                }
+            }
+        }
+        x += chunk.len();
+    }
+}
+
+/// Views a byte buffer as atomics, so that workers can share it: each writes only its own rows,
+/// and the barriers order those writes before anyone else reads them.
+fn atomic(bytes: &mut [u8]) -> &[AtomicU8] {
+    // SAFETY: `AtomicU8` has the size and alignment of `u8`, and the exclusive borrow of `bytes`
+    // guarantees that nothing accesses them non-atomically while the atomic view lives.
+    unsafe { &*(bytes as *mut [u8] as *const [AtomicU8]) }
+}
+
+#[inline(always)]
+fn load(buf: &[AtomicU8], i: usize) -> u8 {
+    buf[i].load(Ordering::Relaxed)
+}
+
+#[inline(always)]
+fn store(buf: &[AtomicU8], i: usize, v: u8) {
+    buf[i].store(v, Ordering::Relaxed)
+}
+
+/// The 8-neighbourhood code of padded index `p` of a shared image (bits as [`crate::image::neighbourhood`]).
+#[inline(always)]
+fn neighbourhood(data: &[AtomicU8], p: usize, stride: usize) -> u8 {
+    load(data, p - stride - 1)
+        | load(data, p - stride) << 1
+        | load(data, p - stride + 1) << 2
+        | load(data, p + 1) << 3
+        | load(data, p + stride + 1) << 4
+        | load(data, p + stride) << 5
+        | load(data, p + stride - 1) << 6
+        | load(data, p - 1) << 7
 }
 
 #[cfg(test)]
