@@ -4,13 +4,14 @@ The filter of the paper's Algorithm A1 in Rust (``branchfilter._core``), bit-ide
 plain numpy + OpenCV + scikit-image implementation in :mod:`branchfilter.reference`.
 """
 
-from ._api import default_threads, filter_mask, skeletonize, thin
+from ._api import Filter, default_threads, filter_mask, skeletonize, thin
 from ._core import __version__
 from ._types import LAYER_NAMES, STAT_NAMES, FilterParams, FilterResult
 
 __all__ = [
     "LAYER_NAMES",
     "STAT_NAMES",
+    "Filter",
     "FilterParams",
     "FilterResult",
     "__version__",

@@ -2,18 +2,26 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
-from ._types import FilterParams, FilterResult
+from ._types import LAYER_NAMES, FilterParams, FilterResult
 from ._validation import as_mask, check_max_num_iter, check_threads
 
 SKELETONIZE_METHODS = (None, "zhang", "opencv")
 THIN_METHODS = ("guo-hall", "opencv")
 
 
-def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -> FilterResult:
+def filter_mask(
+    mask: ArrayLike,
+    *,
+    layers: Iterable[str] | None = None,
+    threads: int | None = None,
+    **params: int,
+) -> FilterResult:
     """Run the topology-guided structural filter (the paper's Algorithm A1) on a binary mask.
 
     Parameters
@@ -21,6 +29,10 @@ def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -
     mask : array_like, shape (H, W)
         Binary mask; any non-zero value is foreground. bool, any integer type, float16/32/64
         (finite), any memory layout. Never modified.
+    layers : iterable of str, optional
+        The image layers to return (names from ``LAYER_NAMES``); the others are None in the
+        result. Default: all seven. A frame loop that uses only ``mask_filtered`` saves six
+        full-size arrays per frame.
     threads : int, optional
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.
@@ -54,19 +66,62 @@ def filter_mask(mask: ArrayLike, *, threads: int | None = None, **params: int) -
     >>> result.stats["junction_count"], result.stats["safe_ratio"]
     (0, 1.0)
     """
-    chosen = FilterParams(**params)
-    array = as_mask(mask)
-    layers, stats, timings = _core.filter_mask(
-        array,
-        chosen.min_area,
-        chosen.junction_threshold,
-        chosen.overlap_min_runs,
-        chosen.overlap_radius,
-        chosen.junction_box,
-        chosen.min_spur_area,
-        threads=check_threads(threads),
-    )
-    return FilterResult(**layers, stats=stats, params=chosen, timings=timings)
+    return Filter(layers=layers, threads=threads, **params)(mask)
+
+
+class Filter:
+    """The filter with its parameters, layers and threads checked once, for frame loops.
+
+    ``Filter(**options)(mask)`` equals ``filter_mask(mask, **options)``. The core keeps its
+    working images between calls on the same thread, so after the first frame a loop allocates
+    only the layers it asks for.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from branchfilter import Filter
+    >>> keep_safe = Filter(layers=["mask_filtered"], junction_box=31)
+    >>> frame = np.zeros((60, 40), bool)
+    >>> frame[5:55, 18:23] = True
+    >>> result = keep_safe(frame)
+    >>> int(result.mask_filtered.sum()), result.skeleton is None  # the opening rounds 4 corners
+    (246, True)
+    """
+
+    def __init__(
+        self, *, layers: Iterable[str] | None = None, threads: int | None = None, **params: int
+    ) -> None:
+        self.params = FilterParams(**params)
+        self.layers = None if layers is None else _check_layers(layers)
+        self.threads = check_threads(threads)
+
+    def __call__(self, mask: ArrayLike) -> FilterResult:
+        p = self.params
+        layers, stats, timings = _core.filter_mask(
+            as_mask(mask),
+            p.min_area,
+            p.junction_threshold,
+            p.overlap_min_runs,
+            p.overlap_radius,
+            p.junction_box,
+            p.min_spur_area,
+            layers=self.layers,
+            threads=self.threads,
+        )
+        return FilterResult(**layers, stats=stats, params=p, timings=timings)
+
+    def __repr__(self) -> str:
+        return f"Filter(layers={self.layers!r}, threads={self.threads!r}, params={self.params!r})"
+
+
+def _check_layers(layers: object) -> list[str]:
+    if isinstance(layers, str) or not isinstance(layers, Iterable):
+        raise TypeError(f"layers must be a list of layer names, got {layers!r}")
+    names = list(layers)
+    unknown = [n for n in names if n not in LAYER_NAMES]
+    if unknown:
+        raise ValueError(f"unknown layers {unknown}; layers are {list(LAYER_NAMES)}")
+    return names
 
 
 def skeletonize(

@@ -39,6 +39,7 @@ def filter_mask(
     junction_box: int,
     min_spur_area: int,
     *,
+    layers: list[str] | None = None,
     threads: int | None = None,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...
 def default_threads() -> int: ...

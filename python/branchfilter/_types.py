@@ -88,9 +88,12 @@ class FilterParams:
         return asdict(self)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class FilterResult:
-    """Every layer of the filter for one mask (all ``(H, W)`` C-contiguous ``bool``).
+    """The layers of the filter for one mask (``(H, W)`` C-contiguous ``bool``).
+
+    A layer not asked for (``layers=`` of :func:`branchfilter.filter_mask`) is None; the
+    statistics are always complete.
 
     Attributes
     ----------
@@ -121,18 +124,25 @@ class FilterResult:
         (6-9) and ``output`` (statistics and output arrays).
     """
 
-    mask_clean: NDArray[np.bool_]
-    skeleton: NDArray[np.bool_]
-    junctions: NDArray[np.bool_]
-    overlap_buffer: NDArray[np.bool_]
-    junction_buffer: NDArray[np.bool_]
-    skeleton_refined: NDArray[np.bool_]
-    mask_filtered: NDArray[np.bool_]
+    mask_clean: NDArray[np.bool_] | None = None
+    skeleton: NDArray[np.bool_] | None = None
+    junctions: NDArray[np.bool_] | None = None
+    overlap_buffer: NDArray[np.bool_] | None = None
+    junction_buffer: NDArray[np.bool_] | None = None
+    skeleton_refined: NDArray[np.bool_] | None = None
+    mask_filtered: NDArray[np.bool_] | None = None
     column_runs: NDArray[np.int32]
     stats: dict[str, Any]
     params: FilterParams
     timings: dict[str, float] = field(default_factory=dict)
 
+    def layer(self, name: str) -> NDArray[np.bool_]:
+        """The layer ``name``; a ValueError if the call that made this result left it out."""
+        array: NDArray[np.bool_] | None = getattr(self, name) if name in LAYER_NAMES else None
+        if array is None:
+            raise ValueError(f"this result has no layer {name!r}: ask for it with layers=[...]")
+        return array
+
     def layers(self) -> dict[str, NDArray[np.bool_]]:
-        """The seven image layers by name, in pipeline order."""
-        return {name: getattr(self, name) for name in LAYER_NAMES}
+        """The image layers present, by name, in pipeline order."""
+        return {n: getattr(self, n) for n in LAYER_NAMES if getattr(self, n) is not None}

@@ -146,7 +146,7 @@ def run_filter(
         outdir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OSError(f"cannot create the output folder {outdir}: {exc.strerror or exc}") from exc
-    result = filter_mask(mask, threads=threads, **params.as_dict())
+    result = filter_mask(mask, layers=None, threads=threads, **params.as_dict())
     return result, write_outputs(result, mask_path, outdir)
 
 
@@ -164,9 +164,9 @@ def write_outputs(result: FilterResult, source: Path, outdir: Path) -> list[Path
         If a file cannot be written.
     """
     images = {
-        "mask_clean.png": _as_png(result.mask_clean),
-        "skeleton.png": _as_png(result.skeleton),
-        "mask_filtered.png": _as_png(result.mask_filtered),
+        "mask_clean.png": _as_png(result.layer("mask_clean")),
+        "skeleton.png": _as_png(result.layer("skeleton")),
+        "mask_filtered.png": _as_png(result.layer("mask_filtered")),
         "overlay.png": render_overlay(result),
     }
     for name, image in images.items():
@@ -176,7 +176,7 @@ def write_outputs(result: FilterResult, source: Path, outdir: Path) -> list[Path
         "branchfilter_version": __version__,
         "params": result.params.as_dict(),
         "stats": result.stats,
-        "shape": list(result.mask_clean.shape),
+        "shape": list(result.layer("mask_clean").shape),
     }
     stats_path = outdir / "stats.json"
     try:

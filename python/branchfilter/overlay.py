@@ -49,20 +49,21 @@ def render_overlay(result: FilterResult) -> NDArray[np.uint8]:
     removed_colour = np.array(REMOVED, np.float64)
     shaded = (REMOVED_ALPHA * removed_colour + (1 - REMOVED_ALPHA) * kept_colour).round()
 
-    image = np.empty((*result.mask_clean.shape, 3), np.uint8)
+    mask_clean, mask_filtered = result.layer("mask_clean"), result.layer("mask_filtered")
+    image = np.empty((*mask_clean.shape, 3), np.uint8)
     image[...] = BACKGROUND
-    image[result.mask_clean] = KEPT
-    image[result.mask_clean & ~result.mask_filtered] = shaded.astype(np.uint8)
+    image[mask_clean] = KEPT
+    image[mask_clean & ~mask_filtered] = shaded.astype(np.uint8)
 
     # A 1-px skeleton vanishes once the image is scaled down for viewing; the cross widens it
     # without rounding its corners into blobs.
     cross = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
-    skeleton = cv2.dilate(result.skeleton_refined.view(np.uint8), cross)
+    skeleton = cv2.dilate(result.layer("skeleton_refined").view(np.uint8), cross)
     image[skeleton != 0] = SKELETON
 
     # One circle per cluster: a bifurcation often marks several adjacent junction pixels.
     count, _, _, centroids = cv2.connectedComponentsWithStats(
-        result.junctions.view(np.uint8), connectivity=8
+        result.layer("junctions").view(np.uint8), connectivity=8
     )
     radius = max(4, result.params.junction_box // 2)
     subpixel = 4  # cv2.circle's ``shift``: centres at 1/16 px keep the circles on the centroids

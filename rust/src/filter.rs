@@ -133,22 +133,69 @@ pub struct StageTimings {
     pub output: f64,
 }
 
-/// Every layer of the filter, as `rows x cols` boolean images, plus `N(x)` and the statistics.
+/// A set of the filter's image layers, to return only what a caller uses: each returned layer
+/// is a fresh full-size array, which a frame loop pays for on every frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layers(u8);
+
+impl Layers {
+    pub const NONE: Self = Self(0);
+    pub const MASK_CLEAN: Self = Self(1);
+    pub const SKELETON: Self = Self(1 << 1);
+    pub const JUNCTIONS: Self = Self(1 << 2);
+    pub const OVERLAP_BUFFER: Self = Self(1 << 3);
+    pub const JUNCTION_BUFFER: Self = Self(1 << 4);
+    pub const SKELETON_REFINED: Self = Self(1 << 5);
+    pub const MASK_FILTERED: Self = Self(1 << 6);
+    pub const ALL: Self = Self(127);
+
+    /// Every layer with its name, in pipeline order.
+    pub const NAMED: [(&'static str, Self); 7] = [
+        ("mask_clean", Self::MASK_CLEAN),
+        ("skeleton", Self::SKELETON),
+        ("junctions", Self::JUNCTIONS),
+        ("overlap_buffer", Self::OVERLAP_BUFFER),
+        ("junction_buffer", Self::JUNCTION_BUFFER),
+        ("skeleton_refined", Self::SKELETON_REFINED),
+        ("mask_filtered", Self::MASK_FILTERED),
+    ];
+
+    /// The layer called `name`, if there is one.
+    pub fn named(name: &str) -> Option<Self> {
+        Self::NAMED
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|&(_, l)| l)
+    }
+
+    pub fn contains(self, other: Self) -> bool {
+        self.0 & other.0 == other.0
+    }
+}
+
+impl std::ops::BitOr for Layers {
+    type Output = Self;
+    fn bitor(self, other: Self) -> Self {
+        Self(self.0 | other.0)
+    }
+}
+
+/// The filter's layers as `rows x cols` boolean images (those asked for), `N(x)` and statistics.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilterOutput {
-    pub mask_clean: Array2<bool>,
-    pub skeleton: Array2<bool>,
-    pub junctions: Array2<bool>,
-    pub overlap_buffer: Array2<bool>,
-    pub junction_buffer: Array2<bool>,
-    pub skeleton_refined: Array2<bool>,
-    pub mask_filtered: Array2<bool>,
+    pub mask_clean: Option<Array2<bool>>,
+    pub skeleton: Option<Array2<bool>>,
+    pub junctions: Option<Array2<bool>>,
+    pub overlap_buffer: Option<Array2<bool>>,
+    pub junction_buffer: Option<Array2<bool>>,
+    pub skeleton_refined: Option<Array2<bool>>,
+    pub mask_filtered: Option<Array2<bool>>,
     pub column_runs: Array1<i32>,
     pub stats: FilterStats,
     pub timings: StageTimings,
 }
 
-/// Runs the whole filter on a mask whose non-zero bytes are foreground.
+/// Runs the whole filter on a mask whose non-zero bytes are foreground; returns every layer.
 ///
 /// # Examples
 /// ```
@@ -161,6 +208,15 @@ pub struct FilterOutput {
 /// assert_eq!(out.mask_filtered, out.mask_clean);
 /// ```
 pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<FilterOutput> {
+    filter_mask_layers(mask, params, Layers::ALL)
+}
+
+/// [`filter_mask`] returning only the image `layers` asked for (the statistics are always complete).
+pub fn filter_mask_layers(
+    mask: ArrayView2<'_, u8>,
+    params: &FilterParams,
+    layers: Layers,
+) -> Result<FilterOutput> {
     params.validate()?;
     let mut timings = StageTimings::default();
     let mut clock = Instant::now();
@@ -208,14 +264,16 @@ pub fn filter_mask(mask: ArrayView2<'_, u8>, params: &FilterParams) -> Result<Fi
         removed_overlap_area: mask_clean.and(&overlap_buffer).count(),
         removed_area: mask_clean.count() - mask_filtered.count(),
     };
+    let layer =
+        |which: Layers, image: &BinaryImage| layers.contains(which).then(|| image.to_array());
     let mut output = FilterOutput {
-        mask_clean: mask_clean.to_array(),
-        skeleton: skeleton.to_array(),
-        junctions: junction.to_array(),
-        overlap_buffer: overlap_buffer.to_array(),
-        junction_buffer: junction_buffer.to_array(),
-        skeleton_refined: skeleton_refined.to_array(),
-        mask_filtered: mask_filtered.to_array(),
+        mask_clean: layer(Layers::MASK_CLEAN, &mask_clean),
+        skeleton: layer(Layers::SKELETON, &skeleton),
+        junctions: layer(Layers::JUNCTIONS, &junction),
+        overlap_buffer: layer(Layers::OVERLAP_BUFFER, &overlap_buffer),
+        junction_buffer: layer(Layers::JUNCTION_BUFFER, &junction_buffer),
+        skeleton_refined: layer(Layers::SKELETON_REFINED, &skeleton_refined),
+        mask_filtered: layer(Layers::MASK_FILTERED, &mask_filtered),
         column_runs: Array1::from(runs),
         stats,
         timings,
@@ -289,14 +347,13 @@ mod tests {
             out.stats.refined_length > 0 && out.stats.refined_length < out.stats.skeleton_length
         );
         // The box around the junction cuts the fork into three pieces of mask.
-        let pieces =
-            label8(&BinaryImage::from_view(out.mask_filtered.mapv(u8::from).view()).unwrap());
-        assert_eq!(pieces.count(), 3);
-        assert!(out
-            .skeleton_refined
-            .iter()
-            .zip(&out.skeleton)
-            .all(|(&r, &s)| !r || s));
+        let filtered = out.mask_filtered.unwrap().mapv(u8::from);
+        assert_eq!(
+            label8(&BinaryImage::from_view(filtered.view()).unwrap()).count(),
+            3
+        );
+        let (refined, skeleton) = (out.skeleton_refined.unwrap(), out.skeleton.unwrap());
+        assert!(refined.iter().zip(&skeleton).all(|(&r, &s)| !r || s));
     }
 
     #[test]
@@ -321,13 +378,13 @@ mod tests {
         assert_eq!(out.column_runs.to_vec(), vec![0, 2, 2, 2, 2, 2, 2, 2, 2, 0]);
         assert_eq!(out.stats.overlap_columns, 8);
         assert_eq!(
-            art(&out.overlap_buffer),
+            art(out.overlap_buffer.as_ref().unwrap()),
             "##########\n".repeat(9).trim_end()
         );
         assert_eq!(out.stats.refined_length, 0);
         assert_eq!(
             out.stats.removed_area,
-            out.mask_clean.iter().filter(|&&v| v).count() as u64
+            out.mask_clean.unwrap().iter().filter(|&&v| v).count() as u64
         );
         assert_eq!(out.stats.safe_ratio, 0.0);
     }
@@ -337,7 +394,26 @@ mod tests {
         let out = run(".....\n.....", FilterParams::default());
         assert_eq!(out.stats.skeleton_length, 0);
         assert_eq!(out.stats.safe_ratio, 0.0);
-        assert!(!out.mask_filtered.iter().any(|&v| v));
+        assert!(!out.mask_filtered.unwrap().iter().any(|&v| v));
+    }
+
+    #[test]
+    fn only_the_layers_asked_for_are_returned() {
+        let img = parse("......\n.####.\n.####.\n.####.\n......");
+        let mask = img_view(&img);
+        let params = FilterParams {
+            min_area: 0,
+            ..SMALL
+        };
+        let wanted = Layers::SKELETON | Layers::MASK_FILTERED;
+        let some = filter_mask_layers(mask.view(), &params, wanted).unwrap();
+        let all = filter_mask(mask.view(), &params).unwrap();
+        assert_eq!(some.skeleton, all.skeleton);
+        assert_eq!(some.mask_filtered, all.mask_filtered);
+        assert!(some.mask_clean.is_none() && some.junction_buffer.is_none());
+        assert_eq!(some.stats, all.stats);
+        assert_eq!(Layers::named("junctions"), Some(Layers::JUNCTIONS));
+        assert_eq!(Layers::named("nope"), None);
     }
 
     #[test]

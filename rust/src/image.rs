@@ -6,9 +6,10 @@
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
+use crate::parallel;
 
 /// A `rows x cols` image of 0/1 bytes, padded by one background pixel on every side.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Debug, PartialEq, Eq)]
 pub(crate) struct BinaryImage {
     pub rows: usize,
     pub cols: usize,
@@ -33,7 +34,7 @@ impl BinaryImage {
             rows,
             cols,
             stride,
-            data: vec![0; (rows + 2) * stride],
+            data: buffers::take((rows + 2) * stride),
         })
     }
 
@@ -62,7 +63,7 @@ impl BinaryImage {
             rows: self.rows,
             cols: self.cols,
             stride: self.stride,
-            data: vec![0; self.data.len()],
+            data: buffers::take(self.data.len()),
         }
     }
 
@@ -88,7 +89,8 @@ impl BinaryImage {
 
     /// Number of foreground pixels (the border is always background).
     pub fn count(&self) -> u64 {
-        self.data.iter().map(|&v| u64::from(v)).sum()
+        // Summing bytes into a u64 does not vectorize; counting comparisons does.
+        self.data.iter().filter(|&&v| v != 0).count() as u64
     }
 
     /// `self AND NOT other`, pixel by pixel.
@@ -106,26 +108,112 @@ impl BinaryImage {
 
     fn zip_with(&self, other: &Self, op: impl Fn(u8, u8) -> u8) -> Self {
         debug_assert_eq!((self.rows, self.cols), (other.rows, other.cols));
-        Self {
-            rows: self.rows,
-            cols: self.cols,
-            stride: self.stride,
-            data: self
-                .data
-                .iter()
-                .zip(&other.data)
-                .map(|(&a, &b)| op(a, b))
-                .collect(),
+        let mut out = self.zeros_like();
+        for ((o, &a), &b) in out.data.iter_mut().zip(&self.data).zip(&other.data) {
+            *o = op(a, b);
         }
+        out
     }
 
     /// The unpadded image as an owned `bool` array.
     pub fn to_array(&self) -> Array2<bool> {
-        let mut out = Vec::with_capacity(self.rows * self.cols);
-        for y in 0..self.rows {
-            out.extend(self.row(y).iter().map(|&v| v != 0));
-        }
+        let mut out = vec![false; self.rows * self.cols];
+        parallel::for_each_chunk(&mut out, self.cols, |y, dst| {
+            for (d, &s) in dst.iter_mut().zip(self.row(y)) {
+                *d = s != 0;
+            }
+        });
         Array2::from_shape_vec((self.rows, self.cols), out).expect("shape matches length")
+    }
+}
+
+impl Clone for BinaryImage {
+    fn clone(&self) -> Self {
+        let mut copy = self.zeros_like();
+        copy.data.copy_from_slice(&self.data);
+        copy
+    }
+}
+
+impl Drop for BinaryImage {
+    fn drop(&mut self) {
+        buffers::give_back(std::mem::take(&mut self.data));
+    }
+}
+
+/// A per-thread cache of image buffers: the filter makes a dozen full-size images per frame, and
+/// fresh allocations of that size come straight from the kernel as pages that fault in on first
+/// touch, which costs more than the work done on them. Reusing them makes a frame loop allocate
+/// nothing after its first frame.
+mod buffers {
+    use std::cell::RefCell;
+
+    /// At most this many bytes are kept per thread.
+    const KEEP_BYTES: usize = 96 << 20;
+
+    thread_local! {
+        static SPARE: RefCell<Vec<Vec<u8>>> = const { RefCell::new(Vec::new()) };
+    }
+
+    /// A zeroed buffer of `len` bytes, reused when one of that size is spare.
+    pub fn take(len: usize) -> Vec<u8> {
+        let reused = SPARE
+            .try_with(|spare| {
+                let mut spare = spare.borrow_mut();
+                let i = spare.iter().position(|b| b.len() == len)?;
+                Some(spare.swap_remove(i))
+            })
+            .ok()
+            .flatten();
+        match reused {
+            Some(mut buffer) => {
+                buffer.fill(0);
+                buffer
+            }
+            None => vec![0; len],
+        }
+    }
+
+    pub fn give_back(buffer: Vec<u8>) {
+        if buffer.is_empty() {
+            return;
+        }
+        let _ = SPARE.try_with(|spare| {
+            let mut spare = spare.borrow_mut();
+            let kept: usize = spare.iter().map(Vec::len).sum();
+            if kept + buffer.len() <= KEEP_BYTES {
+                spare.push(buffer);
+            }
+        });
+    }
+}
+
+/// Calls `f(start, end)` for every run `start..end` of foreground in a row of 0/1 bytes.
+///
+/// Masks are mostly long stretches of one value, so it steps eight bytes at a time through them.
+pub(crate) fn for_each_run(row: &[u8], mut f: impl FnMut(usize, usize)) {
+    const ALL_SET: u64 = 0x0101_0101_0101_0101;
+    let word = |x: usize| u64::from_ne_bytes(row[x..x + 8].try_into().expect("8 bytes"));
+    let n = row.len();
+    let mut x = 0;
+    while x < n {
+        while x + 8 <= n && word(x) == 0 {
+            x += 8;
+        }
+        while x < n && row[x] == 0 {
+            x += 1;
+        }
+        if x == n {
+            break;
+        }
+        let start = x;
+        while x + 8 <= n && word(x) == ALL_SET {
+            x += 8;
+        }
+        while x < n && row[x] != 0 {
+            x += 1;
+        }
+        f(start, x);
     }
 }
 
@@ -190,6 +278,20 @@ mod tests {
         assert_eq!(img, t);
         assert_eq!(render(&img), ".#.\n#.#");
         assert_eq!(img.count(), 3);
+    }
+
+    #[test]
+    fn runs_are_found_across_word_boundaries() {
+        let row: Vec<u8> = "0110000000000000111111111111000001"
+            .bytes()
+            .map(|b| b - b'0')
+            .collect();
+        let mut runs = Vec::new();
+        for_each_run(&row, |a, b| runs.push((a, b)));
+        assert_eq!(runs, [(1, 3), (16, 28), (33, 34)]);
+        runs.clear();
+        for_each_run(&[1; 17], |a, b| runs.push((a, b)));
+        assert_eq!(runs, [(0, 17)]);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! Branch masks and skeletons are long thin shapes: a row holds few runs, so labelling runs
 //! instead of pixels makes the union–find small and the painting a handful of `fill` calls.
 
-use crate::image::BinaryImage;
+use crate::image::{for_each_run, BinaryImage};
 
 /// A horizontal run of foreground pixels `start..end` in one row.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -44,24 +44,14 @@ pub(crate) fn label8(image: &BinaryImage) -> Components {
     let mut previous = 0..0;
     for y in 0..image.rows {
         let first = runs.len();
-        let row = image.row(y);
-        let mut x = 0;
-        while x < row.len() {
-            if row[x] == 0 {
-                x += 1;
-                continue;
-            }
-            let start = x;
-            while x < row.len() && row[x] != 0 {
-                x += 1;
-            }
+        for_each_run(image.row(y), |start, end| {
             parent.push(runs.len() as u32);
             runs.push(Run {
                 row: y as u32,
                 start: start as u32,
-                end: x as u32,
+                end: end as u32,
             });
-        }
+        });
         let current = first..runs.len();
         // Runs in adjacent rows touch (8-connectivity) when their spans, widened by one, overlap.
         let (mut i, mut j) = (previous.start, current.start);

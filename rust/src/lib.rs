@@ -21,5 +21,7 @@ mod topology;
 mod python;
 
 pub use error::{Error, Result};
-pub use filter::{filter_mask, FilterOutput, FilterParams, FilterStats, StageTimings};
+pub use filter::{
+    filter_mask, filter_mask_layers, FilterOutput, FilterParams, FilterStats, Layers, StageTimings,
+};
 pub use thinning::{skeletonize, thin};

@@ -64,12 +64,17 @@ pub(crate) fn dilate_box(image: &BinaryImage, k: u32) -> BinaryImage {
     let mut counts = vec![0u32; cols];
     let mut busy_in_window = 0usize;
     let update = |counts: &mut [u32], row: &[u8], add: bool| {
-        for (c, &v) in counts.iter_mut().zip(row) {
-            if add {
-                *c += u32::from(v);
-            } else {
-                *c -= u32::from(v);
-            }
+        // Two loops rather than a branch inside one, so that each vectorizes.
+        if add {
+            counts
+                .iter_mut()
+                .zip(row)
+                .for_each(|(c, &v)| *c += u32::from(v));
+        } else {
+            counts
+                .iter_mut()
+                .zip(row)
+                .for_each(|(c, &v)| *c -= u32::from(v));
         }
     };
     for r in (0..rows.min(before.saturating_add(1))).filter(|&r| occupied[r]) {

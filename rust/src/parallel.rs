@@ -218,6 +218,23 @@ pub(crate) fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + S
     }
 }
 
+/// Applies `f(i, chunk)` to the consecutive `len`-element chunks of `data`, in parallel unless
+/// the current call is serial.
+pub(crate) fn for_each_chunk<T: Send>(
+    data: &mut [T],
+    len: usize,
+    f: impl Fn(usize, &mut [T]) + Sync + Send,
+) {
+    if current_threads() == 1 {
+        data.chunks_mut(len).enumerate().for_each(|(i, c)| f(i, c));
+    } else {
+        data.par_chunks_mut(len)
+            .with_min_len(8)
+            .enumerate()
+            .for_each(|(i, c)| f(i, c));
+    }
+}
+
 /// Applies `f(y, row)` to the `rows` inner rows of a padded buffer (border columns excluded).
 pub(crate) fn for_each_row(
     data: &mut [u8],
@@ -225,19 +242,10 @@ pub(crate) fn for_each_row(
     rows: usize,
     f: impl Fn(usize, &mut [u8]) + Sync + Send,
 ) {
-    let inner = &mut data[stride..stride * (rows + 1)];
     let cols = stride - 2;
-    if current_threads() == 1 {
-        for (y, row) in inner.chunks_mut(stride).enumerate() {
-            f(y, &mut row[1..=cols]);
-        }
-    } else {
-        inner
-            .par_chunks_mut(stride)
-            .with_min_len(8)
-            .enumerate()
-            .for_each(|(y, row)| f(y, &mut row[1..=cols]));
-    }
+    for_each_chunk(&mut data[stride..stride * (rows + 1)], stride, |y, row| {
+        f(y, &mut row[1..=cols])
+    });
 }
 
 /// Splits the rows `0..rows` into at most `parts` contiguous, non-empty bands of near-equal size.

@@ -1,7 +1,7 @@
 //! Structural analysis of a skeleton and its mask: junction response (stage 4) and the paper's
 //! column-wise overlap count (stage 5).
 
-use crate::image::BinaryImage;
+use crate::image::{for_each_run, neighbourhood, BinaryImage};
 use crate::morphology::dilate_line;
 use crate::parallel;
 
@@ -14,13 +14,12 @@ pub(crate) fn junctions(skeleton: &BinaryImage, threshold: u32) -> BinaryImage {
     let (s, cols, data) = (skeleton.stride, skeleton.cols, &skeleton.data);
     parallel::for_each_row(&mut out.data, s, skeleton.rows, |y, row| {
         let start = (y + 1) * s + 1;
-        for (x, o) in row.iter_mut().enumerate().take(cols) {
-            let p = start + x;
-            if data[p] != 0 {
-                let response = 10 + crate::image::neighbourhood(data, p, s).count_ones();
-                *o = u8::from(response >= threshold);
+        for_each_run(&data[start..start + cols], |a, b| {
+            for (x, out) in row.iter_mut().enumerate().take(b).skip(a) {
+                let response = 10 + neighbourhood(data, start + x, s).count_ones();
+                *out = u8::from(response >= threshold);
             }
-        }
+        });
     });
     out
 }

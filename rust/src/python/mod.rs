@@ -4,14 +4,13 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
-use ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::error::Error;
-use crate::filter::{FilterParams, FilterStats};
+use crate::filter::{filter_mask_layers, FilterParams, FilterStats, Layers};
 use crate::parallel;
 use crate::synth;
 use crate::thinning::{thin_with, Method};
@@ -88,7 +87,7 @@ fn thin<'py>(
 }
 
 #[pyfunction]
-#[pyo3(signature = (mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box, min_spur_area, *, threads = None))]
+#[pyo3(signature = (mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box, min_spur_area, *, layers = None, threads = None))]
 #[allow(clippy::too_many_arguments)]
 fn filter_mask<'py>(
     py: Python<'py>,
@@ -99,6 +98,7 @@ fn filter_mask<'py>(
     overlap_radius: u32,
     junction_box: u32,
     min_spur_area: u32,
+    layers: Option<Vec<String>>,
     threads: Option<usize>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let params = FilterParams {
@@ -109,17 +109,31 @@ fn filter_mask<'py>(
         junction_box,
         min_spur_area,
     };
+    let wanted = match layers {
+        None => Layers::ALL,
+        Some(names) => names.iter().try_fold(Layers::NONE, |set, name| {
+            Layers::named(name).map(|l| set | l).ok_or_else(|| {
+                let known: Vec<_> = Layers::NAMED.iter().map(|(n, _)| *n).collect();
+                PyValueError::new_err(format!("unknown layer {name:?}; layers are {known:?}"))
+            })
+        })?,
+    };
     let view = mask.as_array();
-    let out = compute(py, threads, || crate::filter::filter_mask(view, &params))?;
+    let out = compute(py, threads, || filter_mask_layers(view, &params, wanted))?;
     let layers = PyDict::new(py);
-    let layer = |name: &str, a: Array2<bool>| layers.set_item(name, a.into_pyarray(py));
-    layer("mask_clean", out.mask_clean)?;
-    layer("skeleton", out.skeleton)?;
-    layer("junctions", out.junctions)?;
-    layer("overlap_buffer", out.overlap_buffer)?;
-    layer("junction_buffer", out.junction_buffer)?;
-    layer("skeleton_refined", out.skeleton_refined)?;
-    layer("mask_filtered", out.mask_filtered)?;
+    for (name, layer) in [
+        ("mask_clean", out.mask_clean),
+        ("skeleton", out.skeleton),
+        ("junctions", out.junctions),
+        ("overlap_buffer", out.overlap_buffer),
+        ("junction_buffer", out.junction_buffer),
+        ("skeleton_refined", out.skeleton_refined),
+        ("mask_filtered", out.mask_filtered),
+    ] {
+        if let Some(array) = layer {
+            layers.set_item(name, array.into_pyarray(py))?;
+        }
+    }
     let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
     layers.set_item("column_runs", runs)?;
     let t = &out.timings;

@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Mutex, RwLock};
 
-use crate::image::BinaryImage;
+use crate::image::{for_each_run, BinaryImage};
 use crate::parallel;
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
@@ -137,13 +137,14 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
         let mut active = Vec::new();
         for y in band.clone() {
             let row = image_ref.index(y, 0);
-            for_each_foreground(image_ref.row(y), |x| {
-                let p = row + x;
-                let verdict =
-                    table[crate::image::neighbourhood(&image_ref.data, p, stride) as usize];
-                if verdict != 0 && movable(p) {
-                    flags[p - base] = verdict;
-                    active.push(p as u32);
+            for_each_run(image_ref.row(y), |start, end| {
+                for p in row + start..row + end {
+                    let code = crate::image::neighbourhood(&image_ref.data, p, stride);
+                    let verdict = table[code as usize];
+                    if verdict != 0 && movable(p) {
+                        flags[p - base] = verdict;
+                        active.push(p as u32);
+                    }
                 }
             });
         }
@@ -290,21 +291,6 @@ fn split_rows<'a>(buf: &'a mut [u8], ranges: &[Range<usize>], stride: usize) -> 
         rest = tail;
     }
     out
-}
-
-/// Calls `f(x)` for every non-zero byte of `row`, skipping empty stretches eight bytes at a time.
-fn for_each_foreground(row: &[u8], mut f: impl FnMut(usize)) {
-    let mut x = 0;
-    for chunk in row.chunks(8) {
-        if chunk.len() < 8 || u64::from_ne_bytes(chunk.try_into().expect("8 bytes")) != 0 {
-            for (i, &v) in chunk.iter().enumerate() {
-                if v != 0 {
-                    f(x + i);
-                }
-            }
-        }
-        x += chunk.len();
-    }
 }
 
 /// Views a byte buffer as atomics, so that workers can share it: each writes only its own rows,
