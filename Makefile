@@ -17,4 +17,4 @@ format:  ## apply cargo fmt and ruff format
 	.venv/bin/ruff format python tests benches scripts
 
 bench:  ## criterion benchmarks of the Rust kernels
-	cargo bench
+	cargo bench --bench kernels

@@ -89,8 +89,12 @@ impl BinaryImage {
 
     /// Number of foreground pixels (the border is always background).
     pub fn count(&self) -> u64 {
-        // Summing bytes into a u64 does not vectorize; counting comparisons does.
-        self.data.iter().filter(|&&v| v != 0).count() as u64
+        // Bytes are 0 or 1: summing up to 255 of them in a byte cannot overflow, and byte sums
+        // vectorize where a 64-bit counter per byte does not.
+        self.data
+            .chunks(255)
+            .map(|chunk| u64::from(chunk.iter().sum::<u8>()))
+            .sum()
     }
 
     /// `self AND NOT other`, pixel by pixel.
