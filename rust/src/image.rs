@@ -89,12 +89,7 @@ impl BinaryImage {
 
     /// Number of foreground pixels (the border is always background).
     pub fn count(&self) -> u64 {
-        // Bytes are 0 or 1: summing up to 255 of them in a byte cannot overflow, and byte sums
-        // vectorize where a 64-bit counter per byte does not.
-        self.data
-            .chunks(255)
-            .map(|chunk| u64::from(chunk.iter().sum::<u8>()))
-            .sum()
+        count_set(&self.data)
     }
 
     /// `self AND NOT other`, pixel by pixel.
@@ -190,6 +185,16 @@ mod buffers {
             }
         });
     }
+}
+
+/// The number of 1s in a slice of 0/1 bytes.
+pub(crate) fn count_set(bytes: &[u8]) -> u64 {
+    // Summing up to 255 such bytes in a byte cannot overflow, and byte sums vectorize where a
+    // 64-bit counter per byte does not.
+    bytes
+        .chunks(255)
+        .map(|chunk| u64::from(chunk.iter().sum::<u8>()))
+        .sum()
 }
 
 /// Calls `f(start, end)` for every run `start..end` of foreground in a row of 0/1 bytes.

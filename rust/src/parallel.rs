@@ -248,12 +248,26 @@ pub(crate) fn for_each_row(
     });
 }
 
-/// Splits the rows `0..rows` into at most `parts` contiguous, non-empty bands of near-equal size.
-pub(crate) fn bands(rows: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
-    let parts = parts.clamp(1, rows.max(1));
-    (0..parts)
-        .map(|i| rows * i / parts..rows * (i + 1) / parts)
-        .collect()
+/// Splits `0..weights.len()` into at most `parts` contiguous, non-empty bands of near-equal
+/// total weight.
+pub(crate) fn balanced_bands(weights: &[u64], parts: usize) -> Vec<std::ops::Range<usize>> {
+    let parts = parts.clamp(1, weights.len().max(1));
+    let total: u64 = weights.iter().sum();
+    let mut bands = Vec::with_capacity(parts);
+    let (mut start, mut sum) = (0, 0u64);
+    for (i, &w) in weights.iter().enumerate() {
+        sum += w;
+        let done = bands.len() as u64 + 1;
+        let rows_left = weights.len() - i - 1;
+        let bands_left = parts - bands.len() - 1;
+        // Close the band once it holds its share, keeping a row for every band still to come.
+        if bands_left > 0 && (sum * parts as u64 >= total * done || rows_left == bands_left) {
+            bands.push(start..i + 1);
+            start = i + 1;
+        }
+    }
+    bands.push(start..weights.len());
+    bands
 }
 
 #[cfg(test)]
@@ -261,15 +275,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn bands_cover_every_row_once() {
-        for rows in [1, 2, 7, 100] {
-            for parts in [1, 3, 8, 200] {
-                let b = bands(rows, parts);
-                assert_eq!(b.first().unwrap().start, 0);
-                assert_eq!(b.last().unwrap().end, rows);
-                assert!(b.windows(2).all(|w| w[0].end == w[1].start));
-                assert!(b.iter().all(|r| !r.is_empty()));
-            }
+    fn balanced_bands_split_the_weight_evenly() {
+        assert_eq!(balanced_bands(&[1, 1, 1, 1], 2), vec![0..2, 2..4]);
+        assert_eq!(balanced_bands(&[1, 1, 1, 9, 1, 1], 2), vec![0..4, 4..6]);
+        assert_eq!(balanced_bands(&[5], 3), vec![0..1]);
+        for parts in 1..6 {
+            let weights = [3, 0, 0, 7, 1, 1, 1, 8, 2];
+            let b = balanced_bands(&weights, parts);
+            assert_eq!(b.len(), parts);
+            assert!(b.windows(2).all(|w| w[0].end == w[1].start) && b[0].start == 0);
+            assert!(b.iter().all(|r| !r.is_empty()) && b.last().unwrap().end == weights.len());
         }
     }
 

@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Mutex, RwLock};
 
-use crate::image::{for_each_run, BinaryImage};
+use crate::image::{count_set, for_each_run, BinaryImage};
 use crate::parallel;
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
@@ -124,7 +124,10 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
         }
     };
     let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
-    let ranges = parallel::bands(rows, workers);
+    // The work is one judgement or more per foreground pixel, so bands of equal foreground keep
+    // the workers equally busy far better than bands of equal height.
+    let weights: Vec<u64> = (0..rows).map(|y| count_set(image.row(y)) + 1).collect();
+    let ranges = parallel::balanced_bands(&weights, workers);
     let mut flags = vec![0u8; image.data.len()];
     // A pixel starts stale only for the sub-iterations that would delete it now.
     let image_ref = &*image;
