@@ -67,6 +67,25 @@ impl BinaryImage {
         }
     }
 
+    /// An image of the same shape whose inner pixels are arbitrary (the border is 0), for
+    /// producers that write every inner pixel: it skips zeroing a reused buffer.
+    pub fn scratch_like(&self) -> Self {
+        let mut data = buffers::take_dirty(self.data.len());
+        let (stride, rows) = (self.stride, self.rows);
+        data[..stride].fill(0);
+        data[(rows + 1) * stride..].fill(0);
+        for y in 1..=rows {
+            data[y * stride] = 0;
+            data[y * stride + stride - 1] = 0;
+        }
+        Self {
+            rows,
+            cols: self.cols,
+            stride,
+            data,
+        }
+    }
+
     /// Padded index of pixel `(y, x)`.
     #[inline]
     pub fn index(&self, y: usize, x: usize) -> usize {
@@ -107,7 +126,7 @@ impl BinaryImage {
 
     fn zip_with(&self, other: &Self, op: impl Fn(u8, u8) -> u8) -> Self {
         debug_assert_eq!((self.rows, self.cols), (other.rows, other.cols));
-        let mut out = self.zeros_like();
+        let mut out = self.scratch_like();
         for ((o, &a), &b) in out.data.iter_mut().zip(&self.data).zip(&other.data) {
             *o = op(a, b);
         }
@@ -128,7 +147,7 @@ impl BinaryImage {
 
 impl Clone for BinaryImage {
     fn clone(&self) -> Self {
-        let mut copy = self.zeros_like();
+        let mut copy = self.scratch_like();
         copy.data.copy_from_slice(&self.data);
         copy
     }
@@ -144,7 +163,7 @@ impl Drop for BinaryImage {
 /// fresh allocations of that size come straight from the kernel as pages that fault in on first
 /// touch, which costs more than the work done on them. Reusing them makes a frame loop allocate
 /// nothing after its first frame.
-mod buffers {
+pub(crate) mod buffers {
     use std::cell::RefCell;
 
     /// At most this many bytes are kept per thread.
@@ -156,21 +175,29 @@ mod buffers {
 
     /// A zeroed buffer of `len` bytes, reused when one of that size is spare.
     pub fn take(len: usize) -> Vec<u8> {
-        let reused = SPARE
-            .try_with(|spare| {
-                let mut spare = spare.borrow_mut();
-                let i = spare.iter().position(|b| b.len() == len)?;
-                Some(spare.swap_remove(i))
-            })
-            .ok()
-            .flatten();
-        match reused {
+        match reuse(len) {
             Some(mut buffer) => {
                 buffer.fill(0);
                 buffer
             }
             None => vec![0; len],
         }
+    }
+
+    /// A buffer of `len` bytes with arbitrary contents.
+    pub fn take_dirty(len: usize) -> Vec<u8> {
+        reuse(len).unwrap_or_else(|| vec![0; len])
+    }
+
+    fn reuse(len: usize) -> Option<Vec<u8>> {
+        SPARE
+            .try_with(|spare| {
+                let mut spare = spare.borrow_mut();
+                let i = spare.iter().position(|b| b.len() == len)?;
+                Some(spare.swap_remove(i))
+            })
+            .ok()
+            .flatten()
     }
 
     pub fn give_back(buffer: Vec<u8>) {

@@ -27,7 +27,7 @@ fn cross_filter(
     image: &BinaryImage,
     op: impl Fn(u8, u8, u8, u8, u8) -> u8 + Sync + Send,
 ) -> BinaryImage {
-    let mut out = image.zeros_like();
+    let mut out = image.scratch_like();
     let (s, cols, data) = (image.stride, image.cols, &image.data);
     parallel::for_each_row(&mut out.data, s, image.rows, |y, row| {
         let c = (y + 1) * s + 1;

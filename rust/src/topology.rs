@@ -48,12 +48,13 @@ pub(crate) fn overlap_columns(runs: &[i32], min_runs: u32, radius: u32) -> Vec<u
 
 /// Broadcasts a per-column 0/1 mask down every row.
 pub(crate) fn fill_columns(like: &BinaryImage, columns: &[u8]) -> BinaryImage {
-    let mut out = like.zeros_like();
-    if columns.contains(&1) {
-        parallel::for_each_row(&mut out.data, like.stride, like.rows, |_, row| {
-            row.copy_from_slice(columns)
-        });
+    if !columns.contains(&1) {
+        return like.zeros_like();
     }
+    let mut out = like.scratch_like();
+    parallel::for_each_row(&mut out.data, like.stride, like.rows, |_, row| {
+        row.copy_from_slice(columns)
+    });
     out
 }
 

@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Mutex, RwLock};
 
-use crate::image::{count_set, for_each_run, BinaryImage};
+use crate::image::{buffers, count_set, for_each_run, BinaryImage};
 use crate::parallel;
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
@@ -128,10 +128,10 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
     // the workers equally busy far better than bands of equal height.
     let weights: Vec<u64> = (0..rows).map(|y| count_set(image.row(y)) + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
-    let mut flags = vec![0u8; image.data.len()];
+    let mut flag_bytes = buffers::take(image.data.len());
     // A pixel starts stale only for the sub-iterations that would delete it now.
     let image_ref = &*image;
-    let bands: Vec<_> = split_rows(&mut flags, &ranges, stride)
+    let bands: Vec<_> = split_rows(&mut flag_bytes, &ranges, stride)
         .into_iter()
         .zip(&ranges)
         .collect();
@@ -153,7 +153,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
         }
         Mutex::new(active)
     });
-    let (data, flags) = (atomic(&mut image.data), atomic(&mut flags));
+    let (data, flags) = (atomic(&mut image.data), atomic(&mut flag_bytes));
     let deleted: Vec<RwLock<Vec<Deletion>>> = ranges.iter().map(|_| RwLock::default()).collect();
     let total_deleted = AtomicUsize::new(0);
 
@@ -206,6 +206,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
             }
         }
     });
+    buffers::give_back(flag_bytes);
 }
 
 /// Judges the active pixels for sub-iteration `stale`: deletable ones move to `deleted`, the rest
