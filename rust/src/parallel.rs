@@ -6,10 +6,10 @@
 //! thread count; only the speed does.
 //!
 //! Thinning runs hundreds of short phases (two per sub-iteration), too short to schedule as
-//! separate parallel loops. It runs as one [`spmd`] region instead: every pool thread works on
-//! its own band of rows and the phases are separated by a [`SpinBarrier`]. Spinning threads must
+//! separate parallel loops. It runs as one `spmd` region instead: every pool thread works on
+//! its own band of rows and the phases are separated by a `SpinBarrier`. Spinning threads must
 //! not wait on each other's jobs, so a call holds its pool exclusively for its duration, and only
-//! then does [`spmd`] go parallel.
+//! then does `spmd` go parallel.
 
 use std::cell::Cell;
 use std::collections::HashMap;
@@ -27,7 +27,7 @@ static REGISTER_FORK_HANDLER: Once = Once::new();
 
 thread_local! {
     static SERIAL: Cell<bool> = const { Cell::new(false) };
-    /// Set on the pool thread that runs a [`run`] call, which holds that pool exclusively.
+    /// Set on the pool thread that runs a `run` call, which holds that pool exclusively.
     static EXCLUSIVE: Cell<bool> = const { Cell::new(false) };
 }
 
@@ -85,7 +85,7 @@ pub(crate) fn current_threads() -> usize {
     }
 }
 
-/// Threads a [`spmd`] region may use here: the pool's size inside [`run`], else 1.
+/// Threads a `spmd` region may use here: the pool's size inside `run`, else 1.
 pub(crate) fn spmd_threads() -> usize {
     if EXCLUSIVE.with(Cell::get) && !forked() {
         rayon::current_num_threads()
@@ -95,7 +95,7 @@ pub(crate) fn spmd_threads() -> usize {
 }
 
 /// Runs `f(worker, barrier)` for `worker` in `0..workers` at the same time, one per pool thread
-/// (at most [`spmd_threads`]); with one worker, on the calling thread.
+/// (at most `spmd_threads`); with one worker, on the calling thread.
 pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
     let barrier = SpinBarrier::new(workers);
     let work = |worker| {

@@ -1,5 +1,5 @@
 //! Deletion tables of the two thinning algorithms, indexed by the 8-neighbourhood code of
-//! [`crate::image::neighbourhood`] (1 NW, 2 N, 4 NE, 8 E, 16 SE, 32 S, 64 SW, 128 W).
+//! `image::neighbourhood` (1 NW, 2 N, 4 NE, 8 E, 16 SE, 32 S, 64 SW, 128 W).
 //!
 //! Each entry is a two-bit mask: bit 0 set means "delete in the first sub-iteration", bit 1
 //! "delete in the second".

@@ -9,20 +9,21 @@
 //!   sub-iteration need judging again (a pixel's verdict depends on nothing else). Each pixel
 //!   carries two "stale" flags, one per sub-iteration, and an active list holds the pixels with a
 //!   flag set: the work is proportional to the boundary pixels swept, not to iterations x area.
-//! - The rows are split into bands, each owning its rows' pixels, flags and active list; a
-//!   sub-iteration is one parallel judging phase (reading the shared image) and one parallel
-//!   phase that applies each band's deletions and wakes their neighbours in its own rows.
+//! - The rows are split into bands of equal foreground, one per worker, each owning its rows'
+//!   pixels, flags and active list; a sub-iteration is a judging phase (reading the shared image)
+//!   and a phase that applies each band's deletions and wakes their neighbours in its own rows.
+//!   A thick branch takes hundreds of such phases of microseconds each, so they run in one
+//!   `parallel::spmd` region with barriers rather than as separate parallel loops.
 
 pub mod lut;
 
 use std::ops::Range;
+use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
+use std::sync::{Mutex, RwLock};
 
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
-use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
-use std::sync::{Mutex, RwLock};
-
 use crate::image::{buffers, count_set, for_each_run, BinaryImage};
 use crate::parallel;
 
@@ -108,7 +109,7 @@ type Deletion = (u32, u8);
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.
 ///
-/// Runs as one [`parallel::spmd`] region: worker `w` owns the rows of band `w` (their pixels,
+/// Runs as one `parallel::spmd` region: worker `w` owns the rows of band `w` (their pixels,
 /// stale flags and active list). A sub-iteration is a judging phase, which reads the whole image,
 /// and an applying phase, which writes only the worker's own rows; a barrier separates them.
 pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
@@ -315,7 +316,7 @@ fn store(buf: &[AtomicU8], i: usize, v: u8) {
     buf[i].store(v, Ordering::Relaxed)
 }
 
-/// The 8-neighbourhood code of padded index `p` of a shared image (bits as [`crate::image::neighbourhood`]).
+/// The 8-neighbourhood code of padded index `p` of a shared image (bits as `image::neighbourhood`).
 #[inline(always)]
 fn neighbourhood(data: &[AtomicU8], p: usize, stride: usize) -> u8 {
     load(data, p - stride - 1)
