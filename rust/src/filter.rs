@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{components_touching, label8, remove_small_components};
 use crate::morphology::{dilate_box, open_cross};
+use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 
@@ -264,16 +265,33 @@ pub fn filter_mask_layers(
         removed_overlap_area: mask_clean.and(&overlap_buffer).count(),
         removed_area: mask_clean.count() - mask_filtered.count(),
     };
-    let layer =
-        |which: Layers, image: &BinaryImage| layers.contains(which).then(|| image.to_array());
+    // One output array per layer asked for, converted side by side.
+    let images = [
+        &mask_clean,
+        &skeleton,
+        &junction,
+        &overlap_buffer,
+        &junction_buffer,
+        &skeleton_refined,
+        &mask_filtered,
+    ];
+    let wanted: Vec<_> = Layers::NAMED
+        .iter()
+        .zip(images)
+        .map(|(&(_, l), image)| (l, image))
+        .collect();
+    let [mask_clean, skeleton, junctions, overlap_buffer, junction_buffer, skeleton_refined, mask_filtered]: [Option<Array2<bool>>; 7] =
+        parallel::map(wanted, |(which, image)| layers.contains(which).then(|| image.to_array()))
+            .try_into()
+            .expect("seven layers");
     let mut output = FilterOutput {
-        mask_clean: layer(Layers::MASK_CLEAN, &mask_clean),
-        skeleton: layer(Layers::SKELETON, &skeleton),
-        junctions: layer(Layers::JUNCTIONS, &junction),
-        overlap_buffer: layer(Layers::OVERLAP_BUFFER, &overlap_buffer),
-        junction_buffer: layer(Layers::JUNCTION_BUFFER, &junction_buffer),
-        skeleton_refined: layer(Layers::SKELETON_REFINED, &skeleton_refined),
-        mask_filtered: layer(Layers::MASK_FILTERED, &mask_filtered),
+        mask_clean,
+        skeleton,
+        junctions,
+        overlap_buffer,
+        junction_buffer,
+        skeleton_refined,
+        mask_filtered,
         column_runs: Array1::from(runs),
         stats,
         timings,

@@ -6,7 +6,6 @@
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
-use crate::parallel;
 
 /// A `rows x cols` image of 0/1 bytes, padded by one background pixel on every side.
 #[derive(Debug, PartialEq, Eq)]
@@ -135,12 +134,12 @@ impl BinaryImage {
 
     /// The unpadded image as an owned `bool` array.
     pub fn to_array(&self) -> Array2<bool> {
-        let mut out = vec![false; self.rows * self.cols];
-        parallel::for_each_chunk(&mut out, self.cols, |y, dst| {
-            for (d, &s) in dst.iter_mut().zip(self.row(y)) {
-                *d = s != 0;
-            }
-        });
+        // Written once, row by row, with no zero-fill first; the filter converts its layers in
+        // parallel with each other.
+        let mut out = Vec::with_capacity(self.rows * self.cols);
+        for y in 0..self.rows {
+            out.extend(self.row(y).iter().map(|&v| v != 0));
+        }
         Array2::from_shape_vec((self.rows, self.cols), out).expect("shape matches length")
     }
 }

@@ -13,6 +13,7 @@ mod image;
 mod label;
 mod morphology;
 pub mod parallel;
+pub mod recycle;
 pub mod synth;
 pub mod thinning;
 mod topology;

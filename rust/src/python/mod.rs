@@ -10,6 +10,11 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::error::Error;
+use crate::recycle::Recycling;
+
+/// Layers handed to numpy come back here when Python frees them, ready for the next frame.
+#[global_allocator]
+static ALLOCATOR: Recycling = Recycling::new();
 use crate::filter::{filter_mask_layers, FilterParams, FilterStats, Layers};
 use crate::parallel;
 use crate::synth;
