@@ -19,8 +19,9 @@ const MAX_KEPT: usize = 128 << 20;
 
 /// The system allocator, with a small cache of freed large blocks.
 pub struct Recycling {
-    // A spin lock rather than a `Mutex`: an allocator must never allocate, and the lock is held
-    // for a scan of a few slots.
+    // A try-lock rather than a `Mutex`: an allocator must never allocate, and when the cache is
+    // busy (or was left locked by a thread that did not survive a `fork`) the system allocator
+    // serves the call instead of anyone waiting.
     locked: AtomicBool,
     cache: UnsafeCell<Cache>,
 }
@@ -44,18 +45,15 @@ impl Recycling {
         }
     }
 
-    fn with_cache<R>(&self, f: impl FnOnce(&mut Cache) -> R) -> R {
-        while self
-            .locked
-            .compare_exchange_weak(false, true, Ordering::Acquire, Ordering::Relaxed)
-            .is_err()
-        {
-            std::hint::spin_loop();
-        }
+    /// Runs `f` on the cache, or returns None without waiting if another thread holds it.
+    fn with_cache<R>(&self, f: impl FnOnce(&mut Cache) -> R) -> Option<R> {
+        self.locked
+            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+            .ok()?;
         // SAFETY: the lock is held, so this is the only reference to the cache.
         let result = f(unsafe { &mut *self.cache.get() });
         self.locked.store(false, Ordering::Release);
-        result
+        Some(result)
     }
 
     /// A kept block of exactly this size, if any.
@@ -72,6 +70,7 @@ impl Recycling {
             cache.kept -= size;
             Some(addr as *mut u8)
         })
+        .flatten()
     }
 
     /// Keeps `ptr` if there is room; returns whether it did.
@@ -90,6 +89,7 @@ impl Recycling {
             cache.kept += layout.size();
             true
         })
+        .unwrap_or(false)
     }
 }
 
@@ -159,6 +159,19 @@ mod tests {
     }
 
     #[test]
+    fn a_busy_cache_is_bypassed_rather_than_waited_for() {
+        let a = Recycling::new();
+        let big = Layout::from_size_align(1 << 20, 1).unwrap();
+        a.locked.store(true, Ordering::Relaxed);
+        unsafe {
+            let p = a.alloc(big);
+            a.dealloc(p, big);
+        }
+        a.locked.store(false, Ordering::Relaxed);
+        assert_eq!(a.with_cache(|c| c.kept), Some(0));
+    }
+
+    #[test]
     fn small_and_overaligned_blocks_are_not_kept() {
         let a = Recycling::new();
         for layout in [
@@ -169,7 +182,7 @@ mod tests {
                 let p = a.alloc(layout);
                 a.dealloc(p, layout);
             }
-            assert_eq!(a.with_cache(|c| c.kept), 0);
+            assert_eq!(a.with_cache(|c| c.kept), Some(0));
         }
     }
 }
