@@ -181,6 +181,20 @@ impl std::ops::BitOr for Layers {
     }
 }
 
+impl StageTimings {
+    /// The timings with their names, as the Python result's `timings` dict holds them.
+    pub fn named(&self) -> [(&'static str, f64); 6] {
+        [
+            ("preprocess", self.preprocess),
+            ("skeletonize", self.skeletonize),
+            ("junction", self.junction),
+            ("overlap", self.overlap),
+            ("removal", self.removal),
+            ("output", self.output),
+        ]
+    }
+}
+
 /// The filter's layers as `rows x cols` boolean images (those asked for), `N(x)` and statistics.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilterOutput {
@@ -194,6 +208,26 @@ pub struct FilterOutput {
     pub column_runs: Array1<i32>,
     pub stats: FilterStats,
     pub timings: StageTimings,
+}
+
+impl FilterOutput {
+    /// Moves the layers present out, with their names, in the order of [`Layers::NAMED`].
+    pub fn take_layers(&mut self) -> Vec<(&'static str, Array2<bool>)> {
+        let layers = [
+            &mut self.mask_clean,
+            &mut self.skeleton,
+            &mut self.junctions,
+            &mut self.overlap_buffer,
+            &mut self.junction_buffer,
+            &mut self.skeleton_refined,
+            &mut self.mask_filtered,
+        ];
+        Layers::NAMED
+            .iter()
+            .zip(layers)
+            .filter_map(|(&(name, _), layer)| layer.take().map(|a| (name, a)))
+            .collect()
+    }
 }
 
 /// Runs the whole filter on a mask whose non-zero bytes are foreground; returns every layer.
@@ -235,7 +269,8 @@ pub fn filter_mask_layers(
     let junction = junctions(&skeleton, params.junction_threshold);
     lap(&mut timings.junction);
     let runs = column_runs(&mask_clean);
-    let columns = overlap_columns(&runs, params.overlap_min_runs, params.overlap_radius);
+    let (overlap_count, columns) =
+        overlap_columns(&runs, params.overlap_min_runs, params.overlap_radius);
     let overlap_buffer = fill_columns(&mask_clean, &columns);
     lap(&mut timings.overlap);
     let junction_buffer = dilate_box(&junction, params.junction_box);
@@ -258,11 +293,8 @@ pub fn filter_mask_layers(
         },
         junction_pixels: junction.count(),
         junction_count: label8(&junction).count() as u64,
-        overlap_columns: runs
-            .iter()
-            .filter(|&&n| n as i64 >= i64::from(params.overlap_min_runs))
-            .count() as u64,
-        removed_overlap_area: mask_clean.and(&overlap_buffer).count(),
+        overlap_columns: overlap_count,
+        removed_overlap_area: mask_clean.count_and(&overlap_buffer),
         removed_area: mask_clean.count() - mask_filtered.count(),
     };
     // One output array per layer asked for, converted side by side.

@@ -115,8 +115,13 @@ impl BinaryImage {
         self.zip_with(other, |a, b| a & !b & 1)
     }
 
-    pub fn and(&self, other: &Self) -> Self {
-        self.zip_with(other, |a, b| a & b)
+    /// Pixel count of `self AND other`, without building that image.
+    pub fn count_and(&self, other: &Self) -> u64 {
+        self.data
+            .chunks(255)
+            .zip(other.data.chunks(255))
+            .map(|(a, b)| u64::from(a.iter().zip(b).map(|(x, y)| x & y).sum::<u8>()))
+            .sum()
     }
 
     pub fn or(&self, other: &Self) -> Self {

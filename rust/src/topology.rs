@@ -1,7 +1,7 @@
 //! Structural analysis of a skeleton and its mask: junction response (stage 4) and the paper's
 //! column-wise overlap count (stage 5).
 
-use crate::image::{for_each_run, neighbourhood, BinaryImage};
+use crate::image::{count_set, for_each_run, neighbourhood, BinaryImage};
 use crate::morphology::dilate_line;
 use crate::parallel;
 
@@ -35,15 +35,16 @@ pub(crate) fn column_runs(mask: &BinaryImage) -> Vec<i32> {
     runs
 }
 
-/// Columns within `radius` of a column with at least `min_runs` runs, as 0/1 per column.
-pub(crate) fn overlap_columns(runs: &[i32], min_runs: u32, radius: u32) -> Vec<u8> {
+/// The overlap columns (at least `min_runs` runs) and, as 0/1 per column, the columns within
+/// `radius` of one: `(count, widened)`.
+pub(crate) fn overlap_columns(runs: &[i32], min_runs: u32, radius: u32) -> (u64, Vec<u8>) {
     let overlap: Vec<u8> = runs
         .iter()
         .map(|&n| u8::from(n as i64 >= i64::from(min_runs)))
         .collect();
     let mut widened = vec![0; runs.len()];
     dilate_line(&overlap, &mut widened, radius as usize, radius as usize);
-    widened
+    (count_set(&overlap), widened)
 }
 
 /// Broadcasts a per-column 0/1 mask down every row.
@@ -94,8 +95,8 @@ mod tests {
     fn overlap_columns_widen_by_the_radius() {
         assert_eq!(
             overlap_columns(&[0, 0, 2, 0, 0, 0, 1, 3], 2, 1),
-            vec![0, 1, 1, 1, 0, 0, 1, 1]
+            (2, vec![0, 1, 1, 1, 0, 0, 1, 1])
         );
-        assert_eq!(overlap_columns(&[0, 1, 0], 2, 5), vec![0, 0, 0]);
+        assert_eq!(overlap_columns(&[0, 1, 0], 2, 5), (0, vec![0, 0, 0]));
     }
 }

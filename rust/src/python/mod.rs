@@ -124,33 +124,15 @@ fn filter_mask<'py>(
         })?,
     };
     let view = mask.as_array();
-    let out = compute(py, threads, || filter_mask_layers(view, &params, wanted))?;
+    let mut out = compute(py, threads, || filter_mask_layers(view, &params, wanted))?;
     let layers = PyDict::new(py);
-    for (name, layer) in [
-        ("mask_clean", out.mask_clean),
-        ("skeleton", out.skeleton),
-        ("junctions", out.junctions),
-        ("overlap_buffer", out.overlap_buffer),
-        ("junction_buffer", out.junction_buffer),
-        ("skeleton_refined", out.skeleton_refined),
-        ("mask_filtered", out.mask_filtered),
-    ] {
-        if let Some(array) = layer {
-            layers.set_item(name, array.into_pyarray(py))?;
-        }
+    for (name, array) in out.take_layers() {
+        layers.set_item(name, array.into_pyarray(py))?;
     }
     let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
     layers.set_item("column_runs", runs)?;
-    let t = &out.timings;
     let timings = PyDict::new(py);
-    for (name, ms) in [
-        ("preprocess", t.preprocess),
-        ("skeletonize", t.skeletonize),
-        ("junction", t.junction),
-        ("overlap", t.overlap),
-        ("removal", t.removal),
-        ("output", t.output),
-    ] {
+    for (name, ms) in out.timings.named() {
         timings.set_item(name, ms)?;
     }
     Ok((layers, stats_dict(py, &out.stats)?, timings))
