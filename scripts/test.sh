@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-scripts/setup.sh reference,test
+scripts/setup.sh reference,test,train
 export PYO3_PYTHON="$PWD/.venv/bin/python"
 
 echo "==> cargo fmt --check"
@@ -15,8 +15,8 @@ cargo clippy --quiet --features python -- -D warnings
 echo "==> cargo test"
 cargo test --quiet
 echo "==> ruff"
-.venv/bin/ruff check python tests benches scripts
-.venv/bin/ruff format --check python tests benches scripts
+.venv/bin/ruff check python tests benches scripts training
+.venv/bin/ruff format --check python tests benches scripts training
 echo "==> mypy"
 .venv/bin/mypy
 echo "==> pytest"

@@ -1,0 +1,39 @@
+"""``python -m branchseg COMMAND ...``: each command lives in its own module with ``main(argv)``."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: command name -> (module implementing ``main(argv) -> int``, one-line summary)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "params": ("branchseg.params", "parameter counts of the 8 model configurations (Table 2)"),
+    "export": ("branchseg.export", "export a checkpoint's deploy form to ONNX"),
+    "synth": ("branchseg.data.synthetic", "write synthetic branch scenes in the folder format"),
+    "train": ("branchseg.train", "train a model"),
+    "eval": ("branchseg.evaluate", "evaluate a checkpoint or ONNX model on a split"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: python -m branchseg COMMAND [options]", "", "commands:"]
+    lines += [f"  {name:<8} {summary}" for name, (_, summary) in COMMANDS.items()]
+    lines.append("\nRun 'python -m branchseg COMMAND --help' for a command's options.")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] in {"-h", "--help"}:
+        print(_usage())
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f"branchseg: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
