@@ -1,0 +1,530 @@
+"""``python -m branchseg train``: the paper's training recipe (section 3.1.2), resumable.
+
+SGD with momentum and weight decay, a poly learning-rate schedule over all iterations, batch
+size 4, augmentation (random resize, rotation, crop, flip, photometric), early stopping on the
+validation mIoU (patience 50 epochs, minimum improvement 0.001), fixed seeds, mixed precision on
+CUDA (bfloat16 autocast on the CPU on request).
+
+Every epoch (and every ``--checkpoint-minutes``) ``OUT/last.pt`` is written atomically with the
+model, optimizer, scheduler, grad scaler, every random state, the early-stopping counters and
+the metric history; ``OUT/best.pt`` holds the best validation model. ``--resume`` continues a
+killed run at the batch where its last checkpoint was taken; because sample order and
+augmentation are functions of ``(seed, epoch, index)``, the continuation is the one the
+uninterrupted run would have computed (bit for bit on the CPU). ``OUT/metrics.csv``,
+TensorBoard events in ``OUT/tb`` and ``OUT/training_curves.png`` are rewritten from the
+checkpoint's history on resume, so no row is duplicated.
+
+Multi-GPU: ``torchrun --nproc-per-node N -m branchseg train ...`` runs DistributedDataParallel
+(NCCL on CUDA, gloo on the CPU); without ``torchrun`` it is a single process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.utils.data import DataLoader
+
+from branchseg.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_state_dict_strict,
+    save_checkpoint,
+)
+from branchseg.config import ModelConfig
+from branchseg.constants import CLASS_NAMES, IGNORE_INDEX, MEAN, STD
+from branchseg.data import DatasetError
+from branchseg.data.augment import Augment
+from branchseg.data.sources import open_split
+from branchseg.data.torch_data import AugmentedDataset, EpochSampler
+from branchseg.evaluate import evaluate_torch
+
+__all__ = ["main", "train"]
+
+CSV_FIELDS = (
+    "epoch",
+    "step",
+    "lr",
+    "loss",
+    "loss_seg",
+    "loss_aux",
+    "loss_boundary",
+    "val_mIoU",
+    "val_mAcc",
+    "val_aAcc",
+    "best_mIoU",
+    "epoch_seconds",
+)
+
+
+class UsageError(ValueError):
+    """A bad command-line value (reported in one line, exit code 2)."""
+
+
+@dataclass
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _parse_crop(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    try:
+        vals = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"crop must be N or HxW, got {text!r}") from None
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"crop must be N or HxW with positive sizes, got {text!r}")
+    return vals[0], vals[1]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m branchseg train", description=__doc__.splitlines()[0]
+    )
+    d = p.add_argument_group("data")
+    d.add_argument("--data", type=Path, required=True, help="data set root")
+    d.add_argument("--format", choices=("folder", "voc"), default="folder", help="data set layout")
+    d.add_argument("--train-split", default="train")
+    d.add_argument("--val-split", default="val")
+    d.add_argument(
+        "--crop", type=_parse_crop, default=(320, 320), help="training crop N or HxW (320)"
+    )
+    d.add_argument("--scale", type=float, nargs=2, default=(0.5, 2.0), metavar=("LOW", "HIGH"))
+    d.add_argument("--rotate", type=float, default=15.0, help="max rotation in degrees (15)")
+    d.add_argument("--no-colour", action="store_true", help="no photometric augmentation")
+    d.add_argument("--workers", type=int, default=2, help="data loader processes (2)")
+    m = p.add_argument_group("model")
+    m.add_argument(
+        "--model", default="gcblock+ssppm+bom", help="ModelConfig name (gcblock+ssppm+bom)"
+    )
+    o = p.add_argument_group("optimization")
+    o.add_argument("--epochs", type=int, default=800)
+    o.add_argument("--batch-size", type=int, default=4, help="per process (4)")
+    o.add_argument("--lr", type=float, default=0.01)
+    o.add_argument("--momentum", type=float, default=0.9)
+    o.add_argument("--weight-decay", type=float, default=5e-4)
+    o.add_argument("--poly-power", type=float, default=0.9)
+    o.add_argument("--patience", type=int, default=50, help="early stopping, epochs (50)")
+    o.add_argument("--min-delta", type=float, default=0.001, help="early stopping, mIoU (0.001)")
+    o.add_argument(
+        "--amp", choices=("auto", "on", "off"), default="auto", help="auto: on for CUDA only"
+    )
+    o.add_argument("--seed", type=int, default=0)
+    r = p.add_argument_group("run")
+    r.add_argument("--out", type=Path, required=True, help="run folder")
+    r.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    r.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
+    r.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    r.add_argument(
+        "--checkpoint-minutes", type=float, default=10.0, help="mid-epoch checkpoints (10)"
+    )
+    r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (1)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _check_args(a: argparse.Namespace) -> None:
+    if a.epochs < 1 or a.batch_size < 1:
+        raise UsageError("--epochs and --batch-size must be positive")
+    if a.lr <= 0 or a.weight_decay < 0 or not 0 <= a.momentum < 1 or a.poly_power < 0:
+        raise UsageError(
+            "need --lr > 0, --weight-decay >= 0, 0 <= --momentum < 1, --poly-power >= 0"
+        )
+    if a.patience < 1 or a.min_delta < 0 or a.val_every < 1 or a.workers < 0:
+        raise UsageError("need --patience >= 1, --min-delta >= 0, --val-every >= 1, --workers >= 0")
+    if not 0 < a.scale[0] <= a.scale[1]:
+        raise UsageError(f"--scale must be 0 < LOW <= HIGH, got {a.scale}")
+    if a.checkpoint_minutes < 0:
+        raise UsageError("--checkpoint-minutes must be >= 0 (0: after every step)")
+    if a.resume and not (a.out / "last.pt").is_file():
+        raise UsageError(f"--resume: no checkpoint at {a.out / 'last.pt'}")
+
+
+def _init_dist(device_arg: str) -> tuple[_Dist, torch.device]:
+    env = os.environ
+    world = int(env.get("WORLD_SIZE", "1"))
+    info = _Dist(int(env.get("RANK", "0")), world, int(env.get("LOCAL_RANK", "0")))
+    cuda = torch.cuda.is_available() and device_arg != "cpu"
+    if device_arg == "auto":
+        device = torch.device("cuda", info.local_rank) if cuda else torch.device("cpu")
+    else:
+        device = torch.device(device_arg)
+        if device.type == "cuda" and world > 1:
+            device = torch.device("cuda", info.local_rank)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return info, device
+
+
+def _rng_state() -> dict[str, Any]:
+    state: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _worker_init(_: int) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # a loader worker is one process: no nested OpenCV pool
+    torch.set_num_threads(1)
+
+
+def _poly(total_steps: int, power: float):
+    def factor(step: int) -> float:
+        return max(0.0, 1.0 - step / total_steps) ** power
+
+    return factor
+
+
+def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        for row in history:
+            writer.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+    os.replace(tmp, path)
+
+
+def plot_curves(history: list[dict[str, Any]], path: Path, title: str = "") -> None:
+    """Training loss, validation mIoU and learning rate per epoch as one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [r["epoch"] for r in history]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    for key, style in (
+        ("loss", "-"),
+        ("loss_seg", "--"),
+        ("loss_aux", ":"),
+        ("loss_boundary", "-."),
+    ):
+        vals = [r.get(key) for r in history]
+        if any(v not in (None, "") for v in vals):
+            axes[0].plot(
+                ep, [float(v) if v not in (None, "") else math.nan for v in vals], style, label=key
+            )
+    axes[0].set(title="training loss", xlabel="epoch")
+    axes[0].legend(fontsize=7)
+    val = [
+        (r["epoch"], 100 * float(r["val_mIoU"]))
+        for r in history
+        if r.get("val_mIoU") not in (None, "")
+    ]
+    if val:
+        axes[1].plot(*zip(*val), "o-", ms=3)
+    axes[1].set(title="validation mIoU (%)", xlabel="epoch")
+    axes[2].plot(ep, [float(r["lr"]) for r in history])
+    axes[2].set(title="learning rate", xlabel="epoch")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Run (or resume) training as ``args`` describe; return the final summary."""
+    _check_args(args)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    info, device = _init_dist(args.device)
+    config = ModelConfig.from_name(args.model)
+    out: Path = args.out
+    if info.main:
+        out.mkdir(parents=True, exist_ok=True)
+    _seed_everything(args.seed)
+
+    train_src = open_split(args.data, args.format, args.train_split)
+    val_src = open_split(args.data, args.format, args.val_split)
+    augment = Augment(
+        crop=args.crop, scale=tuple(args.scale), rotate=args.rotate, colour=not args.no_colour
+    )
+    dataset = AugmentedDataset(train_src, augment, MEAN, STD, args.seed)
+    sampler = EpochSampler(len(dataset), args.batch_size, args.seed, info.rank, info.world)
+    steps_per_epoch = sampler.batches_per_epoch
+    total_steps = steps_per_epoch * args.epochs
+
+    from branchseg.losses import SegmentationLoss
+    from branchseg.models import build_model
+
+    model = build_model(config).to(device)
+    criterion = SegmentationLoss(config.bom, ignore_index=IGNORE_INDEX)
+    optimizer = torch.optim.SGD(
+        model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay
+    )
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _poly(total_steps, args.poly_power))
+    use_amp = args.amp == "on" or (args.amp == "auto" and device.type == "cuda")
+    amp_dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+    scaler = torch.amp.GradScaler(device.type, enabled=use_amp and amp_dtype == torch.float16)
+
+    state: dict[str, Any] = {
+        "epoch": 0,  # epoch in progress (0-based)
+        "batch": 0,  # batches of it already done
+        "step": 0,
+        "sums": {},
+        "best_mIoU": -1.0,
+        "best_epoch": -1,
+        "bad_epochs": 0,
+        "history": [],
+        "stopped_early": False,
+    }
+    if args.resume:
+        ckpt = load_checkpoint(out / "last.pt")
+        if ckpt.get("config") != config.to_dict():
+            raise UsageError(
+                f"--resume: checkpoint is a {ckpt.get('config')} model, not {config.to_dict()}"
+            )
+        load_state_dict_strict(model, ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        scaler.load_state_dict(ckpt["scaler"])
+        state = ckpt["train_state"]
+        _set_rng_state(ckpt["rng"])
+
+    net: nn.Module = model
+    if info.world > 1:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+
+    writer = None
+    if info.main:
+        from torch.utils.tensorboard import SummaryWriter
+
+        # purge_step drops events a killed run logged after its checkpoint.
+        writer = SummaryWriter(str(out / "tb"), purge_step=state["step"] if args.resume else None)
+        (out / "args.json").write_text(
+            json.dumps({k: str(v) for k, v in vars(args).items()}, indent=2)
+        )
+        if args.resume:
+            _write_csv(out / "metrics.csv", state["history"])
+
+    def checkpoint(path: Path) -> None:
+        save_checkpoint(
+            {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "scaler": scaler.state_dict(),
+                "train_state": state,
+                "rng": _rng_state(),
+                "config": config.to_dict(),
+                "mean": list(MEAN),
+                "std": list(STD),
+                "class_names": list(CLASS_NAMES),
+                "args": {k: str(v) for k, v in vars(args).items()},
+            },
+            path,
+        )
+
+    from tqdm import tqdm
+
+    quiet = args.quiet or not sys.stderr.isatty() or not info.main
+    last_save = time.monotonic()
+    while state["epoch"] < args.epochs and not state["stopped_early"]:
+        epoch = state["epoch"]
+        dataset.set_epoch(epoch)
+        sampler.set_epoch(epoch, state["batch"])
+        loader = DataLoader(
+            dataset,
+            batch_size=args.batch_size,
+            sampler=sampler,
+            num_workers=args.workers,
+            drop_last=True,
+            worker_init_fn=_worker_init if args.workers else None,
+            pin_memory=device.type == "cuda",
+        )
+        net.train()
+        t0 = time.monotonic()
+        bar = tqdm(
+            loader, total=len(loader), disable=quiet, desc=f"epoch {epoch + 1}/{args.epochs}"
+        )
+        for x, y in bar:
+            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+            with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
+                outputs = net(x)
+            outputs = tuple(o.float() if o is not None else None for o in outputs)
+            loss, parts = criterion(outputs, y)
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            scheduler.step()
+            state["step"] += 1
+            state["batch"] += 1
+            for k, v in parts.items():
+                state["sums"][k] = state["sums"].get(k, 0.0) + float(v)
+            if writer is not None:
+                writer.add_scalar("train/loss_step", parts["total"], state["step"])
+            bar.set_postfix(loss=f"{parts['total']:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
+            due = time.monotonic() - last_save >= args.checkpoint_minutes * 60
+            if info.main and due and state["batch"] < steps_per_epoch:
+                checkpoint(out / "last.pt")
+                last_save = time.monotonic()
+        bar.close()
+        row = _end_epoch(state, args, info, device, model, val_src, steps_per_epoch, scheduler)
+        # Wall time of this process for the epoch (after a resume: the part it ran).
+        row["epoch_seconds"] = state["history"][-1]["epoch_seconds"] = round(time.monotonic() - t0, 2)
+        if info.main:
+            assert writer is not None
+            _log_epoch(writer, out, state, row, config)
+            if row.get("improved"):
+                checkpoint(out / "best.pt")
+            checkpoint(out / "last.pt")
+            last_save = time.monotonic()
+            print(_summary_line(row, args.epochs), flush=True)
+    if writer is not None:
+        writer.close()
+    summary = {
+        "epochs_run": state["epoch"],
+        "steps": state["step"],
+        "best_mIoU": state["best_mIoU"],
+        "best_epoch": state["best_epoch"] + 1,
+        "stopped_early": state["stopped_early"],
+    }
+    if info.main:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if info.world > 1:
+        dist.barrier()
+    return summary
+
+
+def _end_epoch(
+    state: dict[str, Any],
+    args: argparse.Namespace,
+    info: _Dist,
+    device: torch.device,
+    model: nn.Module,
+    val_src: Any,
+    steps_per_epoch: int,
+    scheduler: Any,
+) -> dict[str, Any]:
+    """Average the epoch's losses, validate, update early stopping; advance ``state``."""
+    sums = dict(state["sums"])
+    if info.world > 1:
+        keys = sorted(sums)
+        t = torch.tensor([sums[k] for k in keys], dtype=torch.float64, device=device)
+        dist.all_reduce(t)
+        sums = {k: float(v) / info.world for k, v in zip(keys, t.tolist())}
+    epoch = state["epoch"]
+    row: dict[str, Any] = {
+        "epoch": epoch + 1,
+        "step": state["step"],
+        "lr": scheduler.get_last_lr()[0],
+    }
+    for k, v in sums.items():
+        row["loss" if k == "total" else f"loss_{k}"] = v / steps_per_epoch
+    last = epoch + 1 == args.epochs
+    if (epoch + 1) % args.val_every == 0 or last:
+        model.eval()
+        cm = evaluate_torch(
+            model, val_src, MEAN, STD, model.stride, device, rank=info.rank, world=info.world
+        )
+        if info.world > 1:
+            t = torch.from_numpy(cm).to(device)
+            dist.all_reduce(t)
+            cm = t.cpu().numpy()
+        from branchseg.metrics import scores
+
+        s = scores(cm, CLASS_NAMES)
+        row.update(val_mIoU=s["mIoU"], val_mAcc=s["mAcc"], val_aAcc=s["aAcc"])
+        if s["mIoU"] > state["best_mIoU"] + args.min_delta:
+            state.update(best_mIoU=s["mIoU"], best_epoch=epoch, bad_epochs=0)
+            row["improved"] = True
+        else:
+            state["bad_epochs"] += args.val_every
+            if state["bad_epochs"] >= args.patience:
+                state["stopped_early"] = True
+    row["best_mIoU"] = state["best_mIoU"]
+    state["history"].append({k: v for k, v in row.items() if k != "improved"})
+    state.update(epoch=epoch + 1, batch=0, sums={})
+    return row
+
+
+def _log_epoch(
+    writer: Any, out: Path, state: dict[str, Any], row: dict[str, Any], config: ModelConfig
+) -> None:
+    for k, v in row.items():
+        if k not in ("epoch", "step", "improved") and v not in (None, ""):
+            writer.add_scalar(f"epoch/{k}", float(v), state["step"])
+    writer.flush()
+    _write_csv(out / "metrics.csv", state["history"])
+    plot_curves(state["history"], out / "training_curves.png", title=f"{config.name}: {out}")
+
+
+def _summary_line(row: dict[str, Any], epochs: int) -> str:
+    parts = [
+        f"epoch {row['epoch']}/{epochs}",
+        f"step {row['step']}",
+        f"loss {row.get('loss', math.nan):.4f}",
+    ]
+    if "val_mIoU" in row:
+        parts.append(f"val mIoU {100 * row['val_mIoU']:.2f}%")
+    parts.append(f"best {100 * max(row['best_mIoU'], 0):.2f}%")
+    parts.append(f"{row['epoch_seconds']:.0f}s")
+    return " | ".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        train(args)
+    except (UsageError, DatasetError, CheckpointError) as exc:
+        print(f"branchseg train: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
