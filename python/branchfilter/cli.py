@@ -2,18 +2,29 @@
 
 ``branchfilter filter MASK`` writes ``mask_clean.png``, ``skeleton.png``, ``mask_filtered.png``
 (0/255), ``overlay.png`` (:func:`branchfilter.overlay.render_overlay`) and ``stats.json``;
-``branchfilter demo`` does the same on the shipped sample mask. User errors (a missing or
-unreadable file, a parameter out of range, an unwritable folder) print one line and exit with 2.
+``branchfilter demo`` does the same on the shipped sample mask. ``branchfilter run INPUT`` runs
+the whole pipeline (:class:`branchfilter.Pipeline`: the network, then the filter) on RGB images
+or a video. User errors (a missing or unreadable file, a parameter out of range, an unwritable
+folder, a model that is not in the format) print one line and exit with 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
-from dataclasses import fields
+import time
+import warnings
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
+from itertools import count, product
 from pathlib import Path
+from typing import Any, TextIO
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -21,10 +32,28 @@ from . import __version__
 from ._api import filter_mask
 from ._types import FilterParams, FilterResult
 from .data import sample_mask_path
-from .io import read_mask, write_png
+from .io import (
+    IMAGE_SUFFIXES,
+    VIDEO_SUFFIXES,
+    VideoReader,
+    image_files,
+    open_video_writer,
+    read_image,
+    read_mask,
+    write_png,
+)
 from .overlay import render_overlay
+from .pipeline import PROVIDERS, Pipeline, PipelineResult, library_versions, overlay_on_image
 
-__all__ = ["OUTPUT_FILES", "build_parser", "main", "run_filter", "write_outputs"]
+__all__ = [
+    "OUTPUT_FILES",
+    "RUN_FRAME_FILES",
+    "build_parser",
+    "main",
+    "run_command",
+    "run_filter",
+    "write_outputs",
+]
 
 PROG = "branchfilter"
 #: What ``filter`` and ``demo`` write into the output folder, in this order.
@@ -93,8 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     filter_parser.add_argument("mask", type=Path, metavar="MASK", help="the mask image file")
     _add_output_option(filter_parser, "branchfilter-out/<MASK stem>")
-    for field in fields(FilterParams):
-        filter_parser.add_argument(
+    run_parser = _add_run_parser(commands)
+    for command_parser, field in product((filter_parser, run_parser), fields(FilterParams)):
+        command_parser.add_argument(
             "--" + field.name.replace("_", "-"),
             dest=field.name,
             type=int,
@@ -108,6 +138,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="worker threads (the result does not depend on it); default: "
         "$BRANCHFILTER_NUM_THREADS, else every available core",
+    )
+    run_parser.add_argument(
+        "--threads",
+        type=_threads,
+        metavar="N",
+        help="cores for the network and then the filter (they run one after the other); "
+        "default: $BRANCHFILTER_NUM_THREADS, else every available core",
     )
 
     demo_parser = commands.add_parser(
@@ -217,11 +254,11 @@ def main(argv: list[str] | None = None) -> int:
         As argparse does: code 0 after ``--help`` or ``--version``, 2 for a usage error.
     """
     args = build_parser().parse_args(argv)
+    if args.command == "run":
+        return run_command(args)
     demo = args.command == "demo"
     try:
-        params = FilterParams(
-            **{field.name: getattr(args, field.name) for field in fields(FilterParams)}
-        )
+        params = _filter_params(args)
         mask_path = sample_mask_path() if demo else args.mask
         default_outdir = (
             Path("branchfilter-demo") if demo else Path("branchfilter-out") / mask_path.stem
@@ -237,3 +274,383 @@ def main(argv: list[str] | None = None) -> int:
         print("legend: yellow kept, red removed, green refined skeleton, pink circles junctions")
         print(f"look at the overlay: {outdir / 'overlay.png'}")
     return 0
+
+
+def _filter_params(args: argparse.Namespace) -> FilterParams:
+    """The filter parameters of the parsed options (``filter`` and ``run``)."""
+    return FilterParams(**{field.name: getattr(args, field.name) for field in fields(FilterParams)})
+
+
+# --- branchfilter run: RGB frames through the network and the filter --------------------------
+
+#: The filter layers ``run`` writes or draws (the overlay needs the first three).
+RUN_LAYERS = ("mask_clean", "skeleton_refined", "junctions", "mask_filtered")
+#: What ``run`` writes per frame, after the frame's name.
+RUN_FRAME_FILES = ("_mask.png", "_filtered.png", "_overlay.png", ".json")
+#: Frame rate of the annotated video when the source declares none.
+FALLBACK_FPS = 30.0
+#: Exit code after Ctrl-C, as shells report SIGINT.
+EXIT_INTERRUPTED = 130
+
+
+def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
+    """The ``run`` subcommand's parser, without the filter and thread options added later."""
+    run_parser: argparse.ArgumentParser = commands.add_parser(
+        "run",
+        help="segment RGB images or a video with the model, filter the masks, write overlays",
+        description=(
+            "Run the segmentation network (ONNX Runtime) and the filter on an image, a folder "
+            "of images or a video file. Per frame it writes NAME_mask.png (the network's branch "
+            "mask), NAME_filtered.png (the filtered mask), NAME_overlay.png and NAME.json "
+            "(statistics, parameters, model hash, versions, timings); for a video also "
+            "STEM_overlay.mp4 at the source frame rate; run.json sums the run up. A file that "
+            "cannot be read is reported and skipped, and the exit code is then 2; Ctrl-C stops "
+            "after the current frame and keeps what was written (exit code 130)."
+        ),
+    )
+    run_parser.add_argument(
+        "input",
+        type=Path,
+        metavar="INPUT",
+        help="an image file (8/16-bit, grey, RGB or RGBA), a folder of images or a video file "
+        f"({', '.join(sorted(VIDEO_SUFFIXES))})",
+    )
+    _add_output_option(run_parser, "branchfilter-run/<INPUT stem>")
+    run_parser.add_argument(
+        "--model",
+        type=Path,
+        metavar="PATH",
+        help="ONNX model in the format of docs/model-format.md (branchseg export); default: "
+        "the model shipped with branchfilter",
+    )
+    run_parser.add_argument(
+        "--provider",
+        choices=("auto", *PROVIDERS),
+        default="auto",
+        help="ONNX Runtime execution provider: auto takes TensorRT (FP16), then CUDA, then "
+        "the CPU, as far as this ONNX Runtime offers them (default: %(default)s)",
+    )
+    run_parser.add_argument(
+        "--trt-cache",
+        type=Path,
+        metavar="DIR",
+        help="folder for TensorRT engines, built on the first run at each input size "
+        "(default: $XDG_CACHE_HOME/branchfilter/tensorrt)",
+    )
+    return run_parser
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Carry out ``branchfilter run`` for the parsed ``args``; returns the exit code."""
+    # FFmpeg would print its own decoder errors for a damaged video; ours is one line.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
+    try:
+        # Any: the parameters are checked by FilterParams, and none is a Pipeline keyword.
+        filter_options: dict[str, Any] = _filter_params(args).as_dict()
+        frames, kind = _frame_source(args.input)
+        # Provider fallbacks come as warnings: one line each, as the errors.
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            pipeline = Pipeline(
+                args.model,
+                provider=args.provider,
+                threads=args.threads,
+                layers=RUN_LAYERS,
+                trt_cache_dir=args.trt_cache,
+                **filter_options,
+            )
+        for warning in caught:
+            print(f"{PROG}: warning: {warning.message}", file=sys.stderr)
+    except (OSError, ValueError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    outdir = args.outdir or Path("branchfilter-run") / args.input.stem
+    outputs = _RunOutputs(pipeline, args.input, kind, outdir)
+    return _run_frames(pipeline, frames, outputs, _Progress(frames.total, sys.stderr))
+
+
+#: One frame of an input: name, source file, index in a video, the image or the error reading
+#: it, and the milliseconds reading took.
+_Frame = tuple[str, Path, int | None, NDArray[np.uint8] | Exception, float]
+
+
+@dataclass
+class _Frames:
+    """The frames of an input, their number (None: unknown) and frame rate (videos)."""
+
+    items: Iterator[_Frame]
+    total: int | None
+    fps: float | None = None
+
+
+def _frame_source(path: Path) -> tuple[_Frames, str]:
+    """The frames of ``path`` and its kind ("image", "folder" or "video").
+
+    Raises
+    ------
+    OSError, ValueError
+        A missing input, an empty folder, a video OpenCV cannot open.
+    """
+    if path.is_dir():
+        images = image_files(path)
+        if not images:
+            suffixes = ", ".join(sorted(IMAGE_SUFFIXES))
+            raise ValueError(f"{path} holds no image files ({suffixes})")
+        return _Frames(_read_images(images), len(images)), "folder"
+    if not path.exists():
+        raise FileNotFoundError(f"no such file or folder: {path}")
+    if path.suffix.lower() in VIDEO_SUFFIXES:
+        video = VideoReader(path)
+        return _Frames(_read_video(video), video.frame_count, video.fps), "video"
+    # A single image is read now, so that a bad one is an error before anything is written.
+    start = time.perf_counter()
+    image = read_image(path)
+    read_ms = (time.perf_counter() - start) * 1e3
+    return _Frames(iter([(path.stem, path, None, image, read_ms)]), 1), "image"
+
+
+def _read_images(paths: list[Path]) -> Iterator[_Frame]:
+    stems = Counter(p.stem for p in paths)
+    for path in paths:
+        # a.png and a.jpg would write the same files: such names keep their suffix.
+        name = path.stem if stems[path.stem] == 1 else path.name.replace(".", "_")
+        start = time.perf_counter()
+        try:
+            image: NDArray[np.uint8] | Exception = read_image(path)
+        except (OSError, ValueError) as exc:
+            image = exc
+        yield name, path, None, image, (time.perf_counter() - start) * 1e3
+
+
+def _read_video(video: VideoReader) -> Iterator[_Frame]:
+    with video:
+        frames = iter(video)
+        for index in count():
+            start = time.perf_counter()
+            try:
+                image: NDArray[np.uint8] | Exception = next(frames)
+            except StopIteration:
+                return
+            except ValueError as exc:  # truncated: every decodable frame came before
+                image = exc
+            read_ms = (time.perf_counter() - start) * 1e3
+            yield f"frame_{index:06d}", video.path, index, image, read_ms
+            if isinstance(image, Exception):
+                return
+
+
+class _RunOutputs:
+    """Writes the files of one ``run``: per frame, the annotated video, run.json."""
+
+    def __init__(self, pipeline: Pipeline, source: Path, kind: str, outdir: Path) -> None:
+        self.pipeline, self.source, self.kind, self.outdir = pipeline, source, kind, outdir
+        self.frames = 0
+        self.last_overlay: Path | None = None
+        self.video_path: Path | None = None
+        self.video_fps: float | None = None
+        self._video: cv2.VideoWriter | None = None
+        self._totals: Counter[str] = Counter()
+        self._common = {
+            "params": pipeline.params.as_dict(),
+            "model": pipeline.model.as_dict(),
+            "providers": pipeline.providers,
+            "threads": pipeline.threads,
+            "versions": library_versions(),
+        }
+
+    def _start(self) -> None:
+        try:
+            self.outdir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OSError(
+                f"cannot create the output folder {self.outdir}: {exc.strerror or exc}"
+            ) from exc
+
+    def write(
+        self,
+        name: str,
+        source: Path,
+        index: int | None,
+        image: NDArray[np.uint8],
+        out: PipelineResult,
+        timings: dict[str, float],
+        fps: float | None,
+    ) -> None:
+        """Write the frame's files (and append it to the video); ``timings`` gets ``write``."""
+        if self.frames == 0:
+            self._start()
+        start = time.perf_counter()
+        overlay = overlay_on_image(image, out.filtered)
+        files = [self.outdir / (name + suffix) for suffix in RUN_FRAME_FILES]
+        write_png(files[0], _as_png(out.mask))
+        write_png(files[1], _as_png(out.mask_filtered))
+        write_png(files[2], overlay)
+        if self.kind == "video":
+            self._append_video(overlay, fps)
+        timings["write"] = (time.perf_counter() - start) * 1e3
+        mask_pixels = int(np.count_nonzero(out.mask))
+        record = {
+            "input": str(source),
+            **({} if index is None else {"frame": index}),
+            "shape": list(out.mask.shape),
+            "stats": {
+                "mask_pixels": mask_pixels,
+                "mask_ratio": mask_pixels / out.mask.size,
+                **out.filtered.stats,
+            },
+            "timings_ms": {**timings, "filter_stages": out.filtered.timings},
+            **self._common,
+        }
+        _write_json(files[3], record)
+        self.frames += 1
+        self.last_overlay = files[2]
+        self._totals.update(timings)
+
+    def _append_video(self, overlay: NDArray[np.uint8], fps: float | None) -> None:
+        if self._video is None:
+            self.video_fps = fps or FALLBACK_FPS
+            self.video_path = self.outdir / f"{self.source.stem}_overlay.mp4"
+            height, width = overlay.shape[:2]
+            self._video = open_video_writer(self.video_path, self.video_fps, (width, height))
+        self._video.write(overlay)
+
+    def close(self, failed: list[dict[str, str]], interrupted: bool, elapsed: float) -> None:
+        """Finish the video and write run.json (when a frame was written)."""
+        if self._video is not None:
+            self._video.release()
+            self._video = None
+        if self.frames == 0:
+            return
+        summary = {
+            "input": str(self.source),
+            "kind": self.kind,
+            "frames": self.frames,
+            "failed": failed,
+            "interrupted": interrupted,
+            "video": None if self.video_path is None else str(self.video_path),
+            "video_fps": self.video_fps,
+            "elapsed_s": elapsed,
+            "frames_per_second": self.frames / elapsed if elapsed > 0 else None,
+            "mean_timings_ms": {k: v / self.frames for k, v in self._totals.items()},
+            **self._common,
+        }
+        _write_json(self.outdir / "run.json", summary)
+
+    def mean(self, key: str) -> float:
+        return self._totals[key] / max(self.frames, 1)
+
+
+def _write_json(path: Path, record: dict[str, Any]) -> None:
+    try:
+        path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise OSError(f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+def _run_frames(
+    pipeline: Pipeline, frames: _Frames, outputs: _RunOutputs, progress: _Progress
+) -> int:
+    """The frame loop of ``run``: bad inputs are reported and skipped, Ctrl-C stops cleanly."""
+    failed: list[dict[str, str]] = []
+    interrupted = fatal = False
+    start = time.perf_counter()
+    try:
+        for name, source, index, image, read_ms in frames.items:
+            if isinstance(image, Exception):
+                failed.append({"input": str(source), "error": str(image)})
+                skipped = " (skipped)" if index is None else ""
+                progress.message(f"{PROG}: error: {image}{skipped}")
+                continue
+            out = pipeline(image)
+            timings = {"read": read_ms, **out.timings}
+            outputs.write(name, source, index, image, out, timings, frames.fps)
+            progress.update(outputs.frames + len(failed))
+    except KeyboardInterrupt:
+        interrupted = True
+    except (OSError, ValueError, RuntimeError) as exc:
+        # A model that misbehaves, ONNX Runtime failing, an output that cannot be written:
+        # nothing later would go better. Keep what was written and stop.
+        fatal = True
+        failed.append({"input": str(outputs.source), "error": str(exc)})
+        progress.message(f"{PROG}: error: {exc}")
+    finally:
+        progress.close()
+        outputs.close(failed, interrupted, time.perf_counter() - start)
+    print(_run_summary(outputs, failed, time.perf_counter() - start))
+    if interrupted:
+        print(f"{PROG}: interrupted; kept what was written in {outputs.outdir}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 2 if failed or fatal else 0
+
+
+def _run_summary(outputs: _RunOutputs, failed: list[dict[str, str]], elapsed: float) -> str:
+    if outputs.frames == 0:
+        return f"no frame written ({len(failed)} failed)"
+    rate = outputs.frames / elapsed if elapsed > 0 else float("nan")
+    lines = [
+        f"wrote {outputs.frames} frame{'s' * (outputs.frames != 1)} to {outputs.outdir} "
+        f"({len(failed)} failed): "
+        f"NAME{', NAME'.join(RUN_FRAME_FILES)} each, run.json",
+        f"per frame: segment {outputs.mean('segment'):.1f} ms, filter "
+        f"{outputs.mean('filter'):.1f} ms, {rate:.2f} frames/s with reading and writing "
+        f"({', '.join(outputs.pipeline.providers)}, {outputs.pipeline.threads} threads)",
+        "legend: yellow kept, red removed, green refined skeleton, pink circles junctions",
+    ]
+    if outputs.video_path is not None:
+        lines.append(f"look at the video: {outputs.video_path}")
+    elif outputs.last_overlay is not None:
+        lines.append(f"look at the overlay: {outputs.last_overlay}")
+    return "\n".join(lines)
+
+
+class _Progress:
+    """A one-line progress report with frames per second on stderr; silent unless a terminal."""
+
+    def __init__(self, total: int | None, stream: TextIO, *, interval: float = 0.2) -> None:
+        self.total, self.stream, self.interval = total, stream, interval
+        self.enabled = stream.isatty()
+        self._start = self._shown = time.perf_counter()
+        self._drawn = False
+        self._done = 0
+
+    def update(self, done: int) -> None:
+        """``done`` frames are finished; redraw at most every ``interval`` seconds."""
+        self._done = done
+        now = time.perf_counter()
+        if self.enabled and (now - self._shown >= self.interval or done == self.total):
+            self._shown = now
+            self._draw(now)
+
+    def _draw(self, now: float) -> None:
+        elapsed = now - self._start
+        rate = self._done / elapsed if elapsed > 0 else 0.0
+        if self.total:
+            width = 24
+            filled = min(width, width * self._done // self.total)
+            left = (self.total - self._done) / rate if rate > 0 else float("nan")
+            eta = f"{int(left) // 60}:{int(left) % 60:02d}" if math.isfinite(left) else "?"
+            text = (
+                f"[{'#' * filled}{'.' * (width - filled)}] {self._done}/{self.total} frames "
+                f"{rate:.2f} fps ETA {eta}"
+            )
+        else:
+            text = f"{self._done} frames {rate:.2f} fps"
+        self.stream.write(f"\r\x1b[K{text}")
+        self.stream.flush()
+        self._drawn = True
+
+    def message(self, line: str) -> None:
+        """Print ``line`` on its own line (above the progress line, which is redrawn)."""
+        if self._drawn:
+            self.stream.write("\r\x1b[K")
+        print(line, file=self.stream, flush=True)
+        if self._drawn:
+            self._draw(time.perf_counter())
+
+    def close(self) -> None:
+        """End the progress line."""
+        if self._drawn:
+            self._draw(time.perf_counter())
+            self.stream.write("\n")
+            self.stream.flush()
+            self._drawn = False

@@ -1,4 +1,4 @@
-"""Reading segmentation masks from image files and writing PNGs, with OpenCV.
+"""Reading masks, photos and videos and writing PNGs and videos, with OpenCV.
 
 Files go through ``numpy.fromfile`` / ``cv2.imdecode`` (and ``cv2.imencode`` / ``tofile``)
 rather than ``cv2.imread`` / ``cv2.imwrite``, which cannot open non-ASCII paths on Windows.
@@ -6,16 +6,28 @@ rather than ``cv2.imread`` / ``cv2.imwrite``, which cannot open non-ASCII paths 
 
 from __future__ import annotations
 
+import math
 import os
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["read_mask", "write_png"]
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "VIDEO_SUFFIXES",
+    "VideoReader",
+    "image_files",
+    "open_video_writer",
+    "read_image",
+    "read_mask",
+    "write_png",
+]
 
 
 def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
@@ -46,19 +58,7 @@ def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
         NaN or infinity.
     """
     path = Path(path)
-    if path.is_dir():
-        raise IsADirectoryError(f"{path} is a folder, not an image file")
-    if not path.exists():
-        raise FileNotFoundError(f"no such file: {path}")
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as exc:
-        raise OSError(f"cannot open {path}: {exc.strerror or exc}") from exc
-    # imdecode rejects an empty buffer with cv2.error instead of returning None.
-    with _opencv_warnings_off():
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if image is None:
-        raise ValueError(f"cannot read {path} as an image")
+    image = _decode(path, cv2.IMREAD_UNCHANGED)
     if image.dtype.kind == "f" and not np.isfinite(image).all():
         raise ValueError(f"{path} holds NaN or infinity; threshold it into a mask first")
     if image.ndim == 2:
@@ -70,6 +70,209 @@ def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     else:
         foreground = (image != 0).any(axis=2)
     return foreground.astype(np.uint8)
+
+
+def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
+    """Read a photo as an 8-bit RGB image, the input of :class:`branchfilter.Pipeline`.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Any 8- or 16-bit image OpenCV decodes (PNG, JPEG, TIFF, BMP, WebP, ...): grey is
+        repeated into three channels, alpha is dropped, 16-bit values are scaled to 8 bits
+        (``round(v / 257)``), and the EXIF orientation of JPEGs is applied.
+
+    Returns
+    -------
+    ndarray of uint8, shape (H, W, 3)
+        RGB (not OpenCV's usual BGR), C-contiguous.
+
+    Raises
+    ------
+    FileNotFoundError, IsADirectoryError, OSError
+        As :func:`read_mask`.
+    ValueError
+        If OpenCV cannot decode the file, or it holds floating-point pixels.
+    """
+    path = Path(path)
+    # One decoder call does the grey, alpha, palette and BGR -> RGB conversions.
+    image = _decode(path, cv2.IMREAD_COLOR_RGB | cv2.IMREAD_ANYDEPTH)
+    if image.dtype == np.uint16:
+        return ((image.astype(np.uint32) + 128) // 257).astype(np.uint8)
+    if image.dtype != np.uint8:
+        raise ValueError(
+            f"{path} has {image.dtype} pixels; convert it to 8 or 16 bits per channel first"
+        )
+    return image
+
+
+#: Suffixes of the files :func:`image_files` takes from a folder (formats OpenCV decodes).
+IMAGE_SUFFIXES = frozenset(
+    {".png", ".jpg", ".jpeg", ".jpe", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".ppm", ".pgm"}
+    | {".pnm", ".pbm"}
+)
+#: Suffixes ``branchfilter run`` opens as videos (FFmpeg through OpenCV).
+VIDEO_SUFFIXES = frozenset(
+    {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".ts"}
+)
+
+
+def image_files(folder: str | os.PathLike[str]) -> list[Path]:
+    """The image files of ``folder`` (by suffix, not recursive), in natural order.
+
+    Natural order sorts ``frame_2.png`` before ``frame_10.png``. Hidden files are left out.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``folder`` does not exist.
+    NotADirectoryError
+        If it is not a folder.
+    OSError
+        If it cannot be listed.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        raise FileNotFoundError(f"no such folder: {folder}")
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{folder} is not a folder")
+    try:
+        entries = list(folder.iterdir())
+    except OSError as exc:
+        raise OSError(f"cannot list {folder}: {exc.strerror or exc}") from exc
+    images = [
+        p
+        for p in entries
+        if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and not p.is_dir()
+    ]
+    return sorted(images, key=_natural_key)
+
+
+def _natural_key(path: Path) -> list[tuple[int, int | str]]:
+    return [(0, int(t)) if t.isdigit() else (1, t) for t in re.split(r"(\d+)", path.name) if t]
+
+
+class VideoReader:
+    """The frames of a video file as RGB images, with OpenCV's FFmpeg backend.
+
+    Iterate over it once; use it as a context manager (or call :meth:`close`).
+
+    Attributes
+    ----------
+    path : Path
+        The file.
+    fps : float or None
+        The frame rate the container declares (None when it declares none).
+    frame_count : int or None
+        The number of frames it declares (None when unknown; FFmpeg estimates it from the
+        duration for some containers).
+    frames_read : int
+        Frames decoded so far.
+
+    Raises
+    ------
+    FileNotFoundError, IsADirectoryError
+        A missing path or a folder.
+    ValueError
+        If OpenCV cannot open the file as a video; during iteration, if no frame can be decoded
+        or the video ends more than one frame before its declared frame count (a truncated or
+        damaged file), after yielding every frame it could decode.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = _existing_file(Path(path), "a video")
+        with _opencv_warnings_off():
+            self._capture = cv2.VideoCapture(str(self.path))
+        if not self._capture.isOpened():
+            self._capture.release()
+            raise ValueError(f"cannot open {self.path} as a video")
+        fps = self._capture.get(cv2.CAP_PROP_FPS)
+        count = self._capture.get(cv2.CAP_PROP_FRAME_COUNT)
+        self.fps: float | None = fps if math.isfinite(fps) and 0 < fps <= 1000 else None
+        self.frame_count: int | None = int(count) if math.isfinite(count) and count > 0 else None
+        self.frames_read = 0
+
+    def __iter__(self) -> Iterator[NDArray[np.uint8]]:
+        while True:
+            with _opencv_warnings_off():
+                ok, frame = self._capture.read()
+            if not ok:
+                break
+            self.frames_read += 1
+            rgb = np.empty(frame.shape, np.uint8)
+            cv2.cvtColor(frame, cv2.COLOR_BGR2RGB, dst=rgb)
+            yield rgb
+        if self.frames_read == 0:
+            raise ValueError(f"cannot decode any frame of {self.path}")
+        # Declared counts of some containers are estimates: one frame short is not an error.
+        if self.frame_count is not None and self.frames_read + 1 < self.frame_count:
+            raise ValueError(
+                f"{self.path} ended after {self.frames_read} of its {self.frame_count} frames: "
+                "the file is truncated or damaged"
+            )
+
+    def close(self) -> None:
+        """Release the file."""
+        self._capture.release()
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+#: The codec :func:`open_video_writer` uses for each suffix (what OpenCV's pip wheels encode).
+VIDEO_CODECS = {".mp4": "mp4v", ".avi": "MJPG"}
+
+
+def open_video_writer(
+    path: str | os.PathLike[str], fps: float, size: tuple[int, int]
+) -> cv2.VideoWriter:
+    """Open ``path`` for writing BGR frames of ``size = (width, height)`` at ``fps``.
+
+    ``.mp4`` gets MPEG-4 part 2 (``mp4v``), ``.avi`` Motion JPEG: both are in the FFmpeg that
+    OpenCV's wheels ship, unlike H.264.
+
+    Raises
+    ------
+    ValueError
+        For a suffix other than ``.mp4`` and ``.avi``.
+    OSError
+        If OpenCV cannot open the file for writing.
+    """
+    path = Path(path)
+    codec = VIDEO_CODECS.get(path.suffix.lower())
+    if codec is None:
+        raise ValueError(f"cannot write {path}: videos are written as {', '.join(VIDEO_CODECS)}")
+    with _opencv_warnings_off():
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*codec), fps, size)
+    if not writer.isOpened():
+        raise OSError(f"cannot write the video {path} ({codec} at {fps} fps, size {size})")
+    return writer
+
+
+def _existing_file(path: Path, what: str) -> Path:
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder, not {what} file")
+    if not path.exists():
+        raise FileNotFoundError(f"no such file: {path}")
+    return path
+
+
+def _decode(path: Path, flags: int) -> NDArray[Any]:
+    """Read and decode an image file; the errors of :func:`read_mask`."""
+    _existing_file(path, "an image")
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise OSError(f"cannot open {path}: {exc.strerror or exc}") from exc
+    # imdecode rejects an empty buffer with cv2.error instead of returning None.
+    with _opencv_warnings_off():
+        image = cv2.imdecode(data, flags) if data.size else None
+    if image is None:
+        raise ValueError(f"cannot read {path} as an image")
+    return image
 
 
 @contextmanager

@@ -1,0 +1,766 @@
+"""The perception pipeline of the paper's Figure 1: RGB frame -> segmentation network -> filter.
+
+:class:`Pipeline` runs an ONNX model in ONNX Runtime (TensorRT, CUDA or the CPU), turns its
+logits into a branch mask and hands that to the topology-guided structural filter
+(:class:`branchfilter.Filter`). The model must follow ``docs/model-format.md`` (what
+``branchseg.export`` writes): one input ``image`` (normalized RGB, NCHW ``float32``, height and
+width multiples of the model's stride), one output ``logits`` at input resolution, and the
+``branchfilter.*`` metadata; anything else is refused with a :class:`ModelError` that says what
+is wrong.
+
+ONNX Runtime is imported on first use, so ``import branchfilter`` stays quick for filter-only
+users.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import time
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ._api import Filter, default_threads
+from ._core import __version__
+from ._types import FilterResult
+from ._validation import check_int, check_threads
+from .overlay import BACKGROUND, render_overlay
+
+__all__ = [
+    "FORMAT_VERSION",
+    "MIN_OPSET",
+    "PROVIDERS",
+    "ModelError",
+    "ModelInfo",
+    "Pipeline",
+    "PipelineResult",
+    "default_model_path",
+    "library_versions",
+    "overlay_on_image",
+    "provider_config",
+    "read_model_info",
+]
+
+#: The version of docs/model-format.md this module reads.
+FORMAT_VERSION = 1
+#: The oldest ONNX opset (default domain) the format allows.
+MIN_OPSET = 17
+#: ``provider=`` choices and the ONNX Runtime execution providers they stand for, fastest first.
+#: "auto" tries them in this order and uses the first ones this ONNX Runtime build offers.
+PROVIDERS: dict[str, str] = {
+    "tensorrt": "TensorrtExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "cpu": "CPUExecutionProvider",
+}
+#: The default model, shipped in the package (``branchfilter/models/``).
+DEFAULT_MODEL = ("models", "branchseg.onnx")
+_METADATA_KEYS = ("format", "mean", "std", "stride", "classes", "config")
+_INPUT, _OUTPUT = "image", "logits"
+
+
+class ModelError(ValueError):
+    """A file that is not a model in the format of ``docs/model-format.md``."""
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What a model file declares about itself (its ``branchfilter.*`` metadata).
+
+    Attributes
+    ----------
+    path : Path
+        The model file.
+    sha256 : str
+        Hex digest of the file's bytes, for the record.
+    opset : int
+        The ONNX opset of the default domain.
+    mean, std : tuple of float
+        Normalization, RGB, on the 0..1 scale: the network sees ``(pixel / 255 - mean) / std``.
+    stride : int
+        Input height and width must be multiples of it (the pipeline pads).
+    classes : tuple of str
+        Class names, index 0 background.
+    branch_index : int
+        ``classes.index("branch")``: the mask is ``argmax(logits) == branch_index``.
+    config : dict
+        The exporter's description of the model (free form).
+    """
+
+    path: Path
+    sha256: str
+    opset: int
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    stride: int
+    classes: tuple[str, ...]
+    branch_index: int
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return {
+            "path": str(self.path),
+            "sha256": self.sha256,
+            "opset": self.opset,
+            "mean": list(self.mean),
+            "std": list(self.std),
+            "stride": self.stride,
+            "classes": list(self.classes),
+            "config": self.config,
+        }
+
+
+def default_model_path() -> Path:
+    """Path of the model shipped in the package, ``branchfilter/models/branchseg.onnx``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the installed package has no model file.
+    """
+    resource = files("branchfilter").joinpath(*DEFAULT_MODEL)
+    if not isinstance(resource, Path) or not resource.is_file():
+        raise FileNotFoundError(
+            f"the default model is missing from the installed package (expected {resource}); "
+            "pass the path of an exported model instead (branchseg export)"
+        )
+    return resource
+
+
+def read_model_info(path: str | os.PathLike[str]) -> ModelInfo:
+    """Read and check the opset and ``branchfilter.*`` metadata of an ONNX model file.
+
+    The file is parsed with a minimal protobuf reader (the ``onnx`` package is not a runtime
+    dependency); the graph itself is checked when ONNX Runtime loads it (:class:`Pipeline`).
+
+    Parameters
+    ----------
+    path : str or path-like
+        An ONNX model written by ``branchseg.export`` (``docs/model-format.md``).
+
+    Returns
+    -------
+    ModelInfo
+
+    Raises
+    ------
+    FileNotFoundError, IsADirectoryError, OSError
+        A missing, folder or unreadable path.
+    ModelError
+        A file that is not an ONNX model, an opset below 17, or missing or malformed metadata.
+    """
+    info, _ = _load_model(Path(path))
+    return info
+
+
+def _load_model(path: Path) -> tuple[ModelInfo, bytes]:
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder, not an ONNX model file")
+    if not path.exists():
+        raise FileNotFoundError(f"no such model file: {path}")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise OSError(f"cannot open {path}: {exc.strerror or exc}") from exc
+    try:
+        opsets, metadata = _scan_model_proto(data)
+    except ValueError as exc:
+        raise ModelError(f"{path} is not an ONNX model ({exc})") from exc
+    opset = opsets.get("", opsets.get("ai.onnx"))
+    if opset is None or opset < MIN_OPSET:
+        raise ModelError(
+            f"{path} uses ONNX opset {opset}; the model format needs opset {MIN_OPSET} or later"
+        )
+    fields = _check_metadata(path, metadata)
+    info = ModelInfo(path=path, sha256=hashlib.sha256(data).hexdigest(), opset=opset, **fields)
+    return info, data
+
+
+def _varint(data: bytes, pos: int) -> tuple[int, int]:
+    """Decode the protobuf varint at ``pos``; returns it and the position after it."""
+    value = shift = 0
+    while True:
+        if pos >= len(data) or shift > 63:
+            raise ValueError("malformed protobuf varint")
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        shift += 7
+        if not byte & 0x80:
+            return value, pos
+
+
+def _fields(data: bytes) -> Iterable[tuple[int, int | bytes]]:
+    """The (field number, value) pairs of one protobuf message; LEN values as bytes."""
+    pos = 0
+    while pos < len(data):
+        tag, pos = _varint(data, pos)
+        number, wire = tag >> 3, tag & 7
+        value: int | bytes
+        if number == 0:
+            raise ValueError("protobuf field number 0")
+        if wire == 0:
+            value, pos = _varint(data, pos)
+        elif wire in (1, 5):
+            end = pos + (8 if wire == 1 else 4)
+            value, pos = int.from_bytes(data[pos:end], "little"), end
+        elif wire == 2:
+            length, pos = _varint(data, pos)
+            value, pos = data[pos : pos + length], pos + length
+        else:
+            raise ValueError(f"unsupported protobuf wire type {wire}")
+        if pos > len(data):
+            raise ValueError("truncated protobuf message")
+        yield number, value
+
+
+def _scan_model_proto(data: bytes) -> tuple[dict[str, int], dict[str, str]]:
+    """Opsets (domain -> version) and metadata_props of a serialized ``onnx.ModelProto``.
+
+    Field numbers from onnx.proto: 7 graph, 8 opset_import (1 domain, 2 version), 14
+    metadata_props (1 key, 2 value).
+    """
+    opsets: dict[str, int] = {}
+    metadata: dict[str, str] = {}
+    has_graph = False
+    for number, value in _fields(data):
+        if number == 7:
+            has_graph = isinstance(value, bytes)
+        elif number in (8, 14):
+            if not isinstance(value, bytes):
+                raise ValueError("malformed ModelProto")
+            entry = {n: v for n, v in _fields(value)}
+            if number == 8:
+                domain, version = entry.get(1, b""), entry.get(2, 1)
+                if not isinstance(domain, bytes) or not isinstance(version, int):
+                    raise ValueError("malformed opset_import")
+                opsets[domain.decode("utf-8", "replace")] = version
+            else:
+                key, text = entry.get(1, b""), entry.get(2, b"")
+                if not isinstance(key, bytes) or not isinstance(text, bytes):
+                    raise ValueError("malformed metadata_props")
+                metadata[key.decode("utf-8", "replace")] = text.decode("utf-8", "replace")
+    if not has_graph:
+        raise ValueError("no graph found")
+    return opsets, metadata
+
+
+def _check_metadata(path: Path, metadata: dict[str, str]) -> dict[str, Any]:
+    """The fields of :class:`ModelInfo` from the metadata, each checked against the format."""
+    missing = [f"branchfilter.{k}" for k in _METADATA_KEYS if f"branchfilter.{k}" not in metadata]
+    if missing:
+        raise ModelError(
+            f"{path} has no {', '.join(missing)} metadata: it was not exported by branchseg "
+            "(see docs/model-format.md)"
+        )
+
+    def bad(key: str, expected: str) -> ModelError:
+        return ModelError(
+            f"{path}: metadata branchfilter.{key} must be {expected}, "
+            f"got {metadata[f'branchfilter.{key}']!r}"
+        )
+
+    def parse(key: str, expected: str) -> Any:
+        try:
+            return json.loads(metadata[f"branchfilter.{key}"])
+        except json.JSONDecodeError:
+            raise bad(key, expected) from None
+
+    version = parse("format", f"the format version {FORMAT_VERSION}")
+    if type(version) is not int or version != FORMAT_VERSION:
+        raise bad("format", f"the format version {FORMAT_VERSION}")
+    triples = {}
+    for key, low, expected in (
+        ("mean", 0.0, "a JSON list of 3 numbers in 0..1"),
+        ("std", math.ulp(0.0), "a JSON list of 3 positive numbers"),
+    ):
+        values = parse(key, expected)
+        if (
+            not isinstance(values, list)
+            or len(values) != 3
+            or not all(type(v) in (int, float) and math.isfinite(v) and v >= low for v in values)
+            or (key == "mean" and not all(v <= 1 for v in values))
+        ):
+            raise bad(key, expected)
+        triples[key] = tuple(float(v) for v in values)
+    stride = parse("stride", "a positive integer")
+    if type(stride) is not int or stride < 1:
+        raise bad("stride", "a positive integer")
+    classes = parse("classes", 'a JSON list of class names starting with "background"')
+    if (
+        not isinstance(classes, list)
+        or len(classes) < 2
+        or not all(isinstance(c, str) for c in classes)
+        or len(set(classes)) != len(classes)
+        or classes[0] != "background"
+    ):
+        raise bad("classes", 'a JSON list of distinct class names starting with "background"')
+    if "branch" not in classes:
+        raise bad("classes", 'a list of class names that includes "branch"')
+    config = parse("config", "a JSON object")
+    if not isinstance(config, dict):
+        raise bad("config", "a JSON object")
+    return {
+        "mean": triples["mean"],
+        "std": triples["std"],
+        "stride": stride,
+        "classes": tuple(classes),
+        "branch_index": classes.index("branch"),
+        "config": config,
+    }
+
+
+def provider_config(
+    provider: str = "auto",
+    *,
+    available: Sequence[str] | None = None,
+    device_id: int = 0,
+    trt_cache_dir: str | os.PathLike[str] | None = None,
+    trt_fp16: bool = True,
+) -> list[tuple[str, dict[str, Any]]]:
+    """The ONNX Runtime execution providers, with their options, for a ``provider=`` choice.
+
+    Parameters
+    ----------
+    provider : {"auto", "tensorrt", "cuda", "cpu"}
+        "auto": every provider of :data:`PROVIDERS` this ONNX Runtime offers, fastest first.
+        "tensorrt" (then CUDA for the nodes TensorRT cannot take, then the CPU), "cuda" (then
+        the CPU) or "cpu". A provider that is asked for but not offered is left out with a
+        ``RuntimeWarning``: the CPU always remains.
+    available : sequence of str, optional
+        The providers to choose from; default ``onnxruntime.get_available_providers()``.
+    device_id : int
+        The GPU for TensorRT and CUDA.
+    trt_cache_dir : str or path-like, optional
+        Where TensorRT keeps its engines and timing cache, so that only the first run of a model
+        at a new input size builds an engine (minutes on a Jetson); default
+        ``$XDG_CACHE_HOME/branchfilter/tensorrt`` (``~/.cache/...``).
+    trt_fp16 : bool
+        Let TensorRT use FP16 kernels (the paper's deployment setting).
+
+    Returns
+    -------
+    list of (str, dict)
+        Provider names and options, in order, for ``onnxruntime.InferenceSession(providers=...)``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``provider``.
+
+    Examples
+    --------
+    >>> [name for name, _ in provider_config("auto", available=["CPUExecutionProvider"])]
+    ['CPUExecutionProvider']
+    >>> config = provider_config("cuda", available=list(PROVIDERS.values()), device_id=1)
+    >>> config[0]
+    ('CUDAExecutionProvider', {'device_id': 1})
+    """
+    choices = ("auto", *PROVIDERS)
+    if provider not in choices:
+        raise ValueError(f"provider must be one of {', '.join(choices)}; got {provider!r}")
+    device_id = check_int("device_id", device_id, 0, 1024)
+    if available is None:
+        available = _onnxruntime().get_available_providers()
+    order = list(PROVIDERS)
+    wanted = order if provider == "auto" else order[order.index(provider) :]
+    cache = Path(trt_cache_dir) if trt_cache_dir is not None else _default_trt_cache()
+    options: dict[str, dict[str, Any]] = {
+        "tensorrt": {
+            "device_id": device_id,
+            "trt_fp16_enable": bool(trt_fp16),
+            "trt_engine_cache_enable": True,
+            "trt_engine_cache_path": str(cache),
+            "trt_timing_cache_enable": True,
+            "trt_timing_cache_path": str(cache),
+        },
+        "cuda": {"device_id": device_id},
+        "cpu": {},
+    }
+    chosen = [
+        (PROVIDERS[name], options[name])
+        for name in wanted
+        if name == "cpu" or PROVIDERS[name] in available
+    ]
+    if provider != "auto" and chosen[0][0] != PROVIDERS[provider]:
+        warnings.warn(
+            f"ONNX Runtime here has no {PROVIDERS[provider]} (it offers {', '.join(available)}); "
+            f"running on {chosen[0][0]}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return chosen
+
+
+def _default_trt_cache() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "branchfilter" / "tensorrt"
+
+
+def _make_folder(path: Path, what: str) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot create {what} folder {path}: {exc.strerror or exc}") from exc
+
+
+def _onnxruntime() -> Any:
+    """The onnxruntime module, imported on first use (it takes ~0.15 s to import)."""
+    import onnxruntime  # type: ignore[import-untyped]
+
+    return onnxruntime
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+@dataclass(frozen=True, eq=False)
+class PipelineResult:
+    """The output of :class:`Pipeline` for one frame.
+
+    Attributes
+    ----------
+    mask : ndarray of bool, shape (H, W)
+        The network's branch mask (``argmax == branch``), at the frame's size.
+    filtered : FilterResult
+        The filter's layers and statistics for ``mask``; ``filtered.timings`` has its stages.
+    timings : dict
+        Milliseconds: ``preprocess`` (normalization, padding), ``inference`` (ONNX Runtime),
+        ``postprocess`` (argmax, crop), ``segment`` (the three), ``filter`` and ``total``.
+    """
+
+    mask: NDArray[np.bool_]
+    filtered: FilterResult
+    timings: dict[str, float]
+
+    @property
+    def mask_filtered(self) -> NDArray[np.bool_]:
+        """The refined mask: branch regions the filter keeps as stable."""
+        return self.filtered.layer("mask_filtered")
+
+
+class Pipeline:
+    """RGB frame in, branch mask and filtered mask out: the network in ONNX Runtime + the filter.
+
+    Parameters
+    ----------
+    model : str or path-like, optional
+        An ONNX model in the format of ``docs/model-format.md``; default the model shipped in
+        the package (:func:`default_model_path`).
+    provider : {"auto", "tensorrt", "cuda", "cpu"}
+        Execution providers, as :func:`provider_config` chooses them. When a GPU provider is
+        offered but fails to start (no device, missing CUDA libraries), the model runs on the
+        CPU with a ``RuntimeWarning``. :attr:`providers` says what runs.
+    threads : int, optional
+        Cores to use; default :func:`branchfilter.default_threads` (the affinity mask, or
+        ``$BRANCHFILTER_NUM_THREADS``). Segmentation and filter run one after the other, so
+        each gets all of them: ONNX Runtime's intra-op pool (``threads`` including the calling
+        thread, no inter-op pool, no spinning once an inference ends, which would take the cores
+        from the filter) and then the filter's workers.
+    layers : iterable of str, optional
+        The filter layers to compute (:func:`branchfilter.filter_mask`); default all.
+    device_id : int
+        GPU for TensorRT and CUDA.
+    trt_cache_dir : str or path-like, optional
+        TensorRT engine and timing cache (:func:`provider_config`).
+    **params
+        The filter's parameters (:class:`branchfilter.FilterParams`).
+
+    Raises
+    ------
+    FileNotFoundError
+        A missing model file (or no shipped model when ``model`` is None).
+    ModelError
+        A file that is not a model of the format: not ONNX, old opset, missing or bad metadata,
+        wrong input or output, a ``logits`` output whose class count differs from the metadata.
+    TypeError, ValueError
+        Bad filter parameters, threads or provider.
+
+    Notes
+    -----
+    A pipeline keeps a padded input buffer between frames of the same size; use one per
+    thread.
+
+    Examples
+    --------
+    >>> pipeline = Pipeline("branchseg.onnx")                  # doctest: +SKIP
+    >>> out = pipeline(rgb)                                    # doctest: +SKIP
+    >>> out.mask_filtered, out.timings["segment"], out.timings["filter"]  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        model: str | os.PathLike[str] | None = None,
+        *,
+        provider: str = "auto",
+        threads: int | None = None,
+        layers: Iterable[str] | None = None,
+        device_id: int = 0,
+        trt_cache_dir: str | os.PathLike[str] | None = None,
+        **params: Any,
+    ) -> None:
+        checked = check_threads(threads)
+        self.threads: int = default_threads() if checked is None else checked
+        self._filter = Filter(layers=layers, threads=self.threads, **params)
+        self.params = self._filter.params
+        chosen = provider_config(provider, device_id=device_id, trt_cache_dir=trt_cache_dir)
+        for name, options in chosen:
+            if name == PROVIDERS["tensorrt"]:
+                _make_folder(Path(options["trt_engine_cache_path"]), "the TensorRT cache")
+        path = default_model_path() if model is None else Path(model)
+        self.model, data = _load_model(path)
+        self._session = self._start_session(data, chosen)
+        #: The execution providers ONNX Runtime uses, in order of preference.
+        self.providers: list[str] = list(self._session.get_providers())
+        self._check_graph()
+        stride = self.model.stride
+        std = np.asarray(self.model.std, np.float64)
+        # (pixel / 255 - mean) / std as one multiply-add per pixel, in float32.
+        self._scale = (1.0 / (255.0 * std)).astype(np.float32)
+        self._offset = (-np.asarray(self.model.mean, np.float64) / std).astype(np.float32)
+        self._stride = stride
+        self._buffer: NDArray[np.float32] = np.zeros((1, 3, 0, 0), np.float32)
+
+    def _start_session(self, data: bytes, chosen: list[tuple[str, dict[str, Any]]]) -> Any:
+        ort = _onnxruntime()
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = self.threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # Spinning intra-op threads would keep the cores busy while the filter runs next.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.log_severity_level = 3  # errors only: our own messages say what matters
+        names = [name for name, _ in chosen]
+        try:
+            # ONNX Runtime's own fallback prints to stdout; this one warns once instead.
+            return ort.InferenceSession(
+                data,
+                options,
+                providers=names,
+                provider_options=[opts for _, opts in chosen],
+                enable_fallback=0,
+            )
+        # ONNX Runtime's exceptions share no base class below Exception.
+        except Exception as exc:
+            if names == [PROVIDERS["cpu"]]:
+                raise ModelError(
+                    f"ONNX Runtime cannot load {self.model.path}: {_first_line(exc)}"
+                ) from exc
+            warnings.warn(
+                f"could not start {', '.join(names[:-1])} ({_first_line(exc)}); running on the CPU",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return self._start_session(data, [(PROVIDERS["cpu"], {})])
+
+    def _check_graph(self) -> None:
+        path, classes = self.model.path, len(self.model.classes)
+        inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
+        if [i.name for i in inputs] != [_INPUT] or [o.name for o in outputs] != [_OUTPUT]:
+            raise ModelError(
+                f"{path} has inputs {[i.name for i in inputs]} and outputs "
+                f"{[o.name for o in outputs]}; the format needs one input {_INPUT!r} and one "
+                f"output {_OUTPUT!r}"
+            )
+        image, logits = inputs[0], outputs[0]
+        for arg, channels in ((image, 3), (logits, classes)):
+            shape = arg.shape
+            if arg.type != "tensor(float)" or len(shape) != 4:
+                raise ModelError(
+                    f"{path}: {arg.name!r} is a {arg.type} of shape {shape}; "
+                    "the format needs float32 (batch, channels, height, width)"
+                )
+            if isinstance(shape[1], int) and shape[1] != channels:
+                what = "3 (RGB)" if arg is image else f"{classes}: {self.model.classes}"
+                raise ModelError(f"{path}: {arg.name!r} has {shape[1]} channels; expected {what}")
+
+    def _input(self, image: object) -> tuple[NDArray[np.float32], int, int]:
+        """Normalize ``image`` into the padded input buffer (reused for frames of one size)."""
+        if not isinstance(image, np.ndarray):
+            raise TypeError(f"image must be a numpy array, got {type(image).__name__}")
+        if image.dtype != np.uint8:
+            raise TypeError(f"image must have dtype uint8 (RGB 0..255), got {image.dtype}")
+        if image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
+            raise ValueError(
+                f"image must have shape (H, W, 3) with H, W >= 1 (RGB), got {image.shape}"
+            )
+        height, width = image.shape[:2]
+        stride = self._stride
+        padded = (1, 3, -(-height // stride) * stride, -(-width // stride) * stride)
+        if self._buffer.shape != padded:
+            # The bottom and right padding are zeros after normalization, and stay zero: only
+            # the image area is written below.
+            self._buffer = np.zeros(padded, np.float32)
+        for channel in range(3):
+            plane = self._buffer[0, channel, :height, :width]
+            np.multiply(image[..., channel], self._scale[channel], out=plane, casting="unsafe")
+            plane += self._offset[channel]
+        return self._buffer, height, width
+
+    def _segment(self, image: object) -> tuple[NDArray[np.bool_], dict[str, float]]:
+        start = time.perf_counter()
+        batch, height, width = self._input(image)
+        normalized = time.perf_counter()
+        try:
+            (logits,) = self._session.run([_OUTPUT], {_INPUT: batch})
+        except Exception as exc:  # as in _start_session: ONNX Runtime's errors
+            raise RuntimeError(
+                f"ONNX Runtime failed on an input of shape {batch.shape}: {_first_line(exc)}"
+            ) from exc
+        inferred = time.perf_counter()
+        expected = (1, len(self.model.classes), *batch.shape[2:])
+        if logits.shape != expected:
+            raise ModelError(
+                f"{self.model.path}: 'logits' has shape {logits.shape} for an input of shape "
+                f"{batch.shape}; the format needs {expected} (one channel per class "
+                f"{self.model.classes}, at input resolution)"
+            )
+        mask = self._branch_mask(logits, height, width)
+        done = time.perf_counter()
+        return mask, {
+            "preprocess": (normalized - start) * 1e3,
+            "inference": (inferred - normalized) * 1e3,
+            "postprocess": (done - inferred) * 1e3,
+            "segment": (done - start) * 1e3,
+        }
+
+    def _branch_mask(
+        self, logits: NDArray[np.float32], height: int, width: int
+    ) -> NDArray[np.bool_]:
+        """``argmax(logits, axis=1) == branch`` on the image area, without an index image.
+
+        argmax takes the first of equal maxima, so the branch class must beat the classes
+        before it strictly and the ones after it at least equally.
+        """
+        scores = logits[0, :, :height, :width]
+        branch = self.model.branch_index
+        mask: NDArray[np.bool_] | None = None
+        for other in range(scores.shape[0]):
+            if other == branch:
+                continue
+            if other < branch:
+                wins = scores[branch] > scores[other]
+            else:
+                wins = scores[branch] >= scores[other]
+            mask = wins if mask is None else np.logical_and(mask, wins, out=mask)
+        assert mask is not None  # at least two classes, checked with the metadata
+        return mask
+
+    def segment(self, image: NDArray[np.uint8]) -> NDArray[np.bool_]:
+        """The network's branch mask of one RGB frame.
+
+        Parameters
+        ----------
+        image : ndarray of uint8, shape (H, W, 3)
+            RGB (not OpenCV's BGR: reverse the channels of ``cv2.imread`` output, or read with
+            :func:`branchfilter.io.read_image`). Any memory layout; never modified.
+
+        Returns
+        -------
+        ndarray of bool, shape (H, W)
+            True where the branch class has the highest logit.
+
+        Raises
+        ------
+        TypeError
+            Not a numpy ``uint8`` array.
+        ValueError
+            Not of shape (H, W, 3).
+        ModelError
+            The model's output does not have the declared shape.
+        RuntimeError
+            ONNX Runtime failed to run the model.
+        """
+        return self._segment(image)[0]
+
+    def filter(self, mask: NDArray[Any]) -> FilterResult:
+        """Run the pipeline's :class:`branchfilter.Filter` on a mask (as ``filter_mask``)."""
+        return self._filter(mask)
+
+    def __call__(self, image: NDArray[np.uint8]) -> PipelineResult:
+        """Segment one RGB frame and filter its mask.
+
+        Parameters
+        ----------
+        image : ndarray of uint8, shape (H, W, 3)
+            As :meth:`segment`.
+
+        Returns
+        -------
+        PipelineResult
+            The mask, the filter's result and the time of each stage.
+        """
+        start = time.perf_counter()
+        mask, timings = self._segment(image)
+        filter_start = time.perf_counter()
+        filtered = self._filter(mask)
+        end = time.perf_counter()
+        timings["filter"] = (end - filter_start) * 1e3
+        timings["total"] = (end - start) * 1e3
+        return PipelineResult(mask=mask, filtered=filtered, timings=timings)
+
+    def __repr__(self) -> str:
+        return (
+            f"Pipeline({str(self.model.path)!r}, providers={self.providers!r}, "
+            f"threads={self.threads}, params={self.params!r})"
+        )
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of what a pipeline run depends on, for the record."""
+    return {
+        "branchfilter": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "onnxruntime": _onnxruntime().__version__,
+    }
+
+
+def overlay_on_image(
+    image: NDArray[np.uint8], result: FilterResult, *, opacity: float = 0.6
+) -> NDArray[np.uint8]:
+    """The filter's picture (:func:`branchfilter.overlay.render_overlay`) over the RGB frame.
+
+    Parameters
+    ----------
+    image : ndarray of uint8, shape (H, W, 3)
+        The RGB frame the result was computed from.
+    result : FilterResult
+        Needs the layers ``mask_clean``, ``mask_filtered``, ``skeleton_refined`` and
+        ``junctions``.
+    opacity : float
+        Weight of the overlay's colours over the frame, 0..1; elsewhere the frame is dimmed to
+        60 % so that the colours stand out.
+
+    Returns
+    -------
+    ndarray of uint8, shape (H, W, 3)
+        BGR, for OpenCV to write.
+    """
+    if not 0.0 <= opacity <= 1.0:
+        raise ValueError(f"opacity must be in 0..1, got {opacity}")
+    drawing = render_overlay(result)
+    if image.shape != drawing.shape:
+        raise ValueError(f"image has shape {image.shape}; the result is {drawing.shape[:2]}")
+    photo = np.ascontiguousarray(image[..., ::-1])  # BGR
+    painted = (drawing != np.array(BACKGROUND, np.uint8)).any(axis=2)
+    out = np.empty_like(photo)
+    cv2.convertScaleAbs(photo, dst=out, alpha=0.6)
+    blended = cv2.addWeighted(drawing, opacity, photo, 1.0 - opacity, 0.0)
+    out[painted] = blended[painted]
+    return out
