@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (1)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--log-every", type=int, default=100, help="without a bar: a log line every N steps (100; 0 off)"
+    )
     return p
 
 
@@ -404,6 +407,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             if writer is not None:
                 writer.add_scalar("train/loss_step", parts["total"], state["step"])
             bar.set_postfix(loss=f"{parts['total']:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
+            if quiet and info.main and args.log_every and state["step"] % args.log_every == 0:
+                print(
+                    f"epoch {epoch + 1} step {state['step']}/{total_steps} loss {parts['total']:.4f} "
+                    f"lr {scheduler.get_last_lr()[0]:.2e} {time.monotonic() - t0:.0f}s",
+                    flush=True,
+                )
             due = time.monotonic() - last_save >= args.checkpoint_minutes * 60
             if info.main and due and state["batch"] < steps_per_epoch:
                 checkpoint(out / "last.pt")

@@ -53,7 +53,8 @@ def _voc_dir(root: Path) -> Path:
 
 
 def _class_names(root: Path, voc: Path) -> list[str]:
-    for cand in (root / "class_names.txt", voc / "class_names.txt", voc.parent / "class_names.txt"):
+    for folder in dict.fromkeys((root, voc, voc.parent, voc.parent.parent)):
+        cand = folder / "class_names.txt"
         if cand.is_file():
             names = [n.strip() for n in cand.read_text(encoding="utf-8").splitlines() if n.strip()]
             if len(names) < 2:

@@ -1,0 +1,149 @@
+"""Data set formats: the folder layout and the Pascal VOC layout of the Tree Dataset of Urban Street."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from branchseg.data import DatasetError, FolderDataset
+from branchseg.data.folder import write_sample
+from branchseg.data.sources import open_split
+from branchseg.data.voc import VOID_COLOUR, VOCDataset, voc_colormap
+
+
+def _write_png(path: Path, arr: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(path.suffix, arr)
+    assert ok
+    buf.tofile(str(path))
+
+
+def _image(h: int = 12, w: int = 16, value: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(value)
+    return rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+
+
+# ------------------------------------------------------------------ folder format
+
+
+def test_folder_split_folders(tmp_path: Path) -> None:
+    mask = np.zeros((12, 16), np.uint8)
+    mask[2:5, 3:9] = 1
+    mask[0, 0] = 255
+    write_sample(tmp_path, "train", "b", _image(value=1), mask)
+    write_sample(tmp_path, "train", "a", _image(value=2), np.zeros((12, 16), np.uint8))
+    ds = FolderDataset(tmp_path, "train")
+    assert [s.stem for s in ds.samples] == ["a", "b"]
+    img, m = ds.load(1)
+    assert np.array_equal(img, _image(value=1)) and np.array_equal(m, mask)
+    assert img.dtype == np.uint8 and img.shape == (12, 16, 3)
+
+
+def test_folder_list_files_with_jpg_and_spaces(tmp_path: Path) -> None:
+    _write_png(tmp_path / "images" / "tree (1) .jpg", cv2.cvtColor(_image(), cv2.COLOR_RGB2BGR))
+    _write_png(tmp_path / "masks" / "tree (1) .png", np.ones((12, 16), np.uint8))
+    _write_png(tmp_path / "images" / "other.png", _image())
+    _write_png(tmp_path / "masks" / "other.png", np.zeros((12, 16), np.uint8))
+    (tmp_path / "val.txt").write_text("tree (1) \n\nother\n")
+    ds = open_split(tmp_path, "folder", "val")
+    assert [s.stem for s in ds.samples] == ["tree (1) ", "other"]
+    assert ds.load(0)[1].sum() == 12 * 16
+
+
+def test_folder_errors(tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="no split 'train'"):
+        FolderDataset(tmp_path, "train")
+    _write_png(tmp_path / "train" / "images" / "x.png", _image())
+    with pytest.raises(DatasetError, match="missing mask for image .*x.png"):
+        FolderDataset(tmp_path, "train")
+    _write_png(tmp_path / "train" / "masks" / "x.png", np.zeros((10, 16), np.uint8))
+    with pytest.raises(DatasetError, match="size mismatch .*image is 16x12, mask is 16x10"):
+        FolderDataset(tmp_path, "train").load(0)
+    _write_png(tmp_path / "train" / "masks" / "x.png", np.full((12, 16), 7, np.uint8))
+    with pytest.raises(DatasetError, match=r"values \[7\]"):
+        FolderDataset(tmp_path, "train").load(0)
+    _write_png(tmp_path / "train" / "masks" / "x.png", np.zeros((12, 16, 3), np.uint8))
+    with pytest.raises(DatasetError, match="single-channel"):
+        FolderDataset(tmp_path, "train").load(0)
+    (tmp_path / "test.txt").write_text("nothere\n")
+    with pytest.raises(DatasetError, match="'nothere' listed"):
+        FolderDataset(tmp_path, "test")
+    with pytest.raises(DatasetError, match="unknown data set format"):
+        open_split(tmp_path, "coco", "train")
+    with pytest.raises(DatasetError, match="not a folder"):
+        open_split(tmp_path / "absent", "folder", "train")
+
+
+# ------------------------------------------------------------------ Pascal VOC layout
+
+
+def _voc_fixture(root: Path) -> dict[str, np.ndarray]:
+    """Three images of the published layout; stems with spaces, parentheses, a trailing space."""
+    voc = root / "VOCdevkit" / "VOC2012"
+    names = ["_background_", "Ginkgo", "Sophora", "Platanus"]
+    (root / "class_names.txt").write_text("\n".join(names) + "\n")
+    cmap = voc_colormap(len(names))
+    stems = {"train": ["Ginkgo (1)", "Sophora japonica (12) "], "val": ["Platanus(3)"]}
+    expected = {}
+    for split, items in stems.items():
+        for k, stem in enumerate(items, start=1):
+            labels = np.zeros((10, 14), np.uint8)
+            labels[2:6, 3 + k : 9] = k  # a species, each a different colour
+            labels[8, :] = 3 if split == "val" else k
+            rgb = cmap[labels]
+            rgb[0, 0] = VOID_COLOUR
+            _write_png(voc / "SegmentationClass" / f"{stem}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            _write_png(voc / "JPEGImages" / f"{stem}.jpg", cv2.cvtColor(_image(10, 14, k), cv2.COLOR_RGB2BGR))
+            want = (labels > 0).astype(np.uint8)
+            want[0, 0] = 255
+            expected[stem] = want
+        lists = voc / "ImageSets" / "Segmentation"
+        lists.mkdir(parents=True, exist_ok=True)
+        (lists / f"{split}.txt").write_text("".join(f"{s}\n" for s in items))
+    (voc / "ImageSets" / "Segmentation" / "test.txt").write_text("")
+    return expected
+
+
+def test_voc_layout_every_species_is_branch(tmp_path: Path) -> None:
+    expected = _voc_fixture(tmp_path)
+    ds = VOCDataset(tmp_path, "train")
+    assert [s.stem for s in ds.samples] == ["Ginkgo (1)", "Sophora japonica (12) "]
+    assert ds.class_names[0] == "_background_"
+    for i, s in enumerate(ds.samples):
+        img, mask = ds.load(i)
+        assert img.shape == (10, 14, 3)
+        assert np.array_equal(mask, expected[s.stem])
+    # The VOC2012 folder itself is accepted as the root too.
+    val = open_split(tmp_path / "VOCdevkit" / "VOC2012", "voc", "val")
+    assert np.array_equal(val.load(0)[1], expected["Platanus(3)"])
+
+
+def test_voc_errors(tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="no Pascal VOC layout"):
+        VOCDataset(tmp_path, "train")
+    _voc_fixture(tmp_path)
+    with pytest.raises(DatasetError, match="is empty"):
+        VOCDataset(tmp_path, "test")
+    with pytest.raises(DatasetError, match="no split 'trainval'"):
+        VOCDataset(tmp_path, "trainval")
+    voc = tmp_path / "VOCdevkit" / "VOC2012"
+    # A colour beyond the class list (index 5 of the VOC map) is an error, not a guess.
+    rgb = voc_colormap(6)[np.full((10, 14), 5)]
+    _write_png(voc / "SegmentationClass" / "Platanus(3).png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    with pytest.raises(DatasetError, match=r"colours \[\(128, 0, 128\)\]"):
+        VOCDataset(tmp_path, "val").load(0)
+    (voc / "SegmentationClass" / "Platanus(3).png").unlink()
+    with pytest.raises(DatasetError, match="missing mask"):
+        VOCDataset(tmp_path, "val")
+    (tmp_path / "class_names.txt").unlink()
+    with pytest.raises(DatasetError, match="no class_names.txt"):
+        VOCDataset(tmp_path, "train")
+
+
+def test_voc_colormap_is_pascal() -> None:
+    cmap = voc_colormap(21)
+    assert cmap[15].tolist() == [192, 128, 128]  # "person" in Pascal VOC
+    assert cmap[20].tolist() == [0, 64, 128]  # "tvmonitor"

@@ -1,0 +1,69 @@
+"""The synthetic branch-scene generator and its CLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from branchseg.__main__ import main as cli
+from branchseg.data import FolderDataset
+from branchseg.data.synthetic import SceneConfig, generate
+
+SMALL = SceneConfig(width=96, height=72)
+
+
+def test_deterministic_by_seed_domain_and_index() -> None:
+    a_img, a_mask = generate(3, 7, "train", SMALL)
+    b_img, b_mask = generate(3, 7, "train", SMALL)
+    assert np.array_equal(a_img, b_img) and np.array_equal(a_mask, b_mask)
+    assert not np.array_equal(a_img, generate(3, 8, "train", SMALL)[0])
+    assert not np.array_equal(a_img, generate(4, 7, "train", SMALL)[0])
+    assert not np.array_equal(a_img, generate(3, 7, "heldout", SMALL)[0])
+
+
+def test_images_and_masks_are_plausible() -> None:
+    cover = []
+    for i in range(12):
+        img, mask = generate(0, i, "train" if i % 2 else "heldout", SMALL)
+        assert img.shape == (72, 96, 3) and img.dtype == np.uint8
+        assert mask.shape == (72, 96) and set(np.unique(mask)) <= {0, 1}
+        assert img.std() > 5  # textured, not flat
+        cover.append(mask.mean())
+    # Branches present in most scenes, never the whole frame.
+    assert np.median(cover) > 0.02 and max(cover) < 0.7
+
+
+def test_mask_marks_what_was_drawn() -> None:
+    # Branch pixels differ in colour statistics from the background around them.
+    img, mask = generate(1, 2, "train", SceneConfig(width=128, height=96, trees=(3, 3), leaves=(0, 0)))
+    assert mask.sum() > 200
+    inside = img[mask == 1].astype(float).mean(axis=0)
+    outside = img[mask == 0].astype(float).mean(axis=0)
+    assert np.abs(inside - outside).sum() > 10
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="unknown domain"):
+        generate(0, 0, "mars", SMALL)
+    with pytest.raises(ValueError, match="non-negative"):
+        generate(-1, 0, "train", SMALL)
+    with pytest.raises(ValueError, match="at least 32x32"):
+        SceneConfig(width=16, height=16)
+    with pytest.raises(ValueError, match="trees"):
+        SceneConfig(trees=(3, 1))
+
+
+def test_cli_writes_folder_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["synth", "-n", "3", "-o", str(tmp_path), "--seed", "5", "--size", "64x48", "--split", "val"]
+    assert cli(args) == 0
+    ds = FolderDataset(tmp_path, "val")
+    assert len(ds) == 3
+    img, mask = ds.load(2)
+    want_img, want_mask = generate(5, 2, "train", SceneConfig(width=64, height=48))
+    assert np.array_equal(img, want_img) and np.array_equal(mask, want_mask)
+    assert cli(["synth", "-n", "0", "-o", str(tmp_path)]) == 2
+    assert "error" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(["synth", "-n", "1", "-o", str(tmp_path), "--size", "big"])

@@ -1,0 +1,242 @@
+"""Training and evaluation end to end on a tiny synthetic set.
+
+The network's architecture is not what these tests are about, so a tiny stand-in with the same
+contract (train: ``(logits, aux)``, eval: ``logits``, ``.config``, ``.stride``) replaces
+``branchseg.models.build_model``; the real networks are tested in the model tests.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+import branchseg.models
+from branchseg import evaluate, train
+from branchseg.checkpoint import CheckpointError, load_checkpoint, load_state_dict_strict, save_checkpoint
+from branchseg.config import ModelConfig
+from branchseg.data.folder import write_sample
+from branchseg.data.synthetic import SceneConfig, generate
+
+
+class TinyNet(nn.Module):
+    """Two convolutions and two 1x1 heads at half resolution, upsampled to the input."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config, self.stride = config, 4
+        self.body = nn.Sequential(
+            nn.Conv2d(3, 8, 3, padding=1),
+            nn.BatchNorm2d(8),
+            nn.ReLU(),
+            nn.Conv2d(8, 8, 3, stride=2, padding=1),
+            nn.BatchNorm2d(8),
+            nn.ReLU(),
+        )
+        self.head = nn.Conv2d(8, config.num_classes, 1)
+        self.aux = nn.Conv2d(8, config.num_classes, 1)
+
+    def forward(self, x: torch.Tensor) -> Any:
+        f = self.body(x)
+
+        def up(t: torch.Tensor) -> torch.Tensor:
+            return F.interpolate(t, size=x.shape[-2:], mode="bilinear", align_corners=False)
+
+        return (up(self.head(f)), up(self.aux(f))) if self.training else up(self.head(f))
+
+
+def _tiny_build(config: ModelConfig, *, deploy: bool = False) -> nn.Module:
+    return TinyNet(config)
+
+
+@pytest.fixture(autouse=True)
+def tiny_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(branchseg.models, "build_model", _tiny_build)
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("synth")
+    cfg = SceneConfig(width=48, height=40, trees=(2, 3))
+    for split, n, seed in (("train", 8, 1), ("val", 2, 2)):
+        for i in range(n):
+            write_sample(root, split, f"{i:02d}", *generate(seed, i, "train", cfg))
+    return root
+
+
+def _args(data: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        "--data", str(data), "--out", str(out), "--epochs", "2", "--batch-size", "2",
+        "--crop", "32", "--workers", "0", "--threads", "1", "--lr", "0.05", "--quiet",
+        "--log-every", "0", "--seed", "3", *extra,
+    ]  # fmt: skip
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return [{k: v for k, v in r.items() if k != "epoch_seconds"} for r in csv.DictReader(fh)]
+
+
+def test_two_epochs_write_everything_and_improve_loss(data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert train.main(_args(data, out)) == 0
+    for name in ("last.pt", "best.pt", "metrics.csv", "training_curves.png", "summary.json", "args.json"):
+        assert (out / name).is_file(), name
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    rows = _rows(out / "metrics.csv")
+    assert [r["epoch"] for r in rows] == ["1", "2"] and rows[-1]["step"] == "8"
+    assert float(rows[1]["loss"]) < float(rows[0]["loss"])
+    assert 0 <= float(rows[1]["val_mIoU"]) <= 1
+    ckpt = load_checkpoint(out / "last.pt")
+    assert ckpt["train_state"]["epoch"] == 2 and ckpt["config"] == ModelConfig().to_dict()
+    assert {"model", "optimizer", "scheduler", "scaler", "rng"} <= set(ckpt)
+    # The poly schedule has run out at the last step.
+    assert ckpt["scheduler"]["last_epoch"] == 8 and float(rows[-1]["lr"]) == 0.0
+
+
+class _Killed(BaseException):
+    """Stands for SIGKILL: nothing after it runs, not even an except clause."""
+
+
+def test_killed_run_resumes_bit_for_bit(data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert train.main(_args(data, full, "--checkpoint-minutes", "0")) == 0
+
+    real_save = train.save_checkpoint
+
+    def dying_save(state: dict[str, Any], path: Path) -> Path:
+        # Die in the middle of epoch 2 (step 6 of 8), before step 6's checkpoint: the
+        # optimizer has moved past what is on disk, as in a real kill.
+        if state["train_state"]["step"] == 6:
+            raise _Killed
+        return real_save(state, path)
+
+    monkeypatch.setattr(train, "save_checkpoint", dying_save)
+    with pytest.raises(_Killed):
+        train.main(_args(data, cut, "--checkpoint-minutes", "0"))
+    monkeypatch.setattr(train, "save_checkpoint", real_save)
+    on_disk = load_checkpoint(cut / "last.pt")["train_state"]
+    assert (on_disk["epoch"], on_disk["batch"], on_disk["step"]) == (1, 1, 5)
+
+    assert train.main(_args(data, cut, "--checkpoint-minutes", "0", "--resume")) == 0
+    a, b = load_checkpoint(full / "last.pt"), load_checkpoint(cut / "last.pt")
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    for k, state in a["optimizer"]["state"].items():
+        assert torch.equal(state["momentum_buffer"], b["optimizer"]["state"][k]["momentum_buffer"])
+    assert _rows(full / "metrics.csv") == _rows(cut / "metrics.csv")  # no duplicated rows
+    assert a["train_state"]["best_mIoU"] == b["train_state"]["best_mIoU"]
+
+
+def test_early_stopping(data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    # An improvement of 1.0 in mIoU never happens: epoch 1 sets the best, 2 and 3 do not beat it.
+    args = _args(data, out, "--patience", "2", "--min-delta", "1.0")
+    args[args.index("--epochs") + 1] = "20"
+    assert train.main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_early"] and summary["epochs_run"] == 3 and summary["best_epoch"] == 1
+    assert len(_rows(out / "metrics.csv")) == 3
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _ddp_worker(rank: int, port: int, argv: list[str]) -> None:
+    # What torchrun sets for each process.
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2"
+    )
+    branchseg.models.build_model = _tiny_build  # spawned: the fixture's patch is not inherited
+    torch.set_num_threads(1)
+    if train.main(argv) != 0:
+        raise SystemExit(1)
+
+
+def test_distributed_two_processes_gloo(data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "ddp"
+    torch.multiprocessing.spawn(_ddp_worker, args=(_free_port(), _args(data, out)), nprocs=2, join=True)
+    rows = _rows(out / "metrics.csv")
+    # 8 samples, 2 per batch on each of 2 processes: 2 steps per epoch.
+    assert [r["step"] for r in rows] == ["2", "4"]
+    assert load_checkpoint(out / "last.pt")["train_state"]["epoch"] == 2
+
+
+def test_eval_checkpoint_and_onnx_agree(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert train.main(_args(data, out)) == 0
+    res_json = tmp_path / "eval.json"
+    rc = evaluate.main([str(out / "best.pt"), "--data", str(data), "--split", "val", "--json", str(res_json),
+                        "--latency-runs", "2"])  # fmt: skip
+    assert rc == 0
+    table = capsys.readouterr().out
+    assert "| a | b | c | Params(T/D)/M | FPS | latency/ms | mIoU | mAcc | aAcc |" in table
+    res = json.loads(res_json.read_text())
+    cm = np.array(res["confusion_matrix"])
+    assert cm.sum() == res["pixels"] == 2 * 48 * 40  # whole frames, not crops
+    iou = np.diag(cm) / (cm.sum(0) + cm.sum(1) - np.diag(cm))
+    assert res["mIoU"] == pytest.approx(iou.mean()) and res["fps"] > 0
+
+    from branchseg.export import export_onnx
+
+    model = TinyNet(ModelConfig())
+    load_state_dict_strict(model, load_checkpoint(out / "best.pt")["model"])
+    onnx_path = export_onnx(model, tmp_path / "tiny.onnx", config=ModelConfig())
+    rc = evaluate.main([str(onnx_path), "--data", str(data), "--split", "val", "--json", str(res_json),
+                        "--latency-runs", "0"])  # fmt: skip
+    assert rc == 0
+    assert json.loads(res_json.read_text())["confusion_matrix"] == cm.tolist()
+
+
+def test_bad_input_is_one_line_exit_2(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert train.main(_args(data, tmp_path / "r", "--resume")) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert train.main(_args(tmp_path / "absent", tmp_path / "r")) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert train.main(_args(data, tmp_path / "r", "--scale", "2", "1")) == 2
+    assert "--scale" in capsys.readouterr().err
+    assert evaluate.main([str(tmp_path / "none.pt"), "--data", str(data), "--split", "val"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no model file" in err
+
+
+def test_checkpoints_atomic_and_strict(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "c.pt"
+    save_checkpoint({"model": {"w": torch.ones(2)}}, path)
+
+    def broken(obj: Any, fh: Any) -> None:
+        fh.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint({"model": {"w": torch.zeros(2)}}, path)
+    monkeypatch.undo()
+    assert torch.equal(load_checkpoint(path)["model"]["w"], torch.ones(2))
+    assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]  # no temporary left behind
+
+    model = TinyNet(ModelConfig())
+    state = model.state_dict()
+    state["extra.weight"] = torch.zeros(1)
+    state["head.weight"] = torch.zeros(3, 8, 1, 1)
+    del state["aux.bias"]
+    with pytest.raises(CheckpointError) as err:
+        load_state_dict_strict(model, state)
+    msg = str(err.value)
+    assert "missing keys (1): aux.bias" in msg and "unexpected keys (1): extra.weight" in msg
+    assert "head.weight: checkpoint (3, 8, 1, 1) vs model (2, 8, 1, 1)" in msg
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "absent.pt")
