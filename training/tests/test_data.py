@@ -1,4 +1,4 @@
-"""Data set formats: the folder layout and the Pascal VOC layout of the Tree Dataset of Urban Street."""
+"""Data set formats: the folder layout and the Pascal VOC layout (Tree Dataset of Urban Street)."""
 
 from __future__ import annotations
 
@@ -57,10 +57,10 @@ def test_folder_errors(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no split 'train'"):
         FolderDataset(tmp_path, "train")
     _write_png(tmp_path / "train" / "images" / "x.png", _image())
-    with pytest.raises(DatasetError, match="missing mask for image .*x.png"):
+    with pytest.raises(DatasetError, match=r"missing mask for image .*x\.png"):
         FolderDataset(tmp_path, "train")
     _write_png(tmp_path / "train" / "masks" / "x.png", np.zeros((10, 16), np.uint8))
-    with pytest.raises(DatasetError, match="size mismatch .*image is 16x12, mask is 16x10"):
+    with pytest.raises(DatasetError, match=r"size mismatch .*image is 16x12, mask is 16x10"):
         FolderDataset(tmp_path, "train").load(0)
     _write_png(tmp_path / "train" / "masks" / "x.png", np.full((12, 16), 7, np.uint8))
     with pytest.raises(DatasetError, match=r"values \[7\]"):
@@ -95,8 +95,13 @@ def _voc_fixture(root: Path) -> dict[str, np.ndarray]:
             labels[8, :] = 3 if split == "val" else k
             rgb = cmap[labels]
             rgb[0, 0] = VOID_COLOUR
-            _write_png(voc / "SegmentationClass" / f"{stem}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            _write_png(voc / "JPEGImages" / f"{stem}.jpg", cv2.cvtColor(_image(10, 14, k), cv2.COLOR_RGB2BGR))
+            _write_png(
+                voc / "SegmentationClass" / f"{stem}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+            )
+            _write_png(
+                voc / "JPEGImages" / f"{stem}.jpg",
+                cv2.cvtColor(_image(10, 14, k), cv2.COLOR_RGB2BGR),
+            )
             want = (labels > 0).astype(np.uint8)
             want[0, 0] = 255
             expected[stem] = want
@@ -139,7 +144,7 @@ def test_voc_errors(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="missing mask"):
         VOCDataset(tmp_path, "val")
     (tmp_path / "class_names.txt").unlink()
-    with pytest.raises(DatasetError, match="no class_names.txt"):
+    with pytest.raises(DatasetError, match=r"no class_names\.txt"):
         VOCDataset(tmp_path, "train")
 
 

@@ -37,7 +37,9 @@ def test_images_and_masks_are_plausible() -> None:
 
 def test_mask_marks_what_was_drawn() -> None:
     # Branch pixels differ in colour statistics from the background around them.
-    img, mask = generate(1, 2, "train", SceneConfig(width=128, height=96, trees=(3, 3), leaves=(0, 0)))
+    img, mask = generate(
+        1, 2, "train", SceneConfig(width=128, height=96, trees=(3, 3), leaves=(0, 0))
+    )
     assert mask.sum() > 200
     inside = img[mask == 1].astype(float).mean(axis=0)
     outside = img[mask == 0].astype(float).mean(axis=0)
@@ -56,7 +58,19 @@ def test_bad_arguments() -> None:
 
 
 def test_cli_writes_folder_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["synth", "-n", "3", "-o", str(tmp_path), "--seed", "5", "--size", "64x48", "--split", "val"]
+    args = [
+        "synth",
+        "-n",
+        "3",
+        "-o",
+        str(tmp_path),
+        "--seed",
+        "5",
+        "--size",
+        "64x48",
+        "--split",
+        "val",
+    ]
     assert cli(args) == 0
     ds = FolderDataset(tmp_path, "val")
     assert len(ds) == 3

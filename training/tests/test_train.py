@@ -22,7 +22,12 @@ from torch import nn
 
 import branchseg.models
 from branchseg import evaluate, train
-from branchseg.checkpoint import CheckpointError, load_checkpoint, load_state_dict_strict, save_checkpoint
+from branchseg.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_state_dict_strict,
+    save_checkpoint,
+)
 from branchseg.config import ModelConfig
 from branchseg.data.folder import write_sample
 from branchseg.data.synthetic import SceneConfig, generate
@@ -90,7 +95,14 @@ def _rows(path: Path) -> list[dict[str, str]]:
 def test_two_epochs_write_everything_and_improve_loss(data: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert train.main(_args(data, out)) == 0
-    for name in ("last.pt", "best.pt", "metrics.csv", "training_curves.png", "summary.json", "args.json"):
+    for name in (
+        "last.pt",
+        "best.pt",
+        "metrics.csv",
+        "training_curves.png",
+        "summary.json",
+        "args.json",
+    ):
         assert (out / name).is_file(), name
     assert list((out / "tb").glob("events.out.tfevents.*"))
     rows = _rows(out / "metrics.csv")
@@ -108,7 +120,9 @@ class _Killed(BaseException):
     """Stands for SIGKILL: nothing after it runs, not even an except clause."""
 
 
-def test_killed_run_resumes_bit_for_bit(data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_killed_run_resumes_bit_for_bit(
+    data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     full, cut = tmp_path / "full", tmp_path / "cut"
     assert train.main(_args(data, full, "--checkpoint-minutes", "0")) == 0
 
@@ -158,7 +172,11 @@ def _free_port() -> int:
 def _ddp_worker(rank: int, port: int, argv: list[str]) -> None:
     # What torchrun sets for each process.
     os.environ.update(
-        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2"
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        RANK=str(rank),
+        LOCAL_RANK=str(rank),
+        WORLD_SIZE="2",
     )
     branchseg.models.build_model = _tiny_build  # spawned: the fixture's patch is not inherited
     torch.set_num_threads(1)
@@ -168,20 +186,23 @@ def _ddp_worker(rank: int, port: int, argv: list[str]) -> None:
 
 def test_distributed_two_processes_gloo(data: Path, tmp_path: Path) -> None:
     out = tmp_path / "ddp"
-    torch.multiprocessing.spawn(_ddp_worker, args=(_free_port(), _args(data, out)), nprocs=2, join=True)
+    torch.multiprocessing.spawn(
+        _ddp_worker, args=(_free_port(), _args(data, out)), nprocs=2, join=True
+    )
     rows = _rows(out / "metrics.csv")
     # 8 samples, 2 per batch on each of 2 processes: 2 steps per epoch.
     assert [r["step"] for r in rows] == ["2", "4"]
     assert load_checkpoint(out / "last.pt")["train_state"]["epoch"] == 2
 
 
-def test_eval_checkpoint_and_onnx_agree(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_checkpoint_and_onnx_agree(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
     assert train.main(_args(data, out)) == 0
     res_json = tmp_path / "eval.json"
-    rc = evaluate.main([str(out / "best.pt"), "--data", str(data), "--split", "val", "--json", str(res_json),
-                        "--latency-runs", "2"])  # fmt: skip
-    assert rc == 0
+    common = ["--data", str(data), "--split", "val", "--json", str(res_json)]
+    assert evaluate.main([str(out / "best.pt"), *common, "--latency-runs", "2"]) == 0
     table = capsys.readouterr().out
     assert "| a | b | c | Params(T/D)/M | FPS | latency/ms | mIoU | mAcc | aAcc |" in table
     res = json.loads(res_json.read_text())
@@ -195,13 +216,13 @@ def test_eval_checkpoint_and_onnx_agree(data: Path, tmp_path: Path, capsys: pyte
     model = TinyNet(ModelConfig())
     load_state_dict_strict(model, load_checkpoint(out / "best.pt")["model"])
     onnx_path = export_onnx(model, tmp_path / "tiny.onnx", config=ModelConfig())
-    rc = evaluate.main([str(onnx_path), "--data", str(data), "--split", "val", "--json", str(res_json),
-                        "--latency-runs", "0"])  # fmt: skip
-    assert rc == 0
+    assert evaluate.main([str(onnx_path), *common, "--latency-runs", "0"]) == 0
     assert json.loads(res_json.read_text())["confusion_matrix"] == cm.tolist()
 
 
-def test_bad_input_is_one_line_exit_2(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_input_is_one_line_exit_2(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert train.main(_args(data, tmp_path / "r", "--resume")) == 2
     assert "no checkpoint" in capsys.readouterr().err
     assert train.main(_args(tmp_path / "absent", tmp_path / "r")) == 2

@@ -80,7 +80,7 @@ def _confusion(
 
 
 class Predictor:
-    """A model to evaluate: its forward function, preprocessing constants and facts for the table."""
+    """A model to evaluate: its forward function, preprocessing constants, facts for the table."""
 
     def __init__(
         self,
@@ -260,10 +260,12 @@ def markdown_table(result: dict[str, Any]) -> str:
     sep = "|" + "---|" * (9 + len(result["IoU"]))
     row = (
         f"| {mark('gcblock')} | {mark('ssppm')} | {mark('bom')} | {params} | {fps} | {lat} | "
-        f"{100 * result['mIoU']:.2f} | {100 * result['mAcc']:.2f} | {100 * result['aAcc']:.2f} | {ious} |"
+        f"{100 * result['mIoU']:.2f} | {100 * result['mAcc']:.2f} | "
+        f"{100 * result['aAcc']:.2f} | {ious} |"
     )
     note = (
-        f"\n\n{result['images']} images, {result['pixels']} labelled pixels; speed on {result['device']}"
+        f"\n\n{result['images']} images, {result['pixels']} labelled pixels; "
+        f"speed on {result['device']}"
         + (f" at {result['latency_size']}, batch 1." if "latency_size" in result else ".")
     )
     return "\n".join([head, sep, row]) + note

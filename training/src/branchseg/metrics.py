@@ -60,8 +60,8 @@ def scores(
         "aAcc": float(tp.sum() / total) if total else float("nan"),
         "mAcc": float(np.nanmean(acc)) if np.isfinite(acc).any() else float("nan"),
         "mIoU": float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan"),
-        "IoU": {n: float(v) for n, v in zip(names, iou)},
-        "Acc": {n: float(v) for n, v in zip(names, acc)},
+        "IoU": {n: float(v) for n, v in zip(names, iou, strict=True)},
+        "Acc": {n: float(v) for n, v in zip(names, acc, strict=True)},
         "pixels": int(total),
     }
 

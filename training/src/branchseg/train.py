@@ -142,7 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (1)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument(
-        "--log-every", type=int, default=100, help="without a bar: a log line every N steps (100; 0 off)"
+        "--log-every",
+        type=int,
+        default=100,
+        help="without a bar: a log line every N steps (100; 0 off)",
     )
     return p
 
@@ -185,7 +188,7 @@ def _init_dist(device_arg: str) -> tuple[_Dist, torch.device]:
 def _rng_state() -> dict[str, Any]:
     state: dict[str, Any] = {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "numpy": np.random.get_state(),  # noqa: NPY002 - the global one, for third-party code
         "torch": torch.get_rng_state(),
     }
     if torch.cuda.is_available():
@@ -195,7 +198,7 @@ def _rng_state() -> dict[str, Any]:
 
 def _set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -203,7 +206,7 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 def _seed_everything(seed: int) -> None:
     random.seed(seed)
-    np.random.seed(seed % 2**32)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 - our own code uses seeded Generators
     torch.manual_seed(seed)
 
 
@@ -259,7 +262,7 @@ def plot_curves(history: list[dict[str, Any]], path: Path, title: str = "") -> N
         if r.get("val_mIoU") not in (None, "")
     ]
     if val:
-        axes[1].plot(*zip(*val), "o-", ms=3)
+        axes[1].plot([e for e, _ in val], [v for _, v in val], "o-", ms=3)
     axes[1].set(title="validation mIoU (%)", xlabel="epoch")
     axes[2].plot(ep, [float(r["lr"]) for r in history])
     axes[2].set(title="learning rate", xlabel="epoch")
@@ -409,7 +412,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             bar.set_postfix(loss=f"{parts['total']:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
             if quiet and info.main and args.log_every and state["step"] % args.log_every == 0:
                 print(
-                    f"epoch {epoch + 1} step {state['step']}/{total_steps} loss {parts['total']:.4f} "
+                    f"epoch {epoch + 1} step {state['step']}/{total_steps} "
+                    f"loss {parts['total']:.4f} "
                     f"lr {scheduler.get_last_lr()[0]:.2e} {time.monotonic() - t0:.0f}s",
                     flush=True,
                 )
@@ -420,7 +424,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         bar.close()
         row = _end_epoch(state, args, info, device, model, val_src, steps_per_epoch, scheduler)
         # Wall time of this process for the epoch (after a resume: the part it ran).
-        row["epoch_seconds"] = state["history"][-1]["epoch_seconds"] = round(time.monotonic() - t0, 2)
+        row["epoch_seconds"] = state["history"][-1]["epoch_seconds"] = round(
+            time.monotonic() - t0, 2
+        )
         if info.main:
             assert writer is not None
             _log_epoch(writer, out, state, row, config)
@@ -461,7 +467,7 @@ def _end_epoch(
         keys = sorted(sums)
         t = torch.tensor([sums[k] for k in keys], dtype=torch.float64, device=device)
         dist.all_reduce(t)
-        sums = {k: float(v) / info.world for k, v in zip(keys, t.tolist())}
+        sums = {k: float(v) / info.world for k, v in zip(keys, t.tolist(), strict=True)}
     epoch = state["epoch"]
     row: dict[str, Any] = {
         "epoch": epoch + 1,

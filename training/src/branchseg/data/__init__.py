@@ -1,4 +1,4 @@
-"""Data sets (folder format, Pascal VOC "Tree Dataset of Urban Street"), synthetic scenes, augmentation."""
+"""Data sets: the folder format, Pascal VOC (Tree Dataset of Urban Street), synthetic scenes."""
 
 from branchseg.data.folder import (
     IGNORE_INDEX,

@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 
 __all__ = [
-    "IMAGE_SUFFIXES",
     "IGNORE_INDEX",
+    "IMAGE_SUFFIXES",
     "DatasetError",
     "FolderDataset",
     "Sample",
@@ -125,7 +125,8 @@ class FolderDataset:
             stems = sorted(p.stem for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         else:
             raise DatasetError(
-                f"no split {split!r} under {self.root}: expected {list_file} or {self.root / split / 'images'}/"
+                f"no split {split!r} under {self.root}: expected {list_file} "
+                f"or {self.root / split / 'images'}/"
             )
         samples = []
         for stem in stems:

@@ -33,7 +33,7 @@ import numpy as np
 
 from branchseg.data.folder import write_sample
 
-__all__ = ["DOMAINS", "SceneConfig", "generate", "main"]
+__all__ = ["DOMAINS", "SceneConfig", "contact_sheet", "generate", "main"]
 
 DOMAINS: tuple[str, ...] = ("train", "heldout")
 _DOMAIN_ID = {name: i for i, name in enumerate(DOMAINS)}
@@ -368,7 +368,7 @@ def _render_branch(
         cv2.fillConvexPoly(shape, np.round(quad * 16).astype(np.int32), 1, cv2.LINE_8, 4)
     for i in range(len(pts)):
         c = np.round((pts[i] - off) * 16).astype(np.int32)
-        cv2.circle(shape, (int(c[0]), int(c[1])), int(round(radii[i] * 16)), 1, -1, cv2.LINE_8, 4)
+        cv2.circle(shape, (int(c[0]), int(c[1])), round(float(radii[i]) * 16), 1, -1, cv2.LINE_8, 4)
     half = np.zeros((bh, bw), np.uint8)  # the left half: gives the sign of the cross coordinate
     for i in range(len(pts) - 1):
         quad = np.stack([left[i], left[i + 1], pts[i + 1], pts[i]]) - off
@@ -529,8 +529,8 @@ def generate(
     Examples
     --------
     >>> img, mask = generate(0, 0, config=SceneConfig(width=64, height=48))
-    >>> img.shape, mask.shape, sorted(set(np.unique(mask)) <= {0, 1} for _ in [0])
-    ((48, 64, 3), (48, 64), [True])
+    >>> img.shape, mask.shape, bool(mask.max() <= 1)
+    ((48, 64, 3), (48, 64), True)
     """
     if domain not in _DOMAIN_ID:
         raise ValueError(f"unknown domain {domain!r}; expected one of {', '.join(DOMAINS)}")
@@ -583,6 +583,34 @@ def generate(
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), mask
 
 
+def contact_sheet(
+    samples: list[tuple[np.ndarray, np.ndarray]], columns: int = 4, scale: float = 0.5
+) -> np.ndarray:
+    """A grid of RGB images with their mask outlined in yellow (``uint8`` RGB).
+
+    Each tile is the image beside its mask outline drawn on a darkened copy, so both the scene
+    and what counts as branch are visible.
+    """
+    if not samples:
+        raise ValueError("contact_sheet needs at least one sample")
+    tiles = []
+    for img, mask in samples:
+        outlined = (img.astype(np.float32) * 0.45).astype(np.uint8)
+        outlined[mask == 1] = (img[mask == 1] * 0.5 + np.array([127, 127, 0])).astype(np.uint8)
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(outlined, contours, -1, (255, 255, 0), 1)
+        tile = np.concatenate([img, outlined], axis=1)
+        tiles.append(cv2.resize(tile, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
+    h, w = tiles[0].shape[:2]
+    tiles = [cv2.resize(t, (w, h), interpolation=cv2.INTER_AREA) for t in tiles]
+    rows = -(-len(tiles) // columns)
+    sheet = np.full((rows * (h + 4), columns * (w + 4), 3), 255, np.uint8)
+    for k, t in enumerate(tiles):
+        r, c = divmod(k, columns)
+        sheet[r * (h + 4) : r * (h + 4) + h, c * (w + 4) : c * (w + 4) + w] = t
+    return sheet
+
+
 # --------------------------------------------------------------------------- CLI
 
 
@@ -613,6 +641,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=_parse_size, default=(512, 384), help="WxH (default 512x384)")
     p.add_argument("--start", type=int, default=0, help="first scene index (default 0)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument(
+        "--contact-sheet", type=Path, default=None, help="also write a PNG grid of the first 16"
+    )
     args = p.parse_args(argv)
     try:
         if args.count < 1:
@@ -634,6 +665,12 @@ def main(argv: list[str] | None = None) -> int:
         with ProcessPoolExecutor(args.workers) as pool:
             list(pool.map(_write_one, jobs, chunksize=8))
     print(f"wrote {args.count} {args.domain} scenes to {args.out / args.split}")
+    if args.contact_sheet is not None:
+        first = [generate(args.seed, j[-1], args.domain, cfg) for j in jobs[:16]]
+        sheet = contact_sheet(first, columns=2)
+        args.contact_sheet.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(args.contact_sheet), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+        print(f"wrote {args.contact_sheet}")
     return 0
 
 

@@ -81,13 +81,15 @@ class EpochSampler(Sampler[int]):
 
     The order is cut to a multiple of ``world * batch_size`` (a different remainder is left out
     each epoch) so that every rank runs the same number of full batches; rank ``r`` takes every
-    ``world``-th index from ``r``. ``skip_batches`` drops the batches a resumed run has already done.
+    ``world``-th index from ``r``. ``skip_batches`` drops the batches a resumed run has already
+    done.
     """
 
     def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world: int = 1) -> None:
         if n < batch_size * world:
             raise ValueError(
-                f"{n} training samples cannot fill one batch of {batch_size} on each of {world} processes"
+                f"{n} training samples cannot fill one batch of {batch_size} "
+                f"on each of {world} processes"
             )
         self.n, self.batch_size, self.seed, self.rank, self.world = n, batch_size, seed, rank, world
         self.epoch, self.skip_batches = 0, 0
