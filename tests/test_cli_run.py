@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 import branchfilter
 from branchfilter import FilterParams, Pipeline
 from branchfilter.cli import RUN_FRAME_FILES, _Progress, main
-from branchfilter.io import read_image
+from branchfilter.io import VideoReader, read_image
 from branchfilter.pipeline import library_versions
 from test_pipeline import build_model, two_colour_scene
 
@@ -186,11 +186,25 @@ def test_a_folder_with_a_corrupt_file_reports_it_and_goes_on(
     assert [f["input"] for f in summary["failed"]] == [str(folder / "frame_3.png")]
 
 
+@pytest.mark.parametrize("odd", [False, True], ids=["even", "odd"])
 def test_a_video_gives_frames_and_an_annotated_video_at_its_rate(
-    tmp_path: Path, model: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path,
+    model: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    odd: bool,
 ) -> None:
     source = tmp_path / "clip.avi"
     decoded = write_video(source, frames=5, fps=12.0)
+    video_shape = (60, 80)
+    if odd:
+        # OpenCV writes even sides only, but other encoders do not: crop the frames as read.
+        # MPEG-4 needs even sides too, so the annotated video gets a black row and column.
+        decoded = [frame[:-1, :-1] for frame in decoded]
+        even_frames = VideoReader.__iter__
+        monkeypatch.setattr(
+            VideoReader, "__iter__", lambda self: (f[:-1, :-1] for f in even_frames(self))
+        )
     outdir = tmp_path / "out"
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *OPTIONS]) == 0
 
@@ -205,7 +219,7 @@ def test_a_video_gives_frames_and_an_annotated_video_at_its_rate(
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
     ok, first = video.read()
     video.release()
-    assert ok and first.shape == (60, 80, 3)
+    assert ok and first.shape == (*video_shape, 3)
     summary = json.loads((outdir / "run.json").read_text(encoding="utf-8"))
     assert summary["video"] == str(outdir / "clip_overlay.mp4") and summary["video_fps"] == 12.0
     assert summary["frames"] == 5 and summary["kind"] == "video"

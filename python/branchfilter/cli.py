@@ -507,11 +507,15 @@ class _RunOutputs:
         self._totals.update(timings)
 
     def _append_video(self, overlay: NDArray[np.uint8], fps: float | None) -> None:
+        # MPEG-4 frames have even sides: pad odd ones by a black row or column, losing nothing.
+        height, width = overlay.shape[:2]
+        if height % 2 or width % 2:
+            overlay = np.pad(overlay, ((0, height % 2), (0, width % 2), (0, 0)))
         if self._video is None:
             self.video_fps = fps or FALLBACK_FPS
             self.video_path = self.outdir / f"{self.source.stem}_overlay.mp4"
-            height, width = overlay.shape[:2]
-            self._video = open_video_writer(self.video_path, self.video_fps, (width, height))
+            size = (overlay.shape[1], overlay.shape[0])
+            self._video = open_video_writer(self.video_path, self.video_fps, size)
         self._video.write(overlay)
 
     def close(self, failed: list[dict[str, str]], interrupted: bool, elapsed: float) -> None:

@@ -611,7 +611,17 @@ class Pipeline:
             plane += self._offset[channel]
         return self._buffer, height, width
 
-    def _segment(self, image: object) -> tuple[NDArray[np.bool_], dict[str, float]]:
+    def segment_timed(self, image: NDArray[np.uint8]) -> tuple[NDArray[np.bool_], dict[str, float]]:
+        """:meth:`segment`, and the time each step took.
+
+        Returns
+        -------
+        mask : ndarray of bool, shape (H, W)
+            As :meth:`segment`.
+        timings : dict
+            Milliseconds: ``preprocess``, ``inference``, ``postprocess`` and ``segment``
+            (the three).
+        """
         start = time.perf_counter()
         batch, height, width = self._input(image)
         normalized = time.perf_counter()
@@ -685,7 +695,7 @@ class Pipeline:
         RuntimeError
             ONNX Runtime failed to run the model.
         """
-        return self._segment(image)[0]
+        return self.segment_timed(image)[0]
 
     def filter(self, mask: NDArray[Any]) -> FilterResult:
         """Run the pipeline's :class:`branchfilter.Filter` on a mask (as ``filter_mask``)."""
@@ -705,7 +715,7 @@ class Pipeline:
             The mask, the filter's result and the time of each stage.
         """
         start = time.perf_counter()
-        mask, timings = self._segment(image)
+        mask, timings = self.segment_timed(image)
         filter_start = time.perf_counter()
         filtered = self._filter(mask)
         end = time.perf_counter()
