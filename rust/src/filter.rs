@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
+use crate::clearance::medial_clearance;
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{components_touching, label8, remove_small_components};
@@ -28,6 +29,14 @@ pub struct FilterParams {
     pub junction_box: u32,
     /// Stage 8: skeleton pieces of at most this many pixels are removed.
     pub min_spur_area: u32,
+    /// Stage 5: the paper's overlap columns or medial clearance (`clearance-rule.md`).
+    pub overlap_rule: OverlapRule,
+    /// Medial clearance: `D`, the free distance required around a skeleton pixel, 0..=65535.
+    pub clearance: u32,
+    /// Medial clearance: terminal skeleton pieces of at most this many pixels are pruned.
+    pub clearance_spur_length: u32,
+    /// Stage 6: junctions of the skeleton (the paper) or of the pruned skeleton.
+    pub junction_source: JunctionSource,
 }
 
 impl Default for FilterParams {
@@ -39,15 +48,56 @@ impl Default for FilterParams {
             overlap_radius: 30,
             junction_box: 30,
             min_spur_area: 20,
+            overlap_rule: OverlapRule::Columns,
+            clearance: 30,
+            clearance_spur_length: 20,
+            junction_source: JunctionSource::Skeleton,
         }
     }
 }
+
+/// Implements `NAMED` and `named` for an option whose values have fixed names.
+macro_rules! named_choices {
+    ($t:ident { $($variant:ident => $name:literal),+ $(,)? }) => {
+        impl $t {
+            /// Every value with its name, as the Python API spells it.
+            pub const NAMED: &'static [(&'static str, Self)] = &[$(($name, Self::$variant)),+];
+
+            /// The value called `name`, if there is one.
+            pub fn named(name: &str) -> Option<Self> {
+                Self::NAMED.iter().find(|(n, _)| *n == name).map(|&(_, v)| v)
+            }
+        }
+    };
+}
+
+/// Stage 5 of the filter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OverlapRule {
+    /// The paper's rule: columns with several vertical runs, widened by `overlap_radius`.
+    Columns,
+    /// Medial clearance: skeleton pixels with another branch's body within `clearance`.
+    Clearance,
+}
+
+named_choices!(OverlapRule { Columns => "columns", Clearance => "clearance" });
+
+/// Which junctions stage 6 boxes in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JunctionSource {
+    /// `J`, the junctions of the skeleton (the paper).
+    Skeleton,
+    /// `J_p`, the junctions of the spur-pruned skeleton (medial clearance only).
+    Pruned,
+}
+
+named_choices!(JunctionSource { Skeleton => "skeleton", Pruned => "pruned" });
 
 impl FilterParams {
     /// Checks every value against the range the specification allows.
     pub fn validate(&self) -> Result<()> {
         const MAX: u32 = i32::MAX as u32;
-        let checks: [(&'static str, u32, u32, u32, &'static str); 6] = [
+        let checks: [(&'static str, u32, u32, u32, &'static str); 8] = [
             (
                 "min_area",
                 self.min_area,
@@ -90,6 +140,20 @@ impl FilterParams {
                 MAX,
                 "an integer in 0..=2147483647",
             ),
+            (
+                "clearance",
+                self.clearance,
+                0,
+                65535,
+                "an integer in 0..=65535",
+            ),
+            (
+                "clearance_spur_length",
+                self.clearance_spur_length,
+                0,
+                MAX,
+                "an integer in 0..=2147483647",
+            ),
         ];
         for (name, value, lo, hi, allowed) in checks {
             if !(lo..=hi).contains(&value) {
@@ -99,6 +163,16 @@ impl FilterParams {
                     allowed,
                 });
             }
+        }
+        if self.overlap_rule == OverlapRule::Columns
+            && self.junction_source != JunctionSource::Skeleton
+        {
+            // The pruned skeleton exists only under medial clearance.
+            return Err(Error::InvalidParameter {
+                name: "junction_source",
+                value: self.junction_source as u64,
+                allowed: "0 (\"skeleton\") when overlap_rule is \"columns\"",
+            });
         }
         Ok(())
     }
@@ -115,6 +189,10 @@ pub struct FilterStats {
     pub overlap_columns: u64,
     pub removed_overlap_area: u64,
     pub removed_area: u64,
+    /// Medial clearance: conflicted segment pixels (0 under the paper's rule).
+    pub clearance_conflicts: u64,
+    /// Medial clearance: spur pieces pruned (0 under the paper's rule).
+    pub pruned_spurs: u64,
 }
 
 /// Wall-clock milliseconds of the filter's steps, grouped as the paper's Table 5 columns.
@@ -126,7 +204,7 @@ pub struct StageTimings {
     pub skeletonize: f64,
     /// Stage 4: the junction response.
     pub junction: f64,
-    /// Stage 5: column runs and the overlap buffer.
+    /// Stage 5: column runs and the overlap buffer (or medial clearance).
     pub overlap: f64,
     /// Stages 6 to 9: junction buffer, safe skeleton, spurs, refined mask.
     pub removal: f64,
@@ -268,17 +346,38 @@ pub fn filter_mask_layers(
     lap(&mut timings.skeletonize);
     let junction = junctions(&skeleton, params.junction_threshold);
     lap(&mut timings.junction);
+    // The paper's column count is a statistic under either rule.
     let runs = column_runs(&mask_clean);
     let (overlap_count, columns) =
         overlap_columns(&runs, params.overlap_min_runs, params.overlap_radius);
-    let overlap_buffer = fill_columns(&mask_clean, &columns);
+    // Under the paper's rule the overlap columns leave both the skeleton and the mask; under
+    // medial clearance B_clear leaves the skeleton and its inscribed disks the mask.
+    let (overlap_buffer, clearance) = match params.overlap_rule {
+        OverlapRule::Columns => (fill_columns(&mask_clean, &columns), None),
+        OverlapRule::Clearance => {
+            let (c, disks) = medial_clearance(
+                &mask_clean,
+                &skeleton,
+                &junction,
+                params.junction_threshold,
+                params.clearance,
+                params.clearance_spur_length,
+            );
+            (disks, Some(c))
+        }
+    };
     lap(&mut timings.overlap);
-    let junction_buffer = dilate_box(&junction, params.junction_box);
+    let boxed = match (&clearance, params.junction_source) {
+        (Some(c), JunctionSource::Pruned) => &c.junctions,
+        _ => &junction,
+    };
+    let junction_buffer = dilate_box(boxed, params.junction_box);
 
-    let unsafe_area = overlap_buffer.or(&junction_buffer);
-    let skeleton_safe = skeleton.and_not(&unsafe_area);
+    let mask_unsafe = overlap_buffer.or(&junction_buffer);
+    let clearance_unsafe = clearance.as_ref().map(|c| c.buffer.or(&junction_buffer));
+    let skeleton_safe = skeleton.and_not(clearance_unsafe.as_ref().unwrap_or(&mask_unsafe));
     let skeleton_refined = remove_small_components(&skeleton_safe, params.min_spur_area);
-    let mask_filtered = components_touching(&mask_clean.and_not(&unsafe_area), &skeleton_refined);
+    let mask_filtered = components_touching(&mask_clean.and_not(&mask_unsafe), &skeleton_refined);
     lap(&mut timings.removal);
 
     let skeleton_length = skeleton.count();
@@ -296,6 +395,8 @@ pub fn filter_mask_layers(
         overlap_columns: overlap_count,
         removed_overlap_area: mask_clean.count_and(&overlap_buffer),
         removed_area: mask_clean.count() - mask_filtered.count(),
+        clearance_conflicts: clearance.as_ref().map_or(0, |c| c.conflicts),
+        pruned_spurs: clearance.as_ref().map_or(0, |c| c.pruned_spurs),
     };
     // One output array per layer asked for, converted side by side.
     let images = [
@@ -358,6 +459,10 @@ mod tests {
         overlap_radius: 1,
         junction_box: 3,
         min_spur_area: 2,
+        overlap_rule: OverlapRule::Columns,
+        clearance: 30,
+        clearance_spur_length: 20,
+        junction_source: JunctionSource::Skeleton,
     };
 
     #[test]
@@ -488,6 +593,18 @@ mod tests {
             },
             FilterParams {
                 min_area: u32::MAX,
+                ..Default::default()
+            },
+            FilterParams {
+                clearance: 65536,
+                ..Default::default()
+            },
+            FilterParams {
+                clearance_spur_length: u32::MAX,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_source: JunctionSource::Pruned,
                 ..Default::default()
             },
         ] {

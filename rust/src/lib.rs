@@ -2,11 +2,13 @@
 //!
 //! The filter of the paper's Algorithm A1 (opening, small-component removal, Zhang–Suen
 //! skeleton, junction and overlap buffers, spur removal), bit-identical to the reference
-//! `branchfilter.reference` built from OpenCV and scikit-image, with rayon-parallel thinning.
+//! `branchfilter.reference` built from OpenCV and scikit-image, with rayon-parallel thinning;
+//! and medial clearance, an orientation-invariant stage 5 off by default (`clearance`).
 //!
 //! Modules are algorithm families; [`filter`] chains them. The Python bindings live in
 //! `python/` behind the `python` feature, so `cargo test` and `cargo bench` need no Python.
 
+mod clearance;
 pub mod error;
 pub mod filter;
 mod image;
@@ -23,6 +25,7 @@ mod python;
 
 pub use error::{Error, Result};
 pub use filter::{
-    filter_mask, filter_mask_layers, FilterOutput, FilterParams, FilterStats, Layers, StageTimings,
+    filter_mask, filter_mask_layers, FilterOutput, FilterParams, FilterStats, JunctionSource,
+    Layers, OverlapRule, StageTimings,
 };
 pub use thinning::{skeletonize, thin};

@@ -15,7 +15,9 @@ use crate::recycle::Recycling;
 /// Layers handed to numpy come back here when Python frees them, ready for the next frame.
 #[global_allocator]
 static ALLOCATOR: Recycling = Recycling::new();
-use crate::filter::{filter_mask_layers, FilterParams, FilterStats, Layers};
+use crate::filter::{
+    filter_mask_layers, FilterParams, FilterStats, JunctionSource, Layers, OverlapRule,
+};
 use crate::parallel;
 use crate::synth;
 use crate::thinning::{thin_with, Method};
@@ -91,8 +93,25 @@ fn thin<'py>(
     Ok(out.into_pyarray(py))
 }
 
+/// Parses the name of a choice option; the error lists the accepted names.
+fn parse_choice<T: Copy>(
+    option: &str,
+    name: &str,
+    named: &[(&'static str, T)],
+    lookup: fn(&str) -> Option<T>,
+) -> PyResult<T> {
+    lookup(name).ok_or_else(|| {
+        let known: Vec<_> = named.iter().map(|(n, _)| *n).collect();
+        PyValueError::new_err(format!("{option} must be one of {known:?}, got {name:?}"))
+    })
+}
+
 #[pyfunction]
-#[pyo3(signature = (mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box, min_spur_area, *, layers = None, threads = None))]
+#[pyo3(signature = (
+    mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
+    min_spur_area, *, overlap_rule = "columns", clearance = 30, clearance_spur_length = 20,
+    junction_source = "skeleton", layers = None, threads = None
+))]
 #[allow(clippy::too_many_arguments)]
 fn filter_mask<'py>(
     py: Python<'py>,
@@ -103,6 +122,10 @@ fn filter_mask<'py>(
     overlap_radius: u32,
     junction_box: u32,
     min_spur_area: u32,
+    overlap_rule: &str,
+    clearance: u32,
+    clearance_spur_length: u32,
+    junction_source: &str,
     layers: Option<Vec<String>>,
     threads: Option<usize>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
@@ -113,6 +136,20 @@ fn filter_mask<'py>(
         overlap_radius,
         junction_box,
         min_spur_area,
+        overlap_rule: parse_choice(
+            "overlap_rule",
+            overlap_rule,
+            OverlapRule::NAMED,
+            OverlapRule::named,
+        )?,
+        clearance,
+        clearance_spur_length,
+        junction_source: parse_choice(
+            "junction_source",
+            junction_source,
+            JunctionSource::NAMED,
+            JunctionSource::named,
+        )?,
     };
     let wanted = match layers {
         None => Layers::ALL,
@@ -148,6 +185,8 @@ fn stats_dict<'py>(py: Python<'py>, s: &FilterStats) -> PyResult<Bound<'py, PyDi
     d.set_item("overlap_columns", s.overlap_columns)?;
     d.set_item("removed_overlap_area", s.removed_overlap_area)?;
     d.set_item("removed_area", s.removed_area)?;
+    d.set_item("clearance_conflicts", s.clearance_conflicts)?;
+    d.set_item("pruned_spurs", s.pruned_spurs)?;
     Ok(d)
 }
 

@@ -1,0 +1,901 @@
+//! Medial clearance, the orientation-invariant alternative to the paper's overlap columns
+//! (`shared/spec/clearance-rule.md`): a skeleton pixel is safe when no other branch's body comes
+//! within `D` pixels of it, in any direction.
+//!
+//! Steps, as the spec numbers them:
+//! 1. terminal skeleton pieces of at most `clearance_spur_length` pixels that touch a junction
+//!    are pruned and the rest re-thinned once ([`prune_spurs`]);
+//! 2. the pruned skeleton without its junctions falls into segments (8-connected components);
+//! 3. `k(q)`, the exact squared Euclidean distance from `q` to the nearest background pixel, is
+//!    computed separably: vertical distances per column ([`ColumnDistances`]), then, at each
+//!    pixel that needs it, the minimum over the row of `dx^2 + g^2`, searched outwards from the
+//!    pixel until `dx^2` alone exceeds the best value found (exact, and `O(sqrt k)` per pixel;
+//!    only skeleton pixels need `k`, so no full second pass is made);
+//! 4. a segment pixel `p` is in conflict when a pixel `q` of another segment has
+//!    `|p - q| <= D + sqrt(k(q))`, found with a grid of cells stopping at the first conflict
+//!    ([`conflicts`]);
+//! 5. the buffer is the pruned pixels, the pruned skeleton's junctions and the conflicted
+//!    pixels; the mask loses the inscribed disk of every buffer pixel ([`inscribed_disks`]).
+//!
+//! Every step is a pure function of its input, so the result does not depend on the thread count.
+//!
+//! References: A. Meijster, J. B. T. M. Roerdink and W. H. Hesselink, "A general algorithm for
+//! computing distance transforms in linear time", Mathematical Morphology and its Applications to
+//! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
+
+use crate::image::{for_each_run, neighbourhood, BinaryImage};
+use crate::label::label8;
+use crate::parallel;
+use crate::thinning::{thin_in_place, Method};
+use crate::topology::junctions;
+
+/// What the medial-clearance stage hands to stages 6 to 9.
+pub(crate) struct Clearance {
+    /// `J_p`: the junctions of the pruned skeleton.
+    pub junctions: BinaryImage,
+    /// `B_clear`: skeleton pixels that are never safe.
+    pub buffer: BinaryImage,
+    /// Pixel count of the conflicted segment pixels.
+    pub conflicts: u64,
+    /// Number of spur pieces pruned.
+    pub pruned_spurs: u64,
+}
+
+/// The medial-clearance stage on `mask` (`M_clean`), its `skeleton` (`S`) and the skeleton's
+/// `junction` pixels (`J`, stage 4 with `threshold`); also returns the union of the inscribed
+/// disks of the `B_clear` pixels (the `overlap_buffer` layer).
+pub(crate) fn medial_clearance(
+    mask: &BinaryImage,
+    skeleton: &BinaryImage,
+    junction: &BinaryImage,
+    threshold: u32,
+    clearance: u32,
+    spur_length: u32,
+) -> (Clearance, BinaryImage) {
+    let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, spur_length);
+    let pruned_skeleton = pruned.as_ref().unwrap_or(skeleton);
+    let pruned_junctions = match &pruned {
+        Some(pruned) => junctions(pruned, threshold),
+        None => junction.clone(),
+    };
+    let segments = label8(&pruned_skeleton.and_not(&pruned_junctions));
+    let distances = ColumnDistances::new(mask);
+
+    let mut points = Vec::with_capacity(segments.sizes.iter().sum::<u64>() as usize);
+    for (run, &segment) in segments.runs.iter().zip(&segments.labels) {
+        for x in run.start..run.end {
+            points.push(Point {
+                y: run.row,
+                x,
+                segment,
+                reach: 0,
+            });
+        }
+    }
+    let radii = chunked_map(&points, |p| distances.squared(p.y as usize, p.x as usize));
+    for (p, &k) in points.iter_mut().zip(&radii) {
+        p.reach = reach(clearance, k);
+    }
+    let conflicted = conflicts(&points, mask.rows, mask.cols);
+
+    // B_clear and the disks' centres: the pruned pixels and the pruned junctions (not segment
+    // pixels, so their k is computed here), then the conflicted points (their k is known).
+    let mut buffer = match &pruned {
+        Some(pruned) => skeleton.and_not(pruned).or(&pruned_junctions),
+        None => pruned_junctions.clone(),
+    };
+    let mut others = Vec::new();
+    for y in 0..buffer.rows {
+        for_each_run(buffer.row(y), |start, end| {
+            others.extend((start..end).map(|x| (y as u32, x as u32)));
+        });
+    }
+    let mut centres = chunked_map(&others, |&(y, x)| Disk {
+        y,
+        x,
+        k: distances.squared(y as usize, x as usize),
+    });
+    let before = centres.len();
+    for ((p, &k), _) in points
+        .iter()
+        .zip(&radii)
+        .zip(&conflicted)
+        .filter(|(_, &hit)| hit)
+    {
+        let i = buffer.index(p.y as usize, p.x as usize);
+        buffer.data[i] = 1;
+        centres.push(Disk { y: p.y, x: p.x, k });
+    }
+    let conflict_count = (centres.len() - before) as u64;
+    centres.sort_unstable_by_key(|c| (c.y, c.x));
+    let disks = inscribed_disks(mask, &centres);
+    let clearance = Clearance {
+        junctions: pruned_junctions,
+        buffer,
+        conflicts: conflict_count,
+        pruned_spurs,
+    };
+    (clearance, disks)
+}
+
+/// `f` applied to every item, in parallel over chunks, in order.
+fn chunked_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync + Send) -> Vec<R> {
+    const CHUNK: usize = 2048;
+    parallel::map(items.chunks(CHUNK).collect(), |chunk| {
+        chunk.iter().map(&f).collect::<Vec<_>>()
+    })
+    .into_iter()
+    .flatten()
+    .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Step 1: spur pruning
+
+/// `S_p` (None when no spur was found, meaning `S_p = S`) and the number of spurs pruned.
+///
+/// A spur is a component of `S and not J` with at most `max_len` pixels, holding an end point
+/// (a skeleton pixel with exactly one skeleton neighbour) and 8-adjacent to a junction pixel.
+pub(crate) fn prune_spurs(
+    skeleton: &BinaryImage,
+    junction: &BinaryImage,
+    max_len: u32,
+) -> (Option<BinaryImage>, u64) {
+    if max_len == 0 {
+        return (None, 0);
+    }
+    let pieces = label8(&skeleton.and_not(junction));
+    let short = |label: usize| pieces.sizes[label] <= u64::from(max_len);
+    let (mut has_end, mut touches_junction) =
+        (vec![false; pieces.count()], vec![false; pieces.count()]);
+    let stride = skeleton.stride;
+    for (run, &label) in pieces.runs.iter().zip(&pieces.labels) {
+        let label = label as usize;
+        if !short(label) {
+            continue;
+        }
+        for x in run.start..run.end {
+            let p = skeleton.index(run.row as usize, x as usize);
+            has_end[label] |= neighbourhood(&skeleton.data, p, stride).count_ones() == 1;
+            touches_junction[label] |= neighbourhood(&junction.data, p, stride) != 0;
+        }
+    }
+    let spur = |label: usize| short(label) && has_end[label] && touches_junction[label];
+    let count = (0..pieces.count()).filter(|&l| spur(l)).count() as u64;
+    if count == 0 {
+        return (None, 0);
+    }
+    let mut pruned = skeleton.and_not(&pieces.paint(skeleton, spur));
+    // One pass of stage 3's thinning removes the knot a spur leaves at its junction.
+    thin_in_place(&mut pruned, Method::Zhang, None);
+    (Some(pruned), count)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Step 3: exact squared distance to the background
+
+/// Vertical distance `g(y, x)` from each pixel to the nearest background pixel of its column
+/// (`FAR` when the column has none; pixels outside the image are not background).
+///
+/// Stored in stripes of `STRIPE` columns, each stripe row-major, so that every stripe is swept
+/// top-down and bottom-up by one thread over contiguous memory; in 16 bits when the image is
+/// less than 65535 rows tall (half the memory traffic, and SSE2 has 16-bit saturating adds).
+pub(crate) enum ColumnDistances {
+    Short(Stripes<u16>),
+    Long(Stripes<u32>),
+}
+
+const STRIPE: usize = 64;
+
+/// An unsigned distance type of [`Stripes`].
+pub(crate) trait Distance: Copy + Ord + Send + Sync + Default {
+    const FAR: Self;
+    /// `r + 1` over foreground (saturating: `FAR` stays `FAR`), 0 over background.
+    fn step(self, foreground: u8) -> Self;
+    /// `min(self, other)` as `self - (self -sat other)`: SSE2 has saturating subtraction but
+    /// no unsigned minimum, and this form vectorizes.
+    fn min_sat(self, other: Self) -> Self;
+    fn squared(self) -> u64;
+}
+
+impl Distance for u16 {
+    const FAR: Self = u16::MAX;
+    #[inline(always)]
+    fn step(self, foreground: u8) -> Self {
+        // Branch-free, so that the sweeps vectorize.
+        self.saturating_add(1) & 0u16.wrapping_sub(u16::from(foreground != 0))
+    }
+    #[inline(always)]
+    fn min_sat(self, other: Self) -> Self {
+        self - self.saturating_sub(other)
+    }
+    #[inline(always)]
+    fn squared(self) -> u64 {
+        u64::from(self) * u64::from(self)
+    }
+}
+
+impl Distance for u32 {
+    const FAR: Self = u32::MAX;
+    #[inline(always)]
+    fn step(self, foreground: u8) -> Self {
+        self.saturating_add(1) & 0u32.wrapping_sub(u32::from(foreground != 0))
+    }
+    #[inline(always)]
+    fn min_sat(self, other: Self) -> Self {
+        self - self.saturating_sub(other)
+    }
+    #[inline(always)]
+    fn squared(self) -> u64 {
+        u64::from(self) * u64::from(self)
+    }
+}
+
+/// `g` of one image in one distance type.
+pub(crate) struct Stripes<T> {
+    rows: usize,
+    cols: usize,
+    data: Vec<T>,
+}
+
+/// One row of a sweep: runs grow over foreground; `g` takes the run (first sweep) or the
+/// smaller of both (second). Full-width stripes go through fixed-size arrays, which vectorize.
+#[inline(always)]
+fn sweep_row<T: Distance>(target: &mut [T], run: &mut [T], source: &[u8], second: bool) {
+    #[inline(always)]
+    fn kernel<T: Distance, const SECOND: bool>(target: &mut [T], run: &mut [T], source: &[u8]) {
+        for ((g, r), &m) in target.iter_mut().zip(run.iter_mut()).zip(source) {
+            *r = r.step(m);
+            *g = if SECOND { g.min_sat(*r) } else { *r };
+        }
+    }
+    if let (Ok(t), Ok(r), Ok(s)) = (
+        <&mut [T; STRIPE]>::try_from(&mut *target),
+        <&mut [T; STRIPE]>::try_from(&mut *run),
+        <&[u8; STRIPE]>::try_from(source),
+    ) {
+        if second {
+            kernel::<T, true>(t, r, s);
+        } else {
+            kernel::<T, false>(t, r, s);
+        }
+        return;
+    }
+    if second {
+        kernel::<T, true>(target, run, source);
+    } else {
+        kernel::<T, false>(target, run, source);
+    }
+}
+
+impl<T: Distance> Stripes<T> {
+    fn new(mask: &BinaryImage) -> Self {
+        let (rows, cols) = (mask.rows, mask.cols);
+        let mut data = vec![T::default(); cols.div_ceil(STRIPE) * rows * STRIPE];
+        let stripes: Vec<_> = data.chunks_mut(rows * STRIPE).enumerate().collect();
+        parallel::map(stripes, |(s, stripe)| {
+            let x0 = s * STRIPE;
+            let width = STRIPE.min(cols - x0);
+            let row = |y: usize| &mask.row(y)[x0..x0 + width];
+            let mut run = [T::FAR; STRIPE];
+            for y in 0..rows {
+                let target = &mut stripe[y * STRIPE..y * STRIPE + width];
+                sweep_row(target, &mut run[..width], row(y), false);
+            }
+            run = [T::FAR; STRIPE];
+            for y in (0..rows).rev() {
+                let target = &mut stripe[y * STRIPE..y * STRIPE + width];
+                sweep_row(target, &mut run[..width], row(y), true);
+            }
+        });
+        Self { rows, cols, data }
+    }
+
+    #[inline]
+    fn get(&self, y: usize, x: usize) -> T {
+        self.data[((x / STRIPE) * self.rows + y) * STRIPE + x % STRIPE]
+    }
+
+    /// See [`ColumnDistances::squared`].
+    fn squared(&self, y: usize, x: usize) -> Option<u64> {
+        let square = |g: T| if g == T::FAR { u64::MAX } else { g.squared() };
+        let mut best = square(self.get(y, x));
+        let mut dx = 1;
+        loop {
+            let dx2 = (dx as u64) * (dx as u64);
+            let (left, right) = (x >= dx, x + dx < self.cols);
+            if dx2 >= best || !(left || right) {
+                break;
+            }
+            if left {
+                best = best.min(dx2.saturating_add(square(self.get(y, x - dx))));
+            }
+            if right {
+                best = best.min(dx2.saturating_add(square(self.get(y, x + dx))));
+            }
+            dx += 1;
+        }
+        (best != u64::MAX).then_some(best)
+    }
+}
+
+impl ColumnDistances {
+    pub fn new(mask: &BinaryImage) -> Self {
+        // A run can be at most `rows` long, which must stay below FAR.
+        if mask.rows < usize::from(u16::MAX) {
+            Self::Short(Stripes::new(mask))
+        } else {
+            Self::Long(Stripes::new(mask))
+        }
+    }
+
+    /// `k(y, x)`: the exact squared Euclidean distance to the nearest background pixel of the
+    /// image, None (`+inf`) when the image has no background pixel.
+    ///
+    /// `k = min over x' of (x - x')^2 + g(y, x')^2`; columns with `(x - x')^2` at or above the best
+    /// value so far cannot lower it, so the search stops there.
+    pub fn squared(&self, y: usize, x: usize) -> Option<u64> {
+        match self {
+            Self::Short(g) => g.squared(y, x),
+            Self::Long(g) => g.squared(y, x),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Step 4: the conflict test
+
+/// The spec's conflict inequality, literally: is a pixel at squared distance `d2` from `q` within
+/// `D + sqrt(k(q))` of it? `k = None` is `+inf` (always a conflict). Exact in 128-bit integers.
+#[cfg(test)]
+pub(crate) fn in_conflict(d2: u64, clearance: u32, k: Option<u64>) -> bool {
+    let Some(k) = k else { return true };
+    let dd = i128::from(clearance) * i128::from(clearance);
+    let m = i128::from(d2) - dd - i128::from(k);
+    m <= 0 || m * m <= 4 * dd * i128::from(k)
+}
+
+/// The largest squared distance in conflict with a pixel of radius `k`: `D^2 + k + isqrt(4 D^2 k)`
+/// (`u64::MAX` for `k = +inf`).
+///
+/// `m <= 0 or m^2 <= N` is, for an integer `m` and `N >= 0`, the same as `m <= isqrt(N)`; with
+/// `m = d2 - D^2 - k` that is `d2 <= D^2 + k + isqrt(4 D^2 k)`. So the pair test becomes one
+/// comparison with a per-pixel threshold; a unit test checks it against [`in_conflict`].
+pub(crate) fn reach(clearance: u32, k: Option<u64>) -> u64 {
+    let Some(k) = k else { return u64::MAX };
+    let dd = u64::from(clearance) * u64::from(clearance);
+    // 4 D^2 k < 2^34 * 2^62: no overflow in 128 bits; the root is below 2^48.
+    let root = (4 * u128::from(dd) * u128::from(k)).isqrt() as u64;
+    dd.saturating_add(k).saturating_add(root)
+}
+
+/// A segment pixel: position, segment label and [`reach`] of its radius.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Point {
+    pub y: u32,
+    pub x: u32,
+    pub segment: u32,
+    pub reach: u64,
+}
+
+/// Side of the grid cells of the pair search.
+const CELL: usize = 16;
+/// Segment label of a cell holding more than one segment.
+const MIXED: u32 = u32::MAX;
+
+fn square_gap(a: u64, b: u64) -> u64 {
+    a.abs_diff(b).pow(2)
+}
+
+/// For each point, whether a point of another segment is within that point's reach of it.
+///
+/// Points are bucketed in `CELL` x `CELL` cells. Each cell keeps the largest reach of its points
+/// and its segment (or `MIXED`); a cell `B` is a candidate for cell `A` when their boxes come
+/// within `B`'s largest reach and they do not hold one and the same segment. Each point then
+/// searches its cell's candidates, nearest first, and stops at the first conflict.
+pub(crate) fn conflicts(points: &[Point], rows: usize, cols: usize) -> Vec<bool> {
+    let (grid_w, grid_h) = (cols.div_ceil(CELL), rows.div_ceil(CELL));
+    let cell_of = |p: &Point| (p.y as usize / CELL) * grid_w + p.x as usize / CELL;
+    // Counting sort of the points by cell.
+    let mut start = vec![0u32; grid_w * grid_h + 1];
+    for p in points {
+        start[cell_of(p) + 1] += 1;
+    }
+    for c in 0..grid_w * grid_h {
+        start[c + 1] += start[c];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0u32; points.len()];
+    for (i, p) in points.iter().enumerate() {
+        let c = cell_of(p);
+        order[fill[c] as usize] = i as u32;
+        fill[c] += 1;
+    }
+    let sorted: Vec<Point> = order.iter().map(|&i| points[i as usize]).collect();
+    let cell = |c: usize| &sorted[start[c] as usize..start[c + 1] as usize];
+    let mut segment = vec![MIXED; grid_w * grid_h];
+    let mut max_reach = vec![0u64; grid_w * grid_h];
+    for c in 0..grid_w * grid_h {
+        if let Some(first) = cell(c).first() {
+            let uniform = cell(c).iter().all(|p| p.segment == first.segment);
+            segment[c] = if uniform { first.segment } else { MIXED };
+            max_reach[c] = cell(c).iter().map(|p| p.reach).max().unwrap_or(0);
+        }
+    }
+    // Squared gap between the pixel boxes of two cells along one axis (cell indices a and b).
+    let box_gap = |a: usize, b: usize| -> u64 {
+        let gap = a.abs_diff(b).saturating_sub(1) * CELL + usize::from(a != b);
+        (gap as u64).pow(2)
+    };
+    let mut candidates: Vec<Vec<u32>> = vec![Vec::new(); grid_w * grid_h];
+    for b in (0..grid_w * grid_h).filter(|&b| !cell(b).is_empty()) {
+        let (bx, by) = (b % grid_w, b / grid_w);
+        let extent = (max_reach[b].isqrt() as usize).min(rows + cols) / CELL + 1;
+        for ay in by.saturating_sub(extent)..(by + extent + 1).min(grid_h) {
+            for ax in bx.saturating_sub(extent)..(bx + extent + 1).min(grid_w) {
+                let a = ay * grid_w + ax;
+                let same = segment[a] != MIXED && segment[a] == segment[b];
+                if !cell(a).is_empty() && !same && box_gap(ax, bx) + box_gap(ay, by) <= max_reach[b]
+                {
+                    candidates[a].push(b as u32);
+                }
+            }
+        }
+    }
+    for (a, list) in candidates.iter_mut().enumerate() {
+        let (ax, ay) = (a % grid_w, a / grid_w);
+        list.sort_by_key(|&b| {
+            let (bx, by) = (b as usize % grid_w, b as usize / grid_w);
+            (ax.abs_diff(bx).max(ay.abs_diff(by)), b)
+        });
+    }
+
+    let search = |p: &Point| {
+        candidates[cell_of(p)].iter().any(|&b| {
+            let b = b as usize;
+            if segment[b] == p.segment {
+                return false;
+            }
+            // Nearest pixel of cell b's box to p.
+            let (bx, by) = ((b % grid_w) * CELL, (b / grid_w) * CELL);
+            let nx = (p.x as usize).clamp(bx, bx + CELL - 1) as u64;
+            let ny = (p.y as usize).clamp(by, by + CELL - 1) as u64;
+            if square_gap(p.x.into(), nx) + square_gap(p.y.into(), ny) > max_reach[b] {
+                return false;
+            }
+            cell(b).iter().any(|q| {
+                q.segment != p.segment
+                    && square_gap(p.x.into(), q.x.into()) + square_gap(p.y.into(), q.y.into())
+                        <= q.reach
+            })
+        })
+    };
+    let hits = chunked_map(&sorted, search);
+    let mut out = vec![false; points.len()];
+    for (&i, hit) in order.iter().zip(hits) {
+        out[i as usize] = hit;
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Step 6: the inscribed disks
+
+/// A buffer pixel and its `k` (None: `+inf`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Disk {
+    pub y: u32,
+    pub x: u32,
+    pub k: Option<u64>,
+}
+
+/// Rows per band of the disk painting.
+const DISK_BAND: usize = 16;
+
+/// The union of the disks `{q : |q - c|^2 < k(c)}` of `centres` (sorted by row), clipped to the
+/// image. Each disk lies inside the mask, as `k` is the squared distance to its background.
+///
+/// The disks of neighbouring skeleton pixels overlap almost entirely, so painting each one
+/// would write most pixels many times over. Instead each disk row only records its span in
+/// `end_of[start] = max(end)`, and one running maximum per row paints the union of the spans.
+/// Half-widths shrink monotonically away from the centre row, so each disk finds them
+/// incrementally from `isqrt(k - 1)` at its centre row.
+pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryImage {
+    let mut out = like.zeros_like();
+    if centres.is_empty() {
+        return out;
+    }
+    if centres.iter().any(|c| c.k.is_none()) {
+        // No background at all: one disk covers the image.
+        for y in 0..out.rows {
+            out.row_mut(y).fill(1);
+        }
+        return out;
+    }
+    debug_assert!(centres.windows(2).all(|w| w[0].y <= w[1].y));
+    // k >= 1 inside the mask; dy^2 + dx^2 < k is dy^2 + dx^2 <= k - 1.
+    let inner = |c: &Disk| c.k.unwrap_or(1).saturating_sub(1);
+    let reach = centres.iter().map(|c| inner(c).isqrt()).max().unwrap_or(0) as usize;
+    let (rows, cols, stride) = (out.rows, out.cols, out.stride);
+    let bands: Vec<(usize, &mut [u8])> = out.data[stride..stride * (rows + 1)]
+        .chunks_mut(stride * DISK_BAND)
+        .enumerate()
+        .map(|(i, chunk)| (i * DISK_BAND, chunk))
+        .collect();
+    parallel::map(bands, |(top, band)| {
+        let height = band.len() / stride;
+        let bottom = top + height; // exclusive
+                                   // end_of[r * cols + a]: one past the furthest end of a span starting at column a.
+        let mut end_of = vec![0u32; height * cols];
+        let (mut lo, mut hi) = (vec![cols; height], vec![0usize; height]);
+        let first = centres.partition_point(|c| (c.y as usize) + reach < top);
+        let last = centres.partition_point(|c| (c.y as usize) < bottom + reach);
+        for c in &centres[first..last] {
+            let (cy, cx, inner) = (c.y as usize, c.x as usize, inner(c));
+            // The rows of the band below the centre (dy = y - cy >= 0), then those above.
+            let halves = [(top.max(cy)..bottom, true), (top..bottom.min(cy), false)];
+            for (band_rows, below) in halves {
+                if band_rows.is_empty() {
+                    continue;
+                }
+                let dy_of = |y: usize| cy.abs_diff(y) as u64;
+                let nearest = if below {
+                    band_rows.start
+                } else {
+                    band_rows.end - 1
+                };
+                let d0 = dy_of(nearest);
+                if d0 * d0 > inner {
+                    continue;
+                }
+                let mut w = (inner - d0 * d0).isqrt();
+                let step = |y: usize| if below { y + 1 } else { y.wrapping_sub(1) };
+                let mut y = nearest;
+                while band_rows.contains(&y) {
+                    let dy = dy_of(y);
+                    if dy * dy > inner {
+                        break;
+                    }
+                    while w * w > inner - dy * dy {
+                        w -= 1;
+                    }
+                    let (a, b) = (
+                        cx.saturating_sub(w as usize),
+                        (cx + w as usize + 1).min(cols),
+                    );
+                    let r = y - top;
+                    let slot = &mut end_of[r * cols + a];
+                    *slot = (*slot).max(b as u32);
+                    lo[r] = lo[r].min(a);
+                    hi[r] = hi[r].max(b);
+                    y = step(y);
+                }
+            }
+        }
+        for r in (0..height).filter(|&r| lo[r] < hi[r]) {
+            let ends = &end_of[r * cols..(r + 1) * cols];
+            let row = &mut band[r * stride + 1..r * stride + 1 + cols];
+            let mut painted_to = 0u32;
+            for x in lo[r]..hi[r] {
+                painted_to = painted_to.max(ends[x]);
+                row[x] = u8::from(x < painted_to as usize);
+            }
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{parse, render};
+
+    /// Brute force: the squared distance to every background pixel of the image.
+    fn brute_force(mask: &BinaryImage, y: usize, x: usize) -> Option<u64> {
+        let mut best = None;
+        for by in 0..mask.rows {
+            for (bx, &v) in mask.row(by).iter().enumerate() {
+                if v == 0 {
+                    let d = square_gap(by as u64, y as u64) + square_gap(bx as u64, x as u64);
+                    best = Some(best.map_or(d, |b: u64| b.min(d)));
+                }
+            }
+        }
+        best
+    }
+
+    /// A deterministic pseudo-random mask: blobs of foreground with background specks.
+    fn random_mask(rows: usize, cols: usize, seed: u64, density: u64) -> BinaryImage {
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut image = BinaryImage::zeros(rows, cols).unwrap();
+        for y in 0..rows {
+            for x in 0..cols {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let i = image.index(y, x);
+                image.data[i] = u8::from((state >> 33) % 1000 < density);
+            }
+        }
+        image
+    }
+
+    #[test]
+    fn squared_distance_equals_brute_force() {
+        for (rows, cols, density) in [
+            (1, 1, 500),
+            (1, 90, 990),
+            (70, 1, 970),
+            (23, 150, 950),
+            (97, 131, 998),
+            (64, 64, 300),
+            (40, 200, 1000),
+        ] {
+            for seed in 0..3 {
+                let mask = random_mask(rows, cols, seed, density);
+                let g = ColumnDistances::new(&mask);
+                for y in 0..rows {
+                    for x in 0..cols {
+                        assert_eq!(
+                            g.squared(y, x),
+                            brute_force(&mask, y, x),
+                            "({y}, {x}) of {rows}x{cols}, seed {seed}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn squared_distance_is_the_same_at_every_thread_count() {
+        let mask = random_mask(90, 300, 5, 995);
+        let serial = Stripes::<u16>::new(&mask);
+        let parallel = parallel::run(3, || Stripes::<u16>::new(&mask));
+        assert_eq!(serial.data, parallel.data);
+        // The 32-bit variant (images of 65535 rows or more) gives the same distances.
+        let long = Stripes::<u32>::new(&mask);
+        assert!(serial
+            .data
+            .iter()
+            .zip(&long.data)
+            .all(|(&a, &b)| { (a == u16::MAX && b == u32::MAX) || u32::from(a) == b }));
+    }
+
+    #[test]
+    fn outside_the_image_is_not_background() {
+        // A full image has no background: k = +inf everywhere.
+        let full = parse("###\n###");
+        assert_eq!(ColumnDistances::new(&full).squared(0, 0), None);
+        // The only background pixel is the far corner.
+        let mask = parse("####\n####\n###.");
+        let g = ColumnDistances::new(&mask);
+        assert_eq!(g.squared(0, 0), Some(4 + 9));
+        assert_eq!(g.squared(2, 2), Some(1));
+        assert_eq!(g.squared(2, 3), Some(0));
+    }
+
+    #[test]
+    fn conflict_inequality_with_equality_cases() {
+        // D = 3, k = 4: the reach is (3 + 2)^2 = 25; equality is a conflict.
+        assert!(in_conflict(25, 3, Some(4)));
+        assert!(!in_conflict(26, 3, Some(4)));
+        assert_eq!(reach(3, Some(4)), 25);
+        // D = 0: only d2 <= k conflicts (m <= 0); m = 0 is the equality.
+        assert!(in_conflict(9, 0, Some(9)));
+        assert!(!in_conflict(10, 0, Some(9)));
+        assert_eq!(reach(0, Some(9)), 9);
+        // k = 0 (a background pixel): |p - q| <= D.
+        assert!(in_conflict(100, 10, Some(0)) && !in_conflict(101, 10, Some(0)));
+        // An irrational radius: D = 1, k = 2, |p - q| <= 1 + sqrt 2 = 2.414..., d2 <= 5.828...
+        assert!(in_conflict(5, 1, Some(2)) && !in_conflict(6, 1, Some(2)));
+        // k = +inf always conflicts.
+        assert!(in_conflict(u64::MAX, 0, None) && in_conflict(0, 65535, None));
+        assert_eq!(reach(7, None), u64::MAX);
+        // The largest values fit: no overflow.
+        let big = 1u64 << 61;
+        assert!(in_conflict(big, 65535, Some(big)));
+        let r = reach(65535, Some(big));
+        assert!(in_conflict(r, 65535, Some(big)) && !in_conflict(r + 1, 65535, Some(big)));
+    }
+
+    #[test]
+    fn reach_is_the_conflict_inequality() {
+        for clearance in [0u32, 1, 2, 3, 7, 30, 65535] {
+            for k in (0u64..60).chain([99, 100, 101, 1 << 20, (1 << 31) - 1]) {
+                let r = reach(clearance, Some(k));
+                assert!(in_conflict(r, clearance, Some(k)), "D={clearance} k={k}");
+                assert!(
+                    !in_conflict(r + 1, clearance, Some(k)),
+                    "D={clearance} k={k}"
+                );
+                for d2 in [0, 1, r / 2, r.saturating_sub(1)]
+                    .into_iter()
+                    .filter(|&d| d <= r)
+                {
+                    assert!(in_conflict(d2, clearance, Some(k)));
+                }
+            }
+        }
+        // Exhaustively on small values: the conflicts are exactly d2 <= reach.
+        for clearance in 0..12 {
+            for k in 0..80 {
+                let r = reach(clearance, Some(k));
+                for d2 in 0..r + 40 {
+                    assert_eq!(in_conflict(d2, clearance, Some(k)), d2 <= r);
+                }
+            }
+        }
+    }
+
+    fn point(y: u32, x: u32, segment: u32, clearance: u32, k: u64) -> Point {
+        Point {
+            y,
+            x,
+            segment,
+            reach: reach(clearance, Some(k)),
+        }
+    }
+
+    #[test]
+    fn grid_search_equals_all_pairs() {
+        let mut state = 7u64;
+        let mut next = |n: u64| {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) % n
+        };
+        for _ in 0..20 {
+            let (rows, cols) = (1 + next(150) as usize, 1 + next(150) as usize);
+            let clearance = next(40) as u32;
+            let points: Vec<Point> = (0..next(200))
+                .map(|_| {
+                    let (y, x) = (next(rows as u64) as u32, next(cols as u64) as u32);
+                    point(y, x, next(5) as u32, clearance, next(300))
+                })
+                .collect();
+            let expected: Vec<bool> = points
+                .iter()
+                .map(|p| {
+                    points.iter().any(|q| {
+                        let d2 =
+                            square_gap(p.y.into(), q.y.into()) + square_gap(p.x.into(), q.x.into());
+                        q.segment != p.segment && d2 <= q.reach
+                    })
+                })
+                .collect();
+            assert_eq!(conflicts(&points, rows, cols), expected);
+            assert_eq!(
+                parallel::run(2, || conflicts(&points, rows, cols)),
+                expected
+            );
+        }
+    }
+
+    #[test]
+    fn conflict_uses_the_radius_of_the_other_pixel() {
+        // A thin pixel (k = 1) 10 px from a thick one (k = 25). The thin one conflicts once
+        // 10 <= D + 5 (the thick branch's body is within D of it); the thick one only once
+        // 10 <= D + 1.
+        let at = |clearance| {
+            let pts = [point(0, 0, 0, clearance, 1), point(0, 10, 1, clearance, 25)];
+            conflicts(&pts, 1, 11)
+        };
+        assert_eq!(at(4), [false, false]);
+        assert_eq!(at(5), [true, false]);
+        assert_eq!(at(9), [true, true]);
+    }
+
+    #[test]
+    fn spurs_are_pruned_and_the_knot_rethinned() {
+        // A line with a 2-pixel spur at a junction; the line's end pieces are long.
+        let skeleton = parse(
+            "
+            .............
+            .....#.......
+            .....#.......
+            #############
+            .............",
+        );
+        // The spur's foot and its three neighbours on the line have 3 or more neighbours.
+        let junction = junctions(&skeleton, 13);
+        assert_eq!(junction.count(), 4);
+        let (pruned, count) = prune_spurs(&skeleton, &junction, 2);
+        assert_eq!(count, 1);
+        assert_eq!(
+            render(&pruned.unwrap()),
+            ".............\n".repeat(3) + "#############\n............."
+        );
+        // "At most" the limit: the line's 4-pixel left end and 6-pixel right end are spurs too
+        // once the limit reaches them; 0 prunes nothing.
+        assert_eq!(prune_spurs(&skeleton, &junction, 1).1, 1);
+        assert_eq!(prune_spurs(&skeleton, &junction, 4).1, 2);
+        assert_eq!(prune_spurs(&skeleton, &junction, 5).1, 2);
+        assert_eq!(prune_spurs(&skeleton, &junction, 6).1, 3);
+        assert_eq!(prune_spurs(&skeleton, &junction, 0).1, 0);
+        // No end point or not at a junction: not a spur.
+        let no_junction = skeleton.zeros_like();
+        assert_eq!(prune_spurs(&skeleton, &no_junction, 50).1, 0);
+        let ring = parse(".###.\n#...#\n#...#\n.###.");
+        assert_eq!(prune_spurs(&ring, &junctions(&ring, 13), 50).1, 0);
+    }
+
+    #[test]
+    fn a_spur_between_two_junctions_is_kept() {
+        // The middle piece touches junctions at both ends but has no end point.
+        let skeleton = parse(
+            "
+            #.......#
+            .#.....#.
+            ..#####..
+            .#.....#.
+            #.......#",
+        );
+        let junction = junctions(&skeleton, 13);
+        let (_, count) = prune_spurs(&skeleton, &junction, 3);
+        // The four arms have 2 pixels, an end point and a junction neighbour: spurs.
+        assert_eq!(count, 4);
+        let (pruned, _) = prune_spurs(&skeleton, &junction, 3);
+        assert_eq!(
+            render(&pruned.unwrap()),
+            ".........\n.........\n..#####..\n.........\n........."
+        );
+    }
+
+    #[test]
+    fn disks_are_inscribed_and_clipped() {
+        let mask = parse("#######\n#######\n#######\n#######\n#######\n.......");
+        let g = ColumnDistances::new(&mask);
+        let centre = |y: u32, x: u32| Disk {
+            y,
+            x,
+            k: g.squared(y as usize, x as usize),
+        };
+        // k(2, 3) = 9 (the background row is 3 below): dy^2 + dx^2 < 9 is a 5 x 5 square.
+        let disks = inscribed_disks(&mask, &[centre(2, 3)]);
+        assert_eq!(render(&disks), ".#####.\n".repeat(5) + ".......");
+        // k(0, 0) = 25 reaches past the top and left edges: clipped.
+        let corner = inscribed_disks(&mask, &[centre(0, 0)]);
+        assert_eq!(
+            render(&corner),
+            "#####..\n#####..\n#####..\n####...\n###....\n......."
+        );
+        assert!(!disks.and_not(&mask).data.contains(&1));
+        // No background: the disk is the whole image.
+        let full = parse("###\n###");
+        let all = inscribed_disks(
+            &full,
+            &[Disk {
+                y: 0,
+                x: 0,
+                k: None,
+            }],
+        );
+        assert_eq!(render(&all), "###\n###");
+    }
+
+    #[test]
+    fn two_close_bars_conflict_and_a_lone_bar_does_not() {
+        let mut art = vec![".".repeat(60); 30];
+        for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
+            art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
+        }
+        let mask = parse(&art.join("\n"));
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        let junction = junctions(&skeleton, 13);
+        let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 10, 20);
+        assert_eq!(near.conflicts, skeleton.count());
+        assert_eq!(near_disks.count(), mask.count_and(&near_disks));
+        let (far, far_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 3, 20);
+        assert_eq!(far.conflicts, 0);
+        assert_eq!(far_disks.count(), 0);
+        let threaded = parallel::run(4, || {
+            medial_clearance(&mask, &skeleton, &junction, 13, 10, 20).1
+        });
+        assert_eq!(render(&threaded), render(&near_disks));
+    }
+}
