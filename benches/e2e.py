@@ -49,7 +49,7 @@ from branchfilter.pipeline import PROVIDERS, default_model_path, library_version
 from branchseg import export
 from branchseg.config import ModelConfig
 from branchseg.models import build_model, calibrate_batchnorm, count_parameters
-from table5 import busy_shares, cpu_ticks, machine_info
+from table5 import busy_shares, cpu_ticks, machine_info, positive_int
 
 #: The networks, by ``--models`` name: (table label, configuration, has a training form).
 MODELS: dict[str, tuple[str, ModelConfig, bool]] = {
@@ -227,14 +227,6 @@ def parse_size(text: str) -> tuple[int, int]:
     return height, width
 
 
-def positive(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description="End-to-end latency (segmentation in ONNX Runtime + filter) of the "
@@ -249,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--repeat",
-        type=positive,
+        type=positive_int,
         default=20,
         metavar="N",
         help="timed runs per network (default 20)",
@@ -259,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--threads",
-        type=positive,
+        type=positive_int,
         default=bf.default_threads(),
         metavar="N",
         help="cores for ONNX Runtime and the filter (default: the available ones)",

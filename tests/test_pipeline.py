@@ -27,7 +27,8 @@ from onnx import TensorProto, helper, numpy_helper
 import branchfilter
 from branchfilter import FilterParams, Pipeline
 from branchfilter import pipeline as pipeline_module
-from branchfilter.overlay import BACKGROUND
+from branchfilter.io import read_image
+from branchfilter.overlay import BACKGROUND, render_overlay
 from branchfilter.pipeline import (
     PROVIDERS,
     ModelError,
@@ -618,7 +619,7 @@ def test_overlay_on_image_paints_over_a_dimmed_photo(model_path: Path) -> None:
     out = Pipeline(model_path, min_area=5)(image)
     picture = overlay_on_image(image, out.filtered)
     assert picture.shape == image.shape and picture.dtype == np.uint8
-    drawing = branchfilter.overlay.render_overlay(out.filtered)
+    drawing = render_overlay(out.filtered)
     untouched = (drawing == np.array(BACKGROUND, np.uint8)).all(axis=2)
     assert untouched.any() and (~untouched).any()
     dimmed = np.round(image[..., ::-1][untouched] * 0.6)
@@ -643,7 +644,7 @@ def _sample_rgb() -> NDArray[np.uint8]:
     path = Path(branchfilter.__file__).parent / "data" / "sample_rgb.png"
     if not path.is_file():
         pytest.fail(f"the shipped sample RGB frame is missing: {path}", pytrace=False)
-    return branchfilter.io.read_image(path)
+    return read_image(path)
 
 
 def test_shipped_model_follows_the_format(shipped: Pipeline) -> None:

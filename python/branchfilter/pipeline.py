@@ -479,6 +479,17 @@ class Pipeline:
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
+    Attributes
+    ----------
+    model : ModelInfo
+        The model's file, hash and metadata.
+    providers : list of str
+        The execution providers ONNX Runtime runs the model with, in order of preference.
+    threads : int
+        Cores used by ONNX Runtime and by the filter.
+    params : FilterParams
+        The filter's parameters.
+
     Raises
     ------
     FileNotFoundError
@@ -523,7 +534,6 @@ class Pipeline:
         path = default_model_path() if model is None else Path(model)
         self.model, data = _load_model(path)
         self._session = self._start_session(data, chosen)
-        #: The execution providers ONNX Runtime uses, in order of preference.
         self.providers: list[str] = list(self._session.get_providers())
         self._check_graph()
         stride = self.model.stride
