@@ -591,10 +591,13 @@ def _run_summary(outputs: _RunOutputs, failed: list[dict[str, str]], elapsed: fl
     if outputs.frames == 0:
         return f"no frame written ({len(failed)} failed)"
     rate = outputs.frames / elapsed if elapsed > 0 else float("nan")
+    files = [f"NAME{suffix}" for suffix in RUN_FRAME_FILES]
+    if outputs.video_path is not None:
+        files.append(outputs.video_path.name)
     lines = [
-        f"wrote {outputs.frames} frame{'s' * (outputs.frames != 1)} to {outputs.outdir} "
-        f"({len(failed)} failed): "
-        f"NAME{', NAME'.join(RUN_FRAME_FILES)} each, run.json",
+        f"wrote {outputs.frames} frame{'s' * (outputs.frames != 1)} to {outputs.outdir}"
+        + (f" ({len(failed)} failed)" if failed else "")
+        + f": {', '.join(files)} and run.json (NAME: the frame's name)",
         f"per frame: segment {outputs.mean('segment'):.1f} ms, filter "
         f"{outputs.mean('filter'):.1f} ms, {rate:.2f} frames/s with reading and writing "
         f"({', '.join(outputs.pipeline.providers)}, {outputs.pipeline.threads} threads)",
