@@ -10,7 +10,11 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import socket
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -150,6 +154,52 @@ def test_killed_run_resumes_bit_for_bit(
         assert torch.equal(state["momentum_buffer"], b["optimizer"]["state"][k]["momentum_buffer"])
     assert _rows(full / "metrics.csv") == _rows(cut / "metrics.csv")  # no duplicated rows
     assert a["train_state"]["best_mIoU"] == b["train_state"]["best_mIoU"]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(cut / "tb"))
+    events.Reload()
+    assert [e.step for e in events.Scalars("train/loss_step")] == list(range(1, 9))
+    assert [e.step for e in events.Scalars("epoch/loss")] == [4, 8]
+
+
+_CHILD = """
+import sys, time, torch, branchseg.models, test_train
+from branchseg import train
+torch.set_num_threads(1)
+class Slow(test_train.TinyNet):
+    def forward(self, x):
+        time.sleep(0.15)  # slow enough to be killed mid-run; does not change any number
+        return super().forward(x)
+branchseg.models.build_model = lambda config, deploy=False: Slow(config)
+sys.exit(train.main(sys.argv[1:]))
+"""
+
+
+def _child(argv: list[str]) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}
+    return subprocess.Popen([sys.executable, "-c", _CHILD, *argv], env=env, stderr=subprocess.PIPE)
+
+
+def test_sigkilled_process_resumes_bit_for_bit(data: Path, tmp_path: Path) -> None:
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert train.main(_args(data, full)) == 0  # uninterrupted, in this process
+    proc = _child(_args(data, cut, "--checkpoint-minutes", "0"))
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # wait for a checkpoint in epoch 2, then kill -9
+        if (cut / "last.pt").is_file() and load_checkpoint(cut / "last.pt")["train_state"][
+            "step"
+        ] >= 5:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(30) == -signal.SIGKILL
+    killed_at = load_checkpoint(cut / "last.pt")["train_state"]["step"]
+    assert 5 <= killed_at < 8
+    proc = _child(_args(data, cut, "--checkpoint-minutes", "0", "--resume"))
+    assert proc.wait(120) == 0, proc.stderr.read() if proc.stderr else ""
+    a, b = load_checkpoint(full / "last.pt"), load_checkpoint(cut / "last.pt")
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert _rows(full / "metrics.csv") == _rows(cut / "metrics.csv")
 
 
 def test_early_stopping(data: Path, tmp_path: Path) -> None:
@@ -229,6 +279,10 @@ def test_bad_input_is_one_line_exit_2(
     assert "not a folder" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--scale", "2", "1")) == 2
     assert "--scale" in capsys.readouterr().err
+    assert train.main(_args(data, tmp_path / "r", "--model", "resnet")) == 2
+    assert "unknown model name 'resnet'" in capsys.readouterr().err
+    assert train.main(_args(data, tmp_path / "r", "--batch-size", "9")) == 2
+    assert "cannot fill one batch" in capsys.readouterr().err
     assert evaluate.main([str(tmp_path / "none.pt"), "--data", str(data), "--split", "val"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no model file" in err

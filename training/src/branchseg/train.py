@@ -281,7 +281,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if args.threads:
         torch.set_num_threads(args.threads)
     info, device = _init_dist(args.device)
-    config = ModelConfig.from_name(args.model)
+    try:
+        config = ModelConfig.from_name(args.model)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     out: Path = args.out
     if info.main:
         out.mkdir(parents=True, exist_ok=True)
@@ -293,7 +296,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         crop=args.crop, scale=tuple(args.scale), rotate=args.rotate, colour=not args.no_colour
     )
     dataset = AugmentedDataset(train_src, augment, MEAN, STD, args.seed)
-    sampler = EpochSampler(len(dataset), args.batch_size, args.seed, info.rank, info.world)
+    try:
+        sampler = EpochSampler(len(dataset), args.batch_size, args.seed, info.rank, info.world)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     steps_per_epoch = sampler.batches_per_epoch
     total_steps = steps_per_epoch * args.epochs
 
@@ -344,8 +350,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if info.main:
         from torch.utils.tensorboard import SummaryWriter
 
-        # purge_step drops events a killed run logged after its checkpoint.
-        writer = SummaryWriter(str(out / "tb"), purge_step=state["step"] if args.resume else None)
+        # purge_step drops the events a killed run logged after its checkpoint's step.
+        purge = state["step"] + 1 if args.resume else None
+        writer = SummaryWriter(str(out / "tb"), purge_step=purge)
         (out / "args.json").write_text(
             json.dumps({k: str(v) for k, v in vars(args).items()}, indent=2)
         )
@@ -419,6 +426,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 )
             due = time.monotonic() - last_save >= args.checkpoint_minutes * 60
             if info.main and due and state["batch"] < steps_per_epoch:
+                assert writer is not None
+                writer.flush()  # events up to the checkpoint survive a kill; later ones are purged
                 checkpoint(out / "last.pt")
                 last_save = time.monotonic()
         bar.close()
