@@ -89,3 +89,20 @@ def filter_params(draw: st.DrawFn) -> dict[str, int]:
         "junction_box": draw(st.one_of(st.integers(1, 12), st.integers(1, 40))),
         "min_spur_area": draw(st.one_of(st.integers(0, 10), st.integers(5, 40))),
     }
+
+
+@st.composite
+def clearance_params(draw: st.DrawFn) -> dict[str, int | str]:
+    """:func:`filter_params` with medial clearance: ``D`` from touching to beyond the frame.
+
+    ``clearance = 65535`` (rare) takes the reference's exact Python-integer path.
+    """
+    params: dict[str, int | str] = dict(draw(filter_params()))
+    params["overlap_rule"] = "clearance"
+    huge = draw(st.integers(0, 29)) == 0
+    params["clearance"] = 65535 if huge else draw(st.one_of(st.integers(0, 6), st.integers(0, 30)))
+    params["clearance_spur_length"] = draw(
+        st.one_of(st.just(0), st.integers(1, 8), st.integers(5, 40), st.integers(5, 40))
+    )
+    params["junction_source"] = draw(st.sampled_from(["skeleton", "pruned"]))
+    return params

@@ -68,6 +68,17 @@ BAD_PARAMS = [
     ({"overlap_radius": -5}, ValueError, ["overlap_radius"]),
     ({"junction_box": 0}, ValueError, ["junction_box", "0"]),
     ({"min_spur_area": np.int64(-2)}, ValueError, ["min_spur_area", "-2"]),
+    # Medial clearance (shared/spec/clearance-rule.md).
+    ({"overlap_rule": "paper"}, ValueError, ["overlap_rule", "columns", "clearance", "paper"]),
+    ({"overlap_rule": 1}, TypeError, ["overlap_rule", "str", "int"]),
+    ({"overlap_rule": None}, TypeError, ["overlap_rule"]),
+    ({"junction_source": "J_p"}, ValueError, ["junction_source", "skeleton", "pruned"]),
+    ({"junction_source": "pruned"}, ValueError, ["junction_source", "overlap_rule", "clearance"]),
+    ({"clearance": -1}, ValueError, ["clearance", "0..65535", "-1"]),
+    ({"clearance": 65536}, ValueError, ["clearance", "65536"]),
+    ({"clearance": 3.0}, TypeError, ["clearance", "float"]),
+    ({"clearance_spur_length": -2}, ValueError, ["clearance_spur_length", "-2"]),
+    ({"clearance_spur_length": True}, TypeError, ["clearance_spur_length", "bool"]),
 ]
 
 
@@ -157,3 +168,12 @@ def test_reference_without_scikit_image_explains_how_to_install_it() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "scikit-image" in out.stdout and "branchfilter[reference]" in out.stdout
+
+
+def test_medial_clearance_never_modifies_its_input() -> None:
+    rng = np.random.default_rng(5)
+    mask = (rng.random((40, 50)) < 0.7).astype(np.float32)
+    before = mask.copy()
+    for function in (branchfilter.filter_mask, reference.filter_mask):
+        function(mask, min_area=0, overlap_rule="clearance", junction_source="pruned")
+    assert np.array_equal(mask, before)

@@ -20,7 +20,7 @@ def filter_mask(
     *,
     layers: Iterable[str] | None = None,
     threads: int | None = None,
-    **params: int,
+    **params: int | str,
 ) -> FilterResult:
     """Run the topology-guided structural filter (the paper's Algorithm A1) on a binary mask.
 
@@ -36,9 +36,11 @@ def filter_mask(
     threads : int, optional
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.
-    **params : int
+    **params : int or str
         Any of :class:`FilterParams`' fields (``min_area``, ``junction_threshold``,
-        ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``).
+        ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``;
+        ``overlap_rule="clearance"`` with ``clearance``, ``clearance_spur_length`` and
+        ``junction_source`` for medial clearance).
 
     Returns
     -------
@@ -48,9 +50,10 @@ def filter_mask(
     Raises
     ------
     TypeError
-        Wrong mask type or dtype, a parameter that is not an integer, an unknown parameter.
+        Wrong mask type or dtype, a parameter of the wrong type, an unknown parameter.
     ValueError
-        Mask not 2-D, an empty axis, NaN/inf, or a parameter outside its range.
+        Mask not 2-D, an empty axis, NaN/inf, a parameter outside its range or choices, or
+        ``junction_source="pruned"`` without ``overlap_rule="clearance"``.
 
     References
     ----------
@@ -65,6 +68,19 @@ def filter_mask(
     >>> result = filter_mask(bar)
     >>> result.stats["junction_count"], result.stats["safe_ratio"]
     (0, 1.0)
+
+    Medial clearance keeps two parallel bars that the paper's columns would remove, as long as
+    they are more than ``clearance`` pixels apart:
+
+    >>> bars = np.zeros((80, 120), bool)
+    >>> bars[20:26, 10:110] = bars[60:66, 10:110] = True
+    >>> filter_mask(bars).stats["safe_ratio"]
+    0.0
+    >>> far = filter_mask(bars, overlap_rule="clearance", clearance=20)
+    >>> far.stats["safe_ratio"], far.stats["clearance_conflicts"]
+    (1.0, 0)
+    >>> filter_mask(bars, overlap_rule="clearance", clearance=40).stats["safe_ratio"]
+    0.0
     """
     return Filter(layers=layers, threads=threads, **params)(mask)
 
@@ -89,9 +105,13 @@ class Filter:
     """
 
     def __init__(
-        self, *, layers: Iterable[str] | None = None, threads: int | None = None, **params: int
+        self,
+        *,
+        layers: Iterable[str] | None = None,
+        threads: int | None = None,
+        **params: int | str,
     ) -> None:
-        self.params = FilterParams(**params)
+        self.params = FilterParams(**params)  # type: ignore[arg-type]
         self.layers = None if layers is None else _check_layers(layers)
         self.threads = check_threads(threads)
 
@@ -105,6 +125,10 @@ class Filter:
             p.overlap_radius,
             p.junction_box,
             p.min_spur_area,
+            overlap_rule=p.overlap_rule,
+            clearance=p.clearance,
+            clearance_spur_length=p.clearance_spur_length,
+            junction_source=p.junction_source,
             layers=self.layers,
             threads=self.threads,
         )

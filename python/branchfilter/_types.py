@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from ._validation import INT31_MAX, check_int
 
-#: Allowed ``(low, high)`` of every parameter (``shared/spec/topology-filter.md``).
+#: Allowed ``(low, high)`` of every integer parameter (``shared/spec/topology-filter.md`` and
+#: ``clearance-rule.md``).
 PARAM_RANGES: dict[str, tuple[int, int]] = {
     "min_area": (0, INT31_MAX),
     "junction_threshold": (9, 18),
@@ -18,6 +19,14 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
     "overlap_radius": (0, INT31_MAX),
     "junction_box": (1, INT31_MAX),
     "min_spur_area": (0, INT31_MAX),
+    "clearance": (0, 65535),
+    "clearance_spur_length": (0, INT31_MAX),
+}
+
+#: Accepted values of every string parameter, the default first.
+PARAM_CHOICES: dict[str, tuple[str, ...]] = {
+    "overlap_rule": ("columns", "clearance"),
+    "junction_source": ("skeleton", "pruned"),
 }
 
 #: Names of the entries of :attr:`FilterResult.stats`.
@@ -30,6 +39,8 @@ STAT_NAMES = (
     "overlap_columns",
     "removed_overlap_area",
     "removed_area",
+    "clearance_conflicts",
+    "pruned_spurs",
 )
 
 #: The image layers of a :class:`FilterResult`, in pipeline order.
@@ -42,6 +53,15 @@ LAYER_NAMES = (
     "skeleton_refined",
     "mask_filtered",
 )
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
+    """Return ``value`` after checking that it is one of the strings ``choices``."""
+    if not isinstance(value, str):
+        raise TypeError(f"{name} must be a string, one of {choices}; got {type(value).__name__}")
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+    return str(value)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -63,13 +83,28 @@ class FilterParams:
         Stage 6: side of the square (OpenCV anchor ``k // 2``) stamped around each junction pixel.
     min_spur_area : int, default 20
         Stage 8: 8-connected skeleton pieces with at most this many pixels are removed.
+    overlap_rule : {"columns", "clearance"}, default "columns"
+        Stage 5: the paper's overlap columns, or medial clearance
+        (``shared/spec/clearance-rule.md``): a skeleton pixel is unsafe when another branch's
+        body comes within ``clearance`` pixels of it, in any direction.
+    clearance : int, default 30
+        Medial clearance: ``D``, the free distance in pixels, 0..65535. No effect with
+        ``overlap_rule="columns"``.
+    clearance_spur_length : int, default 20
+        Medial clearance: terminal skeleton pieces of at most this many pixels at a junction are
+        pruned before segmenting (0: no pruning). No effect with ``overlap_rule="columns"``.
+    junction_source : {"skeleton", "pruned"}, default "skeleton"
+        Stage 6: box the junctions of the skeleton (the paper) or of the spur-pruned skeleton;
+        ``"pruned"`` needs ``overlap_rule="clearance"``.
 
     Raises
     ------
     TypeError
-        For a value that is not an integer (bool included) or an unknown parameter name.
+        For a value of the wrong type (bool is not an integer here; the choices are strings) or
+        an unknown parameter name.
     ValueError
-        For an integer outside its range.
+        For an integer outside its range, a string that is not one of the choices, or
+        ``junction_source="pruned"`` with ``overlap_rule="columns"``.
     """
 
     min_area: int = 150
@@ -78,12 +113,23 @@ class FilterParams:
     overlap_radius: int = 30
     junction_box: int = 30
     min_spur_area: int = 20
+    overlap_rule: str = "columns"
+    clearance: int = 30
+    clearance_spur_length: int = 20
+    junction_source: str = "skeleton"
 
     def __post_init__(self) -> None:
         for name, (low, high) in PARAM_RANGES.items():
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
+        for name, choices in PARAM_CHOICES.items():
+            object.__setattr__(self, name, _check_choice(name, getattr(self, name), choices))
+        if self.overlap_rule == "columns" and self.junction_source != "skeleton":
+            raise ValueError(
+                f"junction_source={self.junction_source!r} needs overlap_rule='clearance' "
+                "(the pruned skeleton exists only there); got overlap_rule='columns'"
+            )
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | str]:
         """The parameters as a plain, JSON-ready dict."""
         return asdict(self)
 
@@ -104,9 +150,11 @@ class FilterResult:
     junctions : ndarray of bool
         Skeleton pixels whose junction response reaches the threshold (stage 4).
     overlap_buffer : ndarray of bool
-        Every pixel of the columns within ``overlap_radius`` of an overlap column (stage 5).
+        Every pixel of the columns within ``overlap_radius`` of an overlap column (stage 5);
+        with ``overlap_rule="clearance"``, the inscribed disks of the unsafe skeleton pixels.
     junction_buffer : ndarray of bool
-        ``junctions`` dilated by a ``junction_box`` square (stage 6).
+        ``junctions`` dilated by a ``junction_box`` square (stage 6); with
+        ``junction_source="pruned"``, the junctions of the spur-pruned skeleton instead.
     skeleton_refined : ndarray of bool
         The safe skeleton without spurs (stages 7 and 8).
     mask_filtered : ndarray of bool
@@ -115,7 +163,8 @@ class FilterResult:
         ``N(x)``, the number of vertical foreground runs of ``mask_clean`` in each column.
     stats : dict
         ``skeleton_length``, ``refined_length``, ``safe_ratio``, ``junction_pixels``,
-        ``junction_count``, ``overlap_columns``, ``removed_overlap_area``, ``removed_area``.
+        ``junction_count``, ``overlap_columns``, ``removed_overlap_area``, ``removed_area``,
+        ``clearance_conflicts`` and ``pruned_spurs`` (both 0 with ``overlap_rule="columns"``).
     params : FilterParams
         The parameters that produced this result.
     timings : dict

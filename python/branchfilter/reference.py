@@ -1,15 +1,20 @@
 """The topology-guided structural filter in plain numpy, OpenCV and scikit-image.
 
-This is the executable form of ``shared/spec/topology-filter.md``: one function per stage,
-serial, obviously right, and never calling the Rust core. The fast implementation
-(:func:`branchfilter.filter_mask`) must equal it bit for bit; the tests prove that.
+This is the executable form of ``shared/spec/topology-filter.md`` and of its medial-clearance
+extension ``shared/spec/clearance-rule.md``: one function per stage, serial, obviously right,
+and never calling the Rust core. The fast implementation (:func:`branchfilter.filter_mask`)
+must equal it bit for bit; the tests prove that. Medial clearance needs exact integers where
+scipy's distance transform gives floats, so its distances and its pair test are written out
+here by brute force (vectorized, but over every candidate).
 
 Needs scikit-image 0.26 (``pip install 'branchfilter[reference]'``).
 """
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -28,15 +33,21 @@ except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
     ) from exc
 
 __all__ = [
+    "Clearance",
+    "clearance_conflicts",
     "column_runs",
     "filter_mask",
+    "inscribed_disks",
     "junction_buffer",
     "junction_map",
+    "medial_clearance",
     "open_mask",
     "overlap_buffer",
+    "prune_spurs",
     "refine_mask",
     "remove_small_components",
     "skeletonize",
+    "squared_distance_to_background",
     "thin",
 ]
 
@@ -62,12 +73,16 @@ def remove_small_components(mask: Mask, max_area: int) -> Mask:
     return keep[labels].astype(np.uint8)
 
 
-def junction_map(skeleton: Mask, threshold: int) -> Mask:
-    """Stage 4: ``correlate(S, K) >= threshold`` with zeros outside the image."""
-    response = cv2.filter2D(
+def junction_response(skeleton: Mask) -> Mask:
+    """``R = correlate(S, K)`` with zeros outside the image (small integers, exact in float32)."""
+    return cv2.filter2D(
         skeleton.astype(np.float32), -1, JUNCTION_KERNEL, borderType=cv2.BORDER_CONSTANT
     )
-    return (response >= threshold).astype(np.uint8)
+
+
+def junction_map(skeleton: Mask, threshold: int) -> Mask:
+    """Stage 4: ``correlate(S, K) >= threshold`` with zeros outside the image."""
+    return (junction_response(skeleton) >= threshold).astype(np.uint8)
 
 
 def column_runs(mask: Mask) -> NDArray[np.int32]:
@@ -104,9 +119,9 @@ def refine_mask(safe_mask: Mask, skeleton_refined: Mask) -> Mask:
     return keep[labels].astype(np.uint8)
 
 
-def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
+def filter_mask(mask: ArrayLike, **params: int | str) -> FilterResult:
     """The whole filter, stage by stage; the same signature and result as the fast one."""
-    p = FilterParams(**params)
+    p = FilterParams(**params)  # type: ignore[arg-type]
     laps = _Laps()
     m = (as_mask(mask) != 0).astype(np.uint8)
     mask_clean = remove_small_components(open_mask(m), p.min_area)
@@ -116,13 +131,31 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
     junctions = junction_map(skeleton, p.junction_threshold)
     laps.lap("junction")
     runs = column_runs(mask_clean)
-    b_overlap = overlap_buffer(runs, m.shape, p.overlap_min_runs, p.overlap_radius)
+    clearance = None
+    if p.overlap_rule == "columns":
+        b_overlap = overlap_buffer(runs, m.shape, p.overlap_min_runs, p.overlap_radius)
+        b_skeleton = b_overlap
+    else:
+        clearance = medial_clearance(
+            mask_clean,
+            skeleton,
+            junctions,
+            junction_threshold=p.junction_threshold,
+            clearance=p.clearance,
+            spur_length=p.clearance_spur_length,
+        )
+        b_overlap, b_skeleton = clearance.disks, clearance.buffer
     laps.lap("overlap")
-    b_junction = junction_buffer(junctions, p.junction_box)
+    boxed = clearance.junctions if clearance and p.junction_source == "pruned" else junctions
+    b_junction = junction_buffer(boxed, p.junction_box)
 
-    unsafe = (b_overlap | b_junction).astype(bool)
-    skeleton_safe = (skeleton.astype(bool) & ~unsafe).astype(np.uint8)
+    # The paper's columns leave both the skeleton and the mask; medial clearance takes
+    # B_clear off the skeleton and its inscribed disks off the mask.
+    skeleton_safe = (skeleton.astype(bool) & ~(b_skeleton | b_junction).astype(bool)).astype(
+        np.uint8
+    )
     skeleton_refined = remove_small_components(skeleton_safe, p.min_spur_area)
+    unsafe = (b_overlap | b_junction).astype(bool)
     mask_filtered = refine_mask(
         (mask_clean.astype(bool) & ~unsafe).astype(np.uint8), skeleton_refined
     )
@@ -139,6 +172,8 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
         "overlap_columns": int((runs >= p.overlap_min_runs).sum()),
         "removed_overlap_area": int((mask_clean & b_overlap).sum()),
         "removed_area": int(mask_clean.sum()) - int(mask_filtered.sum()),
+        "clearance_conflicts": clearance.conflicts if clearance else 0,
+        "pruned_spurs": clearance.spurs if clearance else 0,
     }
     as_bool = np.ascontiguousarray
     result = FilterResult(
@@ -156,6 +191,185 @@ def filter_mask(mask: ArrayLike, **params: int) -> FilterResult:
     )
     laps.lap("output")
     return result
+
+
+# --------------------------------------------------------------------------------------------
+# Medial clearance (shared/spec/clearance-rule.md)
+
+
+def prune_spurs(skeleton: Mask, junctions: Mask, max_length: int) -> tuple[Mask, int]:
+    """Step 1: ``S_p`` and the number of spurs pruned.
+
+    A spur is an 8-connected component of ``S and not J`` with at most ``max_length`` pixels
+    that holds an end point (``R == 11``: exactly one skeleton neighbour) and has a pixel
+    8-adjacent to ``J``. Without spurs ``S_p = S``; otherwise the skeleton without its spurs is
+    thinned once more with scikit-image's skeletonize.
+    """
+    if max_length == 0:
+        return skeleton, 0
+    pieces = (skeleton & ~junctions).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(pieces, connectivity=8)
+    ends = (skeleton == 1) & (junction_response(skeleton) == 11)
+    beside_junction = cv2.dilate(junctions, np.ones((3, 3), np.uint8)) == 1
+    has_end = np.zeros(count, np.bool_)
+    has_end[labels[ends & (pieces == 1)]] = True
+    touches = np.zeros(count, np.bool_)
+    touches[labels[beside_junction & (pieces == 1)]] = True
+    spur = (stats[:, cv2.CC_STAT_AREA] <= max_length) & has_end & touches
+    spur[0] = False
+    if not spur.any():
+        return skeleton, 0
+    kept = skeleton.astype(bool) & ~spur[labels]
+    return _skimage_skeletonize(kept).astype(np.uint8), int(spur.sum())
+
+
+def squared_distance_to_background(
+    mask: Mask, points: tuple[NDArray[Any], ...] | None = None
+) -> NDArray[np.int64] | None:
+    """Step 3: ``k``, the exact squared Euclidean distance to the nearest background pixel.
+
+    Pixels outside the image are not background. Computed in integers as the definition
+    splits: ``k(y, x) = min over x' of (x - x')^2 + g(y, x')^2``, where ``g`` is the distance
+    to the nearest background pixel in the same column; the minimum is taken over every column.
+
+    Parameters
+    ----------
+    mask : ndarray
+        0/1 image; 0 is background.
+    points : (ys, xs), optional
+        Only these pixels (default: every pixel, as an ``(H, W)`` array).
+
+    Returns
+    -------
+    ndarray of int64 or None
+        ``k`` at the points; None when the image has no background pixel (``k = +inf``).
+    """
+    background = mask == 0
+    if not background.any():
+        return None
+    rows, cols = mask.shape
+    ys = np.arange(rows)[:, None]
+    far = 2 * (rows + cols)
+    above = np.maximum.accumulate(np.where(background, ys, -far), axis=0)
+    below = np.minimum.accumulate(np.where(background, ys, far)[::-1], axis=0)[::-1]
+    column = np.minimum(ys - above, below - ys).astype(np.int64)
+    # A column without background gets a distance beyond any real one (it never wins).
+    g_squared = np.where(column > rows, np.int64(2**62), column * column)
+    chosen = np.indices(mask.shape).reshape(2, -1) if points is None else points
+    py, px = (np.asarray(a, np.int64).ravel() for a in chosen)
+    k = np.empty(py.size, np.int64)
+    step = max(1, 2**22 // cols)
+    xs = np.arange(cols, dtype=np.int64)
+    for lo in range(0, py.size, step):
+        y, x = py[lo : lo + step], px[lo : lo + step]
+        k[lo : lo + step] = ((x[:, None] - xs) ** 2 + g_squared[y]).min(axis=1)
+    return k.reshape(mask.shape) if points is None else k
+
+
+def clearance_conflicts(
+    segments: Mask, k: NDArray[np.int64] | None, clearance: int
+) -> NDArray[np.bool_]:
+    """Step 4: the segment pixels in conflict, ``(H, W)`` bool.
+
+    ``segments`` labels each segment pixel (0: none); ``k`` is an ``(H, W)`` map of ``k`` that
+    holds it at least at the segment pixels (None: ``+inf``). ``p`` conflicts when a pixel ``q``
+    of another segment has, with ``m = |p - q|^2 - D^2 - k(q)``, ``m <= 0`` or
+    ``m^2 <= 4 D^2 k(q)``. Every pair is tested.
+    """
+    ys, xs = np.nonzero(segments)
+    labels = segments[ys, xs]
+    out = np.zeros(segments.shape, np.bool_)
+    if k is None:
+        # k = +inf: every pair of pixels of different segments conflicts.
+        if np.unique(labels).size > 1:
+            out[ys, xs] = True
+        return out
+    rows, cols = segments.shape
+    # |m|, D^2 and k are below rows^2 + cols^2 + D^2; under 2^30, m^2 and 4 D^2 k fit in 64
+    # bits. Beyond that, Python's integers.
+    small = (rows**2 + cols**2 + clearance**2) < 2**30
+    dtype: Any = np.int64 if small else object
+    qy, qx, qk = ys.astype(dtype), xs.astype(dtype), k[ys, xs].astype(dtype)
+    dd = clearance * clearance
+    step = max(1, 2**22 // max(1, ys.size))
+    for lo in range(0, ys.size, step):
+        py, px, pl = qy[lo : lo + step, None], qx[lo : lo + step, None], labels[lo : lo + step]
+        d2 = (py - qy) ** 2 + (px - qx) ** 2
+        m = d2 - dd - qk
+        hit = ((m <= 0) | (m * m <= 4 * dd * qk)) & (labels != pl[:, None])
+        out[ys[lo : lo + step], xs[lo : lo + step]] = hit.any(axis=1)
+    return out
+
+
+def inscribed_disks(shape: tuple[int, int], centres: Mask, k: NDArray[np.int64] | None) -> Mask:
+    """Step 6: the union of ``{q : |q - p|^2 < k(p)}`` over the pixels ``p`` of ``centres``.
+
+    ``k`` is an ``(H, W)`` map of ``k`` that holds it at least at the centres (None: ``+inf``).
+    """
+    out = np.zeros(shape, np.uint8)
+    ys, xs = np.nonzero(centres)
+    if k is None:
+        out[:] = int(ys.size > 0)
+        return out
+    for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
+        radius = int(k[y, x])
+        reach = math.isqrt(radius - 1)
+        y0, x0 = max(0, y - reach), max(0, x - reach)
+        dy = np.arange(y0, min(shape[0], y + reach + 1))[:, None] - y
+        dx = np.arange(x0, min(shape[1], x + reach + 1))[None, :] - x
+        out[y0 : y0 + dy.shape[0], x0 : x0 + dx.shape[1]] |= dy**2 + dx**2 < radius
+    return out
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """The layers and counts of medial clearance (``clearance-rule.md`` steps 1 to 6)."""
+
+    #: ``S_p``, the spur-pruned skeleton.
+    pruned: Mask
+    #: ``J_p``, its junctions.
+    junctions: Mask
+    #: ``B_clear``: pruned pixels, ``J_p`` and the conflicted segment pixels.
+    buffer: Mask
+    #: The union of the inscribed disks of ``B_clear`` (the ``overlap_buffer`` layer).
+    disks: Mask
+    #: Pixel count of the conflicted segment pixels.
+    conflicts: int
+    #: Number of spurs pruned.
+    spurs: int
+
+
+def medial_clearance(
+    mask_clean: Mask,
+    skeleton: Mask,
+    junctions: Mask,
+    *,
+    junction_threshold: int,
+    clearance: int,
+    spur_length: int,
+) -> Clearance:
+    """Stage 5 by medial clearance, on ``M_clean``, ``S`` and ``J`` (0/1 ``uint8`` images)."""
+    pruned, spurs = prune_spurs(skeleton, junctions, spur_length)
+    pruned_junctions = junction_map(pruned, junction_threshold)
+    segment_pixels = (pruned & ~pruned_junctions).astype(np.uint8)
+    _, segments = cv2.connectedComponents(segment_pixels, connectivity=8)
+    # Every pixel that needs k (segments and B_clear) is a skeleton pixel.
+    at = np.nonzero(skeleton)
+    k_at = squared_distance_to_background(mask_clean, at)
+    k = None
+    if k_at is not None:
+        k = np.full(mask_clean.shape, -1, np.int64)
+        k[at] = k_at
+    conflicted = clearance_conflicts(segments, k, clearance)
+    buffer = (skeleton & ~pruned) | pruned_junctions | conflicted.astype(np.uint8)
+    return Clearance(
+        pruned=pruned,
+        junctions=pruned_junctions,
+        buffer=buffer,
+        disks=inscribed_disks(mask_clean.shape, buffer, k),
+        conflicts=int(conflicted.sum()),
+        spurs=spurs,
+    )
 
 
 class _Laps:
