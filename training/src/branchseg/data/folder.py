@@ -13,6 +13,7 @@ must have the image's height and width. Any other value is an error, not silentl
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "DatasetError",
     "FolderDataset",
+    "PairDataset",
     "Sample",
     "read_image",
     "read_mask",
@@ -98,7 +100,51 @@ def _read_list(path: Path) -> list[str]:
     return [line for line in lines if line.strip()]
 
 
-class FolderDataset:
+class PairDataset:
+    """Image/label pairs on disk: ``samples``, ``len()``, ``load(i)`` (subclasses read labels)."""
+
+    samples: list[Sample]
+
+    @staticmethod
+    def _collect(
+        stems: list[str],
+        image_of: Callable[[str], Path | None],
+        mask_of: Callable[[str], Path],
+        where: Path,
+    ) -> list[Sample]:
+        """Samples for ``stems``; a missing image or mask is an error naming the path."""
+        samples = []
+        for stem in stems:
+            image = image_of(stem)
+            if image is None or not image.is_file():
+                raise DatasetError(f"image {stem!r} listed in {where} not found: {image or where}")
+            mask = mask_of(stem)
+            if not mask.is_file():
+                raise DatasetError(f"missing mask for image {image}: expected {mask}")
+            samples.append(Sample(stem, image, mask))
+        if not samples:
+            raise DatasetError(f"split {where} is empty")
+        return samples
+
+    def read_labels(self, path: Path) -> np.ndarray:
+        """The ``(H, W)`` ``uint8`` labels stored at ``path``."""
+        return read_mask(path)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(image, mask)``: ``(H, W, 3)`` RGB ``uint8`` and ``(H, W)`` ``uint8`` labels."""
+        s = self.samples[index]
+        image, mask = read_image(s.image), self.read_labels(s.mask)
+        check_pair(image, mask, s.mask)
+        return image, mask
+
+    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.load(index)
+
+
+class FolderDataset(PairDataset):
     """Image/mask pairs of one split in the folder format.
 
     Parameters
@@ -117,42 +163,22 @@ class FolderDataset:
     def __init__(self, root: str | Path, split: str) -> None:
         self.root, self.split = Path(root), split
         list_file = self.root / f"{split}.txt"
+        where = list_file
         if list_file.is_file():
             img_dir, mask_dir = self.root / "images", self.root / "masks"
             stems = _read_list(list_file)
         elif (self.root / split / "images").is_dir():
             img_dir, mask_dir = self.root / split / "images", self.root / split / "masks"
             stems = sorted(p.stem for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            where = img_dir
         else:
             raise DatasetError(
                 f"no split {split!r} under {self.root}: expected {list_file} "
                 f"or {self.root / split / 'images'}/"
             )
-        samples = []
-        for stem in stems:
-            image = _find_image(img_dir, stem)
-            if image is None:
-                raise DatasetError(f"image {stem!r} listed in {list_file} not found in {img_dir}")
-            mask = mask_dir / f"{stem}.png"
-            if not mask.is_file():
-                raise DatasetError(f"missing mask for image {image}: expected {mask}")
-            samples.append(Sample(stem, image, mask))
-        if not samples:
-            raise DatasetError(f"split {split!r} under {self.root} is empty")
-        self.samples: list[Sample] = samples
-
-    def __len__(self) -> int:
-        return len(self.samples)
-
-    def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(image, mask)``: ``(H, W, 3)`` RGB ``uint8`` and ``(H, W)`` ``uint8`` labels."""
-        s = self.samples[index]
-        image, mask = read_image(s.image), read_mask(s.mask)
-        check_pair(image, mask, s.mask)
-        return image, mask
-
-    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.load(index)
+        self.samples = self._collect(
+            stems, lambda s: _find_image(img_dir, s), lambda s: mask_dir / f"{s}.png", where
+        )
 
 
 def check_pair(image: np.ndarray, mask: np.ndarray, where: Path, num_classes: int = 2) -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from branchseg.data.folder import IGNORE_INDEX, DatasetError, Sample, check_pair, read_image
+from branchseg.data.folder import IGNORE_INDEX, DatasetError, PairDataset, read_image
 
 __all__ = ["VOID_COLOUR", "VOCDataset", "voc_colormap"]
 
@@ -63,7 +63,7 @@ def _class_names(root: Path, voc: Path) -> list[str]:
     raise DatasetError(f"no class_names.txt in {root} or {voc}")
 
 
-class VOCDataset:
+class VOCDataset(PairDataset):
     """One split of a VOC-layout data set, with every non-background class mapped to branch.
 
     Parameters
@@ -83,18 +83,12 @@ class VOCDataset:
             raise DatasetError(f"no split {split!r}: {list_file} does not exist")
         # Line breaks only: a stem may end in a space.
         stems = [s.rstrip("\r\n") for s in list_file.read_text(encoding="utf-8").splitlines()]
-        samples = []
-        for stem in (s for s in stems if s.strip()):
-            image = self.voc / "JPEGImages" / f"{stem}.jpg"
-            mask = self.voc / "SegmentationClass" / f"{stem}.png"
-            if not image.is_file():
-                raise DatasetError(f"image {stem!r} listed in {list_file} not found: {image}")
-            if not mask.is_file():
-                raise DatasetError(f"missing mask for image {image}: expected {mask}")
-            samples.append(Sample(stem, image, mask))
-        if not samples:
-            raise DatasetError(f"split {split!r} ({list_file}) is empty")
-        self.samples: list[Sample] = samples
+        self.samples = self._collect(
+            [s for s in stems if s.strip()],
+            lambda s: self.voc / "JPEGImages" / f"{s}.jpg",
+            lambda s: self.voc / "SegmentationClass" / f"{s}.png",
+            list_file,
+        )
         cmap = voc_colormap(len(self.class_names)).astype(np.int64)
         # Colour code r*65536 + g*256 + b -> label.
         self._codes = {
@@ -102,8 +96,9 @@ class VOCDataset:
         }
         self._codes[VOID_COLOUR[0] << 16 | VOID_COLOUR[1] << 8 | VOID_COLOUR[2]] = IGNORE_INDEX
 
-    def __len__(self) -> int:
-        return len(self.samples)
+    def read_labels(self, path: Path) -> np.ndarray:
+        """Labels 0/1/255 of the RGB class-colour mask at ``path``."""
+        return self.mask_to_labels(read_image(path), path)
 
     def mask_to_labels(self, rgb: np.ndarray, where: Path) -> np.ndarray:
         """Map an ``(H, W, 3)`` RGB class-colour mask to 0/1/255 labels."""
@@ -120,14 +115,3 @@ class VOCDataset:
             )
         lut = np.array([self._codes[v] for v in values.tolist()], np.uint8)
         return lut[inverse.reshape(code.shape)]
-
-    def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(image, mask)``: RGB ``uint8`` and 0/1/255 ``uint8`` labels."""
-        s = self.samples[index]
-        image = read_image(s.image)
-        mask = self.mask_to_labels(read_image(s.mask), s.mask)
-        check_pair(image, mask, s.mask)
-        return image, mask
-
-    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.load(index)
