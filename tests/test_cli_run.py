@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -159,6 +160,23 @@ def test_grey_rgba_and_16_bit_images_are_converted(
     assert main(["run", str(path), "-o", str(outdir), "--model", str(model)]) == 0
     expected = expected_rgb[..., 0] > expected_rgb[..., 2]
     np.testing.assert_array_equal(read_png(outdir / "image_mask.png") != 0, expected)
+
+
+def test_read_image_applies_the_exif_orientation(tmp_path: Path) -> None:
+    # A JPEG whose EXIF says "rotate 90 degrees clockwise to view" (orientation 6), as phone
+    # cameras write them: the network must see the frame upright.
+    rgb = np.zeros((20, 40, 3), np.uint8)
+    rgb[:, :10] = 255
+    ok, encoded = cv2.imencode(".jpg", rgb)
+    assert ok
+    ifd = struct.pack("<HHHII", 1, 0x0112, 3, 1, 6) + struct.pack("<I", 0)
+    exif = b"Exif\x00\x00II*\x00" + struct.pack("<I", 8) + ifd
+    data = encoded.tobytes()
+    path = tmp_path / "rotated.jpg"
+    path.write_bytes(data[:2] + b"\xff\xe1" + struct.pack(">H", len(exif) + 2) + exif + data[2:])
+    upright = read_image(path)
+    assert upright.shape == (40, 20, 3)
+    assert upright[:10].min() > 200 and upright[12:].max() < 50  # the white band is on top
 
 
 def test_a_folder_with_a_corrupt_file_reports_it_and_goes_on(
