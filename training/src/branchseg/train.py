@@ -128,6 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--patience", type=int, default=50, help="early stopping, epochs (50)")
     o.add_argument("--min-delta", type=float, default=0.001, help="early stopping, mIoU (0.001)")
     o.add_argument(
+        "--boundary-warmup",
+        type=int,
+        default=0,
+        help="steps over which BOM's boundary-loss weight rises linearly from 0 to its full "
+        "value (0: full weight from the first step, as the paper)",
+    )
+    o.add_argument(
         "--amp", choices=("auto", "on", "off"), default="auto", help="auto: on for CUDA only"
     )
     o.add_argument("--seed", type=int, default=0)
@@ -157,6 +164,8 @@ def _check_args(a: argparse.Namespace) -> None:
         raise UsageError(
             "need --lr > 0, --weight-decay >= 0, 0 <= --momentum < 1, --poly-power >= 0"
         )
+    if a.boundary_warmup < 0:
+        raise UsageError("--boundary-warmup must be >= 0")
     if a.patience < 1 or a.min_delta < 0 or a.val_every < 1 or a.workers < 0:
         raise UsageError("need --patience >= 1, --min-delta >= 0, --val-every >= 1, --workers >= 0")
     if not 0 < a.scale[0] <= a.scale[1]:
@@ -222,6 +231,21 @@ def _poly(total_steps: int, power: float):
         return max(0.0, 1.0 - step / total_steps) ** power
 
     return factor
+
+
+def boundary_weight(step: int, warmup: int, full: float) -> float:
+    """BOM's loss weight at (0-based) ``step``: linear from ``full / warmup`` up to ``full``.
+
+    From scratch, the full boundary term (low entropy wanted almost everywhere) can pull an
+    untrained network into predicting background everywhere; ramping it in lets the
+    cross-entropy shape the prediction first.
+
+    >>> [boundary_weight(s, 4, 5.0) for s in range(6)]
+    [1.25, 2.5, 3.75, 5.0, 5.0, 5.0]
+    >>> boundary_weight(0, 0, 5.0)
+    5.0
+    """
+    return full if warmup <= 0 else full * min(1.0, (step + 1) / warmup)
 
 
 def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
@@ -308,6 +332,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     model = build_model(config).to(device)
     criterion = SegmentationLoss(config.bom, ignore_index=IGNORE_INDEX)
+    full_boundary = criterion.boundary_weight
     optimizer = torch.optim.SGD(
         model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay
     )
@@ -404,6 +429,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
                 outputs = net(x)
             outputs = tuple(o.float() if o is not None else None for o in outputs)
+            criterion.boundary_weight = boundary_weight(
+                state["step"], args.boundary_warmup, full_boundary
+            )
             loss, parts = criterion(outputs, y)
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
