@@ -11,6 +11,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
+import signal
 import struct
 import subprocess
 import sys
@@ -287,6 +289,29 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_was_written(
     video = cv2.VideoCapture(str(outdir / "clip_overlay.mp4"))  # finished, hence readable
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
     video.release()
+
+
+def test_a_real_ctrl_c_finishes_the_frame_at_hand(
+    tmp_path: Path, model: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    source = tmp_path / "clip.avi"
+    write_video(source, frames=6)
+    real_call = Pipeline.__call__
+    calls = []
+
+    def ctrl_c_during_the_third_frame(self: Pipeline, image: NDArray[np.uint8]) -> Any:
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_call(self, image)
+
+    monkeypatch.setattr(Pipeline, "__call__", ctrl_c_during_the_third_frame)
+    outdir = tmp_path / "out"
+    assert main(["run", str(source), "-o", str(outdir), "--model", str(model)]) == 130
+    assert all(path.is_file() for path in frame_files(outdir, "frame_000002"))
+    assert not (outdir / "frame_000003_mask.png").exists()
+    assert json.loads((outdir / "run.json").read_text(encoding="utf-8"))["frames"] == 3
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def _error_cases(tmp_path: Path, model: Path) -> dict[str, tuple[list[str], str]]:

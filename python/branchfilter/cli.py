@@ -14,7 +14,9 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 import warnings
 from collections import Counter
@@ -30,7 +32,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._api import filter_mask
-from ._types import PARAM_CHOICES, FilterParams, FilterResult
+from ._types import FilterParams, FilterResult
 from .data import sample_mask_path
 from .io import (
     IMAGE_SUFFIXES,
@@ -81,18 +83,6 @@ PARAM_HELP = {
     "overlap_radius": "stage 5: also remove N columns on each side of every overlap column",
     "junction_box": "stage 6: side in pixels of the square removed around each junction pixel",
     "min_spur_area": "stage 8: remove spurs, pieces of the safe skeleton of at most N pixels",
-    "overlap_rule": (
-        "stage 5: 'columns' (the paper: columns crossing several runs) or 'clearance' (medial "
-        "clearance: skeleton pixels with another branch within --clearance pixels)"
-    ),
-    "clearance": "medial clearance: free distance in pixels required around the skeleton",
-    "clearance_spur_length": (
-        "medial clearance: prune skeleton end pieces of at most N pixels at a junction first"
-    ),
-    "junction_source": (
-        "stage 6: box the junctions of the 'skeleton' or of the spur-'pruned' skeleton "
-        "('pruned' needs --overlap-rule clearance)"
-    ),
 }
 
 
@@ -136,15 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_output_option(filter_parser, "branchfilter-out/<MASK stem>")
     run_parser = _add_run_parser(commands)
     for command_parser, field in product((filter_parser, run_parser), fields(FilterParams)):
-        # String parameters (overlap_rule, junction_source) are choices; the rest integers.
-        choices = PARAM_CHOICES.get(field.name)
         command_parser.add_argument(
             "--" + field.name.replace("_", "-"),
             dest=field.name,
-            type=str if choices else int,
-            choices=choices,
+            type=int,
             default=field.default,
-            metavar="{" + ",".join(choices) + "}" if choices else "N",
+            metavar="N",
             help=f"{PARAM_HELP[field.name]} (default: %(default)s)",
         )
     filter_parser.add_argument(
@@ -571,25 +558,27 @@ def _run_frames(
 ) -> int:
     """The frame loop of ``run``: bad inputs are reported and skipped, Ctrl-C stops cleanly."""
     failed: list[dict[str, str]] = []
-    interrupted = fatal = False
+    interrupted = False
     start = time.perf_counter()
     try:
-        for name, source, index, image, read_ms in frames.items:
-            if isinstance(image, Exception):
-                failed.append({"input": str(source), "error": str(image)})
-                skipped = " (skipped)" if index is None else ""
-                progress.message(f"{PROG}: error: {image}{skipped}")
-                continue
-            out = pipeline(image)
-            timings = {"read": read_ms, **out.timings}
-            outputs.write(name, source, index, image, out, timings, frames.fps)
-            progress.update(outputs.frames + len(failed))
+        with _StopOnCtrlC() as ctrl_c:
+            for name, source, index, image, read_ms in frames.items:
+                if isinstance(image, Exception):
+                    failed.append({"input": str(source), "error": str(image)})
+                    skipped = " (skipped)" if index is None else ""
+                    progress.message(f"{PROG}: error: {image}{skipped}")
+                    continue
+                out = pipeline(image)
+                timings = {"read": read_ms, **out.timings}
+                outputs.write(name, source, index, image, out, timings, frames.fps)
+                progress.update(outputs.frames + len(failed))
+                if ctrl_c.pressed:
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
         interrupted = True
     except (OSError, ValueError, RuntimeError) as exc:
         # A model that misbehaves, ONNX Runtime failing, an output that cannot be written:
         # nothing later would go better. Keep what was written and stop.
-        fatal = True
         failed.append({"input": str(outputs.source), "error": str(exc)})
         progress.message(f"{PROG}: error: {exc}")
     finally:
@@ -599,7 +588,33 @@ def _run_frames(
     if interrupted:
         print(f"{PROG}: interrupted; kept what was written in {outputs.outdir}", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return 2 if failed or fatal else 0
+    return 2 if failed else 0
+
+
+class _StopOnCtrlC:
+    """Ctrl-C finishes the frame at hand: the first press only sets :attr:`pressed`.
+
+    A second press interrupts at once. Off the main thread, where Python delivers no signals,
+    it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.pressed = False
+        self._previous: Any = None
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.pressed:
+            raise KeyboardInterrupt
+        self.pressed = True
+
+    def __enter__(self) -> _StopOnCtrlC:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def _run_summary(outputs: _RunOutputs, failed: list[dict[str, str]], elapsed: float) -> str:
