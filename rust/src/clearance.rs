@@ -23,8 +23,10 @@
 //! computing distance transforms in linear time", Mathematical Morphology and its Applications to
 //! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
 
+use std::sync::Mutex;
+
 use crate::image::{for_each_run, neighbourhood, BinaryImage};
-use crate::label::label8;
+use crate::label::{label8, Components};
 use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::junctions;
@@ -52,14 +54,23 @@ pub(crate) fn medial_clearance(
     clearance: u32,
     spur_length: u32,
 ) -> (Clearance, BinaryImage) {
-    let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, spur_length);
-    let pruned_skeleton = pruned.as_ref().unwrap_or(skeleton);
-    let pruned_junctions = match &pruned {
-        Some(pruned) => junctions(pruned, threshold),
-        None => junction.clone(),
+    let segmentation = || {
+        let pieces = label8(&skeleton.and_not(junction));
+        let (pruned, spurs) = prune_spurs(skeleton, junction, &pieces, spur_length);
+        // Without spurs S_p = S and J_p = J, so the segments are the pieces.
+        match pruned {
+            Some(pruned) => {
+                let pruned_junctions = junctions(&pruned, threshold);
+                let segments = label8(&pruned.and_not(&pruned_junctions));
+                (Some(pruned), spurs, pruned_junctions, segments)
+            }
+            None => (None, spurs, junction.clone(), pieces),
+        }
     };
-    let segments = label8(&pruned_skeleton.and_not(&pruned_junctions));
-    let distances = ColumnDistances::new(mask);
+    // The distances depend on the mask alone: they are computed beside the pruning and
+    // labelling, which are mostly serial.
+    let (distances, (pruned, pruned_spurs, pruned_junctions, segments)) =
+        join(|| ColumnDistances::new(mask), segmentation);
 
     let mut points = Vec::with_capacity(segments.sizes.iter().sum::<u64>() as usize);
     for (run, &segment) in segments.runs.iter().zip(&segments.labels) {
@@ -118,6 +129,30 @@ pub(crate) fn medial_clearance(
     (clearance, disks)
 }
 
+/// `(a(), b())`, side by side unless the current call is serial.
+fn join<A: Send, B: Send>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    enum Either<A, B> {
+        A(A),
+        B(B),
+    }
+    fn take<F>(slot: &Mutex<Option<F>>) -> F {
+        let f = slot.lock().unwrap_or_else(|e| e.into_inner()).take();
+        f.expect("each job runs once")
+    }
+    let (a, b) = (Mutex::new(Some(a)), Mutex::new(Some(b)));
+    let mut results = parallel::map(vec![true, false], |first| {
+        if first {
+            Either::A(take(&a)())
+        } else {
+            Either::B(take(&b)())
+        }
+    });
+    match (results.pop(), results.pop()) {
+        (Some(Either::B(b)), Some(Either::A(a))) => (a, b),
+        _ => unreachable!("map keeps the order of its items"),
+    }
+}
+
 /// `f` applied to every item, in parallel over chunks, in order.
 fn chunked_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync + Send) -> Vec<R> {
     const CHUNK: usize = 2048;
@@ -134,17 +169,18 @@ fn chunked_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync + Send)
 
 /// `S_p` (None when no spur was found, meaning `S_p = S`) and the number of spurs pruned.
 ///
-/// A spur is a component of `S and not J` with at most `max_len` pixels, holding an end point
-/// (a skeleton pixel with exactly one skeleton neighbour) and 8-adjacent to a junction pixel.
+/// A spur is a component of `S and not J` (the `pieces`) with at most `max_len` pixels, holding
+/// an end point (a skeleton pixel with exactly one skeleton neighbour) and 8-adjacent to a
+/// junction pixel.
 pub(crate) fn prune_spurs(
     skeleton: &BinaryImage,
     junction: &BinaryImage,
+    pieces: &Components,
     max_len: u32,
 ) -> (Option<BinaryImage>, u64) {
     if max_len == 0 {
         return (None, 0);
     }
-    let pieces = label8(&skeleton.and_not(junction));
     let short = |label: usize| pieces.sizes[label] <= u64::from(max_len);
     let (mut has_end, mut touches_junction) =
         (vec![false; pieces.count()], vec![false; pieces.count()]);
@@ -575,10 +611,23 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
         for r in (0..height).filter(|&r| lo[r] < hi[r]) {
             let ends = &end_of[r * cols..(r + 1) * cols];
             let row = &mut band[r * stride + 1..r * stride + 1 + cols];
-            let mut painted_to = 0u32;
-            for x in lo[r]..hi[r] {
-                painted_to = painted_to.max(ends[x]);
-                row[x] = u8::from(x < painted_to as usize);
+            // Each union of overlapping spans: start at the next span start, extend to the
+            // furthest end of the spans starting inside, paint it in one fill.
+            let mut x = lo[r];
+            while x < hi[r] {
+                if ends[x] == 0 {
+                    x += 1;
+                    continue;
+                }
+                let (start, mut end) = (x, ends[x] as usize);
+                let mut scanned = x + 1;
+                while scanned < end {
+                    let furthest = ends[scanned..end].iter().copied().max().unwrap_or(0) as usize;
+                    scanned = end;
+                    end = end.max(furthest);
+                }
+                row[start..end].fill(1);
+                x = end;
             }
         }
     });
@@ -789,6 +838,19 @@ mod tests {
         assert_eq!(at(9), [true, true]);
     }
 
+    fn prune(
+        skeleton: &BinaryImage,
+        junction: &BinaryImage,
+        max_len: u32,
+    ) -> (Option<BinaryImage>, u64) {
+        prune_spurs(
+            skeleton,
+            junction,
+            &label8(&skeleton.and_not(junction)),
+            max_len,
+        )
+    }
+
     #[test]
     fn spurs_are_pruned_and_the_knot_rethinned() {
         // A line with a 2-pixel spur at a junction; the line's end pieces are long.
@@ -803,7 +865,7 @@ mod tests {
         // The spur's foot and its three neighbours on the line have 3 or more neighbours.
         let junction = junctions(&skeleton, 13);
         assert_eq!(junction.count(), 4);
-        let (pruned, count) = prune_spurs(&skeleton, &junction, 2);
+        let (pruned, count) = prune(&skeleton, &junction, 2);
         assert_eq!(count, 1);
         assert_eq!(
             render(&pruned.unwrap()),
@@ -811,16 +873,16 @@ mod tests {
         );
         // "At most" the limit: the line's 4-pixel left end and 6-pixel right end are spurs too
         // once the limit reaches them; 0 prunes nothing.
-        assert_eq!(prune_spurs(&skeleton, &junction, 1).1, 1);
-        assert_eq!(prune_spurs(&skeleton, &junction, 4).1, 2);
-        assert_eq!(prune_spurs(&skeleton, &junction, 5).1, 2);
-        assert_eq!(prune_spurs(&skeleton, &junction, 6).1, 3);
-        assert_eq!(prune_spurs(&skeleton, &junction, 0).1, 0);
+        assert_eq!(prune(&skeleton, &junction, 1).1, 1);
+        assert_eq!(prune(&skeleton, &junction, 4).1, 2);
+        assert_eq!(prune(&skeleton, &junction, 5).1, 2);
+        assert_eq!(prune(&skeleton, &junction, 6).1, 3);
+        assert_eq!(prune(&skeleton, &junction, 0).1, 0);
         // No end point or not at a junction: not a spur.
         let no_junction = skeleton.zeros_like();
-        assert_eq!(prune_spurs(&skeleton, &no_junction, 50).1, 0);
+        assert_eq!(prune(&skeleton, &no_junction, 50).1, 0);
         let ring = parse(".###.\n#...#\n#...#\n.###.");
-        assert_eq!(prune_spurs(&ring, &junctions(&ring, 13), 50).1, 0);
+        assert_eq!(prune(&ring, &junctions(&ring, 13), 50).1, 0);
     }
 
     #[test]
@@ -835,10 +897,10 @@ mod tests {
             #.......#",
         );
         let junction = junctions(&skeleton, 13);
-        let (_, count) = prune_spurs(&skeleton, &junction, 3);
+        let (_, count) = prune(&skeleton, &junction, 3);
         // The four arms have 2 pixels, an end point and a junction neighbour: spurs.
         assert_eq!(count, 4);
-        let (pruned, _) = prune_spurs(&skeleton, &junction, 3);
+        let (pruned, _) = prune(&skeleton, &junction, 3);
         assert_eq!(
             render(&pruned.unwrap()),
             ".........\n.........\n..#####..\n.........\n........."
