@@ -151,8 +151,14 @@ def test_load_for_export_takes_training_and_deploy_state(tmp_path: Path) -> None
     save_checkpoint({**ckpt, "model": deployed.state_dict()}, tmp_path / "deploy.pt")
     loaded, _, _ = load_for_export(tmp_path / "deploy.pt")
     assert all(m.deploy for m in loaded.modules() if isinstance(m, GCBlock))
-    with pytest.raises(CheckpointError):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
         load_for_export(tmp_path / "missing.pt")
+    # A state that fits neither form is reported against the training form, key by key.
+    state = dict(ckpt["model"])
+    del state["head.classifier.2.bias"]
+    save_checkpoint({**ckpt, "model": state}, tmp_path / "broken.pt")
+    with pytest.raises(CheckpointError, match=r"missing keys \(1\): head.classifier.2.bias"):
+        load_for_export(tmp_path / "broken.pt")
 
 
 def test_cli_usage_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -199,11 +199,14 @@ def load_for_export(checkpoint: str | Path) -> tuple[nn.Module, ModelConfig, dic
     model = build_model(config)
     try:
         load_state_dict_strict(model, ckpt["model"])
-    except CheckpointError:
+    except CheckpointError as training_form_error:
         if not config.gcblock:
             raise
         model = build_model(config, deploy=True)
-        load_state_dict_strict(model, ckpt["model"])
+        try:
+            load_state_dict_strict(model, ckpt["model"])
+        except CheckpointError:
+            raise training_form_error from None
     return model, config, ckpt
 
 
