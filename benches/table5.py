@@ -8,6 +8,9 @@ scikit-image, the ``"opencv"`` methods against ``cv2.ximgproc.thinning``), so th
 reports a wrong answer fast; then it times both sides in the same run (median of repeats):
 
 * ``filter_mask`` in total and per stage (the columns of Table 5) vs the reference filter;
+* ``filter_mask`` with medial clearance (``overlap_rule="clearance"``, ``junction_source=
+  "pruned"``) vs the reference's, timed right after the default: the table "Medial clearance"
+  gives what the option adds;
 * ``skeletonize`` vs ``skimage.morphology.skeletonize``, ``thin`` vs ``skimage.morphology.thin``;
 * ``skeletonize(method="opencv")`` and ``thin(method="opencv")`` vs ``cv2.ximgproc.thinning``
   (Zhang–Suen and Guo–Hall).
@@ -180,6 +183,9 @@ class Kernel:
     quick_max_share: float = 1.0
 
 
+#: Medial clearance (``shared/spec/clearance-rule.md``) as issue 7's goals measure it.
+CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
+
 KERNELS = (
     Kernel(
         "filter_mask",
@@ -187,6 +193,15 @@ KERNELS = (
         "branchfilter.filter_mask",
         lambda mask: partial(reference.filter_mask, mask),
         lambda mask, threads: partial(bf.filter_mask, mask, threads=threads),
+        compare_filters,
+    ),
+    # Timed right after the default, so that both see the same machine.
+    Kernel(
+        "filter_mask_clearance",
+        'branchfilter.reference.filter_mask(overlap_rule="clearance", junction_source="pruned")',
+        'branchfilter.filter_mask(overlap_rule="clearance", junction_source="pruned")',
+        lambda mask: partial(reference.filter_mask, mask, **CLEARANCE),
+        lambda mask, threads: partial(bf.filter_mask, mask, threads=threads, **CLEARANCE),
         compare_filters,
     ),
     Kernel(
@@ -544,6 +559,22 @@ def kernel_section(results: Sequence[SceneResult], kernel: Kernel, threads: Sequ
     return render_table(headers, rows)
 
 
+def clearance_section(results: Sequence[SceneResult], threads: Sequence[int]) -> str:
+    """What medial clearance adds to ``filter_mask``: both medians from the same run."""
+    headers = ["density"]
+    for count in threads:
+        headers += [f"default {count} thr ms", f"clearance {count} thr ms", "added ms", "ratio"]
+    rows = []
+    for result in results:
+        default, clearance = result.cases["filter_mask"], result.cases["filter_mask_clearance"]
+        row = [result.scene.label]
+        for count in threads:
+            base, extra = default.fast[count].ms, clearance.fast[count].ms
+            row += [fmt_ms(base), fmt_ms(extra), f"{extra - base:+.2f}", fmt_ratio(extra / base)]
+        rows.append(row)
+    return render_table(headers, rows)
+
+
 def kernel_sections(results: Sequence[SceneResult], threads: Sequence[int]) -> list[str]:
     """A titled table per kernel."""
     return [
@@ -698,6 +729,8 @@ def write_table5_report(
             + reference_section(results),
             "## Kernels, ms (ratio = baseline time / branchfilter time)\n\n"
             + "\n\n".join(kernel_sections(results, options.threads)),
+            "## Medial clearance: cost beside the default filter, ms (same run)\n\n"
+            + clearance_section(results, options.threads),
         ]
     )
     skipped = any(case.skipped for result in results for case in result.cases.values())
