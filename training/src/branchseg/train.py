@@ -121,6 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
     o = p.add_argument_group("optimization")
     o.add_argument("--epochs", type=int, default=800)
     o.add_argument("--batch-size", type=int, default=4, help="per process (4)")
+    o.add_argument(
+        "--optimizer",
+        choices=("sgd", "adamw"),
+        default="sgd",
+        help="sgd (the paper: momentum, weight decay) or adamw (betas 0.9/0.999, decoupled "
+        "weight decay; converges in far fewer steps from scratch)",
+    )
     o.add_argument("--lr", type=float, default=0.01)
     o.add_argument("--momentum", type=float, default=0.9)
     o.add_argument("--weight-decay", type=float, default=5e-4)
@@ -333,9 +340,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     model = build_model(config).to(device)
     criterion = SegmentationLoss(config.bom, ignore_index=IGNORE_INDEX)
     full_boundary = criterion.boundary_weight
-    optimizer = torch.optim.SGD(
-        model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay
-    )
+    optimizer: torch.optim.Optimizer
+    if args.optimizer == "adamw":
+        optimizer = torch.optim.AdamW(
+            model.parameters(), lr=args.lr, weight_decay=args.weight_decay
+        )
+    else:
+        optimizer = torch.optim.SGD(
+            model.parameters(), lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay
+        )
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _poly(total_steps, args.poly_power))
     use_amp = args.amp == "on" or (args.amp == "auto" and device.type == "cuda")
     amp_dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
