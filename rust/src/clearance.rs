@@ -234,38 +234,30 @@ pub(crate) trait Distance: Copy + Ord + Send + Sync + Default {
     fn squared(self) -> u64;
 }
 
-impl Distance for u16 {
-    const FAR: Self = u16::MAX;
-    #[inline(always)]
-    fn step(self, foreground: u8) -> Self {
-        // Branch-free, so that the sweeps vectorize.
-        self.saturating_add(1) & 0u16.wrapping_sub(u16::from(foreground != 0))
-    }
-    #[inline(always)]
-    fn min_sat(self, other: Self) -> Self {
-        self - self.saturating_sub(other)
-    }
-    #[inline(always)]
-    fn squared(self) -> u64 {
-        u64::from(self) * u64::from(self)
-    }
+/// Implements [`Distance`] for an unsigned integer type.
+macro_rules! distance {
+    ($t:ty) => {
+        impl Distance for $t {
+            const FAR: Self = <$t>::MAX;
+            #[inline(always)]
+            fn step(self, foreground: u8) -> Self {
+                // Branch-free, so that the sweeps vectorize.
+                self.saturating_add(1) & (0 as $t).wrapping_sub(<$t>::from(foreground != 0))
+            }
+            #[inline(always)]
+            fn min_sat(self, other: Self) -> Self {
+                self - self.saturating_sub(other)
+            }
+            #[inline(always)]
+            fn squared(self) -> u64 {
+                u64::from(self) * u64::from(self)
+            }
+        }
+    };
 }
 
-impl Distance for u32 {
-    const FAR: Self = u32::MAX;
-    #[inline(always)]
-    fn step(self, foreground: u8) -> Self {
-        self.saturating_add(1) & 0u32.wrapping_sub(u32::from(foreground != 0))
-    }
-    #[inline(always)]
-    fn min_sat(self, other: Self) -> Self {
-        self - self.saturating_sub(other)
-    }
-    #[inline(always)]
-    fn squared(self) -> u64 {
-        u64::from(self) * u64::from(self)
-    }
-}
+distance!(u16);
+distance!(u32);
 
 /// `g` of one image in one distance type.
 pub(crate) struct Stripes<T> {
