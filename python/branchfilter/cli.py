@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._api import filter_mask
-from ._types import FilterParams, FilterResult
+from ._types import PARAM_CHOICES, FilterParams, FilterResult
 from .data import sample_mask_path
 from .io import (
     IMAGE_SUFFIXES,
@@ -83,6 +83,18 @@ PARAM_HELP = {
     "overlap_radius": "stage 5: also remove N columns on each side of every overlap column",
     "junction_box": "stage 6: side in pixels of the square removed around each junction pixel",
     "min_spur_area": "stage 8: remove spurs, pieces of the safe skeleton of at most N pixels",
+    "overlap_rule": (
+        "stage 5: 'columns' (the paper: columns crossing several runs) or 'clearance' (medial "
+        "clearance: skeleton pixels with another branch within --clearance pixels)"
+    ),
+    "clearance": "medial clearance: free distance in pixels required around the skeleton",
+    "clearance_spur_length": (
+        "medial clearance: prune skeleton end pieces of at most N pixels at a junction first"
+    ),
+    "junction_source": (
+        "stage 6: box the junctions of the 'skeleton' or of the spur-'pruned' skeleton "
+        "('pruned' needs --overlap-rule clearance)"
+    ),
 }
 
 
@@ -126,12 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_output_option(filter_parser, "branchfilter-out/<MASK stem>")
     run_parser = _add_run_parser(commands)
     for command_parser, field in product((filter_parser, run_parser), fields(FilterParams)):
+        # String parameters (overlap_rule, junction_source) are choices; the rest integers.
+        choices = PARAM_CHOICES.get(field.name)
         command_parser.add_argument(
             "--" + field.name.replace("_", "-"),
             dest=field.name,
-            type=int,
+            type=str if choices else int,
+            choices=choices,
             default=field.default,
-            metavar="N",
+            metavar="{" + ",".join(choices) + "}" if choices else "N",
             help=f"{PARAM_HELP[field.name]} (default: %(default)s)",
         )
     filter_parser.add_argument(
