@@ -272,9 +272,12 @@ pub(crate) struct Stripes<T> {
 fn sweep_row<T: Distance>(target: &mut [T], run: &mut [T], source: &[u8], second: bool) {
     #[inline(always)]
     fn kernel<T: Distance, const SECOND: bool>(target: &mut [T], run: &mut [T], source: &[u8]) {
-        for ((g, r), &m) in target.iter_mut().zip(run.iter_mut()).zip(source) {
+        // Two simple loops rather than one: LLVM vectorizes these, not the fused form.
+        for (r, &m) in run.iter_mut().zip(source) {
             *r = r.step(m);
-            *g = if SECOND { g.min_sat(*r) } else { *r };
+        }
+        for (g, &r) in target.iter_mut().zip(run.iter()) {
+            *g = if SECOND { g.min_sat(r) } else { r };
         }
     }
     if let (Ok(t), Ok(r), Ok(s)) = (
