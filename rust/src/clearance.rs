@@ -521,7 +521,7 @@ pub(crate) struct Disk {
 }
 
 /// Rows per band of the disk painting.
-const DISK_BAND: usize = 16;
+const DISK_BAND: usize = 48;
 
 /// The union of the disks `{q : |q - c|^2 < k(c)}` of `centres` (sorted by row), clipped to the
 /// image. Each disk lies inside the mask, as `k` is the squared distance to its background.
