@@ -280,7 +280,7 @@ def test_bad_input_is_one_line_exit_2(
     assert train.main(_args(data, tmp_path / "r", "--scale", "2", "1")) == 2
     assert "--scale" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--boundary-warmup", "-1")) == 2
-    assert "--boundary-warmup" in capsys.readouterr().err
+    assert "--boundary-start and --boundary-warmup" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--model", "resnet")) == 2
     assert "unknown model name 'resnet'" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--batch-size", "9")) == 2

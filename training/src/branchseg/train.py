@@ -135,11 +135,18 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--patience", type=int, default=50, help="early stopping, epochs (50)")
     o.add_argument("--min-delta", type=float, default=0.001, help="early stopping, mIoU (0.001)")
     o.add_argument(
+        "--boundary-start",
+        type=int,
+        default=0,
+        help="optimizer steps trained without BOM's boundary loss before it is switched on "
+        "(0: from the first step, as the paper)",
+    )
+    o.add_argument(
         "--boundary-warmup",
         type=int,
         default=0,
-        help="steps over which BOM's boundary-loss weight rises linearly from 0 to its full "
-        "value (0: full weight from the first step, as the paper)",
+        help="steps over which BOM's boundary-loss weight then rises linearly to its full "
+        "value (0: full weight at once, as the paper)",
     )
     o.add_argument(
         "--amp", choices=("auto", "on", "off"), default="auto", help="auto: on for CUDA only"
@@ -171,8 +178,8 @@ def _check_args(a: argparse.Namespace) -> None:
         raise UsageError(
             "need --lr > 0, --weight-decay >= 0, 0 <= --momentum < 1, --poly-power >= 0"
         )
-    if a.boundary_warmup < 0:
-        raise UsageError("--boundary-warmup must be >= 0")
+    if a.boundary_warmup < 0 or a.boundary_start < 0:
+        raise UsageError("--boundary-start and --boundary-warmup must be >= 0")
     if a.patience < 1 or a.min_delta < 0 or a.val_every < 1 or a.workers < 0:
         raise UsageError("need --patience >= 1, --min-delta >= 0, --val-every >= 1, --workers >= 0")
     if not 0 < a.scale[0] <= a.scale[1]:
@@ -240,19 +247,24 @@ def _poly(total_steps: int, power: float):
     return factor
 
 
-def boundary_weight(step: int, warmup: int, full: float) -> float:
-    """BOM's loss weight at (0-based) ``step``: linear from ``full / warmup`` up to ``full``.
+def boundary_weight(step: int, start: int, warmup: int, full: float) -> float:
+    """BOM's loss weight at (0-based) ``step``: 0 before ``start``, then a linear ramp to ``full``.
 
-    From scratch, the full boundary term (low entropy wanted almost everywhere) can pull an
-    untrained network into predicting background everywhere; ramping it in lets the
-    cross-entropy shape the prediction first.
+    Why: BOM's edge probability is the prediction's entropy, and the loss wants it low on every
+    non-edge pixel. An untrained network that has settled on "background everywhere" would have
+    to pass through high entropy to turn a branch pixel around, which that term punishes: from
+    scratch on our synthetic data the full term from step 0 kept the prediction all background
+    (validation mIoU 45.2 % = background IoU only after 500 steps, SGD and AdamW alike). Letting
+    cross-entropy shape the prediction first and adding BOM later avoids the trap.
 
-    >>> [boundary_weight(s, 4, 5.0) for s in range(6)]
-    [1.25, 2.5, 3.75, 5.0, 5.0, 5.0]
-    >>> boundary_weight(0, 0, 5.0)
+    >>> [boundary_weight(s, 2, 4, 5.0) for s in range(8)]
+    [0.0, 0.0, 1.25, 2.5, 3.75, 5.0, 5.0, 5.0]
+    >>> boundary_weight(0, 0, 0, 5.0)
     5.0
     """
-    return full if warmup <= 0 else full * min(1.0, (step + 1) / warmup)
+    if step < start:
+        return 0.0
+    return full if warmup <= 0 else full * min(1.0, (step - start + 1) / warmup)
 
 
 def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
@@ -443,7 +455,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 outputs = net(x)
             outputs = tuple(o.float() if o is not None else None for o in outputs)
             criterion.boundary_weight = boundary_weight(
-                state["step"], args.boundary_warmup, full_boundary
+                state["step"], args.boundary_start, args.boundary_warmup, full_boundary
             )
             loss, parts = criterion(outputs, y)
             optimizer.zero_grad(set_to_none=True)
