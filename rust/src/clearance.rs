@@ -396,7 +396,7 @@ pub(crate) fn reach(clearance: u32, k: Option<u64>) -> u64 {
     let Some(k) = k else { return u64::MAX };
     let dd = u64::from(clearance) * u64::from(clearance);
     // 4 D^2 k < 2^34 * 2^62: no overflow in 128 bits; the root is below 2^48.
-    let root = (4 * u128::from(dd) * u128::from(k)).isqrt() as u64;
+    let root = isqrt(4 * u128::from(dd) * u128::from(k));
     dd.saturating_add(k).saturating_add(root)
 }
 
@@ -461,7 +461,7 @@ pub(crate) fn conflicts(points: &[Point], rows: usize, cols: usize) -> Vec<bool>
     let mut candidates: Vec<Vec<u32>> = vec![Vec::new(); grid_w * grid_h];
     for b in (0..grid_w * grid_h).filter(|&b| !cell(b).is_empty()) {
         let (bx, by) = (b % grid_w, b / grid_w);
-        let extent = (max_reach[b].isqrt() as usize).min(rows + cols) / CELL + 1;
+        let extent = (isqrt(max_reach[b].into()) as usize).min(rows + cols) / CELL + 1;
         for ay in by.saturating_sub(extent)..(by + extent + 1).min(grid_h) {
             for ax in bx.saturating_sub(extent)..(bx + extent + 1).min(grid_w) {
                 let a = ay * grid_w + ax;
@@ -546,7 +546,11 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
     debug_assert!(centres.windows(2).all(|w| w[0].y <= w[1].y));
     // k >= 1 inside the mask; dy^2 + dx^2 < k is dy^2 + dx^2 <= k - 1.
     let inner = |c: &Disk| c.k.unwrap_or(1).saturating_sub(1);
-    let reach = centres.iter().map(|c| inner(c).isqrt()).max().unwrap_or(0) as usize;
+    let reach = centres
+        .iter()
+        .map(|c| isqrt(inner(c).into()))
+        .max()
+        .unwrap_or(0) as usize;
     let (rows, cols, stride) = (out.rows, out.cols, out.stride);
     let bands: Vec<(usize, &mut [u8])> = out.data[stride..stride * (rows + 1)]
         .chunks_mut(stride * DISK_BAND)
@@ -556,8 +560,12 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
     parallel::map(bands, |(top, band)| {
         let height = band.len() / stride;
         let bottom = top + height; // exclusive
-                                   // end_of[r * cols + a]: one past the furthest end of a span starting at column a.
-        let mut end_of = vec![0u32; height * cols];
+                                   // end_of[r * cols + a]: one past the furthest end of a span starting at column a. A
+                                   // per-thread buffer that each row leaves zeroed again, so that no call clears it whole.
+        let mut end_of = SPAN_ENDS.with(|b| std::mem::take(&mut *b.borrow_mut()));
+        if end_of.len() < height * cols {
+            end_of = vec![0u32; height * cols];
+        }
         let (mut lo, mut hi) = (vec![cols; height], vec![0usize; height]);
         let first = centres.partition_point(|c| (c.y as usize) + reach < top);
         let last = centres.partition_point(|c| (c.y as usize) < bottom + reach);
@@ -579,7 +587,7 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
                 if d0 * d0 > inner {
                     continue;
                 }
-                let mut w = (inner - d0 * d0).isqrt();
+                let mut w = isqrt((inner - d0 * d0).into());
                 let step = |y: usize| if below { y + 1 } else { y.wrapping_sub(1) };
                 let mut y = nearest;
                 while band_rows.contains(&y) {
@@ -604,7 +612,7 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
             }
         }
         for r in (0..height).filter(|&r| lo[r] < hi[r]) {
-            let ends = &end_of[r * cols..(r + 1) * cols];
+            let ends = &mut end_of[r * cols..(r + 1) * cols];
             let row = &mut band[r * stride + 1..r * stride + 1 + cols];
             // Each union of overlapping spans: start at the next span start, extend to the
             // furthest end of the spans starting inside, paint it in one fill.
@@ -624,9 +632,29 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
                 row[start..end].fill(1);
                 x = end;
             }
+            ends[lo[r]..hi[r]].fill(0);
         }
+        SPAN_ENDS.with(|b| *b.borrow_mut() = end_of);
     });
     out
+}
+
+thread_local! {
+    /// The span-end buffer of [`inscribed_disks`], all zeros between uses.
+    static SPAN_ENDS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `isqrt(n)` through the floating-point root, corrected to be exact (`u64::isqrt` is a slow
+/// bit-by-bit loop, and this runs for every disk row and pair threshold).
+pub(crate) fn isqrt(n: u128) -> u64 {
+    let mut r = (n as f64).sqrt() as u128;
+    while r * r > n {
+        r -= 1;
+    }
+    while (r + 1) * (r + 1) <= n {
+        r += 1;
+    }
+    r as u64
 }
 
 #[cfg(test)]
@@ -743,6 +771,18 @@ mod tests {
         assert!(in_conflict(big, 65535, Some(big)));
         let r = reach(65535, Some(big));
         assert!(in_conflict(r, 65535, Some(big)) && !in_conflict(r + 1, 65535, Some(big)));
+    }
+
+    #[test]
+    fn isqrt_is_exact() {
+        for n in (0u128..5000).chain([u128::from(u64::MAX), 1 << 96, (1 << 96) - 1]) {
+            let r = u128::from(isqrt(n));
+            assert!(r * r <= n && (r + 1) * (r + 1) > n, "{n}");
+        }
+        for r in [1u128 << 20, (1 << 32) - 1, 1 << 40, (1 << 48) - 3] {
+            assert_eq!(u128::from(isqrt(r * r)), r);
+            assert_eq!(u128::from(isqrt(r * r - 1)), r - 1);
+        }
     }
 
     #[test]
