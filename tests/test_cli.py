@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 import branchfilter
 from branchfilter import FilterParams
+from branchfilter._types import PARAM_CHOICES
 from branchfilter.cli import OUTPUT_FILES, main
 from branchfilter.data import sample_mask_path
 from branchfilter.io import read_mask
@@ -148,7 +149,12 @@ def test_filter_passes_every_option_on(tmp_path: Path, sample: NDArray[np.uint8]
         "overlap_radius": 5,
         "junction_box": 21,
         "min_spur_area": 8,
+        "overlap_rule": "clearance",
+        "clearance": 12,
+        "clearance_spur_length": 5,
+        "junction_source": "pruned",
     }
+    assert set(chosen) == {field.name for field in fields(FilterParams)}, "test every option"
     options = [f"--{name.replace('_', '-')}={value}" for name, value in chosen.items()]
     assert main(["filter", str(path), "-o", str(tmp_path / "out"), *options]) == 0
     report = json.loads((tmp_path / "out" / "stats.json").read_text(encoding="utf-8"))
@@ -226,7 +232,9 @@ def test_filter_help_mentions_every_option(capsys: pytest.CaptureFixture[str]) -
     assert exit_info.value.code == 0
     text = " ".join(capsys.readouterr().out.split())  # undo argparse's line wrapping
     for field in fields(FilterParams):
-        assert f"--{field.name.replace('_', '-')} N" in text, field.name
+        choices = PARAM_CHOICES.get(field.name)
+        metavar = "{" + ",".join(choices) + "}" if choices else "N"
+        assert f"--{field.name.replace('_', '-')} {metavar}" in text, field.name
         assert f"(default: {field.default})" in text, field.name
     for option in ("--outdir", "--threads", "MASK"):
         assert option in text
