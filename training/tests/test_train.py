@@ -205,7 +205,9 @@ def test_sigkilled_process_resumes_bit_for_bit(data: Path, tmp_path: Path) -> No
 def test_early_stopping(data: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     # An improvement of 1.0 in mIoU never happens: epoch 1 sets the best, 2 and 3 do not beat it.
+    # Also the data-loader worker path, started afresh each epoch.
     args = _args(data, out, "--patience", "2", "--min-delta", "1.0")
+    args[args.index("--workers") + 1] = "1"
     args[args.index("--epochs") + 1] = "20"
     assert train.main(args) == 0
     summary = json.loads((out / "summary.json").read_text())

@@ -240,6 +240,18 @@ def _worker_init(_: int) -> None:
     torch.set_num_threads(1)
 
 
+def _worker_context() -> Any:
+    """The start method for data-loader workers: ``forkserver`` where available.
+
+    A worker forked from this process can inherit a lock held by one of its threads
+    (TensorBoard's writer, OpenMP pools) and hang; that happened here at an epoch start.
+    """
+    import multiprocessing as mp
+
+    methods = mp.get_all_start_methods()
+    return mp.get_context("forkserver" if "forkserver" in methods else methods[0])
+
+
 def _poly(total_steps: int, power: float):
     def factor(step: int) -> float:
         return max(0.0, 1.0 - step / total_steps) ** power
@@ -442,6 +454,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             num_workers=args.workers,
             drop_last=True,
             worker_init_fn=_worker_init if args.workers else None,
+            multiprocessing_context=_worker_context() if args.workers else None,
             pin_memory=device.type == "cuda",
         )
         net.train()
