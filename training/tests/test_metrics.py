@@ -54,7 +54,9 @@ def test_accumulated_over_split_not_averaged_per_image() -> None:
     acc.update(p2, t2)
     assert acc.matrix.tolist() == [[23, 0], [8, 1]]
     split = acc.scores()["mIoU"]
-    per_image = (scores(confusion_matrix(p1, t1, 2))["mIoU"] + scores(confusion_matrix(p2, t2, 2))["mIoU"]) / 2
+    per_image = (
+        scores(confusion_matrix(p1, t1, 2))["mIoU"] + scores(confusion_matrix(p2, t2, 2))["mIoU"]
+    ) / 2
     assert split == pytest.approx((23 / 31 + 1 / 9) / 2)
     assert split != pytest.approx(per_image)
 
