@@ -507,9 +507,13 @@ class Pipeline:
 
     Examples
     --------
-    >>> pipeline = Pipeline("branchseg.onnx")                  # doctest: +SKIP
-    >>> out = pipeline(rgb)                                    # doctest: +SKIP
-    >>> out.mask_filtered, out.timings["segment"], out.timings["filter"]  # doctest: +SKIP
+    >>> import numpy as np
+    >>> pipeline = Pipeline(threads=1)                         # the shipped model
+    >>> out = pipeline(np.zeros((90, 160, 3), np.uint8))       # an RGB frame
+    >>> out.mask.shape, out.mask_filtered.dtype
+    ((90, 160), dtype('bool'))
+    >>> sorted(out.timings)
+    ['filter', 'inference', 'postprocess', 'preprocess', 'segment', 'total']
     """
 
     def __init__(
