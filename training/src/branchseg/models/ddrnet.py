@@ -181,19 +181,7 @@ def ddrnet23_slim(
         _stage(basic, w * 2, w * 2, blocks[3], 1, act_last=False),
         _stage(bottleneck, w * 2, w * 4, 1, 1, act_last=False),
     ]
-    compression, down = _fusions(w)
-    model = DualResolutionNet(
-        stem=stem,
-        semantic=semantic,
-        detail=detail,
-        compression=compression,
-        down=down,
-        spp=PYRAMIDS[pyramid](w * 16, spp_planes, w * 4),
-        head=SegmentHead(w * 4, head_planes, num_classes),
-        aux_head=SegmentHead(w * 2, head_planes, num_classes),
-    )
-    init_weights(model)
-    return model
+    return _assemble(stem, semantic, detail, w, pyramid, spp_planes, head_planes, num_classes)
 
 
 def gcnet_s(
@@ -236,6 +224,20 @@ def gcnet_s(
         _stage(gc, w * 2, w * 2, paths[1][1], 1, act_last=False),
         _stage(gc, w * 2, w * 4, paths[2][1], 1, act_last=False),
     ]
+    return _assemble(stem, semantic, detail, w, pyramid, spp_planes, head_planes, num_classes)
+
+
+def _assemble(
+    stem: nn.Module,
+    semantic: list[nn.Module],
+    detail: list[nn.Module],
+    w: int,
+    pyramid: str,
+    spp_planes: int,
+    head_planes: int,
+    num_classes: int,
+) -> DualResolutionNet:
+    """Joins the two paths with DDRNet's fusions, pyramid and heads, initialized."""
     compression, down = _fusions(w)
     model = DualResolutionNet(
         stem=stem,

@@ -51,6 +51,13 @@ def bn_relu_conv(
     )
 
 
+def _shortcut(in_channels: int, out_channels: int, stride: int) -> nn.Module:
+    """A residual block's shortcut: identity, or a 1x1 conv+BN projection when the shape changes."""
+    if stride != 1 or in_channels != out_channels:
+        return conv_bn(in_channels, out_channels, 1, stride)
+    return nn.Identity()
+
+
 class BasicBlock(nn.Module):
     """ResNet basic block: two 3x3 conv+BN, a projection shortcut when the shape changes."""
 
@@ -61,11 +68,7 @@ class BasicBlock(nn.Module):
         out_channels = planes * self.expansion
         self.conv1 = conv_bn(in_channels, planes, 3, stride, act=True)
         self.conv2 = conv_bn(planes, out_channels, 3)
-        self.shortcut: nn.Module = (
-            conv_bn(in_channels, out_channels, 1, stride)
-            if stride != 1 or in_channels != out_channels
-            else nn.Identity()
-        )
+        self.shortcut = _shortcut(in_channels, out_channels, stride)
         self.act: nn.Module = nn.ReLU(inplace=True) if act else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -83,11 +86,7 @@ class Bottleneck(nn.Module):
         self.conv1 = conv_bn(in_channels, planes, 1, act=True)
         self.conv2 = conv_bn(planes, planes, 3, stride, act=True)
         self.conv3 = conv_bn(planes, out_channels, 1)
-        self.shortcut: nn.Module = (
-            conv_bn(in_channels, out_channels, 1, stride)
-            if stride != 1 or in_channels != out_channels
-            else nn.Identity()
-        )
+        self.shortcut = _shortcut(in_channels, out_channels, stride)
         self.act: nn.Module = nn.ReLU(inplace=True) if act else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
