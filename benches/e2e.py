@@ -26,7 +26,6 @@ bench-results). ``python benches/e2e.py --repeat 1 --size 64x96`` is a quick smo
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import statistics
 import sys
@@ -35,7 +34,6 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from unittest import mock
 
 import cv2
 import numpy as np
@@ -126,20 +124,10 @@ def export_model(key: str, form: str, folder: Path) -> tuple[Path, int, float]:
     model.eval()
     start = time.perf_counter()
     path = folder / f"{key}-{form}.onnx"
-    if form == "deploy":
-        params = count_parameters(export.deploy_copy(model))
-        export.export_onnx(model, path, config=config)
-    else:
-        # export_onnx always folds the GCBlocks; the training form skips only that step.
-        params = count_parameters(model)
-        with mock.patch.object(export, "deploy_copy", _eval_copy):
-            export.export_onnx(model, path, config=config, extra_config={"form": "training"})
+    deploy = form == "deploy"
+    params = count_parameters(export.deploy_copy(model) if deploy else model)
+    export.export_onnx(model, path, config=config, deploy=deploy)
     return path, params, time.perf_counter() - start
-
-
-def _eval_copy(model: torch.nn.Module) -> torch.nn.Module:
-    """What ``export.deploy_copy`` does, less the re-parameterization."""
-    return copy.deepcopy(model).float().cpu().eval()
 
 
 def measure(row: Row, path: Path, frame: NDArray[np.uint8], args: argparse.Namespace) -> list[str]:

@@ -47,11 +47,16 @@ def _floats(name: str, values: Sequence[float], positive: bool = False) -> list[
     return out
 
 
+def eval_copy(model: nn.Module) -> nn.Module:
+    """A copy of ``model`` in eval mode, on the CPU in float32."""
+    return copy.deepcopy(model).float().cpu().eval()
+
+
 def deploy_copy(model: nn.Module) -> nn.Module:
     """A re-parameterized copy of ``model`` in eval mode, on the CPU in float32."""
     from .models import reparameterize
 
-    return reparameterize(copy.deepcopy(model).float().cpu().eval())
+    return reparameterize(eval_copy(model))
 
 
 def _name_axes(proto: Any) -> None:
@@ -74,10 +79,13 @@ def export_onnx(
     stride: int | None = None,
     opset: int = OPSET,
     extra_config: Mapping[str, Any] | None = None,
+    deploy: bool = True,
 ) -> Path:
     """Write ``model``'s deploy form to ``path`` and return the path.
 
-    ``model`` itself is not changed: a copy is converted to eval and deploy form. ``stride``
+    ``model`` itself is not changed: a copy is converted to eval and deploy form
+    (``deploy=False`` keeps the training form's GCBlocks, to measure what folding saves; the
+    record's ``form`` says which). ``stride``
     defaults to ``model.stride`` (or ``config.stride``). ``branchfilter.config`` holds
     ``config.to_dict()``, the training- and deploy-form parameter counts (``params_train``,
     ``params_deploy``) and ``extra_config``.
@@ -101,10 +109,11 @@ def export_onnx(
     record = {
         **config.to_dict(),
         "params_train": count_parameters(model),
+        "params_deploy": count_parameters(deploy_copy(model)),
+        "form": "deploy" if deploy else "training",
         **(dict(extra_config) if extra_config else {}),
     }
-    deployed = deploy_copy(model)
-    record["params_deploy"] = count_parameters(deployed)
+    deployed = deploy_copy(model) if deploy else eval_copy(model)
     metadata = {
         "branchfilter.format": str(FORMAT_VERSION),
         "branchfilter.mean": json.dumps(mean_values),
