@@ -13,7 +13,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from hypothesis import event, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import branchfilter
@@ -21,7 +21,7 @@ from branchfilter import FilterParams, _core, reference
 from branchfilter.cli import main
 
 from strategies import branch_masks, clearance_params, masks
-from test_parity import assert_same_result
+from test_parity import assert_coverage, assert_same_result, record_coverage
 
 # Minimum share of parity examples showing each case: about half the lowest share measured over
 # five random seeds of 300 examples (measured ranges in the comments).
@@ -66,15 +66,10 @@ def test_clearance_matches_reference_at_every_thread_count_with_coverage() -> No
     def check(mask: np.ndarray, params: dict[str, int | str], threads: int) -> None:
         fast = branchfilter.filter_mask(mask, threads=threads, **params)
         assert_same_result(fast, reference.filter_mask(mask, **params))
-        seen["examples"] += 1
-        for name, present in coverage(fast, params).items():
-            if present:
-                seen[name] += 1
-                event(name)
+        record_coverage(seen, coverage(fast, params))
 
     check()
-    for name, share in COVERAGE.items():
-        assert seen[name] >= share * seen["examples"], f"{name}: {seen[name]} of {seen['examples']}"
+    assert_coverage(seen, COVERAGE)
 
 
 @settings(max_examples=60)

@@ -16,6 +16,7 @@ import signal
 import struct
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -264,21 +265,30 @@ def test_a_truncated_video_keeps_its_frames_and_fails(
     assert (outdir / f"frame_{summary['frames'] - 1:06d}_overlay.png").is_file()
 
 
+def _on_the_third_frame(monkeypatch: pytest.MonkeyPatch, action: Callable[[], None]) -> None:
+    """Makes the pipeline call ``action`` as it starts on the third frame."""
+    real_call = Pipeline.__call__
+    calls = []
+
+    def patched(self: Pipeline, image: NDArray[np.uint8]) -> Any:
+        calls.append(1)
+        if len(calls) == 3:
+            action()
+        return real_call(self, image)
+
+    monkeypatch.setattr(Pipeline, "__call__", patched)
+
+
 def test_ctrl_c_stops_cleanly_and_keeps_what_was_written(
     tmp_path: Path, model: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     source = tmp_path / "clip.avi"
     write_video(source, frames=6)
-    real_call = Pipeline.__call__
-    calls = []
 
-    def interrupted_on_the_third_frame(self: Pipeline, image: NDArray[np.uint8]) -> Any:
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real_call(self, image)
+    def interrupt() -> None:
+        raise KeyboardInterrupt
 
-    monkeypatch.setattr(Pipeline, "__call__", interrupted_on_the_third_frame)
+    _on_the_third_frame(monkeypatch, interrupt)
     outdir = tmp_path / "out"
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model)]) == 130
     assert "interrupted" in capsys.readouterr().err
@@ -296,16 +306,7 @@ def test_a_real_ctrl_c_finishes_the_frame_at_hand(
 ) -> None:
     source = tmp_path / "clip.avi"
     write_video(source, frames=6)
-    real_call = Pipeline.__call__
-    calls = []
-
-    def ctrl_c_during_the_third_frame(self: Pipeline, image: NDArray[np.uint8]) -> Any:
-        calls.append(1)
-        if len(calls) == 3:
-            os.kill(os.getpid(), signal.SIGINT)
-        return real_call(self, image)
-
-    monkeypatch.setattr(Pipeline, "__call__", ctrl_c_during_the_third_frame)
+    _on_the_third_frame(monkeypatch, lambda: os.kill(os.getpid(), signal.SIGINT))
     outdir = tmp_path / "out"
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model)]) == 130
     assert all(path.is_file() for path in frame_files(outdir, "frame_000002"))

@@ -55,6 +55,21 @@ def assert_same_result(fast: branchfilter.FilterResult, ref: branchfilter.Filter
         assert type(value) in (int, float)
 
 
+def record_coverage(seen: Counter[str], flags: dict[str, bool]) -> None:
+    """Counts one example and the coverage flags it sets (also as hypothesis events)."""
+    seen["examples"] += 1
+    for name, present in flags.items():
+        if present:
+            seen[name] += 1
+            event(name)
+
+
+def assert_coverage(seen: Counter[str], floors: dict[str, float]) -> None:
+    """Every flag was set in at least its floor's share of the examples."""
+    for name, share in floors.items():
+        assert seen[name] >= share * seen["examples"], f"{name}: {seen[name]} of {seen['examples']}"
+
+
 def coverage(result: branchfilter.FilterResult) -> dict[str, bool]:
     safe = result.skeleton & ~result.overlap_buffer & ~result.junction_buffer
     kept = result.mask_filtered.sum()
@@ -75,15 +90,10 @@ def test_filter_matches_reference_with_coverage() -> None:
     def check(mask: np.ndarray, params: dict[str, int]) -> None:
         fast = branchfilter.filter_mask(mask, **params)
         assert_same_result(fast, reference.filter_mask(mask, **params))
-        seen["examples"] += 1
-        for name, present in coverage(fast).items():
-            if present:
-                seen[name] += 1
-                event(name)
+        record_coverage(seen, coverage(fast))
 
     check()
-    for name, share in COVERAGE.items():
-        assert seen[name] >= share * seen["examples"], f"{name}: {seen[name]} of {seen['examples']}"
+    assert_coverage(seen, COVERAGE)
 
 
 @given(mask=masks())
