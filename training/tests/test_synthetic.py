@@ -21,6 +21,26 @@ def test_deterministic_by_seed_domain_and_index() -> None:
     assert not np.array_equal(a_img, generate(3, 8, "train", SMALL)[0])
     assert not np.array_equal(a_img, generate(4, 7, "train", SMALL)[0])
     assert not np.array_equal(a_img, generate(3, 7, "heldout", SMALL)[0])
+    r_img, r_mask = generate(3, 7, "randomized", SMALL)
+    assert np.array_equal(r_img, generate(3, 7, "randomized", SMALL)[0])
+    assert not np.array_equal(r_img, a_img)
+
+
+def test_randomized_domain_spans_the_colour_space() -> None:
+    # Per-scene colours drawn afresh: mean hues of the branches spread far wider than in "train".
+    def branch_hues(domain: str) -> list[float]:
+        hues = []
+        for i in range(16):
+            img, mask = generate(5, i, domain, SceneConfig(width=96, height=72, leaves=(0, 0)))
+            assert set(np.unique(mask)) <= {0, 1}
+            if mask.sum() > 50:
+                rgb = img[mask == 1].astype(float).mean(axis=0)
+                hues.append(
+                    float(np.arctan2(np.sqrt(3) * (rgb[1] - rgb[2]), 2 * rgb[0] - rgb[1] - rgb[2]))
+                )
+        return hues
+
+    assert np.std(branch_hues("randomized")) > 2 * np.std(branch_hues("train"))
 
 
 def test_images_and_masks_are_plausible() -> None:

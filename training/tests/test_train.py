@@ -120,6 +120,21 @@ def test_two_epochs_write_everything_and_improve_loss(data: Path, tmp_path: Path
     assert ckpt["scheduler"]["last_epoch"] == 8 and float(rows[-1]["lr"]) == 0.0
 
 
+def test_init_fine_tunes_from_weights_with_a_fresh_schedule(data: Path, tmp_path: Path) -> None:
+    first, tuned = tmp_path / "first", tmp_path / "tuned"
+    assert train.main(_args(data, first, "--epochs", "1")) == 0
+    start = load_checkpoint(first / "last.pt")["model"]
+    assert train.main(_args(data, tuned, "--epochs", "1", "--init", str(first / "last.pt"))) == 0
+    ckpt = load_checkpoint(tuned / "last.pt")
+    # A new run (its own step count and schedule) that began where the first one ended.
+    assert ckpt["train_state"]["step"] == 4 and ckpt["scheduler"]["last_epoch"] == 4
+    fresh = tmp_path / "fresh"
+    assert train.main(_args(data, fresh, "--epochs", "1")) == 0
+    scratch = load_checkpoint(fresh / "last.pt")["model"]
+    assert any(not torch.equal(ckpt["model"][k], start[k]) for k in start), "it trained"
+    assert any(not torch.equal(ckpt["model"][k], scratch[k]) for k in start), "from --init"
+
+
 class _Killed(BaseException):
     """Stands for SIGKILL: nothing after it runs, not even an except clause."""
 
@@ -283,6 +298,10 @@ def test_bad_input_is_one_line_exit_2(
     assert "--scale" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--boundary-warmup", "-1")) == 2
     assert "--boundary-start and --boundary-warmup" in capsys.readouterr().err
+    assert train.main(_args(data, tmp_path / "r", "--init", str(tmp_path / "x.pt"))) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert train.main(_args(data, tmp_path / "r", "--resume", "--init", "x.pt")) == 2
+    assert "not both" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--model", "resnet")) == 2
     assert "unknown model name 'resnet'" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--batch-size", "9")) == 2

@@ -155,6 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
     r = p.add_argument_group("run")
     r.add_argument("--out", type=Path, required=True, help="run folder")
     r.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    r.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="fine-tune: start from this checkpoint's weights (training form) with a fresh "
+        "optimizer, schedule and step count",
+    )
     r.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     r.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     r.add_argument(
@@ -178,6 +186,8 @@ def _check_args(a: argparse.Namespace) -> None:
         raise UsageError(
             "need --lr > 0, --weight-decay >= 0, 0 <= --momentum < 1, --poly-power >= 0"
         )
+    if a.resume and a.init is not None:
+        raise UsageError("--init starts a new run from weights, --resume continues one: not both")
     if a.boundary_warmup < 0 or a.boundary_start < 0:
         raise UsageError("--boundary-start and --boundary-warmup must be >= 0")
     if a.patience < 1 or a.min_delta < 0 or a.val_every < 1 or a.workers < 0:
@@ -401,6 +411,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         scaler.load_state_dict(ckpt["scaler"])
         state = ckpt["train_state"]
         _set_rng_state(ckpt["rng"])
+    elif args.init is not None:
+        load_state_dict_strict(model, load_checkpoint(args.init)["model"])
 
     net: nn.Module = model
     if info.world > 1:

@@ -7,13 +7,18 @@ background distractors (cables, grass blades) and a camera model (lighting colou
 defocus or motion blur, sensor noise). The mask is exact: 1 where a branch is the front-most
 surface, 0 elsewhere.
 
-Two *domains* draw from disjoint style sets so that a held-out split tests generalization rather
-than memory of one look:
+Three *domains* choose the styles, so that a held-out split tests generalization rather than
+memory of one look:
 
 - ``train``: brown/grey/dark bark with furrows, green foliage, blue or overcast sky, grass and
   soil, daylight from above.
 - ``heldout``: birch-white, mossy green and reddish lenticel bark, autumn or dusk colours, snow,
   pavement and brick backgrounds, warm low sun or dim overcast light.
+- ``randomized``: domain randomization for training. Every colour (bark, foliage, sky, ground,
+  light tint) is drawn afresh per scene from the whole colour space, with the ``train``
+  textures plus generic ones (plain noise bark, blocky man-made surfaces), and any sun
+  elevation. It uses none of ``heldout``'s textures (lenticels, moss, brick, pavement, snow), so
+  a model trained on it and tested on ``heldout`` still meets those for the first time.
 
 Every image is a pure function of ``(seed, domain, index)``, so any subset can be regenerated
 independently and in parallel.
@@ -22,6 +27,7 @@ independently and in parallel.
 from __future__ import annotations
 
 import argparse
+import colorsys
 import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -35,7 +41,7 @@ from branchseg.data.folder import write_sample
 
 __all__ = ["DOMAINS", "SceneConfig", "contact_sheet", "generate", "main"]
 
-DOMAINS: tuple[str, ...] = ("train", "heldout")
+DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized")
 _DOMAIN_ID = {name: i for i, name in enumerate(DOMAINS)}
 
 # RGB in 0..1. Bark base colours: (dark furrow colour, light ridge colour).
@@ -66,6 +72,7 @@ _SKY = {
 _GROUND = {
     "train": ["grass", "soil"],
     "heldout": ["snow", "pavement", "brick"],
+    "randomized": ["grass", "soil", "blocks"],
 }
 _GROUND_COLOURS = {
     "grass": ((0.10, 0.25, 0.05), (0.35, 0.55, 0.15)),
@@ -153,10 +160,32 @@ def _jitter(
     return tuple(float(v) for v in np.clip(c, 0.0, 1.0))
 
 
+def _random_pair(rng: np.random.Generator) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A (dark, light) RGB pair of nearby hues, anywhere in the colour space."""
+    hue, sat = rng.random(), rng.uniform(0.0, 0.9) ** 1.5
+    value = rng.uniform(0.15, 1.0)
+    dark = colorsys.hsv_to_rgb(hue, sat, value * rng.uniform(0.2, 0.7))
+    light = colorsys.hsv_to_rgb((hue + rng.normal(0, 0.04)) % 1.0, sat * rng.uniform(0.6, 1), value)
+    return tuple(dark), tuple(light)
+
+
+def _pick(
+    rng: np.random.Generator, table: dict[str, list], domain: str
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A colour pair from ``table[domain]``; the ``randomized`` domain draws a fresh one."""
+    if domain == "randomized":
+        return _random_pair(rng)
+    options = table[domain]
+    return options[int(rng.integers(len(options)))]
+
+
 def _bark_tile(rng: np.random.Generator, domain: str, style: int) -> np.ndarray:
     """A (256, 64) bark texture in [0, 1], rows along the branch, columns across it."""
     h, w = 256, 64
-    if domain == "train":
+    if domain == "randomized" and style >= 2:
+        # Smooth or blotchy bark: isotropic noise at a random scale, no furrows.
+        tex = _noise(rng, h, w, rng.uniform(3, 30), int(rng.integers(2, 5)))
+    elif domain != "heldout":
         # Longitudinal furrows: noise stretched along the branch, plus fine grain.
         ridges = cv2.resize(
             rng.random((16, 24), dtype=np.float32), (w, h), interpolation=cv2.INTER_CUBIC
@@ -182,7 +211,7 @@ def _bark_tile(rng: np.random.Generator, domain: str, style: int) -> np.ndarray:
 
 
 def _sky(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarray:
-    horizon, zenith = _SKY[domain][int(rng.integers(len(_SKY[domain])))]
+    horizon, zenith = _pick(rng, _SKY, domain)
     horizon, zenith = _jitter(rng, horizon, 0.1), _jitter(rng, zenith, 0.1)
     t = np.linspace(1.0, 0.0, h, dtype=np.float32)[:, None] * np.ones((1, w), np.float32)
     img = _lerp(t ** rng.uniform(0.6, 1.5), horizon, zenith)
@@ -194,7 +223,7 @@ def _sky(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarray:
 
 
 def _foliage(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarray:
-    lo, hi = _FOLIAGE[domain][int(rng.integers(len(_FOLIAGE[domain])))]
+    lo, hi = _pick(rng, _FOLIAGE, domain)
     base = _noise(rng, h, w, rng.uniform(4, 16), 5)
     img = _lerp(base, _jitter(rng, lo, 0.2), _jitter(rng, hi, 0.2))
     # Blurred leaf speckle: the out-of-focus canopy behind the subject.
@@ -206,8 +235,16 @@ def _foliage(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarra
 
 def _ground(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarray:
     kind = _GROUND[domain][int(rng.integers(len(_GROUND[domain])))]
-    lo, hi = _GROUND_COLOURS[kind]
+    lo, hi = _random_pair(rng) if domain == "randomized" else _GROUND_COLOURS[kind]
     lo, hi = _jitter(rng, lo, 0.15), _jitter(rng, hi, 0.15)
+    if kind == "blocks":
+        # Man-made surfaces: overlapping flat rectangles (walls, windows, signs, vehicles).
+        tex = 0.8 * _noise(rng, h, w, rng.uniform(2, 20), 2)
+        for _ in range(int(rng.integers(5, 40))):
+            x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
+            bw, bh = (int(rng.integers(4, max(5, s // 3))) for s in (w, h))
+            tex[y0 : y0 + bh, x0 : x0 + bw] = rng.random()
+        return _lerp(tex.astype(np.float32), lo, hi)
     if kind == "brick":
         bh = int(rng.integers(10, 30))
         bw = bh * int(rng.integers(2, 4))
@@ -243,7 +280,7 @@ def _background(rng: np.random.Generator, h: int, w: int, domain: str) -> np.nda
         ys = np.arange(h, dtype=np.float32)[:, None]
         alpha = np.clip((ys - (y0 + wave[None, :])) / rng.uniform(1, 6), 0, 1)[..., None]
         img = img * (1 - alpha) + lower * alpha
-    if domain == "heldout" and rng.random() < 0.25:  # a building facade in the distance
+    if domain != "train" and rng.random() < 0.25:  # a building facade in the distance
         x0, x1 = sorted(rng.integers(0, w, 2))
         y0 = int(rng.integers(0, h // 2))
         wall = _ground(rng, h, w, domain)
@@ -426,7 +463,7 @@ def _leaf_clump(
 ) -> None:
     """Leaves (ellipses with a midrib) near a point; they hide branches behind them."""
     h, w = mask.shape
-    lo, hi = _FOLIAGE[domain][int(rng.integers(len(_FOLIAGE[domain])))]
+    lo, hi = _pick(rng, _FOLIAGE, domain)
     cx, cy = rng.uniform(0, w), rng.uniform(0, h)
     size = min(h, w) * rng.uniform(0.02, 0.07)
     spread = size * rng.uniform(1, 4)
@@ -515,7 +552,7 @@ def generate(
     index
         Index of the scene; with ``seed`` and ``domain`` it fixes the scene completely.
     domain
-        ``"train"`` or ``"heldout"`` (disjoint bark, background and lighting styles).
+        ``"train"``, ``"heldout"`` or ``"randomized"`` (see the module docstring).
     config
         Size and density knobs; defaults to :class:`SceneConfig()`.
 
@@ -560,7 +597,11 @@ def generate(
         img = img * (1 - alpha[..., None]) + far * alpha[..., None]
     _distractors(rng, img, domain)
     mask = np.zeros((h, w), np.uint8)
-    elev_rng, int_rng, tint = _LIGHT[domain][int(rng.integers(len(_LIGHT[domain])))]
+    if domain == "randomized":
+        tint = rng.uniform(0.7, 1.0, 3)
+        elev_rng, int_rng, tint = (5.0, 90.0), (0.45, 1.3), tuple(tint / tint.max())
+    else:
+        elev_rng, int_rng, tint = _LIGHT[domain][int(rng.integers(len(_LIGHT[domain])))]
     elev = math.radians(rng.uniform(*elev_rng))
     azim = rng.uniform(0, 2 * math.pi)
     light_dir = np.array(
@@ -569,9 +610,9 @@ def generate(
     light = (light_dir, float(rng.uniform(*int_rng)), np.asarray(tint, np.float32))
     ambient = float(rng.uniform(0.15, 0.4))
     for _ in range(int(rng.integers(cfg.trees[0], cfg.trees[1] + 1))):
-        style = int(rng.integers(len(_BARK[domain])))
+        style = int(rng.integers(4 if domain == "randomized" else len(_BARK[domain])))
         bark = _bark_tile(rng, domain, style)
-        dark, bright = _BARK[domain][style]
+        dark, bright = _random_pair(rng) if domain == "randomized" else _BARK[domain][style]
         colours = (_jitter(rng, dark, 0.15), _jitter(rng, bright, 0.15))
         depth = int(rng.integers(cfg.depth[0], cfg.depth[1] + 1))
         # Thinner branches first so the trunk-side ones lie in front of them.
