@@ -21,7 +21,7 @@ def test_deterministic_by_seed_domain_and_index() -> None:
     assert not np.array_equal(a_img, generate(3, 8, "train", SMALL)[0])
     assert not np.array_equal(a_img, generate(4, 7, "train", SMALL)[0])
     assert not np.array_equal(a_img, generate(3, 7, "heldout", SMALL)[0])
-    r_img, r_mask = generate(3, 7, "randomized", SMALL)
+    r_img = generate(3, 7, "randomized", SMALL)[0]
     assert np.array_equal(r_img, generate(3, 7, "randomized", SMALL)[0])
     assert not np.array_equal(r_img, a_img)
 
