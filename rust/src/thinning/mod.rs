@@ -264,18 +264,22 @@ fn apply(
     let s = stride as isize;
     // Offsets of the neighbours in the bit order of the neighbourhood code.
     let offsets = [-s - 1, -s, -s + 1, 1, s + 1, s, s - 1, -1];
+    // Deletions whose whole 3x3 lies in this band's rows, most of them, skip the band test.
+    let inner = own.start + stride + 1..own.end.saturating_sub(stride + 1);
     for band in w.saturating_sub(1)..(w + 2).min(deleted.len()) {
         for &(p, code) in read(band).iter() {
             let p = p as usize;
             if p + stride + 1 < own.start || p > own.end + stride {
                 continue;
             }
+            let whole = inner.contains(&p);
             // Only neighbours that were foreground can need judging again.
             let mut bits = code;
             while bits != 0 {
-                let q = p.wrapping_add_signed(offsets[bits.trailing_zeros() as usize]);
+                // (`& 7`: a set bit of a byte, which spares the bounds check.)
+                let q = p.wrapping_add_signed(offsets[(bits.trailing_zeros() & 7) as usize]);
                 bits &= bits - 1;
-                if own.contains(&q) && load(data, q) != 0 && movable(q) {
+                if (whole || own.contains(&q)) && load(data, q) != 0 && movable(q) {
                     if load(flags, q) == 0 {
                         active.push(q as u32);
                     }
