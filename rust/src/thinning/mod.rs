@@ -138,18 +138,23 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
         .collect();
     let initial: Vec<Mutex<Vec<u32>>> = parallel::map(bands, |(flags, band)| {
         let base = (band.start + 1) * stride;
-        let mut active = Vec::new();
+        let (mut active, mut codes) = (Vec::new(), Vec::new());
         for y in band.clone() {
             let row = image_ref.index(y, 0);
             for_each_run(image_ref.row(y), |start, end| {
-                for p in row + start..row + end {
-                    let code = crate::image::neighbourhood(&image_ref.data, p, stride);
-                    let verdict = table[code as usize];
-                    if verdict != 0 && movable(p) {
-                        flags[p - base] = verdict;
-                        active.push(p as u32);
-                    }
+                let p0 = row + start;
+                run_codes(&image_ref.data, p0, end - start, stride, &mut codes);
+                let first = active.len();
+                active.resize(first + codes.len(), 0);
+                let mut listed = first;
+                for (i, &code) in codes.iter().enumerate() {
+                    let p = p0 + i;
+                    let verdict = if movable(p) { table[code as usize] } else { 0 };
+                    flags[p - base] = verdict;
+                    active[listed] = p as u32;
+                    listed += usize::from(verdict != 0);
                 }
+                active.truncate(listed);
             });
         }
         Mutex::new(active)
@@ -264,7 +269,7 @@ fn apply(
     let s = stride as isize;
     // Offsets of the neighbours in the bit order of the neighbourhood code.
     let offsets = [-s - 1, -s, -s + 1, 1, s + 1, s, s - 1, -1];
-    // Deletions whose whole 3x3 lies in this band's rows, most of them, skip the band test.
+    // Deletions whose whole 3x3 lies in this band's rows (most of them) need no band test.
     let inner = own.start + stride + 1..own.end.saturating_sub(stride + 1);
     for band in w.saturating_sub(1)..(w + 2).min(deleted.len()) {
         for &(p, code) in read(band).iter() {
@@ -288,6 +293,27 @@ fn apply(
             }
         }
     }
+}
+
+/// The neighbourhood codes of the `len` pixels from padded index `p0` on, into `out`: written
+/// over whole rows of neighbours, with no per-pixel bounds checks, so the loop vectorizes.
+fn run_codes(data: &[u8], p0: usize, len: usize, stride: usize, out: &mut Vec<u8>) {
+    let (up, mid, down) = (
+        &data[p0 - stride - 1..p0 - stride + len + 1],
+        &data[p0 - 1..p0 + len + 1],
+        &data[p0 + stride - 1..p0 + stride + len + 1],
+    );
+    out.clear();
+    out.extend((0..len).map(|i| {
+        up[i]
+            | up[i + 1] << 1
+            | up[i + 2] << 2
+            | mid[i + 2] << 3
+            | down[i + 2] << 4
+            | down[i + 1] << 5
+            | down[i] << 6
+            | mid[i] << 7
+    }));
 }
 
 /// The padded rows of each band as disjoint mutable slices (band rows `r` are padded rows `r + 1`).
