@@ -6,6 +6,7 @@
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
+use crate::parallel;
 
 /// A `rows x cols` image of 0/1 bytes, padded by one background pixel on every side.
 #[derive(Debug, PartialEq, Eq)]
@@ -41,18 +42,15 @@ impl BinaryImage {
     pub fn from_view(view: ArrayView2<'_, u8>) -> Result<Self> {
         let (rows, cols) = view.dim();
         let mut image = Self::zeros(rows, cols)?;
-        for (y, src) in view.outer_iter().enumerate() {
-            let dst = image.row_mut(y);
-            if let Some(src) = src.as_slice() {
-                for (d, &s) in dst.iter_mut().zip(src) {
-                    *d = u8::from(s != 0);
-                }
-            } else {
-                for (d, &s) in dst.iter_mut().zip(src.iter()) {
-                    *d = u8::from(s != 0);
-                }
+        let stride = image.stride;
+        parallel::for_each_row(&mut image.data, stride, rows, |y, dst| {
+            let src = view.row(y);
+            // A contiguous row gets its own, vectorized, copy of the loop.
+            match src.as_slice() {
+                Some(contiguous) => binarize(dst, contiguous),
+                None => binarize(dst, src),
             }
-        }
+        });
         Ok(image)
     }
 
@@ -139,13 +137,24 @@ impl BinaryImage {
 
     /// The unpadded image as an owned `bool` array.
     pub fn to_array(&self) -> Array2<bool> {
-        // Written once, row by row, with no zero-fill first; the filter converts its layers in
-        // parallel with each other.
-        let mut out = Vec::with_capacity(self.rows * self.cols);
-        for y in 0..self.rows {
-            out.extend(self.row(y).iter().map(|&v| v != 0));
-        }
+        let len = self.rows * self.cols;
+        // Written once, row by row in parallel, with no zero-fill first.
+        let mut out: Vec<bool> = Vec::with_capacity(len);
+        parallel::for_each_chunk(&mut out.spare_capacity_mut()[..len], self.cols, |y, dst| {
+            for (d, &s) in dst.iter_mut().zip(self.row(y)) {
+                d.write(s != 0);
+            }
+        });
+        // SAFETY: the chunks cover the first `len` elements, and every one was written above
+        // (each chunk is one row of `cols` elements, zipped with a row of `cols` pixels).
+        unsafe { out.set_len(len) };
         Array2::from_shape_vec((self.rows, self.cols), out).expect("shape matches length")
+    }
+}
+
+fn binarize<'a>(dst: &mut [u8], src: impl IntoIterator<Item = &'a u8>) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = u8::from(s != 0);
     }
 }
 
