@@ -23,8 +23,6 @@
 //! computing distance transforms in linear time", Mathematical Morphology and its Applications to
 //! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
 
-use std::sync::Mutex;
-
 use crate::image::{for_each_run, neighbourhood, BinaryImage};
 use crate::label::{label8, Components};
 use crate::parallel;
@@ -54,23 +52,21 @@ pub(crate) fn medial_clearance(
     clearance: u32,
     spur_length: u32,
 ) -> (Clearance, BinaryImage) {
-    let segmentation = || {
-        let pieces = label8(&skeleton.and_not(junction));
-        let (pruned, spurs) = prune_spurs(skeleton, junction, &pieces, spur_length);
-        // Without spurs S_p = S and J_p = J, so the segments are the pieces.
-        match pruned {
-            Some(pruned) => {
-                let pruned_junctions = junctions(&pruned, threshold);
-                let segments = label8(&pruned.and_not(&pruned_junctions));
-                (Some(pruned), spurs, pruned_junctions, segments)
-            }
-            None => (None, spurs, junction.clone(), pieces),
+    // The steps run one after the other, each parallel inside: run side by side, the distances
+    // and the segmentation slowed each other more than they overlapped (3.3 against 2.5 ms at
+    // 10 % foreground on the project's 2-core machine).
+    let distances = ColumnDistances::new(mask);
+    let pieces = label8(&skeleton.and_not(junction));
+    let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, &pieces, spur_length);
+    // Without spurs S_p = S and J_p = J, so the segments are the pieces.
+    let (pruned_junctions, segments) = match &pruned {
+        Some(pruned) => {
+            let pruned_junctions = junctions(pruned, threshold);
+            let segments = label8(&pruned.and_not(&pruned_junctions));
+            (pruned_junctions, segments)
         }
+        None => (junction.clone(), pieces),
     };
-    // The distances depend on the mask alone: they are computed beside the pruning and
-    // labelling, which are mostly serial.
-    let (distances, (pruned, pruned_spurs, pruned_junctions, segments)) =
-        join(|| ColumnDistances::new(mask), segmentation);
 
     let mut points = Vec::with_capacity(segments.sizes.iter().sum::<u64>() as usize);
     for (run, &segment) in segments.runs.iter().zip(&segments.labels) {
@@ -127,30 +123,6 @@ pub(crate) fn medial_clearance(
         pruned_spurs,
     };
     (clearance, disks)
-}
-
-/// `(a(), b())`, side by side unless the current call is serial.
-fn join<A: Send, B: Send>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
-    enum Either<A, B> {
-        A(A),
-        B(B),
-    }
-    fn take<F>(slot: &Mutex<Option<F>>) -> F {
-        let f = slot.lock().unwrap_or_else(|e| e.into_inner()).take();
-        f.expect("each job runs once")
-    }
-    let (a, b) = (Mutex::new(Some(a)), Mutex::new(Some(b)));
-    let mut results = parallel::map(vec![true, false], |first| {
-        if first {
-            Either::A(take(&a)())
-        } else {
-            Either::B(take(&b)())
-        }
-    });
-    match (results.pop(), results.pop()) {
-        (Some(Either::B(b)), Some(Either::A(a))) => (a, b),
-        _ => unreachable!("map keeps the order of its items"),
-    }
 }
 
 /// `f` applied to every item, in parallel over chunks, in order.
