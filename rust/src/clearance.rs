@@ -24,7 +24,7 @@
 //! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
 
 use crate::image::{for_each_run, neighbourhood, BinaryImage};
-use crate::label::{label8, Components};
+use crate::label::{label8_excluding, Components};
 use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::junctions;
@@ -56,13 +56,13 @@ pub(crate) fn medial_clearance(
     // and the segmentation slowed each other more than they overlapped (3.3 against 2.5 ms at
     // 10 % foreground on the project's 2-core machine).
     let distances = ColumnDistances::new(mask);
-    let pieces = label8(&skeleton.and_not(junction));
+    let pieces = label8_excluding(skeleton, junction);
     let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, &pieces, spur_length);
     // Without spurs S_p = S and J_p = J, so the segments are the pieces.
     let (pruned_junctions, segments) = match &pruned {
         Some(pruned) => {
             let pruned_junctions = junctions(pruned, threshold);
-            let segments = label8(&pruned.and_not(&pruned_junctions));
+            let segments = label8_excluding(pruned, &pruned_junctions);
             (pruned_junctions, segments)
         }
         None => (junction.clone(), pieces),
@@ -853,7 +853,7 @@ mod tests {
         prune_spurs(
             skeleton,
             junction,
-            &label8(&skeleton.and_not(junction)),
+            &label8_excluding(skeleton, junction),
             max_len,
         )
     }

@@ -8,7 +8,9 @@ use ndarray::{Array1, Array2, ArrayView2};
 use crate::clearance::medial_clearance;
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
-use crate::label::{components_touching, label8, remove_small_components};
+use crate::label::{
+    components_touching, keep_large, label8, label8_excluding, remove_small_components,
+};
 use crate::morphology::{dilate_box, open_cross};
 use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
@@ -375,9 +377,17 @@ pub fn filter_mask_layers(
 
     let mask_unsafe = overlap_buffer.or(&junction_buffer);
     let clearance_unsafe = clearance.as_ref().map(|c| c.buffer.or(&junction_buffer));
-    let skeleton_safe = skeleton.and_not(clearance_unsafe.as_ref().unwrap_or(&mask_unsafe));
-    let skeleton_refined = remove_small_components(&skeleton_safe, params.min_spur_area);
-    let mask_filtered = components_touching(&mask_clean.and_not(&mask_unsafe), &skeleton_refined);
+    let skeleton_unsafe = clearance_unsafe.as_ref().unwrap_or(&mask_unsafe);
+    let skeleton_refined = keep_large(
+        label8_excluding(&skeleton, skeleton_unsafe),
+        &skeleton,
+        params.min_spur_area,
+    );
+    let mask_filtered = components_touching(
+        label8_excluding(&mask_clean, &mask_unsafe),
+        &mask_clean,
+        &skeleton_refined,
+    );
     lap(&mut timings.removal);
 
     let skeleton_length = skeleton.count();

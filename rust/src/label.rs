@@ -39,12 +39,31 @@ impl Components {
 
 /// Labels the 8-connected components of `image`, numbered in raster order of their first pixel.
 pub(crate) fn label8(image: &BinaryImage) -> Components {
+    label8_rows(image, None)
+}
+
+/// [`label8`] of `image AND NOT exclude`, without building that image.
+pub(crate) fn label8_excluding(image: &BinaryImage, exclude: &BinaryImage) -> Components {
+    label8_rows(image, Some(exclude))
+}
+
+fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components {
     let mut runs = Vec::new();
     let mut parent: Vec<u32> = Vec::new();
     let mut previous = 0..0;
+    let mut masked = vec![0u8; if exclude.is_some() { image.cols } else { 0 }];
     for y in 0..image.rows {
         let first = runs.len();
-        for_each_run(image.row(y), |start, end| {
+        let row = match exclude {
+            None => image.row(y),
+            Some(exclude) => {
+                for ((m, &a), &b) in masked.iter_mut().zip(image.row(y)).zip(exclude.row(y)) {
+                    *m = a & !b & 1;
+                }
+                &masked
+            }
+        };
+        for_each_run(row, |start, end| {
             parent.push(runs.len() as u32);
             runs.push(Run {
                 row: y as u32,
@@ -107,13 +126,25 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
 
 /// `image` without its components of at most `max_removed` pixels.
 pub(crate) fn remove_small_components(image: &BinaryImage, max_removed: u32) -> BinaryImage {
-    let components = label8(image);
-    components.paint(image, |l| components.sizes[l] > u64::from(max_removed))
+    keep_large(label8(image), image, max_removed)
 }
 
-/// The components of `image` that contain at least one foreground pixel of `seeds`.
-pub(crate) fn components_touching(image: &BinaryImage, seeds: &BinaryImage) -> BinaryImage {
-    let components = label8(image);
+/// The components of `components` (of an image like `like`) with more than `max_removed` pixels.
+pub(crate) fn keep_large(
+    components: Components,
+    like: &BinaryImage,
+    max_removed: u32,
+) -> BinaryImage {
+    components.paint(like, |l| components.sizes[l] > u64::from(max_removed))
+}
+
+/// The components of `components` (of an image like `like`) that contain at least one
+/// foreground pixel of `seeds`.
+pub(crate) fn components_touching(
+    components: Components,
+    like: &BinaryImage,
+    seeds: &BinaryImage,
+) -> BinaryImage {
     let mut touched = vec![false; components.count()];
     for (run, &label) in components.runs.iter().zip(&components.labels) {
         let seeded = &seeds.row(run.row as usize)[run.start as usize..run.end as usize];
@@ -121,7 +152,7 @@ pub(crate) fn components_touching(image: &BinaryImage, seeds: &BinaryImage) -> B
             touched[label as usize] = true;
         }
     }
-    components.paint(image, |l| touched[l])
+    components.paint(like, |l| touched[l])
 }
 
 #[cfg(test)]
@@ -163,11 +194,23 @@ mod tests {
     }
 
     #[test]
+    fn excluding_labels_the_difference() {
+        let img = parse("###.#\n#...#\n#####");
+        let cut = parse("..#..\n.....\n..#..");
+        let direct = label8(&img.and_not(&cut));
+        let fused = label8_excluding(&img, &cut);
+        assert_eq!(direct.count(), 2);
+        assert_eq!(fused.runs, direct.runs);
+        assert_eq!(fused.labels, direct.labels);
+        assert_eq!(fused.sizes, direct.sizes);
+    }
+
+    #[test]
     fn seeded_components_survive() {
         let img = parse("##..#\n....#\n##...");
         let seeds = parse(".....\n....#\n.#...");
         assert_eq!(
-            render(&components_touching(&img, &seeds)),
+            render(&components_touching(label8(&img), &img, &seeds)),
             "....#\n....#\n##..."
         );
     }
