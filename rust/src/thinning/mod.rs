@@ -144,17 +144,14 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
             for_each_run(image_ref.row(y), |start, end| {
                 let p0 = row + start;
                 run_codes(&image_ref.data, p0, end - start, stride, &mut codes);
-                let first = active.len();
-                active.resize(first + codes.len(), 0);
-                let mut listed = first;
                 for (i, &code) in codes.iter().enumerate() {
                     let p = p0 + i;
                     let verdict = if movable(p) { table[code as usize] } else { 0 };
                     flags[p - base] = verdict;
-                    active[listed] = p as u32;
-                    listed += usize::from(verdict != 0);
+                    if verdict != 0 {
+                        active.push(p as u32);
+                    }
                 }
-                active.truncate(listed);
             });
         }
         Mutex::new(active)
