@@ -27,10 +27,10 @@ summed over the masks):
   8-connected cluster of the junctions the filter boxes (``J``, or ``J_p`` for "pruned") and
   it matches the nearest unmatched true junction within ``--match-radius`` px of its centroid.
 
-Run ``python benches/quality.py`` (about a minute); it prints the tables, writes
+Run ``python benches/quality.py`` (about two minutes); it prints the tables, writes
 ``quality.md`` and ``quality.json`` to ``--out`` (default bench-results) and the four-colour
 figures (kept safe / kept hazard / removed hazard / removed safe) to ``--figures`` (default
-docs). ``--seeds 2`` is quicker.
+docs). ``--seeds 6`` is quicker.
 """
 
 from __future__ import annotations
@@ -684,7 +684,13 @@ def log(message: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=6, help="masks per scene type (default 6)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=20,
+        help="masks per scene type (default 20: with 6, one pair of near-parallel branches "
+        "drawn about D apart swings that scene type's retention by 0.1)",
+    )
     parser.add_argument("--clearance", type=int, default=30, help="D in px (default 30)")
     parser.add_argument("--match-radius", type=float, default=20.0, help="junction match radius")
     parser.add_argument(
