@@ -6,7 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 BENCHES = Path(__file__).resolve().parents[1] / "benches"
 
 
