@@ -473,7 +473,7 @@ def run(options: argparse.Namespace) -> tuple[dict[tuple[str, str, str, str], Ta
     tallies: dict[tuple[str, str, str, str], Tally] = {}
     cases = []
     rules = {
-        name: {**params, "clearance": options.clearance} if params else {}
+        name: {**params, "clearance": options.filter_clearance} if params else {}
         for name, params in RULES.items()
     }
     for kind, make in SCENE_TYPES.items():
@@ -599,10 +599,11 @@ def write_report(
     sections = [
         "# Filter quality against ground truth (Table 3 analogue)",
         f"{options.seeds} masks per scene type, 7 scene types, 720x1280, clean and ragged;"
-        f" D = {options.clearance} px for the ground truth and for medial clearance; junctions"
-        f" matched within {options.match_radius} px; ragged boundary noise"
-        f" {options.raggedness}. Command: `python benches/quality.py --seeds {options.seeds}"
-        f" --clearance {options.clearance} --raggedness {options.raggedness}`"
+        f" D = {options.clearance} px for the ground truth, {options.filter_clearance} px for"
+        f" medial clearance; junctions matched within {options.match_radius} px; ragged boundary"
+        f" noise {options.raggedness}. Command: `python benches/quality.py --seeds"
+        f" {options.seeds} --clearance {options.clearance} --filter-clearance"
+        f" {options.filter_clearance} --raggedness {options.raggedness}`"
         f" ({seconds:.0f} s).",
         "## Goals of issue 7\n" + "\n".join(goals(tallies)),
     ]
@@ -692,6 +693,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "drawn about D apart swings that scene type's retention by 0.1)",
     )
     parser.add_argument("--clearance", type=int, default=30, help="D in px (default 30)")
+    parser.add_argument(
+        "--filter-clearance",
+        type=int,
+        default=None,
+        help="medial clearance's `clearance` parameter, to trade recall for retention against "
+        "the same ground truth (default: --clearance)",
+    )
     parser.add_argument("--match-radius", type=float, default=20.0, help="junction match radius")
     parser.add_argument(
         "--raggedness",
@@ -704,6 +712,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--figures", type=Path, default=Path("docs"))
     parser.add_argument("--no-figures", action="store_true")
     options = parser.parse_args(argv)
+    if options.filter_clearance is None:
+        options.filter_clearance = options.clearance
     if options.seeds < 1:
         parser.error("--seeds must be at least 1")
     started = time.perf_counter()
