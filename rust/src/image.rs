@@ -137,17 +137,12 @@ impl BinaryImage {
 
     /// The unpadded image as an owned `bool` array.
     pub fn to_array(&self) -> Array2<bool> {
-        let len = self.rows * self.cols;
-        // Written once, row by row in parallel, with no zero-fill first.
-        let mut out: Vec<bool> = Vec::with_capacity(len);
-        parallel::for_each_chunk(&mut out.spare_capacity_mut()[..len], self.cols, |y, dst| {
-            for (d, &s) in dst.iter_mut().zip(self.row(y)) {
-                d.write(s != 0);
-            }
-        });
-        // SAFETY: the chunks cover the first `len` elements, and every one was written above
-        // (each chunk is one row of `cols` elements, zipped with a row of `cols` pixels).
-        unsafe { out.set_len(len) };
+        // Written once, row by row, with no zero-fill first; the filter converts its layers in
+        // parallel with each other.
+        let mut out = Vec::with_capacity(self.rows * self.cols);
+        for y in 0..self.rows {
+            out.extend(self.row(y).iter().map(|&v| v != 0));
+        }
         Array2::from_shape_vec((self.rows, self.cols), out).expect("shape matches length")
     }
 }

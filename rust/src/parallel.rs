@@ -218,24 +218,6 @@ pub(crate) fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + S
     }
 }
 
-/// Applies `f(i, chunk)` to the consecutive `len`-element chunks of `buf`, in parallel unless
-/// the current call is serial.
-pub(crate) fn for_each_chunk<T: Send>(
-    buf: &mut [T],
-    len: usize,
-    f: impl Fn(usize, &mut [T]) + Sync + Send,
-) {
-    let g = |(i, chunk): (usize, &mut [T])| f(i, chunk);
-    if current_threads() == 1 {
-        buf.chunks_mut(len).enumerate().for_each(g);
-    } else {
-        buf.par_chunks_mut(len)
-            .with_min_len(8)
-            .enumerate()
-            .for_each(g);
-    }
-}
-
 /// Applies `f(y, row)` to the `rows` inner rows of a padded buffer (border columns excluded),
 /// in parallel unless the current call is serial.
 pub(crate) fn for_each_row(
@@ -245,9 +227,17 @@ pub(crate) fn for_each_row(
     f: impl Fn(usize, &mut [u8]) + Sync + Send,
 ) {
     let cols = stride - 2;
-    for_each_chunk(&mut data[stride..stride * (rows + 1)], stride, |y, row| {
-        f(y, &mut row[1..=cols])
-    });
+    let inner = &mut data[stride..stride * (rows + 1)];
+    let g = |(y, row): (usize, &mut [u8])| f(y, &mut row[1..=cols]);
+    if current_threads() == 1 {
+        inner.chunks_mut(stride).enumerate().for_each(g);
+    } else {
+        inner
+            .par_chunks_mut(stride)
+            .with_min_len(8)
+            .enumerate()
+            .for_each(g);
+    }
 }
 
 /// Splits `0..weights.len()` into at most `parts` contiguous, non-empty bands of near-equal
