@@ -292,8 +292,9 @@ fn apply(
     }
 }
 
-/// The neighbourhood codes of the `len` pixels from padded index `p0` on, into `out`: written
-/// over whole rows of neighbours, with no per-pixel bounds checks, so the loop vectorizes.
+/// The neighbourhood codes (bits as `image::neighbourhood`) of the `len` pixels from padded index
+/// `p0` on, into `out`: written over whole rows of neighbours, with no per-pixel bounds checks,
+/// so the loop vectorizes.
 fn run_codes(data: &[u8], p0: usize, len: usize, stride: usize, out: &mut Vec<u8>) {
     let (up, mid, down) = (
         &data[p0 - stride - 1..p0 - stride + len + 1],
@@ -479,6 +480,20 @@ mod tests {
         let mut img = parse("......\n.####.\n.####.\n.####.\n......");
         thin_in_place(&mut img, Method::OpenCvZhangSuen, None);
         assert!(img.count() < 12 && img.count() > 0);
+    }
+
+    #[test]
+    fn run_codes_are_the_neighbourhood_codes() {
+        let img = parse("#.##.#..\n.###.##.\n##..####\n.#.#.#.#");
+        let mut codes = Vec::new();
+        for y in 0..img.rows {
+            let p0 = img.index(y, 0);
+            run_codes(&img.data, p0, img.cols, img.stride, &mut codes);
+            let expected: Vec<u8> = (p0..p0 + img.cols)
+                .map(|p| crate::image::neighbourhood(&img.data, p, img.stride))
+                .collect();
+            assert_eq!(codes, expected, "row {y}");
+        }
     }
 
     #[test]
