@@ -24,10 +24,10 @@
 //! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
 
 use crate::image::{for_each_run, neighbourhood, BinaryImage};
-use crate::label::{label8_excluding, Components};
+use crate::label::{label8_excluding, Components, Run};
 use crate::parallel;
-use crate::thinning::{thin_in_place, Method};
-use crate::topology::junctions;
+use crate::thinning::{rethin, Method};
+use crate::topology::junctions_after_removal;
 
 /// What the medial-clearance stage hands to stages 6 to 9.
 pub(crate) struct Clearance {
@@ -61,8 +61,9 @@ pub(crate) fn medial_clearance(
     // Without spurs S_p = S and J_p = J, so the segments are the pieces.
     let (pruned_junctions, segments) = match &pruned {
         Some(pruned) => {
-            let pruned_junctions = junctions(pruned, threshold);
-            let segments = label8_excluding(pruned, &pruned_junctions);
+            let pruned_junctions =
+                junctions_after_removal(junction, &pruned.skeleton, &pruned.removed, threshold);
+            let segments = label8_excluding(&pruned.skeleton, &pruned_junctions);
             (pruned_junctions, segments)
         }
         None => (junction.clone(), pieces),
@@ -87,15 +88,18 @@ pub(crate) fn medial_clearance(
 
     // B_clear and the disks' centres: the pruned pixels and the pruned junctions (not segment
     // pixels, so their k is computed here), then the conflicted points (their k is known).
-    let mut buffer = match &pruned {
-        Some(pruned) => skeleton.and_not(pruned).or(&pruned_junctions),
-        None => pruned_junctions.clone(),
-    };
+    let mut buffer = pruned_junctions.clone();
     let mut others = Vec::new();
     for y in 0..buffer.rows {
         for_each_run(buffer.row(y), |start, end| {
             others.extend((start..end).map(|x| (y as u32, x as u32)));
         });
+    }
+    let stride = buffer.stride;
+    for &p in pruned.iter().flat_map(|pruned| &pruned.removed) {
+        buffer.data[p as usize] = 1;
+        let (y, x) = (p as usize / stride - 1, p as usize % stride - 1);
+        others.push((y as u32, x as u32));
     }
     let mut centres = chunked_map(&others, |&(y, x)| Disk {
         y,
@@ -139,6 +143,13 @@ fn chunked_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync + Send)
 // ---------------------------------------------------------------------------------------------
 // Step 1: spur pruning
 
+/// The pruned skeleton `S_p` and the pixels of `S` it lacks.
+pub(crate) struct Pruned {
+    pub skeleton: BinaryImage,
+    /// Padded indices of `S and not S_p`: the spurs, then what re-thinning deleted.
+    pub removed: Vec<u32>,
+}
+
 /// `S_p` (None when no spur was found, meaning `S_p = S`) and the number of spurs pruned.
 ///
 /// A spur is a component of `S and not J` (the `pieces`) with at most `max_len` pixels, holding
@@ -149,7 +160,7 @@ pub(crate) fn prune_spurs(
     junction: &BinaryImage,
     pieces: &Components,
     max_len: u32,
-) -> (Option<BinaryImage>, u64) {
+) -> (Option<Pruned>, u64) {
     if max_len == 0 {
         return (None, 0);
     }
@@ -157,13 +168,14 @@ pub(crate) fn prune_spurs(
     let (mut has_end, mut touches_junction) =
         (vec![false; pieces.count()], vec![false; pieces.count()]);
     let stride = skeleton.stride;
+    let pixels =
+        |run: Run| (run.start..run.end).map(move |x| skeleton.index(run.row as usize, x as usize));
     for (run, &label) in pieces.runs.iter().zip(&pieces.labels) {
         let label = label as usize;
         if !short(label) {
             continue;
         }
-        for x in run.start..run.end {
-            let p = skeleton.index(run.row as usize, x as usize);
+        for p in pixels(*run) {
             has_end[label] |= neighbourhood(&skeleton.data, p, stride).count_ones() == 1;
             touches_junction[label] |= neighbourhood(&junction.data, p, stride) != 0;
         }
@@ -173,9 +185,24 @@ pub(crate) fn prune_spurs(
     if count == 0 {
         return (None, 0);
     }
-    let mut pruned = skeleton.and_not(&pieces.paint(skeleton, spur));
-    // One pass of stage 3's thinning removes the knot a spur leaves at its junction.
-    thin_in_place(&mut pruned, Method::Zhang, None);
+    let mut pruned = skeleton.clone();
+    let mut removed = Vec::new();
+    for (run, &label) in pieces.runs.iter().zip(&pieces.labels) {
+        if spur(label as usize) {
+            for p in pixels(*run) {
+                pruned.data[p] = 0;
+                removed.push(p as u32);
+            }
+        }
+    }
+    // One pass of stage 3's thinning removes the knot a spur leaves at its junction; S was
+    // thinned to a fixed point, so it starts from the spurs' neighbours.
+    let rethinned = rethin(&mut pruned, Method::Zhang, &removed);
+    removed.extend(rethinned);
+    let pruned = Pruned {
+        skeleton: pruned,
+        removed,
+    };
     (Some(pruned), count)
 }
 
@@ -543,43 +570,42 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
         let last = centres.partition_point(|c| (c.y as usize) < bottom + reach);
         for c in &centres[first..last] {
             let (cy, cx, inner) = (c.y as usize, c.x as usize, inner(c));
-            // The rows of the band below the centre (dy = y - cy >= 0), then those above.
-            let halves = [(top.max(cy)..bottom, true), (top..bottom.min(cy), false)];
-            for (band_rows, below) in halves {
-                if band_rows.is_empty() {
-                    continue;
-                }
-                let dy_of = |y: usize| cy.abs_diff(y) as u64;
-                let nearest = if below {
-                    band_rows.start
+            let half_height = isqrt(inner.into()) as usize;
+            let (y0, y1) = (
+                cy.saturating_sub(half_height).max(top),
+                (cy + half_height + 1).min(bottom),
+            );
+            let mut record = |y: usize, w: usize| {
+                let (a, b) = (cx.saturating_sub(w), (cx + w + 1).min(cols));
+                let r = y - top;
+                let slot = &mut end_of[r * cols + a];
+                *slot = (*slot).max(b as u32);
+                lo[r] = lo[r].min(a);
+                hi[r] = hi[r].max(b);
+            };
+            // Rows below the centre (from the centre row on), then above it, each walked away
+            // from the centre so that the half-width only shrinks.
+            for (rows, outward) in [(y0.max(cy)..y1, true), (y0..y1.min(cy), false)] {
+                let Some(nearest) = (if outward {
+                    rows.clone().next()
                 } else {
-                    band_rows.end - 1
-                };
-                let d0 = dy_of(nearest);
-                if d0 * d0 > inner {
+                    rows.clone().next_back()
+                }) else {
                     continue;
-                }
-                let mut w = isqrt((inner - d0 * d0).into());
-                let step = |y: usize| if below { y + 1 } else { y.wrapping_sub(1) };
-                let mut y = nearest;
-                while band_rows.contains(&y) {
-                    let dy = dy_of(y);
-                    if dy * dy > inner {
-                        break;
-                    }
+                };
+                let mut dy = cy.abs_diff(nearest) as u64;
+                let mut w = isqrt((inner - dy * dy).into());
+                let mut walk = |y: usize| {
                     while w * w > inner - dy * dy {
                         w -= 1;
                     }
-                    let (a, b) = (
-                        cx.saturating_sub(w as usize),
-                        (cx + w as usize + 1).min(cols),
-                    );
-                    let r = y - top;
-                    let slot = &mut end_of[r * cols + a];
-                    *slot = (*slot).max(b as u32);
-                    lo[r] = lo[r].min(a);
-                    hi[r] = hi[r].max(b);
-                    y = step(y);
+                    record(y, w as usize);
+                    dy += 1;
+                };
+                if outward {
+                    rows.for_each(&mut walk);
+                } else {
+                    rows.rev().for_each(&mut walk);
                 }
             }
         }
@@ -633,6 +659,8 @@ pub(crate) fn isqrt(n: u128) -> u64 {
 mod tests {
     use super::*;
     use crate::image::{parse, render};
+    use crate::thinning::thin_in_place;
+    use crate::topology::junctions;
 
     /// Brute force: the squared distance to every background pixel of the image.
     fn brute_force(mask: &BinaryImage, y: usize, x: usize) -> Option<u64> {
@@ -849,13 +877,23 @@ mod tests {
         skeleton: &BinaryImage,
         junction: &BinaryImage,
         max_len: u32,
-    ) -> (Option<BinaryImage>, u64) {
-        prune_spurs(
+    ) -> (Option<Pruned>, u64) {
+        let (pruned, count) = prune_spurs(
             skeleton,
             junction,
             &label8_excluding(skeleton, junction),
             max_len,
-        )
+        );
+        if let Some(p) = &pruned {
+            let mut removed = p.removed.clone();
+            removed.sort_unstable();
+            let lost = skeleton.and_not(&p.skeleton);
+            let expected: Vec<u32> = (0..lost.data.len() as u32)
+                .filter(|&i| lost.data[i as usize] != 0)
+                .collect();
+            assert_eq!(removed, expected, "removed is S and not S_p");
+        }
+        (pruned, count)
     }
 
     #[test]
@@ -875,7 +913,7 @@ mod tests {
         let (pruned, count) = prune(&skeleton, &junction, 2);
         assert_eq!(count, 1);
         assert_eq!(
-            render(&pruned.unwrap()),
+            render(&pruned.unwrap().skeleton),
             ".............\n".repeat(3) + "#############\n............."
         );
         // "At most" the limit: the line's 4-pixel left end and 6-pixel right end are spurs too
@@ -909,7 +947,7 @@ mod tests {
         assert_eq!(count, 4);
         let (pruned, _) = prune(&skeleton, &junction, 3);
         assert_eq!(
-            render(&pruned.unwrap()),
+            render(&pruned.unwrap().skeleton),
             ".........\n.........\n..#####..\n.........\n........."
         );
     }

@@ -109,6 +109,7 @@ impl BinaryImage {
     }
 
     /// `self AND NOT other`, pixel by pixel.
+    #[cfg(test)]
     pub fn and_not(&self, other: &Self) -> Self {
         self.zip_with(other, |a, b| a & !b & 1)
     }
@@ -273,6 +274,21 @@ pub(crate) fn neighbourhood(data: &[u8], p: usize, stride: usize) -> u8 {
         | data[p + stride] << 5
         | data[p + stride - 1] << 6
         | data[p - 1] << 7
+}
+
+/// The padded indices of the 8 neighbours of padded index `p`.
+#[inline]
+pub(crate) fn neighbours(p: usize, stride: usize) -> [usize; 8] {
+    [
+        p - stride - 1,
+        p - stride,
+        p - stride + 1,
+        p - 1,
+        p + 1,
+        p + stride - 1,
+        p + stride,
+        p + stride + 1,
+    ]
 }
 
 /// Parses an ASCII-art image (`#` foreground, `.` background) for the unit tests.

@@ -3,7 +3,10 @@
 //! Branch masks and skeletons are long thin shapes: a row holds few runs, so labelling runs
 //! instead of pixels makes the union–find small and the painting a handful of `fill` calls.
 
+use std::ops::Range;
+
 use crate::image::{for_each_run, BinaryImage};
+use crate::parallel;
 
 /// A horizontal run of foreground pixels `start..end` in one row.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,12 +50,65 @@ pub(crate) fn label8_excluding(image: &BinaryImage, exclude: &BinaryImage) -> Co
     label8_rows(image, Some(exclude))
 }
 
+/// Rows per band of the run extraction, which the workers share.
+const LABEL_BAND_ROWS: usize = 64;
+
 fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components {
+    // Bands of rows find their runs and join those of their own adjacent rows side by side;
+    // then the bands' boundary rows are joined, and every run gets its label, in raster order.
+    let bands: Vec<_> = (0..image.rows)
+        .step_by(LABEL_BAND_ROWS)
+        .map(|y| y..(y + LABEL_BAND_ROWS).min(image.rows))
+        .collect();
+    let found = parallel::map(bands, |rows| band_runs(image, exclude, rows));
+    let mut runs = Vec::with_capacity(found.iter().map(|b| b.runs.len()).sum());
+    let mut parent = Vec::with_capacity(runs.capacity());
+    let mut previous_last_row = 0..0;
+    for band in found {
+        let offset = runs.len() as u32;
+        let first_row =
+            band.first_row.start + offset as usize..band.first_row.end + offset as usize;
+        runs.extend(band.runs);
+        parent.extend(band.parent.iter().map(|&p| p + offset));
+        join_rows(&runs, &mut parent, previous_last_row, first_row);
+        previous_last_row =
+            band.last_row.start + offset as usize..band.last_row.end + offset as usize;
+    }
+    let mut labels = vec![0u32; runs.len()];
+    let mut label_of_root = vec![u32::MAX; runs.len()];
+    let mut sizes = Vec::new();
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        if label_of_root[root] == u32::MAX {
+            label_of_root[root] = sizes.len() as u32;
+            sizes.push(0);
+        }
+        let label = label_of_root[root];
+        labels[i] = label;
+        sizes[label as usize] += u64::from(runs[i].end - runs[i].start);
+    }
+    Components {
+        runs,
+        labels,
+        sizes,
+    }
+}
+
+/// The runs of some rows, joined where adjacent rows touch; indices are local to the band.
+struct BandRuns {
+    runs: Vec<Run>,
+    parent: Vec<u32>,
+    /// The runs of the band's first and last rows.
+    first_row: Range<usize>,
+    last_row: Range<usize>,
+}
+
+fn band_runs(image: &BinaryImage, exclude: Option<&BinaryImage>, rows: Range<usize>) -> BandRuns {
     let mut runs = Vec::new();
     let mut parent: Vec<u32> = Vec::new();
-    let mut previous = 0..0;
+    let (mut previous, mut first_row) = (0..0, None);
     let mut masked = vec![0u8; if exclude.is_some() { image.cols } else { 0 }];
-    for y in 0..image.rows {
+    for y in rows {
         let first = runs.len();
         let row = match exclude {
             None => image.row(y),
@@ -72,38 +128,32 @@ fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components
             });
         });
         let current = first..runs.len();
-        // Runs in adjacent rows touch (8-connectivity) when their spans, widened by one, overlap.
-        let (mut i, mut j) = (previous.start, current.start);
-        while i < previous.end && j < current.end {
-            let (a, b) = (runs[i], runs[j]);
-            if a.start <= b.end && b.start <= a.end {
-                union(&mut parent, i as u32, j as u32);
-            }
-            if a.end < b.end {
-                i += 1;
-            } else {
-                j += 1;
-            }
-        }
+        join_rows(&runs, &mut parent, previous, current.clone());
+        first_row.get_or_insert(current.clone());
         previous = current;
     }
-    let mut labels = vec![0u32; runs.len()];
-    let mut label_of_root = vec![u32::MAX; runs.len()];
-    let mut sizes = Vec::new();
-    for i in 0..runs.len() {
-        let root = find(&mut parent, i as u32) as usize;
-        if label_of_root[root] == u32::MAX {
-            label_of_root[root] = sizes.len() as u32;
-            sizes.push(0);
-        }
-        let label = label_of_root[root];
-        labels[i] = label;
-        sizes[label as usize] += u64::from(runs[i].end - runs[i].start);
-    }
-    Components {
+    BandRuns {
         runs,
-        labels,
-        sizes,
+        parent,
+        first_row: first_row.unwrap_or(0..0),
+        last_row: previous,
+    }
+}
+
+/// Joins the runs `current` of one row with the runs `previous` of the row above: runs in
+/// adjacent rows touch (8-connectivity) when their spans, widened by one, overlap.
+fn join_rows(runs: &[Run], parent: &mut [u32], previous: Range<usize>, current: Range<usize>) {
+    let (mut i, mut j) = (previous.start, current.start);
+    while i < previous.end && j < current.end {
+        let (a, b) = (runs[i], runs[j]);
+        if a.start <= b.end && b.start <= a.end {
+            union(parent, i as u32, j as u32);
+        }
+        if a.end < b.end {
+            i += 1;
+        } else {
+            j += 1;
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! Structural analysis of a skeleton and its mask: junction response (stage 4) and the paper's
 //! column-wise overlap count (stage 5).
 
-use crate::image::{count_set, for_each_run, neighbourhood, BinaryImage};
+use crate::image::{count_set, for_each_run, neighbourhood, neighbours, BinaryImage};
 use crate::morphology::dilate_line;
 use crate::parallel;
 
@@ -21,6 +21,33 @@ pub(crate) fn junctions(skeleton: &BinaryImage, threshold: u32) -> BinaryImage {
             }
         });
     });
+    out
+}
+
+/// [`junctions`] of `skeleton`, given `junction`, those of the same skeleton before the pixels
+/// `removed` (padded indices) were deleted from it.
+///
+/// Deleting pixels only lowers responses, so the new junctions are old ones, and only the old
+/// ones next to a deleted pixel can have dropped below the threshold: no image scan is needed.
+pub(crate) fn junctions_after_removal(
+    junction: &BinaryImage,
+    skeleton: &BinaryImage,
+    removed: &[u32],
+    threshold: u32,
+) -> BinaryImage {
+    let mut out = junction.clone();
+    let s = skeleton.stride;
+    for &r in removed {
+        out.data[r as usize] = 0;
+    }
+    for &r in removed {
+        for q in neighbours(r as usize, s) {
+            if out.data[q] != 0 {
+                let response = 10 + neighbourhood(&skeleton.data, q, s).count_ones();
+                out.data[q] = u8::from(response >= threshold);
+            }
+        }
+    }
     out
 }
 
@@ -83,6 +110,38 @@ mod tests {
             render(&junctions(&skeleton, 12)),
             ".....\n.#.#.\n..#..\n..#..\n....."
         );
+    }
+
+    #[test]
+    fn junctions_after_removal_are_the_junctions_of_what_is_left() {
+        let before = parse(
+            "
+            #...#..#
+            .#.#..#.
+            ..###...
+            ..#..#..
+            .#....#.",
+        );
+        let after = parse(
+            "
+            ....#..#
+            ...#..#.
+            ..###...
+            ..#..#..
+            .#....#.",
+        );
+        let removed: Vec<u32> = (0..before.data.len())
+            .filter(|&p| before.data[p] != after.data[p])
+            .map(|p| p as u32)
+            .collect();
+        for threshold in [12, 13, 14] {
+            let old = junctions(&before, threshold);
+            assert_eq!(
+                render(&junctions_after_removal(&old, &after, &removed, threshold)),
+                render(&junctions(&after, threshold)),
+                "threshold {threshold}"
+            );
+        }
     }
 
     #[test]

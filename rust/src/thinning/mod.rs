@@ -24,7 +24,7 @@ use std::sync::{Mutex, RwLock};
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
-use crate::image::{buffers, count_set, for_each_run, BinaryImage};
+use crate::image::{buffers, count_set, for_each_run, neighbours, BinaryImage};
 use crate::parallel;
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
@@ -108,11 +108,39 @@ const MIN_BAND_ROWS: usize = 32;
 type Deletion = (u32, u8);
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.
+pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
+    thin_from(image, method, max_iter, Start::Scan);
+}
+
+/// Re-thins `image`, a fixed point of `method` (a thinning's output) from which the pixels
+/// `removed` (padded indices) were then deleted, and returns the pixels the re-thinning deletes.
+///
+/// Every pixel of a fixed point is undeletable in both sub-iterations, and a pixel's verdict
+/// depends only on its 3x3 neighbourhood, so only the neighbours of `removed` can start out
+/// deletable: the result is that of [`thin_in_place`] without scanning the image.
+pub(crate) fn rethin(image: &mut BinaryImage, method: Method, removed: &[u32]) -> Vec<u32> {
+    thin_from(image, method, None, Start::Near(removed)).unwrap_or_default()
+}
+
+/// Where [`thin_from`] finds the pixels to judge first.
+enum Start<'a> {
+    /// Every foreground pixel, in bands of equal foreground, one per worker.
+    Scan,
+    /// The neighbours of these deleted pixels, in one band; the deletions are logged.
+    Near(&'a [u32]),
+}
+
+/// The thinning behind [`thin_in_place`] and [`rethin`]; returns the deletions for `Start::Near`.
 ///
 /// Runs as one `parallel::spmd` region: worker `w` owns the rows of band `w` (their pixels,
 /// stale flags and active list). A sub-iteration is a judging phase, which reads the whole image,
 /// and an applying phase, which writes only the worker's own rows; a barrier separates them.
-pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
+fn thin_from(
+    image: &mut BinaryImage,
+    method: Method,
+    max_iter: Option<u32>,
+    start: Start<'_>,
+) -> Option<Vec<u32>> {
     let table = method.table();
     debug_assert_eq!(table[255], 0, "interior pixels must never be deletable");
     let (stride, rows, cols) = (image.stride, image.rows, image.cols);
@@ -124,38 +152,63 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
             r > 1 && r < rows && c > 1 && c < cols
         }
     };
-    let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
-    // The work is one judgement or more per foreground pixel, so bands of equal foreground keep
-    // the workers equally busy far better than bands of equal height.
-    let weights: Vec<u64> = (0..rows).map(|y| count_set(image.row(y)) + 1).collect();
-    let ranges = parallel::balanced_bands(&weights, workers);
     let mut flag_bytes = buffers::take(image.data.len());
-    // A pixel starts stale only for the sub-iterations that would delete it now.
     let image_ref = &*image;
-    let bands: Vec<_> = split_rows(&mut flag_bytes, &ranges, stride)
-        .into_iter()
-        .zip(&ranges)
-        .collect();
-    let initial: Vec<Mutex<Vec<u32>>> = parallel::map(bands, |(flags, band)| {
-        let base = (band.start + 1) * stride;
-        let (mut active, mut codes) = (Vec::new(), Vec::new());
-        for y in band.clone() {
-            let row = image_ref.index(y, 0);
-            for_each_run(image_ref.row(y), |start, end| {
-                let p0 = row + start;
-                run_codes(&image_ref.data, p0, end - start, stride, &mut codes);
-                for (i, &code) in codes.iter().enumerate() {
-                    let p = p0 + i;
-                    let verdict = if movable(p) { table[code as usize] } else { 0 };
-                    flags[p - base] = verdict;
-                    if verdict != 0 {
-                        active.push(p as u32);
+    let (ranges, initial, log) = match start {
+        Start::Scan => {
+            let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
+            // The work is one judgement or more per foreground pixel, so bands of equal
+            // foreground keep the workers equally busy far better than bands of equal height.
+            let weights: Vec<u64> = (0..rows).map(|y| count_set(image.row(y)) + 1).collect();
+            let ranges = parallel::balanced_bands(&weights, workers);
+            let bands: Vec<_> = split_rows(&mut flag_bytes, &ranges, stride)
+                .into_iter()
+                .zip(&ranges)
+                .collect();
+            // A pixel starts stale only for the sub-iterations that would delete it now.
+            let initial = parallel::map(bands, |(flags, band)| {
+                let base = (band.start + 1) * stride;
+                let (mut active, mut codes) = (Vec::new(), Vec::new());
+                for y in band.clone() {
+                    let row = image_ref.index(y, 0);
+                    for_each_run(image_ref.row(y), |start, end| {
+                        let p0 = row + start;
+                        run_codes(&image_ref.data, p0, end - start, stride, &mut codes);
+                        for (i, &code) in codes.iter().enumerate() {
+                            let p = p0 + i;
+                            let verdict = if movable(p) { table[code as usize] } else { 0 };
+                            flags[p - base] = verdict;
+                            if verdict != 0 {
+                                active.push(p as u32);
+                            }
+                        }
+                    });
+                }
+                Mutex::new(active)
+            });
+            (ranges, initial, None)
+        }
+        Start::Near(removed) => {
+            let mut active = Vec::new();
+            for &r in removed {
+                for q in neighbours(r as usize, stride) {
+                    if image_ref.data[q] != 0 && flag_bytes[q] == 0 && movable(q) {
+                        let code = crate::image::neighbourhood(&image_ref.data, q, stride);
+                        flag_bytes[q] = table[code as usize];
+                        if flag_bytes[q] != 0 {
+                            active.push(q as u32);
+                        }
                     }
                 }
-            });
+            }
+            let whole = 0..rows;
+            (
+                vec![whole],
+                vec![Mutex::new(active)],
+                Some(Mutex::new(Vec::new())),
+            )
         }
-        Mutex::new(active)
-    });
+    };
     let (data, flags) = (atomic(&mut image.data), atomic(&mut flag_bytes));
     let deleted: Vec<RwLock<Vec<Deletion>>> = ranges.iter().map(|_| RwLock::default()).collect();
     let total_deleted = AtomicUsize::new(0);
@@ -185,6 +238,10 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
                         |p, flag| store(flags, p, flag),
                     );
                     total_deleted.fetch_add(mine.len(), Ordering::Relaxed);
+                    if let Some(log) = &log {
+                        let mut log = log.lock().unwrap_or_else(|e| e.into_inner());
+                        log.extend(mine.iter().map(|&(p, _)| p));
+                    }
                 }
                 barrier.wait();
                 if stale == STALE[1] {
@@ -210,6 +267,7 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
         }
     });
     buffers::give_back(flag_bytes);
+    log.map(|log| log.into_inner().unwrap_or_else(|e| e.into_inner()))
 }
 
 /// Judges the active pixels for sub-iteration `stale`: deletable ones move to `deleted`, the rest
@@ -493,6 +551,68 @@ mod tests {
                 .map(|p| crate::image::neighbourhood(&img.data, p, img.stride))
                 .collect();
             assert_eq!(codes, expected, "row {y}");
+        }
+    }
+
+    #[test]
+    fn rethinning_a_skeleton_with_pixels_removed_is_thinning_it_again() {
+        // Thick crossing strokes, thinned; then every skeleton pixel on one side of a cut goes,
+        // which leaves knots where the cut meets the junctions.
+        let art: String = (0..40)
+            .map(|y: i32| {
+                (0..50)
+                    .map(|x: i32| {
+                        let on =
+                            (x - y).abs() < 4 || (x + y - 45).abs() < 3 || (18..24).contains(&y);
+                        if on {
+                            '#'
+                        } else {
+                            '.'
+                        }
+                    })
+                    .collect::<String>()
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        for method in [Method::Zhang, Method::GuoHall, Method::OpenCvZhangSuen] {
+            let mut thinned = parse(&art);
+            thin_in_place(&mut thinned, method, None);
+            let mut deletions = 0;
+            for cut in 10..40 {
+                let mut skeleton = BinaryImage {
+                    data: thinned.data.clone(),
+                    ..thinned
+                };
+                let removed: Vec<u32> = (0..skeleton.data.len())
+                    .filter(|&p| skeleton.data[p] != 0 && p % skeleton.stride < cut)
+                    .map(|p| p as u32)
+                    .collect();
+                for &p in &removed {
+                    skeleton.data[p as usize] = 0;
+                }
+                let mut expected = BinaryImage {
+                    data: skeleton.data.clone(),
+                    ..skeleton
+                };
+                thin_in_place(&mut expected, method, None);
+                let before = skeleton.data.clone();
+                let mut deleted = rethin(&mut skeleton, method, &removed);
+                assert_eq!(
+                    render(&skeleton),
+                    render(&expected),
+                    "{method:?}, cut {cut}"
+                );
+                let changed: Vec<u32> = (0..before.len() as u32)
+                    .filter(|&p| before[p as usize] != skeleton.data[p as usize])
+                    .collect();
+                deleted.sort_unstable();
+                assert_eq!(deleted, changed, "{method:?}, cut {cut}: the log");
+                deletions += deleted.len();
+            }
+            assert!(
+                deletions > 0,
+                "{method:?}: the cuts leave something to re-thin"
+            );
         }
     }
 
