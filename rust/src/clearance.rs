@@ -33,8 +33,8 @@ use crate::topology::junctions_after_removal;
 pub(crate) struct Clearance {
     /// `J_p`: the junctions of the pruned skeleton.
     pub junctions: BinaryImage,
-    /// `B_clear`: skeleton pixels that are never safe.
-    pub buffer: BinaryImage,
+    /// `B_clear`: skeleton pixels that are never safe (padded indices, in raster order).
+    pub buffer: Vec<usize>,
     /// Pixel count of the conflicted segment pixels.
     pub conflicts: u64,
     /// Number of spur pieces pruned.
@@ -86,21 +86,20 @@ pub(crate) fn medial_clearance(
     }
     let conflicted = conflicts(&points, mask.rows, mask.cols);
 
-    // B_clear and the disks' centres: the pruned pixels and the pruned junctions (not segment
-    // pixels, so their k is computed here), then the conflicted points (their k is known).
-    let mut buffer = pruned_junctions.clone();
+    // B_clear, which is also the disks' centres: the pruned junctions and the pruned pixels (not
+    // segment pixels, so their k is computed here), then the conflicted points (k is known).
     let mut others = Vec::new();
-    for y in 0..buffer.rows {
-        for_each_run(buffer.row(y), |start, end| {
+    for y in 0..pruned_junctions.rows {
+        for_each_run(pruned_junctions.row(y), |start, end| {
             others.extend((start..end).map(|x| (y as u32, x as u32)));
         });
     }
-    let stride = buffer.stride;
+    let stride = mask.stride;
     for &p in pruned.iter().flat_map(|pruned| &pruned.removed) {
-        buffer.data[p as usize] = 1;
         let (y, x) = (p as usize / stride - 1, p as usize % stride - 1);
         others.push((y as u32, x as u32));
     }
+    others.sort_unstable();
     let mut centres = chunked_map(&others, |&(y, x)| Disk {
         y,
         x,
@@ -113,12 +112,15 @@ pub(crate) fn medial_clearance(
         .zip(&conflicted)
         .filter(|(_, &hit)| hit)
     {
-        let i = buffer.index(p.y as usize, p.x as usize);
-        buffer.data[i] = 1;
         centres.push(Disk { y: p.y, x: p.x, k });
     }
     let conflict_count = (centres.len() - before) as u64;
-    centres.sort_unstable_by_key(|c| (c.y, c.x));
+    // Two sorted runs (the points are in raster order): the stable sort merges them.
+    centres.sort_by_key(|c| (c.y, c.x));
+    let buffer = centres
+        .iter()
+        .map(|c| mask.index(c.y as usize, c.x as usize))
+        .collect();
     let disks = inscribed_disks(mask, &centres);
     let clearance = Clearance {
         junctions: pruned_junctions,

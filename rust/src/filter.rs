@@ -376,7 +376,13 @@ pub fn filter_mask_layers(
     let junction_buffer = dilate_box(boxed, params.junction_box);
 
     let mask_unsafe = overlap_buffer.or(&junction_buffer);
-    let clearance_unsafe = clearance.as_ref().map(|c| c.buffer.or(&junction_buffer));
+    let clearance_unsafe = clearance.as_ref().map(|c| {
+        let mut unsafe_pixels = junction_buffer.clone();
+        for &p in &c.buffer {
+            unsafe_pixels.data[p] = 1;
+        }
+        unsafe_pixels
+    });
     let skeleton_unsafe = clearance_unsafe.as_ref().unwrap_or(&mask_unsafe);
     let skeleton_refined = keep_large(
         label8_excluding(&skeleton, skeleton_unsafe),
