@@ -619,7 +619,16 @@ pub(crate) fn inscribed_disks(like: &BinaryImage, centres: &[Disk]) -> BinaryIma
             let mut x = lo[r];
             while x < hi[r] {
                 if ends[x] == 0 {
-                    x += 1;
+                    // Gaps between the spans can be long: skip them a block at a time.
+                    const BLOCK: usize = 16;
+                    while x + BLOCK <= hi[r]
+                        && ends[x..x + BLOCK].iter().fold(0, |any, &e| any | e) == 0
+                    {
+                        x += BLOCK;
+                    }
+                    while x < hi[r] && ends[x] == 0 {
+                        x += 1;
+                    }
                     continue;
                 }
                 let (start, mut end) = (x, ends[x] as usize);
@@ -647,7 +656,12 @@ thread_local! {
 /// `isqrt(n)` through the floating-point root, corrected to be exact (`u64::isqrt` is a slow
 /// bit-by-bit loop, and this runs for every disk row and pair threshold).
 pub(crate) fn isqrt(n: u128) -> u64 {
-    let mut r = (n as f64).sqrt() as u128;
+    // Through u64 where n fits: u128 <-> f64 conversions are software routines.
+    let root = match u64::try_from(n) {
+        Ok(small) => (small as f64).sqrt(),
+        Err(_) => (n as f64).sqrt(),
+    };
+    let mut r = u128::from(root as u64);
     while r * r > n {
         r -= 1;
     }
