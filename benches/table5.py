@@ -9,8 +9,8 @@ reports a wrong answer fast; then it times both sides in the same run (median of
 
 * ``filter_mask`` in total and per stage (the columns of Table 5) vs the reference filter;
 * ``filter_mask`` with medial clearance (``overlap_rule="clearance"``, ``junction_source=
-  "pruned"``) vs the reference's, timed right after the default: the table "Medial clearance"
-  gives what the option adds;
+  "pruned"``) vs the reference's; then, for the table "Medial clearance" (what the option adds),
+  the default and clearance timed again in alternating calls, so that both see the same machine;
 * ``skeletonize`` vs ``skimage.morphology.skeletonize``, ``thin`` vs ``skimage.morphology.thin``;
 * ``skeletonize(method="opencv")`` and ``thin(method="opencv")`` vs ``cv2.ximgproc.thinning``
   (Zhang–Suen and Guo–Hall).
@@ -127,6 +127,41 @@ def median_ms(fn: Thunk, repeats: int, warmup: int = 0) -> Timing:
     return Timing(samples, stages)
 
 
+def paired_ms(first: Thunk, second: Thunk, repeats: int, warmup: int = 0) -> tuple[Timing, Timing]:
+    """Time ``first`` and ``second`` in alternation (first, second, first, ...), ``repeats`` each.
+
+    On a shared machine whose speed drifts over seconds, two medians taken one after the other
+    can differ by more than what is being measured; alternating calls see the same machine, and
+    the median of the pairwise differences (:func:`added_ms`) is the cost of ``second`` over
+    ``first``.
+    """
+    a: list[float] = []
+    b: list[float] = []
+    for _ in range(warmup):
+        first()
+        second()
+    gc.collect()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            for fn, samples in ((first, a), (second, b)):
+                start = time.perf_counter()
+                result = fn()
+                samples.append((time.perf_counter() - start) * 1e3)
+                del result
+    finally:
+        if was_enabled:
+            gc.enable()
+    return Timing(a), Timing(b)
+
+
+def added_ms(pair: tuple[Timing, Timing]) -> float:
+    """Median over the alternating pairs of (second - first), in milliseconds."""
+    first, second = pair
+    return statistics.median(y - x for x, y in zip(first.samples, second.samples, strict=True))
+
+
 # --------------------------------------------------------------------------------------------
 # What is compared
 
@@ -195,7 +230,6 @@ KERNELS = (
         lambda mask, threads: partial(bf.filter_mask, mask, threads=threads),
         compare_filters,
     ),
-    # Timed right after the default, so that both see the same machine.
     Kernel(
         "filter_mask_clearance",
         'branchfilter.reference.filter_mask(overlap_rule="clearance", junction_source="pruned")',
@@ -328,6 +362,8 @@ class SceneResult:
     scene: Scene
     stats: dict[str, Any]
     cases: dict[str, CaseResult]
+    #: Per thread count: the default filter and medial clearance, timed in alternation.
+    clearance_pairs: dict[int, tuple[Timing, Timing]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -403,8 +439,19 @@ def run_scene(scene: Scene, options: Options) -> SceneResult:
         cases[kernel.key] = CaseResult(baseline, fast)
         timings = ", ".join(f"{fmt_ms(t.ms)} ms @{count}" for count, t in fast.items())
         log(f"  {kernel.key:<19} branchfilter {timings}; baseline {fmt_ms(baseline.ms)} ms")
+    pairs = {
+        count: paired_ms(
+            KERNEL_BY_KEY["filter_mask"].fast(mask, count),
+            KERNEL_BY_KEY["filter_mask_clearance"].fast(mask, count),
+            options.repeats,
+            FAST_WARMUP,
+        )
+        for count in options.threads
+    }
+    costs = ", ".join(f"{added_ms(pair):+.2f} ms @{count}" for count, pair in pairs.items())
+    log(f"  clearance, alternating with the default: {costs}")
     stats = bf.filter_mask(mask, threads=options.threads[0]).stats
-    return SceneResult(scene, stats, cases)
+    return SceneResult(scene, stats, cases, pairs)
 
 
 def run_table5(options: Options) -> list[SceneResult]:
@@ -560,17 +607,21 @@ def kernel_section(results: Sequence[SceneResult], kernel: Kernel, threads: Sequ
 
 
 def clearance_section(results: Sequence[SceneResult], threads: Sequence[int]) -> str:
-    """What medial clearance adds to ``filter_mask``: both medians from the same run."""
+    """What medial clearance adds to ``filter_mask``, from calls alternating with the default."""
     headers = ["density"]
     for count in threads:
         headers += [f"default {count} thr ms", f"clearance {count} thr ms", "added ms", "ratio"]
     rows = []
     for result in results:
-        default, clearance = result.cases["filter_mask"], result.cases["filter_mask_clearance"]
         row = [result.scene.label]
         for count in threads:
-            base, extra = default.fast[count].ms, clearance.fast[count].ms
-            row += [fmt_ms(base), fmt_ms(extra), f"{extra - base:+.2f}", fmt_ratio(extra / base)]
+            default, clearance = result.clearance_pairs[count]
+            row += [
+                fmt_ms(default.ms),
+                fmt_ms(clearance.ms),
+                f"{added_ms(result.clearance_pairs[count]):+.2f}",
+                fmt_ratio(clearance.ms / default.ms),
+            ]
         rows.append(row)
     return render_table(headers, rows)
 
@@ -729,8 +780,11 @@ def write_table5_report(
             + reference_section(results),
             "## Kernels, ms (ratio = baseline time / branchfilter time)\n\n"
             + "\n\n".join(kernel_sections(results, options.threads)),
-            "## Medial clearance: cost beside the default filter, ms (same run)\n\n"
-            + clearance_section(results, options.threads),
+            "## Medial clearance: cost beside the default filter, ms\n\n"
+            + clearance_section(results, options.threads)
+            + f"\n\nEach thread count: {options.repeats} calls of each, alternating (default,"
+            " clearance, default, ...); the medians of each, and the median of the pairwise"
+            " differences as the added cost.",
         ]
     )
     skipped = any(case.skipped for result in results for case in result.cases.values())
@@ -784,6 +838,14 @@ def write_table5_report(
                     **result.scene.as_json(),
                     "stats": result.stats,
                     "cases": {key: case.as_json() for key, case in result.cases.items()},
+                    "clearance_alternating": {
+                        str(count): {
+                            "default": pair[0].as_json(),
+                            "clearance": pair[1].as_json(),
+                            "added_median_ms": added_ms(pair),
+                        }
+                        for count, pair in result.clearance_pairs.items()
+                    },
                 }
                 for result in results
             ],
