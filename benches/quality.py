@@ -473,7 +473,13 @@ def run(options: argparse.Namespace) -> tuple[dict[tuple[str, str, str, str], Ta
     tallies: dict[tuple[str, str, str, str], Tally] = {}
     cases = []
     rules = {
-        name: {**params, "clearance": options.filter_clearance} if params else {}
+        name: {
+            **params,
+            "clearance": options.filter_clearance,
+            "clearance_spur_length": options.spur_length,
+        }
+        if params
+        else {}
         for name, params in RULES.items()
     }
     for kind, make in SCENE_TYPES.items():
@@ -600,10 +606,11 @@ def write_report(
         "# Filter quality against ground truth (Table 3 analogue)",
         f"{options.seeds} masks per scene type, 7 scene types, 720x1280, clean and ragged;"
         f" D = {options.clearance} px for the ground truth, {options.filter_clearance} px for"
-        f" medial clearance; junctions matched within {options.match_radius} px; ragged boundary"
-        f" noise {options.raggedness}. Command: `python benches/quality.py --seeds"
-        f" {options.seeds} --clearance {options.clearance} --filter-clearance"
-        f" {options.filter_clearance} --raggedness {options.raggedness}`"
+        f" medial clearance (spur length {options.spur_length}); junctions matched within"
+        f" {options.match_radius} px; ragged boundary noise {options.raggedness}. Command:"
+        f" `python benches/quality.py --seeds {options.seeds} --clearance {options.clearance}"
+        f" --filter-clearance {options.filter_clearance} --spur-length {options.spur_length}"
+        f" --raggedness {options.raggedness}`"
         f" ({seconds:.0f} s).",
         "## Goals of issue 7\n" + "\n".join(goals(tallies)),
     ]
@@ -700,6 +707,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="medial clearance's `clearance` parameter, to trade recall for retention against "
         "the same ground truth (default: --clearance)",
     )
+    parser.add_argument(
+        "--spur-length",
+        type=int,
+        default=bf.FilterParams().clearance_spur_length,
+        help="medial clearance's `clearance_spur_length` (default: the filter's, %(default)s)",
+    )
     parser.add_argument("--match-radius", type=float, default=20.0, help="junction match radius")
     parser.add_argument(
         "--raggedness",
@@ -716,6 +729,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.filter_clearance = options.clearance
     if options.seeds < 1:
         parser.error("--seeds must be at least 1")
+    if options.spur_length < 0:
+        parser.error("--spur-length must be at least 0")
     started = time.perf_counter()
     tallies, cases = run(options)
     print(write_report(tallies, options, time.perf_counter() - started))

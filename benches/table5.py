@@ -106,25 +106,7 @@ def median_ms(fn: Thunk, repeats: int, warmup: int = 0) -> Timing:
     object with a ``timings`` dict (a ``FilterResult``), its per-stage times are collected too.
     Callers also run ``fn`` once beforehand (the correctness check), so no timed call is cold.
     """
-    samples: list[float] = []
-    stages: dict[str, list[float]] = {}
-    for _ in range(warmup):
-        fn()
-    gc.collect()
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        for _ in range(repeats):
-            start = time.perf_counter()
-            result = fn()
-            samples.append((time.perf_counter() - start) * 1e3)
-            for name, ms in getattr(result, "timings", {}).items():
-                stages.setdefault(name, []).append(float(ms))
-            del result
-    finally:
-        if was_enabled:
-            gc.enable()
-    return Timing(samples, stages)
+    return alternating_ms([fn], repeats, warmup)[0]
 
 
 def paired_ms(first: Thunk, second: Thunk, repeats: int, warmup: int = 0) -> tuple[Timing, Timing]:
@@ -135,25 +117,33 @@ def paired_ms(first: Thunk, second: Thunk, repeats: int, warmup: int = 0) -> tup
     the median of the pairwise differences (:func:`added_ms`) is the cost of ``second`` over
     ``first``.
     """
-    a: list[float] = []
-    b: list[float] = []
+    a, b = alternating_ms([first, second], repeats, warmup)
+    return a, b
+
+
+def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup: int) -> list[Timing]:
+    """``repeats`` rounds calling each of ``fns`` once, in order; see :func:`median_ms`."""
+    samples: list[list[float]] = [[] for _ in fns]
+    stages: list[dict[str, list[float]]] = [{} for _ in fns]
     for _ in range(warmup):
-        first()
-        second()
+        for fn in fns:
+            fn()
     gc.collect()
     was_enabled = gc.isenabled()
     gc.disable()
     try:
         for _ in range(repeats):
-            for fn, samples in ((first, a), (second, b)):
+            for fn, times, steps in zip(fns, samples, stages, strict=True):
                 start = time.perf_counter()
                 result = fn()
-                samples.append((time.perf_counter() - start) * 1e3)
+                times.append((time.perf_counter() - start) * 1e3)
+                for name, ms in getattr(result, "timings", {}).items():
+                    steps.setdefault(name, []).append(float(ms))
                 del result
     finally:
         if was_enabled:
             gc.enable()
-    return Timing(a), Timing(b)
+    return [Timing(times, steps) for times, steps in zip(samples, stages, strict=True)]
 
 
 def added_ms(pair: tuple[Timing, Timing]) -> float:
