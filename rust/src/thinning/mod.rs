@@ -112,8 +112,9 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
     thin_from(image, method, max_iter, Start::Scan);
 }
 
-/// Re-thins `image`, a fixed point of `method` (a thinning's output) from which the pixels
-/// `removed` (padded indices) were then deleted, and returns the pixels the re-thinning deletes.
+/// Re-thins `image`, a fixed point of `method` (a thinning run to convergence, not one cut short
+/// by `max_iter`) from which the pixels `removed` (padded indices) were then deleted, and returns
+/// the pixels the re-thinning deletes.
 ///
 /// Every pixel of a fixed point is undeletable in both sub-iterations, and a pixel's verdict
 /// depends only on its 3x3 neighbourhood, so only the neighbours of `removed` can start out
