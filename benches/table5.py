@@ -353,7 +353,7 @@ class SceneResult:
     stats: dict[str, Any]
     cases: dict[str, CaseResult]
     #: Per thread count: the default filter and medial clearance, timed in alternation.
-    clearance_pairs: dict[int, tuple[Timing, Timing]] = field(default_factory=dict)
+    clearance_pairs: dict[int, tuple[Timing, Timing]]
 
 
 @dataclass(frozen=True)
@@ -605,11 +605,12 @@ def clearance_section(results: Sequence[SceneResult], threads: Sequence[int]) ->
     for result in results:
         row = [result.scene.label]
         for count in threads:
-            default, clearance = result.clearance_pairs[count]
+            pair = result.clearance_pairs[count]
+            default, clearance = pair
             row += [
                 fmt_ms(default.ms),
                 fmt_ms(clearance.ms),
-                f"{added_ms(result.clearance_pairs[count]):+.2f}",
+                f"{added_ms(pair):+.2f}",
                 fmt_ratio(clearance.ms / default.ms),
             ]
         rows.append(row)

@@ -31,8 +31,8 @@ use crate::topology::junctions_after_removal;
 
 /// What the medial-clearance stage hands to stages 6 to 9.
 pub(crate) struct Clearance {
-    /// `J_p`: the junctions of the pruned skeleton.
-    pub junctions: BinaryImage,
+    /// `J_p`, the junctions of the pruned skeleton; None when nothing was pruned (`J_p = J`).
+    pub junctions: Option<BinaryImage>,
     /// `B_clear`: skeleton pixels that are never safe (padded indices, in raster order).
     pub buffer: Vec<usize>,
     /// Pixel count of the conflicted segment pixels.
@@ -54,7 +54,8 @@ pub(crate) fn medial_clearance(
 ) -> (Clearance, BinaryImage) {
     // The steps run one after the other, each parallel inside: run side by side, the distances
     // and the segmentation slowed each other more than they overlapped (3.3 against 2.5 ms at
-    // 10 % foreground on the project's 2-core machine).
+    // 10 % foreground on the project's 2-core machine), and with one thread each they gained
+    // nothing.
     let distances = ColumnDistances::new(mask);
     let pieces = label8_excluding(skeleton, junction);
     let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, &pieces, spur_length);
@@ -64,10 +65,11 @@ pub(crate) fn medial_clearance(
             let pruned_junctions =
                 junctions_after_removal(junction, &pruned.skeleton, &pruned.removed, threshold);
             let segments = label8_excluding(&pruned.skeleton, &pruned_junctions);
-            (pruned_junctions, segments)
+            (Some(pruned_junctions), segments)
         }
-        None => (junction.clone(), pieces),
+        None => (None, pieces),
     };
+    let j_p = pruned_junctions.as_ref().unwrap_or(junction);
 
     let mut points = Vec::with_capacity(segments.sizes.iter().sum::<u64>() as usize);
     for (run, &segment) in segments.runs.iter().zip(&segments.labels) {
@@ -89,8 +91,8 @@ pub(crate) fn medial_clearance(
     // B_clear, which is also the disks' centres: the pruned junctions and the pruned pixels (not
     // segment pixels, so their k is computed here), then the conflicted points (k is known).
     let mut others = Vec::new();
-    for y in 0..pruned_junctions.rows {
-        for_each_run(pruned_junctions.row(y), |start, end| {
+    for y in 0..j_p.rows {
+        for_each_run(j_p.row(y), |start, end| {
             others.extend((start..end).map(|x| (y as u32, x as u32)));
         });
     }

@@ -370,7 +370,7 @@ pub fn filter_mask_layers(
     };
     lap(&mut timings.overlap);
     let boxed = match (&clearance, params.junction_source) {
-        (Some(c), JunctionSource::Pruned) => &c.junctions,
+        (Some(c), JunctionSource::Pruned) => c.junctions.as_ref().unwrap_or(&junction),
         _ => &junction,
     };
     let junction_buffer = dilate_box(boxed, params.junction_box);

@@ -65,14 +65,17 @@ fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components
     let mut parent = Vec::with_capacity(runs.capacity());
     let mut previous_last_row = 0..0;
     for band in found {
-        let offset = runs.len() as u32;
-        let first_row =
-            band.first_row.start + offset as usize..band.first_row.end + offset as usize;
+        let offset = runs.len();
+        let global = |r: Range<usize>| r.start + offset..r.end + offset;
         runs.extend(band.runs);
-        parent.extend(band.parent.iter().map(|&p| p + offset));
-        join_rows(&runs, &mut parent, previous_last_row, first_row);
-        previous_last_row =
-            band.last_row.start + offset as usize..band.last_row.end + offset as usize;
+        parent.extend(band.parent.iter().map(|&p| p + offset as u32));
+        join_rows(
+            &runs,
+            &mut parent,
+            previous_last_row,
+            global(band.first_row),
+        );
+        previous_last_row = global(band.last_row);
     }
     let mut labels = vec![0u32; runs.len()];
     let mut label_of_root = vec![u32::MAX; runs.len()];
