@@ -42,6 +42,21 @@ def test_folder_split_folders(tmp_path: Path) -> None:
     assert img.dtype == np.uint8 and img.shape == (12, 16, 3)
 
 
+def test_folder_names_broken_links(tmp_path: Path) -> None:
+    """A dangling link (say, to a moved data set) is named as one, with its target."""
+    images, masks = tmp_path / "train" / "images", tmp_path / "train" / "masks"
+    images.mkdir(parents=True)
+    masks.mkdir()
+    (images / "x.png").symlink_to(tmp_path / "moved" / "x.png")
+    with pytest.raises(DatasetError, match=r"image 'x' .* broken symbolic link \(to .*moved"):
+        FolderDataset(tmp_path, "train")
+    (images / "x.png").unlink()
+    _write_png(images / "x.png", _image())
+    (masks / "x.png").symlink_to(tmp_path / "gone.png")
+    with pytest.raises(DatasetError, match=r"missing mask .* broken symbolic link"):
+        FolderDataset(tmp_path, "train")
+
+
 def test_folder_list_files_with_jpg_and_spaces(tmp_path: Path) -> None:
     _write_png(tmp_path / "images" / "tree (1) .jpg", cv2.cvtColor(_image(), cv2.COLOR_RGB2BGR))
     _write_png(tmp_path / "masks" / "tree (1) .png", np.ones((12, 16), np.uint8))

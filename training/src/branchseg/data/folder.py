@@ -13,6 +13,7 @@ must have the image's height and width. Any other value is an error, not silentl
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,9 +90,21 @@ def write_sample(root: Path, split: str, stem: str, image: np.ndarray, mask: np.
 def _find_image(folder: Path, stem: str) -> Path | None:
     for suffix in IMAGE_SUFFIXES:
         for cand in (folder / f"{stem}{suffix}", folder / f"{stem}{suffix.upper()}"):
-            if cand.is_file():
+            # A broken link is returned too, so that the error can name it.
+            if cand.is_file() or cand.is_symlink():
                 return cand
     return None
+
+
+def _why(path: Path | None) -> str:
+    """Why a looked-for file cannot be read, for an error message (empty when it is absent)."""
+    if path is None:
+        return ""
+    if path.is_symlink() and not path.exists():
+        return f": {path} is a broken symbolic link (to {os.readlink(path)})"
+    if path.exists():
+        return f": {path} is not a file"
+    return f": {path} does not exist"
 
 
 def _read_list(path: Path) -> list[str]:
@@ -117,10 +130,10 @@ class PairDataset:
         for stem in stems:
             image = image_of(stem)
             if image is None or not image.is_file():
-                raise DatasetError(f"image {stem!r} listed in {where} not found: {image or where}")
+                raise DatasetError(f"image {stem!r} listed in {where} not found" + _why(image))
             mask = mask_of(stem)
             if not mask.is_file():
-                raise DatasetError(f"missing mask for image {image}: expected {mask}")
+                raise DatasetError(f"missing mask for image {image}: expected {mask}" + _why(mask))
             samples.append(Sample(stem, image, mask))
         if not samples:
             raise DatasetError(f"split {where} is empty")
