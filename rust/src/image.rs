@@ -103,6 +103,16 @@ impl BinaryImage {
         &mut self.data[start..start + cols]
     }
 
+    /// Whether the one-pixel border is all background, as every constructor leaves it.
+    pub fn border_is_clear(&self) -> bool {
+        let (stride, rows) = (self.stride, self.rows);
+        let last = (rows + 1) * stride;
+        self.data[..stride].iter().all(|&v| v == 0)
+            && self.data[last..].iter().all(|&v| v == 0)
+            && (1..=rows)
+                .all(|y| self.data[y * stride] == 0 && self.data[y * stride + stride - 1] == 0)
+    }
+
     /// Number of foreground pixels (the border is always background).
     pub fn count(&self) -> u64 {
         count_set(&self.data)
@@ -329,6 +339,17 @@ pub(crate) fn render(image: &BinaryImage) -> String {
 mod tests {
     use super::*;
     use ndarray::array;
+
+    #[test]
+    fn border_is_clear_unless_a_border_byte_is_set() {
+        let mut image = parse("##\n##\n##");
+        assert!(image.border_is_clear());
+        for p in [0, image.stride, 2 * image.stride - 1, image.data.len() - 1] {
+            image.data[p] = 1;
+            assert!(!image.border_is_clear(), "byte {p}");
+            image.data[p] = 0;
+        }
+    }
 
     #[test]
     fn any_nonzero_byte_is_foreground_in_any_layout() {

@@ -144,6 +144,11 @@ fn thin_from(
 ) -> Option<Vec<u32>> {
     let table = method.table();
     debug_assert_eq!(table[255], 0, "interior pixels must never be deletable");
+    // The unchecked loads rely on it (see `load`).
+    assert!(
+        image.border_is_clear(),
+        "thinning needs a background border"
+    );
     let (stride, rows, cols) = (image.stride, image.rows, image.cols);
     // Pixels that may ever be deleted (all but the border for OpenCV's methods).
     let frozen = method.frozen_border();
@@ -232,11 +237,10 @@ fn thin_from(
                         &mut mine,
                         stale,
                         |p| {
-                            let flag = load(flags, p);
                             let c = code(p);
-                            (flag, c, table[c as usize])
+                            (c, table[c as usize])
                         },
-                        |p, flag| store(flags, p, flag),
+                        flags,
                     );
                     total_deleted.fetch_add(mine.len(), Ordering::Relaxed);
                     if let Some(log) = &log {
@@ -274,27 +278,33 @@ fn thin_from(
 /// Judges the active pixels for sub-iteration `stale`: deletable ones move to `deleted`, the rest
 /// keep the flag of the other sub-iteration only if it would delete them.
 ///
-/// Whether a pixel goes is data-dependent and unpredictable, so the loop has no branch on it:
-/// both lists are written at every step and their lengths advance by the outcome.
+/// Whether a judged pixel goes is data-dependent and unpredictable, so that part has no branch
+/// on it: both lists are written at every step and their lengths advance by the outcome. Pixels
+/// not stale for this sub-iteration are passed over before their neighbourhood is read.
 fn judge(
     active: &mut Vec<u32>,
     deleted: &mut Vec<Deletion>,
     stale: u8,
-    look: impl Fn(usize) -> (u8, u8, u8),
-    set_flag: impl Fn(usize, u8),
+    look: impl Fn(usize) -> (u8, u8),
+    flags: &[AtomicU8],
 ) {
     deleted.clear();
     deleted.resize(active.len(), (0, 0));
     let (mut kept, mut gone) = (0, 0);
     for i in 0..active.len() {
         let p = active[i];
-        let (flag, code, verdict) = look(p as usize);
-        let judged = flag & stale != 0;
-        let goes = judged & (verdict & stale != 0);
+        let flag = load(flags, p as usize);
+        if flag & stale == 0 {
+            active[kept] = p;
+            kept += usize::from(flag != 0);
+            continue;
+        }
+        let (code, verdict) = look(p as usize);
+        let goes = verdict & stale != 0;
         // Unless a neighbour goes first (which makes the pixel stale again), the other
         // sub-iteration sees this same neighbourhood.
-        let flag = if judged { verdict & !stale } else { flag };
-        set_flag(p as usize, flag);
+        let flag = verdict & !stale;
+        store(flags, p as usize, flag);
         deleted[gone] = (p, code);
         gone += usize::from(goes);
         active[kept] = p;
@@ -393,14 +403,23 @@ fn atomic(bytes: &mut [u8]) -> &[AtomicU8] {
     unsafe { &*(bytes as *mut [u8] as *const [AtomicU8]) }
 }
 
+/// Reads byte `i`, which must be in bounds: every index the kernel forms is a foreground pixel
+/// or a neighbour of one, and `thin_from` checks that foreground lies inside the image's zero
+/// border, so the neighbours are inside the buffer. The hot loops form ten such indices per
+/// judgement, and their bounds checks cost a fifth of the kernel's instructions.
 #[inline(always)]
 fn load(buf: &[AtomicU8], i: usize) -> u8 {
-    buf[i].load(Ordering::Relaxed)
+    debug_assert!(i < buf.len());
+    // SAFETY: `i < buf.len()`, as above.
+    unsafe { buf.get_unchecked(i) }.load(Ordering::Relaxed)
 }
 
+/// Writes byte `i`, which must be in bounds (as for [`load`]).
 #[inline(always)]
 fn store(buf: &[AtomicU8], i: usize, v: u8) {
-    buf[i].store(v, Ordering::Relaxed)
+    debug_assert!(i < buf.len());
+    // SAFETY: `i < buf.len()`, as for `load`.
+    unsafe { buf.get_unchecked(i) }.store(v, Ordering::Relaxed)
 }
 
 /// The 8-neighbourhood code of padded index `p` of a shared image (bits as `image::neighbourhood`).
