@@ -5,14 +5,21 @@
 //! The kernels are synchronous (each pass reads a snapshot), so their results do not depend on the
 //! thread count; only the speed does.
 //!
-//! Thinning runs hundreds of short phases (two per sub-iteration), too short to schedule as
-//! separate parallel loops. It runs as one `spmd` region instead: every pool thread works on
-//! its own band of rows and the phases are separated by a `SpinBarrier`. Spinning threads must
-//! not wait on each other's jobs, so a call holds its pool exclusively for its duration, and only
-//! then does `spmd` go parallel.
+//! A `run` call holds its pool exclusively and keeps the pool's other threads spinning, ready,
+//! for its whole duration (a [`Crew`]): the filter is a chain of parallel steps of tens to
+//! hundreds of microseconds with serial work between them, and a rayon worker that has gone to
+//! sleep takes tens of microseconds to wake on the project's 2-core VM (a 12-way map of 10 us
+//! items after a 2 ms pause took 117 us with two threads, 120 us serially). The parallel helpers
+//! below hand their work to the crew, which takes items from a shared counter.
+//!
+//! Thinning runs hundreds of short phases (two per sub-iteration), too short to schedule even so.
+//! It runs as one `spmd` region instead: every crew member works on its own band of rows and the
+//! phases are separated by a `SpinBarrier`.
 
+use std::any::Any;
 use std::cell::Cell;
 use std::collections::HashMap;
+use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, Once, OnceLock};
 
@@ -27,8 +34,8 @@ static REGISTER_FORK_HANDLER: Once = Once::new();
 
 thread_local! {
     static SERIAL: Cell<bool> = const { Cell::new(false) };
-    /// Set on the pool thread that runs a `run` call, which holds that pool exclusively.
-    static EXCLUSIVE: Cell<bool> = const { Cell::new(false) };
+    /// On the pool thread that runs a `run` call: that call's crew, while no crew task runs.
+    static CREW: Cell<Option<&'static Crew>> = const { Cell::new(None) };
 }
 
 /// Threads used when the caller does not say: `BRANCHFILTER_NUM_THREADS` if set to a positive
@@ -54,10 +61,26 @@ pub fn run<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
     } else {
         let (pool, lock) = &*pool(threads);
         let _exclusive_use = lock.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        pool.install(|| {
-            let _exclusive = Flag::set(&EXCLUSIVE);
-            f()
-        })
+        let crew = Crew::new(pool.current_num_threads());
+        let f = Mutex::new(Some(f));
+        let mut results = pool.broadcast(|ctx| {
+            if ctx.index() != 0 {
+                crew.serve(ctx.index());
+                return None;
+            }
+            // Members stop serving however the call ends.
+            let _dismiss = Dismiss(&crew);
+            let f = f.lock().unwrap_or_else(|e| e.into_inner()).take();
+            // SAFETY: the reference is removed again before `crew` goes out of scope: the
+            // guard restores the previous value when this closure returns or unwinds, and
+            // `broadcast` returns only after this closure has.
+            let crew: &'static Crew = unsafe { &*(&crew as *const Crew) };
+            let _on_crew = Restore(CREW.with(|c| c.replace(Some(crew))));
+            f.map(|f| f())
+        });
+        results
+            .swap_remove(0)
+            .expect("the caller's thread ran the call")
     }
 }
 
@@ -76,21 +99,144 @@ impl Drop for Flag {
     }
 }
 
+/// Puts the previous crew of this thread back.
+struct Restore(Option<&'static Crew>);
+
+impl Drop for Restore {
+    fn drop(&mut self) {
+        CREW.with(|c| c.set(self.0));
+    }
+}
+
+struct Dismiss<'a>(&'a Crew);
+
+impl Drop for Dismiss<'_> {
+    fn drop(&mut self) {
+        self.0.dismissed.store(true, Ordering::Release);
+    }
+}
+
+/// A lifetime-erased task of a crew: `f(member)`.
+#[derive(Clone, Copy)]
+struct Task(*const (dyn Fn(usize) + Sync));
+
+// SAFETY: the closure behind the pointer is `Sync`, and `Crew::run` keeps it alive until every
+// member has finished with it.
+unsafe impl Send for Task {}
+
+/// The threads of a `run` call's pool, spinning while the call lasts and running each task the
+/// caller posts on every member at once.
+struct Crew {
+    members: usize,
+    /// Bumped for each posted task.
+    generation: AtomicUsize,
+    task: Mutex<Option<Task>>,
+    /// Members other than the caller that have finished the current task.
+    finished: AtomicUsize,
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
+    dismissed: AtomicBool,
+}
+
+impl Crew {
+    fn new(members: usize) -> Self {
+        Self {
+            members,
+            generation: AtomicUsize::new(0),
+            task: Mutex::new(None),
+            finished: AtomicUsize::new(0),
+            panic: Mutex::new(None),
+            dismissed: AtomicBool::new(false),
+        }
+    }
+
+    /// A member's loop: run every posted task until the call is over.
+    fn serve(&self, member: usize) {
+        let mut seen = 0;
+        loop {
+            let mut spins = 0u32;
+            let generation = loop {
+                let generation = self.generation.load(Ordering::Acquire);
+                if generation != seen {
+                    break generation;
+                }
+                if self.dismissed.load(Ordering::Acquire) {
+                    return;
+                }
+                pause(&mut spins);
+            };
+            seen = generation;
+            let task = (*self.task.lock().unwrap_or_else(|e| e.into_inner()))
+                .expect("a task is posted with each generation");
+            // SAFETY: the poster waits for `finished` before the closure can go away.
+            let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*task.0)(member) }));
+            if let Err(payload) = outcome {
+                *self.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
+            }
+            self.finished.fetch_add(1, Ordering::AcqRel);
+        }
+    }
+
+    /// Runs `f(member)` on every member at once (the caller is member 0) and returns when all
+    /// have finished; a panic in any member is resumed here.
+    fn run(&self, f: &(dyn Fn(usize) + Sync)) {
+        // SAFETY (lifetime erasure): this function does not return before every member has
+        // finished the task, and the slot is cleared before it returns.
+        let erased: *const (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(f) };
+        *self.task.lock().unwrap_or_else(|e| e.into_inner()) = Some(Task(erased));
+        self.finished.store(0, Ordering::Relaxed);
+        self.generation.fetch_add(1, Ordering::AcqRel);
+        let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
+        let mut spins = 0u32;
+        while self.finished.load(Ordering::Acquire) < self.members - 1 {
+            pause(&mut spins);
+        }
+        *self.task.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        if let Err(payload) = mine {
+            resume_unwind(payload);
+        }
+        if let Some(payload) = self.panic.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            resume_unwind(payload);
+        }
+    }
+}
+
+/// One step of a wait: spin a while, then give the core away each time.
+fn pause(spins: &mut u32) {
+    if *spins < 1 << 14 {
+        *spins += 1;
+        std::hint::spin_loop();
+    } else {
+        std::thread::yield_now();
+    }
+}
+
+/// Runs `f` with this thread's crew, if it has one and no crew task is running; tasks posted
+/// from inside a task (or off the caller's thread) find none and run serially.
+fn with_crew<R>(f: impl FnOnce(Option<&Crew>) -> R) -> R {
+    match CREW.with(|c| c.take()) {
+        Some(crew) => {
+            let _restore = Restore(Some(crew));
+            f(Some(crew))
+        }
+        None => f(None),
+    }
+}
+
 /// The number of threads the current call may use.
 pub(crate) fn current_threads() -> usize {
     if SERIAL.with(Cell::get) || forked() {
         1
     } else {
-        rayon::current_num_threads()
+        CREW.with(Cell::get)
+            .map_or_else(rayon::current_num_threads, |c| c.members)
     }
 }
 
-/// Threads a `spmd` region may use here: the pool's size inside `run`, else 1.
+/// Threads a `spmd` region may use here: the crew's size inside `run`, else 1.
 pub(crate) fn spmd_threads() -> usize {
-    if EXCLUSIVE.with(Cell::get) && !forked() {
-        rayon::current_num_threads()
-    } else {
-        1
+    match CREW.with(Cell::get) {
+        Some(crew) if !forked() => crew.members,
+        _ => 1,
     }
 }
 
@@ -108,12 +254,15 @@ pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
     } else {
         assert!(
             workers <= spmd_threads(),
-            "spmd needs an exclusive pool of {workers} threads"
+            "spmd needs a crew of {workers} threads"
         );
-        rayon::broadcast(|ctx| {
-            if ctx.index() < workers {
-                work(ctx.index());
-            }
+        with_crew(|crew| {
+            let crew = crew.expect("spmd_threads > 1 means a crew");
+            crew.run(&|member| {
+                if member < workers {
+                    work(member);
+                }
+            })
         });
     }
 }
@@ -212,11 +361,37 @@ fn register_fork_handler() {}
 /// `items.map(f)`, in parallel unless the current call is serial.
 pub(crate) fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
     if current_threads() == 1 || items.len() <= 1 {
-        items.into_iter().map(f).collect()
-    } else {
-        items.into_par_iter().map(f).collect()
+        return items.into_iter().map(f).collect();
     }
+    with_crew(|crew| match crew {
+        None => items.into_par_iter().map(f).collect(),
+        Some(crew) => {
+            let slots: Vec<Mutex<(Option<T>, Option<R>)>> = items
+                .into_iter()
+                .map(|t| Mutex::new((Some(t), None)))
+                .collect();
+            let next = AtomicUsize::new(0);
+            crew.run(&|_| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(slot) = slots.get(i) else { break };
+                let mut slot = slot.lock().unwrap_or_else(|e| e.into_inner());
+                if let Some(item) = slot.0.take() {
+                    slot.1 = Some(f(item));
+                }
+            });
+            slots
+                .into_iter()
+                .map(|s| {
+                    let (_, result) = s.into_inner().unwrap_or_else(|e| e.into_inner());
+                    result.expect("every item was mapped")
+                })
+                .collect()
+        }
+    })
 }
+
+/// Rows handed out at a time by [`for_each_row`].
+const ROWS_PER_ITEM: usize = 8;
 
 /// Applies `f(y, row)` to the `rows` inner rows of a padded buffer (border columns excluded),
 /// in parallel unless the current call is serial.
@@ -231,13 +406,32 @@ pub(crate) fn for_each_row(
     let g = |(y, row): (usize, &mut [u8])| f(y, &mut row[1..=cols]);
     if current_threads() == 1 {
         inner.chunks_mut(stride).enumerate().for_each(g);
-    } else {
-        inner
-            .par_chunks_mut(stride)
-            .with_min_len(8)
-            .enumerate()
-            .for_each(g);
+        return;
     }
+    with_crew(|crew| match crew {
+        None => inner
+            .par_chunks_mut(stride)
+            .with_min_len(ROWS_PER_ITEM)
+            .enumerate()
+            .for_each(g),
+        Some(crew) => {
+            let items: Vec<Mutex<Option<&mut [u8]>>> = inner
+                .chunks_mut(stride * ROWS_PER_ITEM)
+                .map(|c| Mutex::new(Some(c)))
+                .collect();
+            let next = AtomicUsize::new(0);
+            crew.run(&|_| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(item) = items.get(i) else { break };
+                if let Some(rows) = item.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                    let y0 = i * ROWS_PER_ITEM;
+                    rows.chunks_mut(stride)
+                        .enumerate()
+                        .for_each(|(k, row)| g((y0 + k, row)));
+                }
+            });
+        }
+    })
 }
 
 /// Splits `0..weights.len()` into at most `parts` contiguous, non-empty bands of near-equal
@@ -301,6 +495,48 @@ mod tests {
                 }
             })
         });
+    }
+
+    #[test]
+    fn crew_helpers_keep_order_and_use_every_member() {
+        let threads = Mutex::new(std::collections::HashSet::new());
+        let out = run(2, || {
+            map((0..64).collect(), |i: u64| {
+                threads.lock().unwrap().insert(std::thread::current().id());
+                // Long enough that one member cannot take every item alone.
+                std::thread::sleep(std::time::Duration::from_micros(200));
+                i * i
+            })
+        });
+        assert_eq!(out, (0..64).map(|i| i * i).collect::<Vec<_>>());
+        assert_eq!(threads.into_inner().unwrap().len(), 2);
+        let (rows, stride) = (37, 7);
+        let mut data = vec![0u8; (rows + 2) * stride];
+        run(3, || {
+            for_each_row(&mut data, stride, rows, |y, row| row.fill(y as u8 + 1))
+        });
+        for y in 0..rows {
+            let row = &data[(y + 1) * stride..(y + 2) * stride];
+            assert_eq!(row[0], 0);
+            assert!(
+                row[1..stride - 1].iter().all(|&v| v == y as u8 + 1),
+                "row {y}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_panic_in_a_crew_task_reaches_the_caller_and_the_pool_recovers() {
+        let outcome = std::panic::catch_unwind(|| {
+            run(2, || {
+                map(
+                    (0..8).collect(),
+                    |i: u32| if i == 5 { panic!("item 5") } else { i },
+                )
+            })
+        });
+        assert!(outcome.is_err());
+        assert_eq!(run(2, || map(vec![1, 2, 3], |i: u32| i + 1)), vec![2, 3, 4]);
     }
 
     #[test]
