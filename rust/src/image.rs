@@ -137,12 +137,14 @@ impl BinaryImage {
         self.zip_with(other, |a, b| a | b)
     }
 
-    fn zip_with(&self, other: &Self, op: impl Fn(u8, u8) -> u8) -> Self {
+    fn zip_with(&self, other: &Self, op: impl Fn(u8, u8) -> u8 + Sync + Send) -> Self {
         debug_assert_eq!((self.rows, self.cols), (other.rows, other.cols));
         let mut out = self.scratch_like();
-        for ((o, &a), &b) in out.data.iter_mut().zip(&self.data).zip(&other.data) {
-            *o = op(a, b);
-        }
+        parallel::for_each_row(&mut out.data, self.stride, self.rows, |y, row| {
+            for ((o, &a), &b) in row.iter_mut().zip(self.row(y)).zip(other.row(y)) {
+                *o = op(a, b);
+            }
+        });
         out
     }
 

@@ -51,56 +51,67 @@ pub(crate) fn dilate_box(image: &BinaryImage, k: u32) -> BinaryImage {
     let (before, after) = box_reach(k);
     let mut horizontal = image.zeros_like();
     let (rows, cols, stride) = (image.rows, image.cols, image.stride);
-    let mut occupied = vec![false; rows];
-    for (y, busy) in occupied.iter_mut().enumerate() {
-        *busy = image.row(y).contains(&1);
-        if *busy {
-            let src = &image.data[image.index(y, 0)..image.index(y, 0) + cols];
-            dilate_line(src, horizontal.row_mut(y), before, after);
+    let occupied: Vec<bool> = (0..rows).map(|y| image.row(y).contains(&1)).collect();
+    parallel::for_each_row(&mut horizontal.data, stride, rows, |y, row| {
+        if occupied[y] {
+            dilate_line(image.row(y), row, before, after);
         }
-    }
-    // Output row y is the OR of horizontal rows y - after ..= y + before.
+    });
+    // Output row y is the OR of horizontal rows y - after ..= y + before: a count per column
+    // slides down each band of rows, started from the band's first window.
     let mut out = image.zeros_like();
-    let mut counts = vec![0u32; cols];
-    let mut busy_in_window = 0usize;
-    let update = |counts: &mut [u32], row: &[u8], add: bool| {
-        // Two loops rather than a branch inside one, so that each vectorizes.
-        if add {
-            counts
-                .iter_mut()
-                .zip(row)
-                .for_each(|(c, &v)| *c += u32::from(v));
-        } else {
-            counts
-                .iter_mut()
-                .zip(row)
-                .for_each(|(c, &v)| *c -= u32::from(v));
+    let bands = parallel::current_threads().min(rows);
+    let band_rows = rows.div_ceil(bands);
+    let items: Vec<(usize, &mut [u8])> = out.data[stride..(rows + 1) * stride]
+        .chunks_mut(band_rows * stride)
+        .enumerate()
+        .map(|(b, chunk)| (b * band_rows, chunk))
+        .collect();
+    let horizontal = &horizontal;
+    parallel::map(items, |(first, chunk)| {
+        let update = |counts: &mut [u32], r: usize, add: bool| {
+            let row = horizontal.row(r);
+            // Two loops rather than a branch inside one, so that each vectorizes.
+            if add {
+                counts
+                    .iter_mut()
+                    .zip(row)
+                    .for_each(|(c, &v)| *c += u32::from(v));
+            } else {
+                counts
+                    .iter_mut()
+                    .zip(row)
+                    .for_each(|(c, &v)| *c -= u32::from(v));
+            }
+        };
+        let mut counts = vec![0u32; cols];
+        let mut busy_in_window = 0usize;
+        let window = first.saturating_sub(after)..(first + before + 1).min(rows);
+        for r in window.filter(|&r| occupied[r]) {
+            update(&mut counts, r, true);
+            busy_in_window += 1;
         }
-    };
-    for r in (0..rows.min(before.saturating_add(1))).filter(|&r| occupied[r]) {
-        update(&mut counts, horizontal.row(r), true);
-        busy_in_window += 1;
-    }
-    for y in 0..rows {
-        if busy_in_window > 0 {
-            let start = (y + 1) * stride + 1;
-            for (o, &c) in out.data[start..start + cols].iter_mut().zip(&counts) {
-                *o = u8::from(c > 0);
+        for (i, row) in chunk.chunks_mut(stride).enumerate() {
+            let y = first + i;
+            if busy_in_window > 0 {
+                for (o, &c) in row[1..=cols].iter_mut().zip(&counts) {
+                    *o = u8::from(c > 0);
+                }
+            }
+            if let Some(enter) = y.checked_add(before + 1).filter(|&r| r < rows) {
+                if occupied[enter] {
+                    update(&mut counts, enter, true);
+                    busy_in_window += 1;
+                }
+            }
+            if let Some(leave) = y.checked_sub(after) {
+                if occupied[leave] {
+                    update(&mut counts, leave, false);
+                    busy_in_window -= 1;
+                }
             }
         }
-        if let Some(enter) = y.checked_add(before + 1).filter(|&r| r < rows) {
-            if occupied[enter] {
-                update(&mut counts, horizontal.row(enter), true);
-                busy_in_window += 1;
-            }
-        }
-        if let Some(leave) = y.checked_sub(after) {
-            if occupied[leave] {
-                update(&mut counts, horizontal.row(leave), false);
-                busy_in_window -= 1;
-            }
-        }
-    }
+    });
     out
 }
 
@@ -177,6 +188,43 @@ mod tests {
             render(&dilate_box(&img, i32::MAX as u32)),
             "####\n####\n####"
         );
+    }
+
+    #[test]
+    fn box_dilation_in_bands_equals_the_definition() {
+        // Scattered pixels, dilated serially and in 2 and 3 bands, against marking each box.
+        let (rows, cols) = (45, 23);
+        let mut img = BinaryImage::zeros(rows, cols).unwrap();
+        for (y, x) in [
+            (0, 0),
+            (7, 11),
+            (8, 12),
+            (20, 3),
+            (31, 22),
+            (44, 9),
+            (44, 0),
+        ] {
+            let i = img.index(y, x);
+            img.data[i] = 1;
+        }
+        for k in [1, 2, 5, 8, 31] {
+            let (before, after) = box_reach(k);
+            let mut expected = img.zeros_like();
+            for y in 0..rows {
+                for x in 0..cols {
+                    if img.row(y)[x] == 1 {
+                        for yy in y.saturating_sub(before)..(y + after + 1).min(rows) {
+                            let (lo, hi) = (x.saturating_sub(before), (x + after + 1).min(cols));
+                            expected.row_mut(yy)[lo..hi].fill(1);
+                        }
+                    }
+                }
+            }
+            for threads in [1, 2, 3] {
+                let got = parallel::run(threads, || dilate_box(&img, k));
+                assert_eq!(render(&got), render(&expected), "k {k}, {threads} threads");
+            }
+        }
     }
 
     #[test]
