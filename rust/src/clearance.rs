@@ -461,19 +461,26 @@ pub(crate) fn conflicts(points: &[Point], rows: usize, cols: usize) -> Vec<bool>
         let gap = a.abs_diff(b).saturating_sub(1) * CELL + usize::from(a != b);
         (gap as u64).pow(2)
     };
+    // The occupied cells, one bit each, so that a thick branch's wide reach is searched only
+    // where there are points (its window can span hundreds of mostly empty cells).
+    let words = grid_w.div_ceil(64);
+    let mut occupied = vec![0u64; words * grid_h];
+    for c in (0..grid_w * grid_h).filter(|&c| !cell(c).is_empty()) {
+        occupied[(c / grid_w) * words + (c % grid_w) / 64] |= 1 << ((c % grid_w) % 64);
+    }
     let mut candidates: Vec<Vec<u32>> = vec![Vec::new(); grid_w * grid_h];
     for b in (0..grid_w * grid_h).filter(|&b| !cell(b).is_empty()) {
         let (bx, by) = (b % grid_w, b / grid_w);
         let extent = (isqrt(max_reach[b].into()) as usize).min(rows + cols) / CELL + 1;
+        let (x0, x1) = (bx.saturating_sub(extent), (bx + extent + 1).min(grid_w));
         for ay in by.saturating_sub(extent)..(by + extent + 1).min(grid_h) {
-            for ax in bx.saturating_sub(extent)..(bx + extent + 1).min(grid_w) {
+            for_each_bit(&occupied[ay * words..(ay + 1) * words], x0..x1, |ax| {
                 let a = ay * grid_w + ax;
                 let same = segment[a] != MIXED && segment[a] == segment[b];
-                if !cell(a).is_empty() && !same && box_gap(ax, bx) + box_gap(ay, by) <= max_reach[b]
-                {
+                if !same && box_gap(ax, bx) + box_gap(ay, by) <= max_reach[b] {
                     candidates[a].push(b as u32);
                 }
-            }
+            });
         }
     }
     for (a, list) in candidates.iter_mut().enumerate() {
@@ -510,6 +517,29 @@ pub(crate) fn conflicts(points: &[Point], rows: usize, cols: usize) -> Vec<bool>
         out[i as usize] = hit;
     }
     out
+}
+
+/// Calls `f(x)` for every set bit `x` in `range` of a bit row (bit `x % 64` of word `x / 64`).
+fn for_each_bit(row: &[u64], range: std::ops::Range<usize>, mut f: impl FnMut(usize)) {
+    if range.is_empty() {
+        return;
+    }
+    let words = row.iter().enumerate().take((range.end - 1) / 64 + 1);
+    for (w, &word) in words.skip(range.start / 64) {
+        let (lo, hi) = ((w * 64).max(range.start), ((w + 1) * 64).min(range.end));
+        // The bits lo..hi of this word.
+        let span = (hi - lo) as u32;
+        let mask = if span == 64 {
+            !0
+        } else {
+            ((1u64 << span) - 1) << (lo % 64)
+        };
+        let mut bits = word & mask;
+        while bits != 0 {
+            f(w * 64 + bits.trailing_zeros() as usize);
+            bits &= bits - 1;
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -839,6 +869,22 @@ mod tests {
             segment,
             reach: reach(clearance, Some(k)),
         }
+    }
+
+    #[test]
+    fn set_bits_in_a_range_are_visited_in_order() {
+        let row = [0b1011u64 | 1 << 63, 1 | 1 << 5, 1 << 2];
+        let visit = |range: std::ops::Range<usize>| {
+            let mut out = Vec::new();
+            for_each_bit(&row, range, |x| out.push(x));
+            out
+        };
+        assert_eq!(visit(0..192), [0, 1, 3, 63, 64, 69, 130]);
+        assert_eq!(visit(1..64), [1, 3, 63]);
+        assert_eq!(visit(63..70), [63, 64, 69]);
+        assert_eq!(visit(4..63), Vec::<usize>::new());
+        assert_eq!(visit(5..5), Vec::<usize>::new());
+        assert_eq!(visit(128..131), [130]);
     }
 
     #[test]
