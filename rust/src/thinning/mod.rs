@@ -183,8 +183,9 @@ fn thin_from(
                         for (i, &code) in codes.iter().enumerate() {
                             let p = p0 + i;
                             let verdict = if movable(p) { table[code as usize] } else { 0 };
-                            flags[p - base] = verdict;
+                            // (The flags start at 0.)
                             if verdict != 0 {
+                                flags[p - base] = verdict;
                                 active.push(p as u32);
                             }
                         }
