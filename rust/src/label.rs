@@ -259,6 +259,34 @@ mod tests {
     }
 
     #[test]
+    fn excluding_equals_labelling_the_difference_on_random_images() {
+        let mut seed = 99u64;
+        let mut next = move |n: u64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % n
+        };
+        for case in 0..30 {
+            let (rows, cols) = (1 + next(150) as usize, 1 + next(90) as usize);
+            let (density, cut) = (next(10), next(10));
+            let mut img = BinaryImage::zeros(rows, cols).unwrap();
+            let mut ex = BinaryImage::zeros(rows, cols).unwrap();
+            for y in 0..rows {
+                for x in 0..cols {
+                    img.row_mut(y)[x] = u8::from(next(10) < density);
+                    ex.row_mut(y)[x] = u8::from(next(10) < cut);
+                }
+            }
+            let direct = label8(&img.and_not(&ex));
+            let fused = label8_excluding(&img, &ex);
+            assert_eq!(fused.runs, direct.runs, "case {case}");
+            assert_eq!(fused.labels, direct.labels, "case {case}");
+            assert_eq!(fused.sizes, direct.sizes, "case {case}");
+        }
+    }
+
+    #[test]
     fn seeded_components_survive() {
         let img = parse("##..#\n....#\n##...");
         let seeds = parse(".....\n....#\n.#...");
