@@ -108,6 +108,7 @@ impl Drop for Restore {
     }
 }
 
+/// Tells the crew's members to stop serving when dropped.
 struct Dismiss<'a>(&'a Crew);
 
 impl Drop for Dismiss<'_> {
@@ -403,35 +404,15 @@ pub(crate) fn for_each_row(
 ) {
     let cols = stride - 2;
     let inner = &mut data[stride..stride * (rows + 1)];
-    let g = |(y, row): (usize, &mut [u8])| f(y, &mut row[1..=cols]);
-    if current_threads() == 1 {
-        inner.chunks_mut(stride).enumerate().for_each(g);
-        return;
-    }
-    with_crew(|crew| match crew {
-        None => inner
-            .par_chunks_mut(stride)
-            .with_min_len(ROWS_PER_ITEM)
-            .enumerate()
-            .for_each(g),
-        Some(crew) => {
-            let items: Vec<Mutex<Option<&mut [u8]>>> = inner
-                .chunks_mut(stride * ROWS_PER_ITEM)
-                .map(|c| Mutex::new(Some(c)))
-                .collect();
-            let next = AtomicUsize::new(0);
-            crew.run(&|_| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(item) = items.get(i) else { break };
-                if let Some(rows) = item.lock().unwrap_or_else(|e| e.into_inner()).take() {
-                    let y0 = i * ROWS_PER_ITEM;
-                    rows.chunks_mut(stride)
-                        .enumerate()
-                        .for_each(|(k, row)| g((y0 + k, row)));
-                }
-            });
+    let bands: Vec<_> = inner
+        .chunks_mut(stride * ROWS_PER_ITEM)
+        .enumerate()
+        .collect();
+    map(bands, |(i, band)| {
+        for (k, row) in band.chunks_mut(stride).enumerate() {
+            f(i * ROWS_PER_ITEM + k, &mut row[1..=cols]);
         }
-    })
+    });
 }
 
 /// Splits `0..weights.len()` into at most `parts` contiguous, non-empty bands of near-equal
