@@ -706,7 +706,7 @@ pub(crate) fn isqrt(n: u128) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::image::{parse, render};
+    use crate::image::{parse, render, test_rng};
     use crate::thinning::thin_in_place;
     use crate::topology::junctions;
 
@@ -726,17 +726,15 @@ mod tests {
 
     /// A deterministic pseudo-random mask: blobs of foreground with background specks.
     fn random_mask(rows: usize, cols: usize, seed: u64, density: u64) -> BinaryImage {
-        let mut state = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        let mut next = test_rng(
+            seed.wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407),
+        );
         let mut image = BinaryImage::zeros(rows, cols).unwrap();
         for y in 0..rows {
             for x in 0..cols {
-                state = state
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
                 let i = image.index(y, x);
-                image.data[i] = u8::from((state >> 33) % 1000 < density);
+                image.data[i] = u8::from(next(1000) < density);
             }
         }
         image
@@ -889,13 +887,7 @@ mod tests {
 
     #[test]
     fn grid_search_equals_all_pairs() {
-        let mut state = 7u64;
-        let mut next = |n: u64| {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 33) % n
-        };
+        let mut next = test_rng(7);
         for _ in 0..20 {
             let (rows, cols) = (1 + next(150) as usize, 1 + next(150) as usize);
             let clearance = next(40) as u32;

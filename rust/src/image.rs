@@ -304,6 +304,18 @@ pub(crate) fn neighbours(p: usize, stride: usize) -> [usize; 8] {
 }
 
 /// Parses an ASCII-art image (`#` foreground, `.` background) for the unit tests.
+/// A deterministic generator for tests: `next(n)` draws from `0..n` (a 64-bit LCG's high bits).
+#[cfg(test)]
+pub(crate) fn test_rng(seed: u64) -> impl FnMut(u64) -> u64 {
+    let mut state = seed;
+    move |n| {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 33) % n
+    }
+}
+
 #[cfg(test)]
 pub(crate) fn parse(art: &str) -> BinaryImage {
     let lines: Vec<&str> = art

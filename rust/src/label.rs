@@ -260,13 +260,7 @@ mod tests {
 
     #[test]
     fn excluding_equals_labelling_the_difference_on_random_images() {
-        let mut seed = 99u64;
-        let mut next = move |n: u64| {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 33) % n
-        };
+        let mut next = crate::image::test_rng(99);
         for case in 0..30 {
             let (rows, cols) = (1 + next(150) as usize, 1 + next(90) as usize);
             let (density, cut) = (next(10), next(10));
