@@ -8,9 +8,10 @@
 //! A `run` call holds its pool exclusively and keeps the pool's other threads spinning, ready,
 //! for its whole duration (a [`Crew`]): the filter is a chain of parallel steps of tens to
 //! hundreds of microseconds with serial work between them, and a rayon worker that has gone to
-//! sleep takes tens of microseconds to wake on the project's 2-core VM (a 12-way map of 10 us
-//! items after a 2 ms pause took 117 us with two threads, 120 us serially). The parallel helpers
-//! below hand their work to the crew, which takes items from a shared counter.
+//! sleep takes tens of microseconds to wake on the project's 2-core VM (`cargo bench --bench
+//! cores`: a 12-way map of 10 us items takes 62 us right after another, 133 us after 2 ms of
+//! serial work, against 120 us serially). The parallel helpers below hand their work to the
+//! crew, which takes items from a shared counter.
 //!
 //! Thinning runs hundreds of short phases (two per sub-iteration), too short to schedule even so.
 //! It runs as one `spmd` region instead: every crew member works on its own band of rows and the
