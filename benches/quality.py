@@ -25,9 +25,11 @@ summed over the masks):
 * empty: masks whose refined skeleton is empty;
 * junctions as Table 3 reports them: GT / Detected / False / Missed, where a detection is an
   8-connected cluster of the junctions the filter boxes (``J``, or ``J_p`` for "pruned") and
-  it matches the nearest unmatched true junction within ``--match-radius`` px of its centroid.
+  it matches the nearest unmatched true junction within ``--match-radius`` px of its centroid;
+* the hazard pixels each rule keeps, by cause (covered by two branches; another branch within
+  ``D``; in a junction box only), pooled.
 
-Run ``python benches/quality.py`` (about two minutes); it prints the tables, writes
+Run ``python benches/quality.py`` (about a minute); it prints the tables, writes
 ``quality.md`` and ``quality.json`` to ``--out`` (default bench-results) and the four-colour
 figures (kept safe / kept hazard / removed hazard / removed safe) to ``--figures`` (default
 docs). ``--seeds 6`` is quicker.
@@ -316,11 +318,17 @@ def ragged(mask: Image, seed: int, amplitude: float = RAGGEDNESS) -> Image:
 
 @dataclass
 class Truth:
-    """Hazard per skeleton pixel for one mask and one instance granularity."""
+    """Hazard per skeleton pixel for one mask and one instance granularity, and why: the
+    index into ``CAUSES`` (-1 for a safe pixel), the first of them that holds."""
 
     ys: NDArray[np.intp]
     xs: NDArray[np.intp]
     hazard: NDArray[np.bool_]
+    cause: NDArray[np.int8]
+
+
+#: Why a skeleton pixel is a hazard, in the order they are checked.
+CAUSES = ("covered by two branches", "another branch within D", "in a junction box only")
 
 
 def instances(scene: Scene, canvases: list[Image], granularity: str) -> list[Image]:
@@ -354,7 +362,9 @@ def ground_truth(
         in_box |= (np.abs(xs - jx) <= JUNCTION_HALF_BOX + 0.5) & (
             np.abs(ys - jy) <= JUNCTION_HALF_BOX + 0.5
         )
-    return Truth(ys, xs, (covered >= 2) | near_other | in_box)
+    twice = covered >= 2
+    cause = np.select([twice, near_other, in_box], [0, 1, 2], -1).astype(np.int8)
+    return Truth(ys, xs, twice | near_other | in_box, cause)
 
 
 def junction_detection(
@@ -404,6 +414,8 @@ class Tally:
     junctions: dict[str, int] = field(
         default_factory=lambda: {"gt": 0, "detected": 0, "false": 0, "missed": 0}
     )
+    #: Hazard pixels kept, by cause (``CAUSES``).
+    missed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CAUSES, 0))
 
     def add(self, other: Tally) -> None:
         for name in ("hazard", "hazard_removed", "safe", "safe_kept", "skeleton", "refined"):
@@ -412,6 +424,8 @@ class Tally:
         self.empty += other.empty
         for key in self.junctions:
             self.junctions[key] += other.junctions[key]
+        for key in self.missed:
+            self.missed[key] += other.missed[key]
 
     def metrics(self) -> dict[str, float]:
         kept = self.safe_kept + (self.hazard - self.hazard_removed)
@@ -439,6 +453,7 @@ def score(result: bf.FilterResult, truth: Truth) -> tuple[Tally, NDArray[np.uint
         refined=int(result.stats["refined_length"]),
         masks=1,
         empty=int(result.stats["refined_length"] == 0),
+        missed={c: int((hazard & kept & (truth.cause == i)).sum()) for i, c in enumerate(CAUSES)},
     )
     classes = np.where(kept, np.where(hazard, 1, 0), np.where(hazard, 2, 3)).astype(np.uint8)
     return tally, classes
@@ -566,6 +581,19 @@ def table(tallies: dict[tuple[str, str, str, str], Tally], granularity: str, ver
     return "\n".join(lines)
 
 
+def missed_table(tallies: dict[tuple[str, str, str, str], Tally]) -> str:
+    """The hazard pixels each rule keeps (misses), pooled, by cause, for branch instances."""
+    headers = ["masks", "rule", "hazards missed", *CAUSES]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for version in ("clean", "ragged"):
+        for rule in RULES:
+            tally = tallies[("branch", version, rule, "pooled")]
+            total = tally.hazard - tally.hazard_removed
+            shares = [f"{n} ({n / total:.0%})" if total else "0" for n in tally.missed.values()]
+            lines.append("| " + " | ".join([version, rule, str(total), *shares]) + " |")
+    return "\n".join(lines)
+
+
 def goals(tallies: dict[tuple[str, str, str, str], Tally]) -> list[str]:
     """Issue 7's goals (D = 30, branch instances), each with its measured value."""
     clean = "clearance, pruned junctions"
@@ -613,6 +641,8 @@ def write_report(
         f" --raggedness {options.raggedness}`"
         f" ({seconds:.0f} s).",
         "## Goals of issue 7\n" + "\n".join(goals(tallies)),
+        "## Missed hazards by cause (branch instances, pooled)\n\nA hazard pixel counts under"
+        " the first cause that holds, in the order of the columns.\n\n" + missed_table(tallies),
     ]
     for granularity, note in (
         ("branch", "every branch is an instance"),

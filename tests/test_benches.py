@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -24,6 +25,11 @@ def test_quality_benchmark_reports_the_goals(tmp_path: Path) -> None:
     report = (tmp_path / "quality.md").read_text()
     assert "## Goals of issue 7" in report and "near-parallel pairs" in report
     assert "| **pooled** | clearance, pruned junctions |" in report
+    assert "## Missed hazards by cause" in report
+    # Every kept hazard pixel is counted under exactly one cause.
+    tallies = json.loads((tmp_path / "quality.json").read_text())["tallies"]
+    for t in tallies:
+        assert sum(t["missed"].values()) == t["hazard"] - t["hazard_removed"], t
 
 
 def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) -> None:
