@@ -303,7 +303,6 @@ pub(crate) fn neighbours(p: usize, stride: usize) -> [usize; 8] {
     ]
 }
 
-/// Parses an ASCII-art image (`#` foreground, `.` background) for the unit tests.
 /// A deterministic generator for tests: `next(n)` draws from `0..n` (a 64-bit LCG's high bits).
 #[cfg(test)]
 pub(crate) fn test_rng(seed: u64) -> impl FnMut(u64) -> u64 {
@@ -316,6 +315,7 @@ pub(crate) fn test_rng(seed: u64) -> impl FnMut(u64) -> u64 {
     }
 }
 
+/// Parses an ASCII-art image (`#` foreground, `.` background) for the unit tests.
 #[cfg(test)]
 pub(crate) fn parse(art: &str) -> BinaryImage {
     let lines: Vec<&str> = art
