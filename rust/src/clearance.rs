@@ -726,10 +726,7 @@ mod tests {
 
     /// A deterministic pseudo-random mask: blobs of foreground with background specks.
     fn random_mask(rows: usize, cols: usize, seed: u64, density: u64) -> BinaryImage {
-        let mut next = test_rng(
-            seed.wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407),
-        );
+        let mut next = test_rng(seed);
         let mut image = BinaryImage::zeros(rows, cols).unwrap();
         for y in 0..rows {
             for x in 0..cols {

@@ -483,14 +483,15 @@ mod tests {
     fn crew_helpers_keep_order_and_use_every_member() {
         let threads = Mutex::new(std::collections::HashSet::new());
         let out = run(2, || {
-            map((0..64).collect(), |i: u64| {
+            map((0..32).collect(), |i: u64| {
                 threads.lock().unwrap().insert(std::thread::current().id());
-                // Long enough that one member cannot take every item alone.
-                std::thread::sleep(std::time::Duration::from_micros(200));
+                // Sleeping frees the core, and 32 x 2 ms gives the other member time to be
+                // scheduled even when other tests keep the machine busy.
+                std::thread::sleep(std::time::Duration::from_millis(2));
                 i * i
             })
         });
-        assert_eq!(out, (0..64).map(|i| i * i).collect::<Vec<_>>());
+        assert_eq!(out, (0..32).map(|i| i * i).collect::<Vec<_>>());
         assert_eq!(threads.into_inner().unwrap().len(), 2);
         let (rows, stride) = (37, 7);
         let mut data = vec![0u8; (rows + 2) * stride];

@@ -16,12 +16,18 @@ pub(crate) fn junctions(skeleton: &BinaryImage, threshold: u32) -> BinaryImage {
         let start = (y + 1) * s + 1;
         for_each_run(&data[start..start + cols], |a, b| {
             for (x, out) in row.iter_mut().enumerate().take(b).skip(a) {
-                let response = 10 + neighbourhood(data, start + x, s).count_ones();
-                *out = u8::from(response >= threshold);
+                *out = u8::from(is_junction(data, start + x, s, threshold));
             }
         });
     });
     out
+}
+
+/// Whether skeleton pixel `p` (padded index) has a response `10 + its skeleton neighbours` of at
+/// least `threshold`.
+#[inline]
+fn is_junction(data: &[u8], p: usize, stride: usize, threshold: u32) -> bool {
+    10 + neighbourhood(data, p, stride).count_ones() >= threshold
 }
 
 /// [`junctions`] of `skeleton`, given `junction`, those of the same skeleton before the pixels
@@ -43,8 +49,7 @@ pub(crate) fn junctions_after_removal(
     for &r in removed {
         for q in neighbours(r as usize, s) {
             if out.data[q] != 0 {
-                let response = 10 + neighbourhood(&skeleton.data, q, s).count_ones();
-                out.data[q] = u8::from(response >= threshold);
+                out.data[q] = u8::from(is_junction(&skeleton.data, q, s, threshold));
             }
         }
     }
