@@ -3,6 +3,8 @@
 //! Every 3x3 neighbourhood kernel (thinning, junction response, labelling) then reads its eight
 //! neighbours without bounds checks, which is both simpler and faster than clamping at the edges.
 
+use std::ops::Range;
+
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
@@ -113,9 +115,9 @@ impl BinaryImage {
                 .all(|y| self.data[y * stride] == 0 && self.data[y * stride + stride - 1] == 0)
     }
 
-    /// Number of foreground pixels (the border is always background).
+    /// Number of foreground pixels.
     pub fn count(&self) -> u64 {
-        count_set(&self.data)
+        self.sum_bands(|span| count_set(&self.data[span]))
     }
 
     /// `self AND NOT other`, pixel by pixel.
@@ -126,11 +128,27 @@ impl BinaryImage {
 
     /// Pixel count of `self AND other`, without building that image.
     pub fn count_and(&self, other: &Self) -> u64 {
-        self.data
-            .chunks(255)
-            .zip(other.data.chunks(255))
-            .map(|(a, b)| u64::from(a.iter().zip(b).map(|(x, y)| x & y).sum::<u8>()))
-            .sum()
+        debug_assert_eq!((self.rows, self.cols), (other.rows, other.cols));
+        self.sum_bands(|span| {
+            self.data[span.clone()]
+                .chunks(255)
+                .zip(other.data[span].chunks(255))
+                .map(|(a, b)| u64::from(a.iter().zip(b).map(|(x, y)| x & y).sum::<u8>()))
+                .sum()
+        })
+    }
+
+    /// `f(span)` summed over the buffer spans of bands of whole rows (border bytes, which are
+    /// background, included), in parallel: the filter's statistics count seven full-size images
+    /// per frame, and one core reading them all takes a tenth of a frame.
+    fn sum_bands(&self, f: impl Fn(Range<usize>) -> u64 + Sync + Send) -> u64 {
+        const BAND_ROWS: usize = 64;
+        let bands: Vec<_> = (0..self.rows).step_by(BAND_ROWS).collect();
+        let span = |y0: usize| {
+            let y1 = (y0 + BAND_ROWS).min(self.rows);
+            (y0 + 1) * self.stride..(y1 + 1) * self.stride
+        };
+        parallel::map(bands, |y0| f(span(y0))).into_iter().sum()
     }
 
     pub fn or(&self, other: &Self) -> Self {

@@ -57,14 +57,30 @@ pub(crate) fn junctions_after_removal(
 }
 
 /// `N(x)`: the number of vertical runs of foreground in each column.
+///
+/// A run is counted in the row where it starts, so bands of rows count theirs side by side (a
+/// band's first row looks at the row above it, in the band before).
 pub(crate) fn column_runs(mask: &BinaryImage) -> Vec<i32> {
-    let mut runs: Vec<i32> = mask.row(0).iter().map(|&v| i32::from(v)).collect();
-    for y in 1..mask.rows {
-        for ((n, &above), &here) in runs.iter_mut().zip(mask.row(y - 1)).zip(mask.row(y)) {
-            *n += i32::from(here & !above & 1);
+    const BAND_ROWS: usize = 64;
+    let bands: Vec<_> = (0..mask.rows).step_by(BAND_ROWS).collect();
+    let counts = parallel::map(bands, |y0| {
+        let mut runs = vec![0i32; mask.cols];
+        for y in y0..(y0 + BAND_ROWS).min(mask.rows) {
+            // Row -1 is the zero border.
+            let above = &mask.data[mask.index(y, 0) - mask.stride..][..mask.cols];
+            for ((n, &above), &here) in runs.iter_mut().zip(above).zip(mask.row(y)) {
+                *n += i32::from(here & !above & 1);
+            }
+        }
+        runs
+    });
+    let mut total = vec![0i32; mask.cols];
+    for band in counts {
+        for (t, n) in total.iter_mut().zip(band) {
+            *t += n;
         }
     }
-    runs
+    total
 }
 
 /// The overlap columns (at least `min_runs` runs) and, as 0/1 per column, the columns within
@@ -153,6 +169,34 @@ mod tests {
     fn column_runs_count_runs_from_the_top_edge() {
         let mask = parse("#..#\n#.#.\n..#.\n#..#");
         assert_eq!(column_runs(&mask), vec![2, 0, 1, 2]);
+    }
+
+    #[test]
+    fn column_runs_across_bands_match_a_walk_down_each_column() {
+        let mut next = crate::image::test_rng(5);
+        for threads in [1, 2, 3] {
+            let (rows, cols) = (150 + next(100) as usize, 1 + next(40) as usize);
+            let mut mask = BinaryImage::zeros(rows, cols).unwrap();
+            for y in 0..rows {
+                for x in 0..cols {
+                    // Long vertical runs, so that many cross the bands' edges.
+                    let above = y > 0 && mask.row(y - 1)[x] == 1;
+                    mask.row_mut(y)[x] = u8::from(if above { next(10) < 9 } else { next(10) < 2 });
+                }
+            }
+            let walked: Vec<i32> = (0..cols)
+                .map(|x| {
+                    (0..rows)
+                        .filter(|&y| mask.row(y)[x] == 1 && (y == 0 || mask.row(y - 1)[x] == 0))
+                        .count() as i32
+                })
+                .collect();
+            assert_eq!(
+                parallel::run(threads, || column_runs(&mask)),
+                walked,
+                "{threads} threads"
+            );
+        }
     }
 
     #[test]
