@@ -341,7 +341,7 @@ pub fn filter_mask_layers(
         clock = now;
     };
     let mask = BinaryImage::from_view(mask)?;
-    let mask_clean = remove_small_components(&open_cross(&mask), params.min_area);
+    let mask_clean = remove_small_components(open_cross(&mask), params.min_area);
     lap(&mut timings.preprocess);
     let mut skeleton = mask_clean.clone();
     thin_in_place(&mut skeleton, Method::Zhang, None);

@@ -21,16 +21,10 @@ pub(crate) struct BinaryImage {
 }
 
 impl BinaryImage {
-    /// An all-background image; fails for empty axes or sizes beyond 32-bit indexing.
+    /// An all-background image.
+    #[cfg(test)]
     pub fn zeros(rows: usize, cols: usize) -> Result<Self> {
-        if rows == 0 || cols == 0 {
-            return Err(Error::EmptyImage { rows, cols });
-        }
-        let max = u64::from(u32::MAX);
-        let padded = (rows as u64 + 2).saturating_mul(cols as u64 + 2);
-        if padded > max {
-            return Err(Error::ImageTooLarge { rows, cols, max });
-        }
+        Self::check_size(rows, cols)?;
         let stride = cols + 2;
         Ok(Self {
             rows,
@@ -40,10 +34,24 @@ impl BinaryImage {
         })
     }
 
+    /// Fails for empty axes or sizes beyond 32-bit indexing.
+    fn check_size(rows: usize, cols: usize) -> Result<()> {
+        if rows == 0 || cols == 0 {
+            return Err(Error::EmptyImage { rows, cols });
+        }
+        let max = u64::from(u32::MAX);
+        let padded = (rows as u64 + 2).saturating_mul(cols as u64 + 2);
+        if padded > max {
+            return Err(Error::ImageTooLarge { rows, cols, max });
+        }
+        Ok(())
+    }
+
     /// Any non-zero byte is foreground; works for every memory layout of the view.
     pub fn from_view(view: ArrayView2<'_, u8>) -> Result<Self> {
         let (rows, cols) = view.dim();
-        let mut image = Self::zeros(rows, cols)?;
+        Self::check_size(rows, cols)?;
+        let mut image = Self::scratch(rows, cols);
         let stride = image.stride;
         parallel::for_each_row(&mut image.data, stride, rows, |y, dst| {
             let src = view.row(y);
@@ -69,8 +77,13 @@ impl BinaryImage {
     /// An image of the same shape whose inner pixels are arbitrary (the border is 0), for
     /// producers that write every inner pixel: it skips zeroing a reused buffer.
     pub fn scratch_like(&self) -> Self {
-        let mut data = buffers::take_dirty(self.data.len());
-        let (stride, rows) = (self.stride, self.rows);
+        Self::scratch(self.rows, self.cols)
+    }
+
+    /// [`Self::scratch_like`] of a `rows x cols` image (a size `check_size` accepts).
+    fn scratch(rows: usize, cols: usize) -> Self {
+        let stride = cols + 2;
+        let mut data = buffers::take_dirty((rows + 2) * stride);
         data[..stride].fill(0);
         data[(rows + 1) * stride..].fill(0);
         for y in 1..=rows {
@@ -79,7 +92,7 @@ impl BinaryImage {
         }
         Self {
             rows,
-            cols: self.cols,
+            cols,
             stride,
             data,
         }

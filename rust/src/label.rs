@@ -29,13 +29,30 @@ impl Components {
     }
 
     /// The image of the components whose label `keep` accepts.
-    pub fn paint(&self, like: &BinaryImage, keep: impl Fn(usize) -> bool) -> BinaryImage {
-        let mut out = like.zeros_like();
-        for (run, &label) in self.runs.iter().zip(&self.labels) {
-            if keep(label as usize) {
-                out.row_mut(run.row as usize)[run.start as usize..run.end as usize].fill(1);
+    ///
+    /// Bands of rows are painted side by side: the runs are in raster order, so each band's
+    /// runs are one slice of them.
+    pub fn paint(&self, like: &BinaryImage, keep: impl Fn(usize) -> bool + Sync) -> BinaryImage {
+        let mut out = like.scratch_like();
+        let (rows, stride) = (like.rows, like.stride);
+        let bands: Vec<_> = out.data[stride..(rows + 1) * stride]
+            .chunks_mut(PAINT_BAND_ROWS * stride)
+            .enumerate()
+            .collect();
+        parallel::map(bands, |(b, band)| {
+            let first = (b * PAINT_BAND_ROWS) as u32;
+            band.fill(0);
+            let from = self.runs.partition_point(|r| r.row < first);
+            let to = self
+                .runs
+                .partition_point(|r| r.row < first + PAINT_BAND_ROWS as u32);
+            for (run, &label) in self.runs[from..to].iter().zip(&self.labels[from..to]) {
+                if keep(label as usize) {
+                    let row = (run.row - first) as usize * stride + 1;
+                    band[row + run.start as usize..row + run.end as usize].fill(1);
+                }
             }
-        }
+        });
         out
     }
 }
@@ -52,6 +69,9 @@ pub(crate) fn label8_excluding(image: &BinaryImage, exclude: &BinaryImage) -> Co
 
 /// Rows per band of the run extraction, which the workers share.
 const LABEL_BAND_ROWS: usize = 64;
+
+/// Rows per band of [`Components::paint`].
+const PAINT_BAND_ROWS: usize = 64;
 
 fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components {
     // Bands of rows find their runs and join those of their own adjacent rows side by side;
@@ -177,9 +197,16 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
     }
 }
 
-/// `image` without its components of at most `max_removed` pixels.
-pub(crate) fn remove_small_components(image: &BinaryImage, max_removed: u32) -> BinaryImage {
-    keep_large(label8(image), image, max_removed)
+/// `image` without its components of at most `max_removed` pixels, which are cleared in place
+/// (there are few of them, if any).
+pub(crate) fn remove_small_components(mut image: BinaryImage, max_removed: u32) -> BinaryImage {
+    let components = label8(&image);
+    for (run, &label) in components.runs.iter().zip(&components.labels) {
+        if components.sizes[label as usize] <= u64::from(max_removed) {
+            image.row_mut(run.row as usize)[run.start as usize..run.end as usize].fill(0);
+        }
+    }
+    image
 }
 
 /// The components of `components` (of an image like `like`) with more than `max_removed` pixels.
@@ -240,10 +267,13 @@ mod tests {
     fn small_components_go_at_or_below_the_threshold() {
         let img = parse("##...\n##..#\n.....\n###..");
         assert_eq!(
-            render(&remove_small_components(&img, 3)),
+            render(&remove_small_components(img.clone(), 3)),
             "##...\n##...\n.....\n....."
         );
-        assert_eq!(render(&remove_small_components(&img, 0)), render(&img));
+        assert_eq!(
+            render(&remove_small_components(img.clone(), 0)),
+            render(&img)
+        );
     }
 
     #[test]
@@ -277,6 +307,33 @@ mod tests {
             assert_eq!(fused.runs, direct.runs, "case {case}");
             assert_eq!(fused.labels, direct.labels, "case {case}");
             assert_eq!(fused.sizes, direct.sizes, "case {case}");
+        }
+    }
+
+    #[test]
+    fn painting_in_bands_matches_painting_run_by_run() {
+        let mut next = crate::image::test_rng(12);
+        for threads in [1, 2, 3] {
+            let (rows, cols) = (100 + next(200) as usize, 1 + next(60) as usize);
+            let mut img = BinaryImage::zeros(rows, cols).unwrap();
+            for y in 0..rows {
+                for x in 0..cols {
+                    img.row_mut(y)[x] = u8::from(next(10) < 4);
+                }
+            }
+            let c = label8(&img);
+            let keep = |l: usize| l % 3 != 1;
+            let mut expected = img.zeros_like();
+            for (run, &label) in c.runs.iter().zip(&c.labels) {
+                if keep(label as usize) {
+                    expected.row_mut(run.row as usize)[run.start as usize..run.end as usize]
+                        .fill(1);
+                }
+            }
+            let painted = crate::parallel::run(threads, || c.paint(&img, keep));
+            assert_eq!(painted.data, expected.data, "{threads} threads");
+            let all = crate::parallel::run(threads, || c.paint(&img, |_| true));
+            assert_eq!(all.data, img.data, "{threads} threads");
         }
     }
 

@@ -7,40 +7,68 @@ use crate::parallel;
 /// Opening by the 3x3 cross, equal to `cv2.morphologyEx(m, cv2.MORPH_OPEN, cross)`.
 ///
 /// OpenCV's default border makes pixels outside the image foreground for the erosion (so the
-/// image edge erodes nothing) and background for the dilation.
+/// image edge erodes nothing) and background for the dilation. Bands of rows run side by side,
+/// each keeping the three eroded rows its current output row needs, so the eroded image is
+/// never written out (a band erodes its two neighbouring rows too).
 pub(crate) fn open_cross(image: &BinaryImage) -> BinaryImage {
-    let mut outside_foreground = image.clone();
     let (rows, stride) = (image.rows, image.stride);
-    let last_row = (rows + 1) * stride;
-    outside_foreground.data[..stride].fill(1);
-    outside_foreground.data[last_row..].fill(1);
-    for y in 1..=rows {
-        outside_foreground.data[y * stride] = 1;
-        outside_foreground.data[y * stride + stride - 1] = 1;
-    }
-    let eroded = cross_filter(&outside_foreground, |c, l, r, u, d| c & l & r & u & d);
-    cross_filter(&eroded, |c, l, r, u, d| c | l | r | u | d)
-}
-
-/// Applies `op(centre, left, right, up, down)` at every pixel; the border of the output is 0.
-fn cross_filter(
-    image: &BinaryImage,
-    op: impl Fn(u8, u8, u8, u8, u8) -> u8 + Sync + Send,
-) -> BinaryImage {
     let mut out = image.scratch_like();
-    let (s, cols, data) = (image.stride, image.cols, &image.data);
-    parallel::for_each_row(&mut out.data, s, image.rows, |y, row| {
-        let c = (y + 1) * s + 1;
-        let (mid, up, down) = (
-            &data[c - 1..c + cols + 1],
-            &data[c - s..c - s + cols],
-            &data[c + s..c + s + cols],
-        );
-        for x in 0..cols {
-            row[x] = op(mid[x + 1], mid[x], mid[x + 2], up[x], down[x]);
+    let bands: Vec<_> = out.data[stride..(rows + 1) * stride]
+        .chunks_mut(OPEN_BAND_ROWS * stride)
+        .enumerate()
+        .collect();
+    parallel::map(bands, |(b, band)| {
+        let first = b * OPEN_BAND_ROWS;
+        // Eroded rows y - 1, y and y + 1 with a background cell at each end, rows outside the
+        // image all background.
+        let mut ring = [vec![0u8; stride], vec![0u8; stride], vec![0u8; stride]];
+        let ones = vec![1u8; image.cols];
+        if first > 0 {
+            erode_row(image, first - 1, &ones, &mut ring[0]);
+        }
+        erode_row(image, first, &ones, &mut ring[1]);
+        for (i, row) in band.chunks_mut(stride).enumerate() {
+            let y = first + i;
+            if y + 1 < rows {
+                erode_row(image, y + 1, &ones, &mut ring[2]);
+            } else {
+                ring[2].fill(0);
+            }
+            let [up, mid, down] = &ring;
+            for (x, o) in row[1..stride - 1].iter_mut().enumerate() {
+                *o = mid[x + 1] | mid[x] | mid[x + 2] | up[x + 1] | down[x + 1];
+            }
+            ring.rotate_left(1);
         }
     });
     out
+}
+
+/// Rows per band of [`open_cross`].
+const OPEN_BAND_ROWS: usize = 32;
+
+/// Erosion of row `y` by the 3x3 cross, outside the image foreground, into `out[1..=cols]`.
+fn erode_row(image: &BinaryImage, y: usize, ones: &[u8], out: &mut [u8]) {
+    let (rows, cols) = (image.rows, image.cols);
+    let up = if y == 0 { ones } else { image.row(y - 1) };
+    let down = if y + 1 == rows {
+        ones
+    } else {
+        image.row(y + 1)
+    };
+    let start = image.index(y, 0);
+    // The row with its two (background) border cells.
+    let mid = &image.data[start - 1..start + cols + 1];
+    for x in 0..cols {
+        out[x + 1] = mid[x + 1] & mid[x] & mid[x + 2] & up[x] & down[x];
+    }
+    // At the image's left and right edges the missing neighbour counts as foreground.
+    let inside = |x: usize| mid[x + 1];
+    out[1] = inside(0) & up[0] & down[0] & if cols > 1 { inside(1) } else { 1 };
+    out[cols] = inside(cols - 1)
+        & up[cols - 1]
+        & down[cols - 1]
+        & if cols > 1 { inside(cols - 2) } else { 1 };
 }
 
 /// Dilation by a `k x k` square anchored at `(k / 2, k / 2)`, equal to `cv2.dilate(m, np.ones((k, k)))`.
@@ -163,6 +191,58 @@ mod tests {
     fn opening_a_plus_keeps_it() {
         let plus = ".#.\n###\n.#.";
         assert_eq!(render(&open_cross(&parse(plus))), plus);
+    }
+
+    #[test]
+    fn opening_in_bands_equals_the_definition() {
+        let mut next = crate::image::test_rng(21);
+        for case in 0..12 {
+            let (rows, cols) = (1 + next(120) as usize, 1 + next(40) as usize);
+            let mut img = BinaryImage::zeros(rows, cols).unwrap();
+            for y in 0..rows {
+                for x in 0..cols {
+                    img.row_mut(y)[x] = u8::from(next(10) < 7);
+                }
+            }
+            // Outside the image: foreground for the erosion, background for the dilation.
+            let at = |im: &BinaryImage, y: isize, x: isize, outside: u8| {
+                if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
+                    outside
+                } else {
+                    im.row(y as usize)[x as usize]
+                }
+            };
+            let cross = [(0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)];
+            let mut eroded = img.zeros_like();
+            let mut expected = img.zeros_like();
+            for y in 0..rows {
+                for x in 0..cols {
+                    let (yi, xi) = (y as isize, x as isize);
+                    eroded.row_mut(y)[x] = u8::from(
+                        cross
+                            .iter()
+                            .all(|&(dy, dx)| at(&img, yi + dy, xi + dx, 1) == 1),
+                    );
+                }
+            }
+            for y in 0..rows {
+                for x in 0..cols {
+                    let (yi, xi) = (y as isize, x as isize);
+                    expected.row_mut(y)[x] = u8::from(
+                        cross
+                            .iter()
+                            .any(|&(dy, dx)| at(&eroded, yi + dy, xi + dx, 0) == 1),
+                    );
+                }
+            }
+            for threads in [1, 2, 3] {
+                let got = parallel::run(threads, || open_cross(&img));
+                assert_eq!(
+                    got.data, expected.data,
+                    "case {case} ({rows}x{cols}), {threads} threads"
+                );
+            }
+        }
     }
 
     #[test]
