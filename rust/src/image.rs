@@ -276,6 +276,12 @@ pub(crate) fn count_set(bytes: &[u8]) -> u64 {
         .sum()
 }
 
+/// Whether a slice of 0/1 bytes holds a 1: an OR over all of it, which vectorizes, where an
+/// early exit (`contains`) goes byte by byte.
+pub(crate) fn any_set(bytes: &[u8]) -> bool {
+    bytes.iter().fold(0, |acc, &v| acc | v) != 0
+}
+
 /// Calls `f(start, end)` for every run `start..end` of foreground in a row of 0/1 bytes.
 ///
 /// Masks are mostly long stretches of one value, so it steps eight bytes at a time through them.

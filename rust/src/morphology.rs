@@ -1,7 +1,7 @@
 //! Binary morphology with OpenCV's border conventions: the 3x3-cross opening of stage 1 and the
 //! k x k box dilation (anchor `k / 2`) of stage 6, both in time independent of the kernel size.
 
-use crate::image::BinaryImage;
+use crate::image::{any_set, BinaryImage};
 use crate::parallel;
 
 /// Opening by the 3x3 cross, equal to `cv2.morphologyEx(m, cv2.MORPH_OPEN, cross)`.
@@ -77,17 +77,30 @@ fn erode_row(image: &BinaryImage, y: usize, ones: &[u8], out: &mut [u8]) {
 /// columns, clipped to the image. Separable: rows first, then a sliding count down the columns.
 pub(crate) fn dilate_box(image: &BinaryImage, k: u32) -> BinaryImage {
     let (before, after) = box_reach(k);
-    let mut horizontal = image.zeros_like();
     let (rows, cols, stride) = (image.rows, image.cols, image.stride);
-    let occupied: Vec<bool> = (0..rows).map(|y| image.row(y).contains(&1)).collect();
-    parallel::for_each_row(&mut horizontal.data, stride, rows, |y, row| {
-        if occupied[y] {
-            dilate_line(image.row(y), row, before, after);
-        }
+    // Junctions are sparse: only their rows are dilated horizontally, each into its own slot,
+    // and the output is the one full-size image written.
+    let occupied: Vec<usize> = (0..rows).filter(|&y| any_set(image.row(y))).collect();
+    let mut slot_of = vec![usize::MAX; rows];
+    for (slot, &y) in occupied.iter().enumerate() {
+        slot_of[y] = slot;
+    }
+    let mut horizontal = vec![0u8; occupied.len() * cols];
+    let lines: Vec<_> = horizontal.chunks_mut(cols).zip(&occupied).collect();
+    parallel::map(lines, |(line, &y)| {
+        dilate_line(image.row(y), line, before, after)
     });
+    let lines = Lines {
+        horizontal: &horizontal,
+        slot_of: &slot_of,
+        cols,
+        before,
+        after,
+    };
     // Output row y is the OR of horizontal rows y - after ..= y + before: a count per column
-    // slides down each band of rows, started from the band's first window.
-    let mut out = image.zeros_like();
+    // slides down each band of rows, started from the band's first window. A column's count is
+    // at most the window's height, so the default box counts in bytes, 16 to a vector lane.
+    let mut out = image.scratch_like();
     let bands = parallel::current_threads().min(rows);
     let band_rows = rows.div_ceil(bands);
     let items: Vec<(usize, &mut [u8])> = out.data[stride..(rows + 1) * stride]
@@ -95,52 +108,88 @@ pub(crate) fn dilate_box(image: &BinaryImage, k: u32) -> BinaryImage {
         .enumerate()
         .map(|(b, chunk)| (b * band_rows, chunk))
         .collect();
-    let horizontal = &horizontal;
+    let bytes_suffice = (before + after + 1).min(rows) <= usize::from(u8::MAX);
     parallel::map(items, |(first, chunk)| {
-        let update = |counts: &mut [u32], r: usize, add: bool| {
-            let row = horizontal.row(r);
-            // Two loops rather than a branch inside one, so that each vectorizes.
-            if add {
-                counts
-                    .iter_mut()
-                    .zip(row)
-                    .for_each(|(c, &v)| *c += u32::from(v));
-            } else {
-                counts
-                    .iter_mut()
-                    .zip(row)
-                    .for_each(|(c, &v)| *c -= u32::from(v));
-            }
-        };
-        let mut counts = vec![0u32; cols];
-        let mut busy_in_window = 0usize;
-        let window = first.saturating_sub(after)..(first + before + 1).min(rows);
-        for r in window.filter(|&r| occupied[r]) {
-            update(&mut counts, r, true);
-            busy_in_window += 1;
-        }
-        for (i, row) in chunk.chunks_mut(stride).enumerate() {
-            let y = first + i;
-            if busy_in_window > 0 {
-                for (o, &c) in row[1..=cols].iter_mut().zip(&counts) {
-                    *o = u8::from(c > 0);
-                }
-            }
-            if let Some(enter) = y.checked_add(before + 1).filter(|&r| r < rows) {
-                if occupied[enter] {
-                    update(&mut counts, enter, true);
-                    busy_in_window += 1;
-                }
-            }
-            if let Some(leave) = y.checked_sub(after) {
-                if occupied[leave] {
-                    update(&mut counts, leave, false);
-                    busy_in_window -= 1;
-                }
-            }
+        if bytes_suffice {
+            lines.slide::<u8>(first, chunk, stride);
+        } else {
+            lines.slide::<u32>(first, chunk, stride);
         }
     });
     out
+}
+
+/// The horizontally dilated occupied rows of [`dilate_box`], and the box's vertical reach.
+struct Lines<'a> {
+    horizontal: &'a [u8],
+    /// Each image row's slot in `horizontal`, `usize::MAX` for an empty row.
+    slot_of: &'a [usize],
+    cols: usize,
+    before: usize,
+    after: usize,
+}
+
+impl Lines<'_> {
+    fn row(&self, y: usize) -> Option<&[u8]> {
+        let slot = self.slot_of[y];
+        (slot != usize::MAX).then(|| &self.horizontal[slot * self.cols..][..self.cols])
+    }
+
+    /// Writes output rows `first..` into `chunk` (padded rows of `stride`), counting in `C`.
+    fn slide<C>(&self, first: usize, chunk: &mut [u8], stride: usize)
+    where
+        C: Copy + Default + PartialEq + From<u8> + std::ops::AddAssign + std::ops::SubAssign,
+    {
+        let (rows, cols, before, after) = (self.slot_of.len(), self.cols, self.before, self.after);
+        let mut counts = vec![C::default(); cols];
+        let mut busy_in_window = 0usize;
+        // Two loops rather than a branch inside one, so that each vectorizes.
+        let enter = |counts: &mut [C], row: &[u8]| {
+            counts
+                .iter_mut()
+                .zip(row)
+                .for_each(|(c, &v)| *c += C::from(v));
+        };
+        let leave = |counts: &mut [C], row: &[u8]| {
+            counts
+                .iter_mut()
+                .zip(row)
+                .for_each(|(c, &v)| *c -= C::from(v));
+        };
+        let window = first.saturating_sub(after)..(first + before + 1).min(rows);
+        for row in window.filter_map(|r| self.row(r)) {
+            enter(&mut counts, row);
+            busy_in_window += 1;
+        }
+        // Only an occupied row entering or leaving the window changes the output row, so
+        // between such events the row above is copied rather than recomputed.
+        let mut changed = true;
+        for i in 0..chunk.len() / stride {
+            let y = first + i;
+            let out = i * stride + 1..i * stride + 1 + cols;
+            if busy_in_window == 0 {
+                chunk[out].fill(0);
+            } else if changed {
+                for (o, &c) in chunk[out].iter_mut().zip(&counts) {
+                    *o = u8::from(c != C::default());
+                }
+            } else {
+                chunk.copy_within(out.start - stride..out.end - stride, out.start);
+            }
+            changed = false;
+            let entering = y.checked_add(before + 1).filter(|&r| r < rows);
+            if let Some(row) = entering.and_then(|r| self.row(r)) {
+                enter(&mut counts, row);
+                busy_in_window += 1;
+                changed = true;
+            }
+            if let Some(row) = y.checked_sub(after).and_then(|r| self.row(r)) {
+                leave(&mut counts, row);
+                busy_in_window -= 1;
+                changed = true;
+            }
+        }
+    }
 }
 
 /// How far a `k x k` box with OpenCV's anchor reaches before and after its pixel.
@@ -304,6 +353,23 @@ mod tests {
                 let got = parallel::run(threads, || dilate_box(&img, k));
                 assert_eq!(render(&got), render(&expected), "k {k}, {threads} threads");
             }
+        }
+    }
+
+    #[test]
+    fn tall_windows_count_past_a_byte() {
+        // 256 occupied rows inside one window: a byte count would wrap to 0.
+        let (rows, cols) = (256, 3);
+        let mut img = BinaryImage::zeros(rows, cols).unwrap();
+        for y in 0..rows {
+            img.row_mut(y)[0] = 1;
+        }
+        for threads in [1, 2] {
+            let got = parallel::run(threads, || dilate_box(&img, 1001));
+            assert_eq!(got.count(), (rows * cols) as u64, "{threads} threads");
+            // A 3 x 3 box counts in bytes and reaches column 1.
+            let near = parallel::run(threads, || dilate_box(&img, 3));
+            assert_eq!(near.count(), (rows * 2) as u64, "{threads} threads");
         }
     }
 

@@ -10,9 +10,10 @@ use crate::parallel;
 /// For thresholds of 9 or more only skeleton pixels qualify (their own weight is 10, the eight
 /// neighbours together give at most 8); 13 means at least three skeleton neighbours.
 pub(crate) fn junctions(skeleton: &BinaryImage, threshold: u32) -> BinaryImage {
-    let mut out = skeleton.zeros_like();
+    let mut out = skeleton.scratch_like();
     let (s, cols, data) = (skeleton.stride, skeleton.cols, &skeleton.data);
     parallel::for_each_row(&mut out.data, s, skeleton.rows, |y, row| {
+        row.fill(0);
         let start = (y + 1) * s + 1;
         for_each_run(&data[start..start + cols], |a, b| {
             for (x, out) in row.iter_mut().enumerate().take(b).skip(a) {
