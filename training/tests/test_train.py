@@ -139,6 +139,17 @@ class _Killed(BaseException):
     """Stands for SIGKILL: nothing after it runs, not even an except clause."""
 
 
+def test_boundary_weight_scales_bom(data: Path, tmp_path: Path) -> None:
+    def losses(name: str, *extra: str) -> list[tuple[str, str]]:
+        assert train.main(_args(data, tmp_path / name, "--epochs", "1", *extra)) == 0
+        return [(r["loss"], r["loss_seg"]) for r in _rows(tmp_path / name / "metrics.csv")]
+
+    # Weight 0 trains exactly as without BOM; the paper's 5.0 does not.
+    without = losses("plain", "--model", "gcblock+ssppm")
+    assert losses("zero", "--boundary-weight", "0") == without
+    assert losses("paper", "--boundary-weight", "5") != without
+
+
 def test_killed_run_resumes_bit_for_bit(
     data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -296,8 +307,11 @@ def test_bad_input_is_one_line_exit_2(
     assert "not a folder" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--scale", "2", "1")) == 2
     assert "--scale" in capsys.readouterr().err
-    assert train.main(_args(data, tmp_path / "r", "--boundary-warmup", "-1")) == 2
-    assert "--boundary-start and --boundary-warmup" in capsys.readouterr().err
+    for flag in ("--boundary-warmup", "--boundary-weight"):
+        assert train.main(_args(data, tmp_path / "r", flag, "-1")) == 2
+        assert "--boundary-weight must be >= 0" in capsys.readouterr().err
+    assert train.main(_args(data, tmp_path / "r", "--boundary-weight", "nan")) == 2
+    assert "--boundary-weight must be >= 0" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--init", str(tmp_path / "x.pt"))) == 2
     assert "no checkpoint" in capsys.readouterr().err
     assert train.main(_args(data, tmp_path / "r", "--resume", "--init", "x.pt")) == 2

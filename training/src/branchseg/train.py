@@ -149,6 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
         "value (0: full weight at once, as the paper)",
     )
     o.add_argument(
+        "--boundary-weight",
+        type=float,
+        default=5.0,
+        help="BOM's full boundary-loss weight (5.0, as the paper; it only acts on models with "
+        "bom in --model)",
+    )
+    o.add_argument(
         "--amp", choices=("auto", "on", "off"), default="auto", help="auto: on for CUDA only"
     )
     o.add_argument("--seed", type=int, default=0)
@@ -188,8 +195,8 @@ def _check_args(a: argparse.Namespace) -> None:
         )
     if a.resume and a.init is not None:
         raise UsageError("--init starts a new run from weights, --resume continues one: not both")
-    if a.boundary_warmup < 0 or a.boundary_start < 0:
-        raise UsageError("--boundary-start and --boundary-warmup must be >= 0")
+    if a.boundary_warmup < 0 or a.boundary_start < 0 or not a.boundary_weight >= 0:
+        raise UsageError("--boundary-start, --boundary-warmup and --boundary-weight must be >= 0")
     if a.patience < 1 or a.min_delta < 0 or a.val_every < 1 or a.workers < 0:
         raise UsageError("need --patience >= 1, --min-delta >= 0, --val-every >= 1, --workers >= 0")
     if not 0 < a.scale[0] <= a.scale[1]:
@@ -372,7 +379,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     from branchseg.models import build_model
 
     model = build_model(config).to(device)
-    criterion = SegmentationLoss(config.bom, ignore_index=IGNORE_INDEX)
+    criterion = SegmentationLoss(
+        config.bom, ignore_index=IGNORE_INDEX, boundary_weight=args.boundary_weight
+    )
     full_boundary = criterion.boundary_weight
     optimizer: torch.optim.Optimizer
     if args.optimizer == "adamw":
