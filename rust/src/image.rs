@@ -284,13 +284,16 @@ pub(crate) fn any_set(bytes: &[u8]) -> bool {
 
 /// Calls `f(start, end)` for every run `start..end` of foreground in a row of 0/1 bytes.
 ///
-/// Masks are mostly long stretches of one value, so it steps eight bytes at a time through them.
+/// Masks are mostly long stretches of one value, so it steps through them 32 or 8 bytes at a time.
 pub(crate) fn for_each_run(row: &[u8], mut f: impl FnMut(usize, usize)) {
     const ALL_SET: u64 = 0x0101_0101_0101_0101;
     let word = |x: usize| u64::from_ne_bytes(row[x..x + 8].try_into().expect("8 bytes"));
     let n = row.len();
     let mut x = 0;
     while x < n {
+        while x + 32 <= n && !any_set(&row[x..x + 32]) {
+            x += 32;
+        }
         while x + 8 <= n && word(x) == 0 {
             x += 8;
         }
