@@ -12,7 +12,6 @@ use crate::label::{
     components_touching, keep_large, label8, label8_excluding, remove_small_components,
 };
 use crate::morphology::{dilate_box, open_cross};
-use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 
@@ -414,7 +413,7 @@ pub fn filter_mask_layers(
         clearance_conflicts: clearance.as_ref().map_or(0, |c| c.conflicts),
         pruned_spurs: clearance.as_ref().map_or(0, |c| c.pruned_spurs),
     };
-    // One output array per layer asked for, converted side by side.
+    // One output array per layer asked for (each converted in parallel bands of rows).
     let images = [
         &mask_clean,
         &skeleton,
@@ -430,7 +429,10 @@ pub fn filter_mask_layers(
         .map(|(&(_, l), image)| (l, image))
         .collect();
     let [mask_clean, skeleton, junctions, overlap_buffer, junction_buffer, skeleton_refined, mask_filtered]: [Option<Array2<bool>>; 7] =
-        parallel::map(wanted, |(which, image)| layers.contains(which).then(|| image.to_array()))
+        wanted
+            .into_iter()
+            .map(|(which, image)| layers.contains(which).then(|| image.to_array()))
+            .collect::<Vec<_>>()
             .try_into()
             .expect("seven layers");
     let mut output = FilterOutput {

@@ -5,7 +5,7 @@
 
 use std::ops::Range;
 
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2, Axis};
 
 use crate::error::{Error, Result};
 use crate::parallel;
@@ -179,15 +179,27 @@ impl BinaryImage {
         out
     }
 
-    /// The unpadded image as an owned `bool` array.
+    /// The unpadded image as an owned `bool` array, converted in parallel bands of rows.
     pub fn to_array(&self) -> Array2<bool> {
-        // Written once, row by row, with no zero-fill first; the filter converts its layers in
-        // parallel with each other.
-        let mut out = Vec::with_capacity(self.rows * self.cols);
-        for y in 0..self.rows {
-            out.extend(self.row(y).iter().map(|&v| v != 0));
-        }
-        Array2::from_shape_vec((self.rows, self.cols), out).expect("shape matches length")
+        const BAND_ROWS: usize = 64;
+        // Written once, with no zero-fill first.
+        let mut out = Array2::<bool>::uninit((self.rows, self.cols));
+        let bands: Vec<_> = out
+            .axis_chunks_iter_mut(Axis(0), BAND_ROWS)
+            .enumerate()
+            .collect();
+        parallel::map(bands, |(b, mut band)| {
+            for (i, mut row) in band.rows_mut().into_iter().enumerate() {
+                let row = row
+                    .as_slice_mut()
+                    .expect("rows of a fresh array are contiguous");
+                for (o, &v) in row.iter_mut().zip(self.row(b * BAND_ROWS + i)) {
+                    o.write(v != 0);
+                }
+            }
+        });
+        // SAFETY: the bands cover every row, and each row was written in full (`cols` values).
+        unsafe { out.assume_init() }
     }
 }
 
