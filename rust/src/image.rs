@@ -133,6 +133,17 @@ impl BinaryImage {
         self.sum_bands(|span| count_set(&self.data[span]))
     }
 
+    /// The number of foreground pixels in each row.
+    pub fn row_counts(&self) -> Vec<u64> {
+        let bands: Vec<_> = (0..self.rows).step_by(SUM_BAND_ROWS).collect();
+        parallel::map(bands, |y0| {
+            (y0..(y0 + SUM_BAND_ROWS).min(self.rows))
+                .map(|y| count_set(self.row(y)))
+                .collect::<Vec<_>>()
+        })
+        .concat()
+    }
+
     /// `self AND NOT other`, pixel by pixel.
     #[cfg(test)]
     pub fn and_not(&self, other: &Self) -> Self {
@@ -155,10 +166,9 @@ impl BinaryImage {
     /// background, included), in parallel: the filter's statistics count seven full-size images
     /// per frame, and one core reading them all takes a tenth of a frame.
     fn sum_bands(&self, f: impl Fn(Range<usize>) -> u64 + Sync + Send) -> u64 {
-        const BAND_ROWS: usize = 64;
-        let bands: Vec<_> = (0..self.rows).step_by(BAND_ROWS).collect();
+        let bands: Vec<_> = (0..self.rows).step_by(SUM_BAND_ROWS).collect();
         let span = |y0: usize| {
-            let y1 = (y0 + BAND_ROWS).min(self.rows);
+            let y1 = (y0 + SUM_BAND_ROWS).min(self.rows);
             (y0 + 1) * self.stride..(y1 + 1) * self.stride
         };
         parallel::map(bands, |y0| f(span(y0))).into_iter().sum()
@@ -202,6 +212,9 @@ impl BinaryImage {
         unsafe { out.assume_init() }
     }
 }
+
+/// Rows per band of the parallel counts.
+const SUM_BAND_ROWS: usize = 64;
 
 fn binarize<'a>(dst: &mut [u8], src: impl IntoIterator<Item = &'a u8>) {
     for (d, &s) in dst.iter_mut().zip(src) {

@@ -24,7 +24,7 @@ use std::sync::{Mutex, RwLock};
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
-use crate::image::{buffers, count_set, for_each_run, neighbours, BinaryImage};
+use crate::image::{buffers, for_each_run, neighbours, BinaryImage};
 use crate::parallel;
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
@@ -165,7 +165,7 @@ fn thin_from(
             let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
             // The work is one judgement or more per foreground pixel, so bands of equal
             // foreground keep the workers equally busy far better than bands of equal height.
-            let weights: Vec<u64> = (0..rows).map(|y| count_set(image.row(y)) + 1).collect();
+            let weights: Vec<u64> = image.row_counts().iter().map(|n| n + 1).collect();
             let ranges = parallel::balanced_bands(&weights, workers);
             let bands: Vec<_> = split_rows(&mut flag_bytes, &ranges, stride)
                 .into_iter()
