@@ -164,7 +164,7 @@ impl BinaryImage {
 
     /// `f(span)` summed over the buffer spans of bands of whole rows (border bytes, which are
     /// background, included), in parallel: the filter's statistics count seven full-size images
-    /// per frame, and one core reading them all takes a tenth of a frame.
+    /// per frame, 0.3 ms of reading for one core at 720x1280.
     fn sum_bands(&self, f: impl Fn(Range<usize>) -> u64 + Sync + Send) -> u64 {
         let bands: Vec<_> = (0..self.rows).step_by(SUM_BAND_ROWS).collect();
         let span = |y0: usize| {
