@@ -380,6 +380,23 @@ pub(crate) fn test_rng(seed: u64) -> impl FnMut(u64) -> u64 {
     }
 }
 
+/// A `rows x cols` test image whose pixels are foreground with probability `tenths / 10`.
+#[cfg(test)]
+pub(crate) fn random_image(
+    next: &mut impl FnMut(u64) -> u64,
+    rows: usize,
+    cols: usize,
+    tenths: u64,
+) -> BinaryImage {
+    let mut img = BinaryImage::zeros(rows, cols).unwrap();
+    for y in 0..rows {
+        for x in 0..cols {
+            img.row_mut(y)[x] = u8::from(next(10) < tenths);
+        }
+    }
+    img
+}
+
 /// Parses an ASCII-art image (`#` foreground, `.` background) for the unit tests.
 #[cfg(test)]
 pub(crate) fn parse(art: &str) -> BinaryImage {

@@ -315,12 +315,7 @@ mod tests {
         let mut next = crate::image::test_rng(12);
         for threads in [1, 2, 3] {
             let (rows, cols) = (100 + next(200) as usize, 1 + next(60) as usize);
-            let mut img = BinaryImage::zeros(rows, cols).unwrap();
-            for y in 0..rows {
-                for x in 0..cols {
-                    img.row_mut(y)[x] = u8::from(next(10) < 4);
-                }
-            }
+            let img = crate::image::random_image(&mut next, rows, cols, 4);
             let c = label8(&img);
             let keep = |l: usize| l % 3 != 1;
             let mut expected = img.zeros_like();

@@ -247,43 +247,32 @@ mod tests {
         let mut next = crate::image::test_rng(21);
         for case in 0..12 {
             let (rows, cols) = (1 + next(120) as usize, 1 + next(40) as usize);
-            let mut img = BinaryImage::zeros(rows, cols).unwrap();
-            for y in 0..rows {
-                for x in 0..cols {
-                    img.row_mut(y)[x] = u8::from(next(10) < 7);
+            let img = crate::image::random_image(&mut next, rows, cols, 7);
+            // `all` (erosion) or any (dilation) of the cross around each pixel, with pixels
+            // outside the image counted as `outside`.
+            let cross_op = |im: &BinaryImage, outside: u8, all: bool| {
+                let at = |y: isize, x: isize| {
+                    if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
+                        outside
+                    } else {
+                        im.row(y as usize)[x as usize]
+                    }
+                };
+                let mut out = im.zeros_like();
+                for y in 0..rows {
+                    for x in 0..cols {
+                        let (yi, xi) = (y as isize, x as isize);
+                        let mut set = [(0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)]
+                            .iter()
+                            .map(|&(dy, dx)| at(yi + dy, xi + dx) == 1);
+                        out.row_mut(y)[x] =
+                            u8::from(if all { set.all(|v| v) } else { set.any(|v| v) });
+                    }
                 }
-            }
-            // Outside the image: foreground for the erosion, background for the dilation.
-            let at = |im: &BinaryImage, y: isize, x: isize, outside: u8| {
-                if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
-                    outside
-                } else {
-                    im.row(y as usize)[x as usize]
-                }
+                out
             };
-            let cross = [(0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)];
-            let mut eroded = img.zeros_like();
-            let mut expected = img.zeros_like();
-            for y in 0..rows {
-                for x in 0..cols {
-                    let (yi, xi) = (y as isize, x as isize);
-                    eroded.row_mut(y)[x] = u8::from(
-                        cross
-                            .iter()
-                            .all(|&(dy, dx)| at(&img, yi + dy, xi + dx, 1) == 1),
-                    );
-                }
-            }
-            for y in 0..rows {
-                for x in 0..cols {
-                    let (yi, xi) = (y as isize, x as isize);
-                    expected.row_mut(y)[x] = u8::from(
-                        cross
-                            .iter()
-                            .any(|&(dy, dx)| at(&eroded, yi + dy, xi + dx, 0) == 1),
-                    );
-                }
-            }
+            // Outside the image: foreground for the erosion, background for the dilation.
+            let expected = cross_op(&cross_op(&img, 1, true), 0, false);
             for threads in [1, 2, 3] {
                 let got = parallel::run(threads, || open_cross(&img));
                 assert_eq!(
