@@ -308,11 +308,14 @@ def test_a_real_ctrl_c_finishes_the_frame_at_hand(
     write_video(source, frames=6)
     _on_the_third_frame(monkeypatch, lambda: os.kill(os.getpid(), signal.SIGINT))
     outdir = tmp_path / "out"
+    # Whatever the handler was (a shell starts background jobs with SIGINT ignored), the run
+    # puts it back.
+    before = signal.getsignal(signal.SIGINT)
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model)]) == 130
     assert all(path.is_file() for path in frame_files(outdir, "frame_000002"))
     assert not (outdir / "frame_000003_mask.png").exists()
     assert json.loads((outdir / "run.json").read_text(encoding="utf-8"))["frames"] == 3
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def _error_cases(tmp_path: Path, model: Path) -> dict[str, tuple[list[str], str]]:
