@@ -423,15 +423,11 @@ pub fn filter_mask_layers(
         &skeleton_refined,
         &mask_filtered,
     ];
-    let wanted: Vec<_> = Layers::NAMED
-        .iter()
-        .zip(images)
-        .map(|(&(_, l), image)| (l, image))
-        .collect();
     let [mask_clean, skeleton, junctions, overlap_buffer, junction_buffer, skeleton_refined, mask_filtered]: [Option<Array2<bool>>; 7] =
-        wanted
-            .into_iter()
-            .map(|(which, image)| layers.contains(which).then(|| image.to_array()))
+        Layers::NAMED
+            .iter()
+            .zip(images)
+            .map(|(&(_, which), image)| layers.contains(which).then(|| image.to_array()))
             .collect::<Vec<_>>()
             .try_into()
             .expect("seven layers");
