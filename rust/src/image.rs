@@ -135,11 +135,8 @@ impl BinaryImage {
 
     /// The number of foreground pixels in each row.
     pub fn row_counts(&self) -> Vec<u64> {
-        let bands: Vec<_> = (0..self.rows).step_by(SUM_BAND_ROWS).collect();
-        parallel::map(bands, |y0| {
-            (y0..(y0 + SUM_BAND_ROWS).min(self.rows))
-                .map(|y| count_set(self.row(y)))
-                .collect::<Vec<_>>()
+        parallel::map(parallel::row_bands(self.rows), |band| {
+            band.map(|y| count_set(self.row(y))).collect::<Vec<_>>()
         })
         .concat()
     }
@@ -166,12 +163,11 @@ impl BinaryImage {
     /// background, included), in parallel: the filter's statistics count seven full-size images
     /// per frame, 0.3 ms of reading for one core at 720x1280.
     fn sum_bands(&self, f: impl Fn(Range<usize>) -> u64 + Sync + Send) -> u64 {
-        let bands: Vec<_> = (0..self.rows).step_by(SUM_BAND_ROWS).collect();
-        let span = |y0: usize| {
-            let y1 = (y0 + SUM_BAND_ROWS).min(self.rows);
-            (y0 + 1) * self.stride..(y1 + 1) * self.stride
-        };
-        parallel::map(bands, |y0| f(span(y0))).into_iter().sum()
+        let span =
+            |rows: Range<usize>| (rows.start + 1) * self.stride..(rows.end + 1) * self.stride;
+        parallel::map(parallel::row_bands(self.rows), |band| f(span(band)))
+            .into_iter()
+            .sum()
     }
 
     pub fn or(&self, other: &Self) -> Self {
@@ -191,7 +187,7 @@ impl BinaryImage {
 
     /// The unpadded image as an owned `bool` array, converted in parallel bands of rows.
     pub fn to_array(&self) -> Array2<bool> {
-        const BAND_ROWS: usize = 64;
+        const BAND_ROWS: usize = parallel::BAND_ROWS;
         // Written once, with no zero-fill first.
         let mut out = Array2::<bool>::uninit((self.rows, self.cols));
         let bands: Vec<_> = out
@@ -212,9 +208,6 @@ impl BinaryImage {
         unsafe { out.assume_init() }
     }
 }
-
-/// Rows per band of the parallel counts.
-const SUM_BAND_ROWS: usize = 64;
 
 fn binarize<'a>(dst: &mut [u8], src: impl IntoIterator<Item = &'a u8>) {
     for (d, &s) in dst.iter_mut().zip(src) {

@@ -67,20 +67,15 @@ pub(crate) fn label8_excluding(image: &BinaryImage, exclude: &BinaryImage) -> Co
     label8_rows(image, Some(exclude))
 }
 
-/// Rows per band of the run extraction, which the workers share.
-const LABEL_BAND_ROWS: usize = 64;
-
 /// Rows per band of [`Components::paint`].
-const PAINT_BAND_ROWS: usize = 64;
+const PAINT_BAND_ROWS: usize = parallel::BAND_ROWS;
 
 fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components {
     // Bands of rows find their runs and join those of their own adjacent rows side by side;
     // then the bands' boundary rows are joined, and every run gets its label, in raster order.
-    let bands: Vec<_> = (0..image.rows)
-        .step_by(LABEL_BAND_ROWS)
-        .map(|y| y..(y + LABEL_BAND_ROWS).min(image.rows))
-        .collect();
-    let found = parallel::map(bands, |rows| band_runs(image, exclude, rows));
+    let found = parallel::map(parallel::row_bands(image.rows), |rows| {
+        band_runs(image, exclude, rows)
+    });
     let mut runs = Vec::with_capacity(found.iter().map(|b| b.runs.len()).sum());
     let mut parent = Vec::with_capacity(runs.capacity());
     let mut previous_last_row = 0..0;

@@ -416,6 +416,17 @@ pub(crate) fn for_each_row(
     });
 }
 
+/// Rows per band of the passes that share an image's rows among the workers.
+pub(crate) const BAND_ROWS: usize = 64;
+
+/// `0..rows` in bands of [`BAND_ROWS`] rows, the work items of those passes.
+pub(crate) fn row_bands(rows: usize) -> Vec<std::ops::Range<usize>> {
+    (0..rows)
+        .step_by(BAND_ROWS)
+        .map(|y| y..(y + BAND_ROWS).min(rows))
+        .collect()
+}
+
 /// Splits `0..weights.len()` into at most `parts` contiguous, non-empty bands of near-equal
 /// total weight.
 pub(crate) fn balanced_bands(weights: &[u64], parts: usize) -> Vec<std::ops::Range<usize>> {

@@ -62,11 +62,9 @@ pub(crate) fn junctions_after_removal(
 /// A run is counted in the row where it starts, so bands of rows count theirs side by side (a
 /// band's first row looks at the row above it, in the band before).
 pub(crate) fn column_runs(mask: &BinaryImage) -> Vec<i32> {
-    const BAND_ROWS: usize = 64;
-    let bands: Vec<_> = (0..mask.rows).step_by(BAND_ROWS).collect();
-    let counts = parallel::map(bands, |y0| {
+    let counts = parallel::map(parallel::row_bands(mask.rows), |band| {
         let mut runs = vec![0i32; mask.cols];
-        for y in y0..(y0 + BAND_ROWS).min(mask.rows) {
+        for y in band {
             // Row -1 is the zero border.
             let above = &mask.data[mask.index(y, 0) - mask.stride..][..mask.cols];
             for ((n, &above), &here) in runs.iter_mut().zip(above).zip(mask.row(y)) {
