@@ -118,27 +118,9 @@ impl BinaryImage {
         &mut self.data[start..start + cols]
     }
 
-    /// Whether the one-pixel border is all background, as every constructor leaves it.
-    pub fn border_is_clear(&self) -> bool {
-        let (stride, rows) = (self.stride, self.rows);
-        let last = (rows + 1) * stride;
-        self.data[..stride].iter().all(|&v| v == 0)
-            && self.data[last..].iter().all(|&v| v == 0)
-            && (1..=rows)
-                .all(|y| self.data[y * stride] == 0 && self.data[y * stride + stride - 1] == 0)
-    }
-
     /// Number of foreground pixels.
     pub fn count(&self) -> u64 {
         self.sum_bands(|span| count_set(&self.data[span]))
-    }
-
-    /// The number of foreground pixels in each row.
-    pub fn row_counts(&self) -> Vec<u64> {
-        parallel::map(parallel::row_bands(self.rows), |band| {
-            band.map(|y| count_set(self.row(y))).collect::<Vec<_>>()
-        })
-        .concat()
     }
 
     /// `self AND NOT other`, pixel by pixel.
@@ -428,17 +410,6 @@ pub(crate) fn render(image: &BinaryImage) -> String {
 mod tests {
     use super::*;
     use ndarray::array;
-
-    #[test]
-    fn border_is_clear_unless_a_border_byte_is_set() {
-        let mut image = parse("##\n##\n##");
-        assert!(image.border_is_clear());
-        for p in [0, image.stride, 2 * image.stride - 1, image.data.len() - 1] {
-            image.data[p] = 1;
-            assert!(!image.border_is_clear(), "byte {p}");
-            image.data[p] = 0;
-        }
-    }
 
     #[test]
     fn any_nonzero_byte_is_foreground_in_any_layout() {

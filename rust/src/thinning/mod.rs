@@ -1,31 +1,20 @@
-//! Two-sub-iteration parallel thinning: Zhang–Suen (scikit-image's variant) and Guo–Hall.
+//! Two-sub-iteration thinning: Zhang–Suen (scikit-image's variant and the 1984 original) and
+//! Guo–Hall (scikit-image's and OpenCV's).
 //!
 //! Both algorithms are *synchronous*: in each sub-iteration every pixel is judged on the image as
 //! it stood when the sub-iteration began, and the deletions are applied together. The result is
 //! therefore a pure function of the input, whatever the order of evaluation or the thread count.
-//!
-//! Two consequences make this fast:
-//! - Only the pixels whose 3x3 neighbourhood changed since they were last judged in a given
-//!   sub-iteration need judging again (a pixel's verdict depends on nothing else). Each pixel
-//!   carries two "stale" flags, one per sub-iteration, and an active list holds the pixels with a
-//!   flag set: the work is proportional to the boundary pixels swept, not to iterations x area.
-//! - The rows are split into bands of equal foreground, one per worker, each owning its rows'
-//!   pixels, flags and active list; a sub-iteration is a judging phase (reading the shared image)
-//!   and a phase that applies each band's deletions and wakes their neighbours in its own rows.
-//!   A thick branch takes hundreds of such phases of microseconds each, so they run in one
-//!   `parallel::spmd` region with barriers rather than as separate parallel loops.
+//! Whole images are thinned 64 pixels at a time ([`packed`]); re-thinning a few pixels of a
+//! skeleton ([`rethin`]) judges them one by one with the tables of [`lut`].
 
 pub mod lut;
-
-use std::ops::Range;
-use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
-use std::sync::{Mutex, RwLock};
+mod packed;
+mod rules;
 
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{Error, Result};
-use crate::image::{buffers, for_each_run, neighbours, BinaryImage};
-use crate::parallel;
+use crate::image::{neighbourhood, neighbours, BinaryImage};
 
 /// Skeleton of a binary image, bit-identical to `skimage.morphology.skeletonize` (2-D, "zhang").
 ///
@@ -98,18 +87,9 @@ pub fn thin_with(
     Ok(image.to_array())
 }
 
-/// One stale flag per sub-iteration.
-const STALE: [u8; 2] = [1, 2];
-
-/// Bands of fewer rows than this cost more in synchronisation than they save.
-const MIN_BAND_ROWS: usize = 32;
-
-/// A pixel deleted in the current sub-iteration, with its neighbourhood code at the time.
-type Deletion = (u32, u8);
-
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.
 pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
-    thin_from(image, method, max_iter, Start::Scan);
+    packed::thin(image, method, max_iter);
 }
 
 /// Re-thins `image`, a fixed point of `method` (a thinning run to convergence, not one cut short
@@ -117,329 +97,55 @@ pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: O
 /// the pixels the re-thinning deletes.
 ///
 /// Every pixel of a fixed point is undeletable in both sub-iterations, and a pixel's verdict
-/// depends only on its 3x3 neighbourhood, so only the neighbours of `removed` can start out
-/// deletable: the result is that of [`thin_in_place`] without scanning the image.
+/// depends only on its 3x3 neighbourhood, so only the neighbours of changed pixels can be
+/// deletable: judging those alone gives the result of [`thin_in_place`] without scanning the
+/// image. It runs serially; spur pruning changes a few pixels per junction.
 pub(crate) fn rethin(image: &mut BinaryImage, method: Method, removed: &[u32]) -> Vec<u32> {
-    thin_from(image, method, None, Start::Near(removed)).unwrap_or_default()
-}
-
-/// Where [`thin_from`] finds the pixels to judge first.
-enum Start<'a> {
-    /// Every foreground pixel, in bands of equal foreground, one per worker.
-    Scan,
-    /// The neighbours of these deleted pixels, in one band; the deletions are logged.
-    Near(&'a [u32]),
-}
-
-/// The thinning behind [`thin_in_place`] and [`rethin`]; returns the deletions for `Start::Near`.
-///
-/// Runs as one `parallel::spmd` region: worker `w` owns the rows of band `w` (their pixels,
-/// stale flags and active list). A sub-iteration is a judging phase, which reads the whole image,
-/// and an applying phase, which writes only the worker's own rows; a barrier separates them.
-fn thin_from(
-    image: &mut BinaryImage,
-    method: Method,
-    max_iter: Option<u32>,
-    start: Start<'_>,
-) -> Option<Vec<u32>> {
-    let table = method.table();
-    debug_assert_eq!(table[255], 0, "interior pixels must never be deletable");
-    // The unchecked loads rely on it (see `load`).
-    assert!(
-        image.border_is_clear(),
-        "thinning needs a background border"
-    );
-    let (stride, rows, cols) = (image.stride, image.rows, image.cols);
-    // Pixels that may ever be deleted (all but the border for OpenCV's methods).
-    let frozen = method.frozen_border();
-    let movable = move |p: usize| {
-        !frozen || {
+    let (table, stride) = (method.table(), image.stride);
+    let movable = |p: usize| {
+        !method.frozen_border() || {
             let (r, c) = (p / stride, p % stride);
-            r > 1 && r < rows && c > 1 && c < cols
+            r > 1 && r < image.rows && c > 1 && c < image.cols
         }
     };
-    let mut flag_bytes = buffers::take(image.data.len());
-    let image_ref = &*image;
-    let (ranges, initial, log) = match start {
-        Start::Scan => {
-            let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
-            // The work is one judgement or more per foreground pixel, so bands of equal
-            // foreground keep the workers equally busy far better than bands of equal height.
-            let weights: Vec<u64> = image.row_counts().iter().map(|n| n + 1).collect();
-            let ranges = parallel::balanced_bands(&weights, workers);
-            let bands: Vec<_> = split_rows(&mut flag_bytes, &ranges, stride)
-                .into_iter()
-                .zip(&ranges)
+    // Pixels next to any change so far, foreground or not (a background one never goes).
+    let mut near: Vec<usize> = Vec::new();
+    let wake = |near: &mut Vec<usize>, changed: &[u32]| {
+        near.extend(changed.iter().flat_map(|&p| neighbours(p as usize, stride)));
+        near.sort_unstable();
+        near.dedup();
+    };
+    wake(&mut near, removed);
+    let mut deleted = Vec::new();
+    loop {
+        let before = deleted.len();
+        for sub in [1u8, 2] {
+            let gone: Vec<u32> = near
+                .iter()
+                .filter(|&&p| {
+                    image.data[p] != 0
+                        && movable(p)
+                        && table[neighbourhood(&image.data, p, stride) as usize] & sub != 0
+                })
+                .map(|&p| p as u32)
                 .collect();
-            // A pixel starts stale only for the sub-iterations that would delete it now.
-            let initial = parallel::map(bands, |(flags, band)| {
-                let base = (band.start + 1) * stride;
-                let (mut active, mut codes) = (Vec::new(), Vec::new());
-                for y in band.clone() {
-                    let row = image_ref.index(y, 0);
-                    for_each_run(image_ref.row(y), |start, end| {
-                        let p0 = row + start;
-                        run_codes(&image_ref.data, p0, end - start, stride, &mut codes);
-                        for (i, &code) in codes.iter().enumerate() {
-                            let p = p0 + i;
-                            let verdict = if movable(p) { table[code as usize] } else { 0 };
-                            // (The flags start at 0.)
-                            if verdict != 0 {
-                                flags[p - base] = verdict;
-                                active.push(p as u32);
-                            }
-                        }
-                    });
-                }
-                Mutex::new(active)
-            });
-            (ranges, initial, None)
+            for &p in &gone {
+                image.data[p as usize] = 0;
+            }
+            wake(&mut near, &gone);
+            deleted.extend(gone);
         }
-        Start::Near(removed) => {
-            let mut active = Vec::new();
-            for &r in removed {
-                for q in neighbours(r as usize, stride) {
-                    if image_ref.data[q] != 0 && flag_bytes[q] == 0 && movable(q) {
-                        let code = crate::image::neighbourhood(&image_ref.data, q, stride);
-                        flag_bytes[q] = table[code as usize];
-                        if flag_bytes[q] != 0 {
-                            active.push(q as u32);
-                        }
-                    }
-                }
-            }
-            let whole = 0..rows;
-            (
-                vec![whole],
-                vec![Mutex::new(active)],
-                Some(Mutex::new(Vec::new())),
-            )
-        }
-    };
-    let (data, flags) = (atomic(&mut image.data), atomic(&mut flag_bytes));
-    let deleted: Vec<RwLock<Vec<Deletion>>> = ranges.iter().map(|_| RwLock::default()).collect();
-    let total_deleted = AtomicUsize::new(0);
-
-    parallel::spmd(ranges.len(), |w, barrier| {
-        // Padded indices of this worker's rows.
-        let own = (ranges[w].start + 1) * stride..(ranges[w].end + 1) * stride;
-        let code = |p: usize| neighbourhood(data, p, stride);
-        let mut active = std::mem::take(&mut *initial[w].lock().unwrap_or_else(|e| e.into_inner()));
-        // Deletions so far, read where no worker can be adding to the count.
-        let (mut seen, mut removed) = (0, 0);
-        let mut iterations = 0;
-        while max_iter.is_none_or(|m| iterations < m) {
-            for stale in STALE {
-                // Judge: every pixel stale for this sub-iteration, against the image as it stands.
-                {
-                    let mut mine = deleted[w].write().unwrap_or_else(|e| e.into_inner());
-                    judge(
-                        &mut active,
-                        &mut mine,
-                        stale,
-                        |p| {
-                            let c = code(p);
-                            (c, table[c as usize])
-                        },
-                        flags,
-                    );
-                    total_deleted.fetch_add(mine.len(), Ordering::Relaxed);
-                    if let Some(log) = &log {
-                        let mut log = log.lock().unwrap_or_else(|e| e.into_inner());
-                        log.extend(mine.iter().map(|&(p, _)| p));
-                    }
-                }
-                barrier.wait();
-                if stale == STALE[1] {
-                    let now = total_deleted.load(Ordering::Relaxed);
-                    (removed, seen) = (now - seen, now);
-                }
-                apply(
-                    data,
-                    flags,
-                    &deleted,
-                    w,
-                    own.clone(),
-                    stride,
-                    &movable,
-                    &mut active,
-                );
-                barrier.wait();
-            }
-            iterations += 1;
-            if removed == 0 {
-                break;
-            }
-        }
-    });
-    buffers::give_back(flag_bytes);
-    log.map(|log| log.into_inner().unwrap_or_else(|e| e.into_inner()))
-}
-
-/// Judges the active pixels for sub-iteration `stale`: deletable ones move to `deleted`, the rest
-/// keep the flag of the other sub-iteration only if it would delete them.
-///
-/// Whether a judged pixel goes is data-dependent and unpredictable, so that part has no branch
-/// on it: both lists are written at every step and their lengths advance by the outcome. Pixels
-/// not stale for this sub-iteration are passed over before their neighbourhood is read.
-fn judge(
-    active: &mut Vec<u32>,
-    deleted: &mut Vec<Deletion>,
-    stale: u8,
-    look: impl Fn(usize) -> (u8, u8),
-    flags: &[AtomicU8],
-) {
-    deleted.clear();
-    deleted.resize(active.len(), (0, 0));
-    let (mut kept, mut gone) = (0, 0);
-    for i in 0..active.len() {
-        let p = active[i];
-        let flag = load(flags, p as usize);
-        if flag & stale == 0 {
-            active[kept] = p;
-            kept += usize::from(flag != 0);
-            continue;
-        }
-        let (code, verdict) = look(p as usize);
-        let goes = verdict & stale != 0;
-        // Unless a neighbour goes first (which makes the pixel stale again), the other
-        // sub-iteration sees this same neighbourhood.
-        let flag = verdict & !stale;
-        store(flags, p as usize, flag);
-        deleted[gone] = (p, code);
-        gone += usize::from(goes);
-        active[kept] = p;
-        kept += usize::from(!goes & (flag != 0));
-    }
-    active.truncate(kept);
-    deleted.truncate(gone);
-}
-
-/// Removes this worker's deletions and marks the surviving neighbours of every deletion next to
-/// its rows stale for both sub-iterations (deletions in the bands beside it reach across).
-#[allow(clippy::too_many_arguments)]
-fn apply(
-    data: &[AtomicU8],
-    flags: &[AtomicU8],
-    deleted: &[RwLock<Vec<Deletion>>],
-    w: usize,
-    own: Range<usize>,
-    stride: usize,
-    movable: &impl Fn(usize) -> bool,
-    active: &mut Vec<u32>,
-) {
-    let read = |i: usize| deleted[i].read().unwrap_or_else(|e| e.into_inner());
-    for &(p, _) in read(w).iter() {
-        store(data, p as usize, 0);
-        store(flags, p as usize, 0);
-    }
-    let s = stride as isize;
-    // Offsets of the neighbours in the bit order of the neighbourhood code.
-    let offsets = [-s - 1, -s, -s + 1, 1, s + 1, s, s - 1, -1];
-    // Deletions whose whole 3x3 lies in this band's rows (most of them) need no band test.
-    let inner = own.start + stride + 1..own.end.saturating_sub(stride + 1);
-    for band in w.saturating_sub(1)..(w + 2).min(deleted.len()) {
-        for &(p, code) in read(band).iter() {
-            let p = p as usize;
-            if p + stride + 1 < own.start || p > own.end + stride {
-                continue;
-            }
-            let whole = inner.contains(&p);
-            // Only neighbours that were foreground can need judging again.
-            let mut bits = code;
-            while bits != 0 {
-                // (`& 7`: a set bit of a byte, which spares the bounds check.)
-                let q = p.wrapping_add_signed(offsets[(bits.trailing_zeros() & 7) as usize]);
-                bits &= bits - 1;
-                if (whole || own.contains(&q)) && load(data, q) != 0 && movable(q) {
-                    if load(flags, q) == 0 {
-                        active.push(q as u32);
-                    }
-                    store(flags, q, STALE[0] | STALE[1]);
-                }
-            }
+        if deleted.len() == before {
+            return deleted;
         }
     }
-}
-
-/// The neighbourhood codes (bits as `image::neighbourhood`) of the `len` pixels from padded index
-/// `p0` on, into `out`: written over whole rows of neighbours, with no per-pixel bounds checks,
-/// so the loop vectorizes.
-fn run_codes(data: &[u8], p0: usize, len: usize, stride: usize, out: &mut Vec<u8>) {
-    let (up, mid, down) = (
-        &data[p0 - stride - 1..p0 - stride + len + 1],
-        &data[p0 - 1..p0 + len + 1],
-        &data[p0 + stride - 1..p0 + stride + len + 1],
-    );
-    out.clear();
-    out.extend((0..len).map(|i| {
-        up[i]
-            | up[i + 1] << 1
-            | up[i + 2] << 2
-            | mid[i + 2] << 3
-            | down[i + 2] << 4
-            | down[i + 1] << 5
-            | down[i] << 6
-            | mid[i] << 7
-    }));
-}
-
-/// The padded rows of each band as disjoint mutable slices (band rows `r` are padded rows `r + 1`).
-fn split_rows<'a>(buf: &'a mut [u8], ranges: &[Range<usize>], stride: usize) -> Vec<&'a mut [u8]> {
-    let mut rest = &mut buf[stride..];
-    let mut out = Vec::with_capacity(ranges.len());
-    for r in ranges {
-        let (chunk, tail) = rest.split_at_mut(r.len() * stride);
-        out.push(chunk);
-        rest = tail;
-    }
-    out
-}
-
-/// Views a byte buffer as atomics, so that workers can share it: each writes only its own rows,
-/// and the barriers order those writes before anyone else reads them.
-fn atomic(bytes: &mut [u8]) -> &[AtomicU8] {
-    // SAFETY: `AtomicU8` has the size and alignment of `u8`, and the exclusive borrow of `bytes`
-    // guarantees that nothing accesses them non-atomically while the atomic view lives.
-    unsafe { &*(bytes as *mut [u8] as *const [AtomicU8]) }
-}
-
-/// Reads byte `i`, which must be in bounds: every index the kernel forms is a foreground pixel
-/// or a neighbour of one, and `thin_from` checks that foreground lies inside the image's zero
-/// border, so the neighbours are inside the buffer. The hot loops form ten such indices per
-/// judgement, and their bounds checks cost a fifth of the kernel's instructions.
-#[inline(always)]
-fn load(buf: &[AtomicU8], i: usize) -> u8 {
-    debug_assert!(i < buf.len());
-    // SAFETY: `i < buf.len()`, as above.
-    unsafe { buf.get_unchecked(i) }.load(Ordering::Relaxed)
-}
-
-/// Writes byte `i`, which must be in bounds (as for [`load`]).
-#[inline(always)]
-fn store(buf: &[AtomicU8], i: usize, v: u8) {
-    debug_assert!(i < buf.len());
-    // SAFETY: `i < buf.len()`, as for `load`.
-    unsafe { buf.get_unchecked(i) }.store(v, Ordering::Relaxed)
-}
-
-/// The 8-neighbourhood code of padded index `p` of a shared image (bits as `image::neighbourhood`).
-#[inline(always)]
-fn neighbourhood(data: &[AtomicU8], p: usize, stride: usize) -> u8 {
-    load(data, p - stride - 1)
-        | load(data, p - stride) << 1
-        | load(data, p - stride + 1) << 2
-        | load(data, p + 1) << 3
-        | load(data, p + stride + 1) << 4
-        | load(data, p + stride) << 5
-        | load(data, p + stride - 1) << 6
-        | load(data, p - 1) << 7
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::image::{parse, render};
+    use crate::parallel;
 
     fn skeleton_art(art: &str, threads: usize) -> String {
         let mut img = parse(art);
@@ -547,6 +253,93 @@ mod tests {
         }
     }
 
+    /// Thinning as defined: every sub-iteration judges every pixel with the method's table, on
+    /// the image as the sub-iteration found it, until an iteration deletes nothing.
+    fn thin_by_definition(image: &mut BinaryImage, method: Method) {
+        let (table, stride) = (method.table(), image.stride);
+        let movable = |y: usize, x: usize| {
+            !method.frozen_border() || (y > 0 && y + 1 < image.rows && x > 0 && x + 1 < image.cols)
+        };
+        loop {
+            let mut changed = false;
+            for sub in [1u8, 2] {
+                let gone: Vec<usize> = (0..image.rows)
+                    .flat_map(|y| (0..image.cols).map(move |x| (y, x)))
+                    .filter(|&(y, x)| movable(y, x))
+                    .map(|(y, x)| image.index(y, x))
+                    .filter(|&p| {
+                        image.data[p] != 0
+                            && table[neighbourhood(&image.data, p, stride) as usize] & sub != 0
+                    })
+                    .collect();
+                for &p in &gone {
+                    image.data[p] = 0;
+                }
+                changed |= !gone.is_empty();
+            }
+            if !changed {
+                return;
+            }
+        }
+    }
+
+    /// Every method, on rectangles and on branches: the packed kernel against the definition.
+    #[test]
+    fn packed_thinning_equals_thinning_by_the_tables() {
+        let mut next = crate::image::test_rng(7);
+        let mut images = Vec::new();
+        // 4100 columns take two words per dirty bit; 70 and 130 cross word boundaries.
+        for (rows, cols) in [(40, 70), (64, 130), (24, 4100)] {
+            let mut image = BinaryImage::zeros(rows, cols).unwrap();
+            for _ in 0..rows * cols / 300 {
+                let (y, x) = (next(rows as u64) as usize, next(cols as u64) as usize);
+                let (h, w) = (1 + next(12) as usize, 1 + next(12) as usize);
+                for yy in y..(y + h).min(rows) {
+                    image.row_mut(yy)[x..(x + w).min(cols)].fill(1);
+                }
+            }
+            images.push(image);
+        }
+        // Tall enough for several bands, whose edges the branches cross (seeds where dropping
+        // any one of the marks that cross band edges fails).
+        for seed in [9, 19, 39] {
+            let scene = crate::synth::branch_scene(
+                400,
+                150,
+                1 + seed as usize % 5,
+                0.1 + 0.1 * (seed % 5) as f64,
+                seed,
+            );
+            images.push(BinaryImage::from_view(scene.view()).unwrap());
+        }
+        for image in images {
+            let (rows, cols) = (image.rows, image.cols);
+            for method in [
+                Method::Zhang,
+                Method::GuoHall,
+                Method::OpenCvZhangSuen,
+                Method::OpenCvGuoHall,
+            ] {
+                let mut expected = BinaryImage {
+                    data: image.data.clone(),
+                    ..image
+                };
+                thin_by_definition(&mut expected, method);
+                for threads in [1, 2, 3, 4] {
+                    let mut got = BinaryImage {
+                        data: image.data.clone(),
+                        ..image
+                    };
+                    parallel::run(threads, || thin_in_place(&mut got, method, None));
+                    assert!(
+                        got == expected,
+                        "{method:?}, {rows}x{cols}, {threads} threads"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn opencv_methods_never_touch_the_border() {
         let full = "#####\n#####\n#####\n#####";
@@ -559,20 +352,6 @@ mod tests {
         let mut img = parse("......\n.####.\n.####.\n.####.\n......");
         thin_in_place(&mut img, Method::OpenCvZhangSuen, None);
         assert!(img.count() < 12 && img.count() > 0);
-    }
-
-    #[test]
-    fn run_codes_are_the_neighbourhood_codes() {
-        let img = parse("#.##.#..\n.###.##.\n##..####\n.#.#.#.#");
-        let mut codes = Vec::new();
-        for y in 0..img.rows {
-            let p0 = img.index(y, 0);
-            run_codes(&img.data, p0, img.cols, img.stride, &mut codes);
-            let expected: Vec<u8> = (p0..p0 + img.cols)
-                .map(|p| crate::image::neighbourhood(&img.data, p, img.stride))
-                .collect();
-            assert_eq!(codes, expected, "row {y}");
-        }
     }
 
     #[test]
