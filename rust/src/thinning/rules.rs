@@ -1,8 +1,9 @@
 //! The deletion tables of [`super::lut`] as boolean logic on words: bit `i` of each input is one
 //! neighbour of pixel `i`, so one evaluation judges 64 pixels.
 //!
-//! Each rule is a minimal sum of products of its table's entries (found with a logic minimizer).
-//! The pixel itself is not an input: a background pixel has nothing to delete, and the caller
+//! Each rule is a minimal sum of products of its table's entries (found with a logic minimizer),
+//! with the literals that its products share factored out: Zhang's first sub-iteration takes 56
+//! operations instead of 94, and the evaluation is most of the kernel's time. The pixel itself is not an input: a background pixel has nothing to delete, and the caller
 //! masks the result with the pixel word. `rules_equal_the_tables` checks all 256 neighbourhoods.
 
 /// The eight neighbour words of 64 pixels.
