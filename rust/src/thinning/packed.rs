@@ -236,8 +236,8 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
             dirty: [vec![groups.all; n], vec![groups.all; n]],
             above: vec![0; stride],
             below: vec![0; stride],
-            old: vec![0; stride],
             judged: Vec::with_capacity(stride),
+            pending: Vec::with_capacity(stride),
             first_changed: 0,
             last_changed: 0,
         };
@@ -287,12 +287,12 @@ struct Border {
     movable: Vec<u64>,
 }
 
-/// The dirty masks' bits: bit `b` of a row's mask stands for the row's words `b * size ..`,
-/// `size` the fewest words per bit that fit a row into 64 bits (one word per bit up to 3968
-/// columns, which covers 4K frames).
+/// The dirty masks' bits: bit `b` of a row's mask stands for the row's words `b << shift ..`,
+/// `1 << shift` the fewest words per bit (a power of two, so no division) that fit a row into 64
+/// bits: one word per bit up to 3968 columns, which covers 4K frames.
 #[derive(Clone, Copy)]
 struct Groups {
-    size: usize,
+    shift: u32,
     stride: usize,
     /// The bits of the image's words (not the padding words).
     all: u64,
@@ -300,21 +300,21 @@ struct Groups {
 
 impl Groups {
     fn new(stride: usize) -> Self {
-        let size = stride.div_ceil(64);
-        let all = (1..stride - 1).fold(0, |m, k| m | 1 << (k / size));
-        Self { size, stride, all }
+        let shift = stride.div_ceil(64).next_power_of_two().trailing_zeros();
+        let all = (1..stride - 1).fold(0, |m, k| m | 1 << (k >> shift));
+        Self { shift, stride, all }
     }
 
     /// The bit of word `k`.
     #[inline(always)]
     fn bit(self, k: usize) -> u64 {
-        1 << (k / self.size)
+        1 << (k >> self.shift)
     }
 
     /// The image words of bit `b`.
     #[inline(always)]
     fn words(self, b: usize) -> Range<usize> {
-        (b * self.size).max(1)..((b + 1) * self.size).min(self.stride - 1)
+        (b << self.shift).max(1)..((b + 1) << self.shift).min(self.stride - 1)
     }
 }
 
@@ -346,10 +346,9 @@ struct Band<'a> {
     /// top and bottom).
     above: Vec<u64>,
     below: Vec<u64>,
-    /// The row above the one being judged, as it was before this sweep changed it.
-    old: Vec<u64>,
-    /// `(word, deletions)` of the row being judged.
+    /// `(word, deletions)` of the row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
+    pending: Vec<(usize, u64)>,
     /// The masks of the words that the first and last rows' deletions made dirty.
     first_changed: u64,
     last_changed: u64,
@@ -370,6 +369,9 @@ impl Band<'_> {
     /// One sub-iteration over the band: judges the dirty words of every row against the image
     /// as the sub-iteration found it, deletes, and marks the words around each deletion dirty.
     /// Returns the number of pixels deleted.
+    ///
+    /// A row's deletions wait until the row below has been judged, the last reader of the row
+    /// as it was, so no row needs copying.
     fn sweep<const FROZEN: bool>(
         &mut self,
         sub: usize,
@@ -379,7 +381,6 @@ impl Band<'_> {
         let (s, n, groups) = (self.stride, self.rows.len(), self.groups);
         let other = 1 - sub;
         let mut deleted = 0;
-        let mut old_is_above = false;
         // The words that the row above's deletions make dirty for this row in this sweep: they
         // are for the next time, as this row is judged on the image before them.
         let mut carry = 0;
@@ -389,15 +390,10 @@ impl Band<'_> {
             let todo = std::mem::replace(&mut self.dirty[sub][r], carry);
             carry = 0;
             let y = self.rows.start + r;
-            if todo == 0 || FROZEN && (y == 0 || y == border.last_row) {
-                old_is_above = false;
-                continue;
-            }
-            {
+            self.judged.clear();
+            if todo != 0 && !(FROZEN && (y == 0 || y == border.last_row)) {
                 let up: &[u64] = if r == 0 {
                     &self.above
-                } else if old_is_above {
-                    &self.old
                 } else {
                     &self.words[(r - 1) * s..r * s]
                 };
@@ -407,7 +403,6 @@ impl Band<'_> {
                 } else {
                     &self.words[(r + 1) * s..(r + 2) * s]
                 };
-                self.judged.clear();
                 let mut judge = |k: usize| {
                     if mid[k] != 0 {
                         let mut gone = mid[k] & rule(neighbours(up, mid, down, k));
@@ -424,23 +419,22 @@ impl Band<'_> {
                     let b = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     // (One word per bit, as in all but very wide images, spares the loop.)
-                    if groups.size == 1 {
+                    if groups.shift == 0 {
                         judge(b);
                     } else {
                         groups.words(b).for_each(&mut judge);
                     }
                 }
             }
-            if self.judged.is_empty() {
-                old_is_above = false;
+            if r > 0 {
+                apply(&self.pending, &mut self.words[(r - 1) * s..r * s]);
+            }
+            std::mem::swap(&mut self.pending, &mut self.judged);
+            if self.pending.is_empty() {
                 continue;
             }
-            let row = &mut self.words[r * s..(r + 1) * s];
-            self.old.copy_from_slice(row);
-            old_is_above = true;
             let mut spread = 0;
-            for &(k, gone) in &self.judged {
-                row[k] &= !gone;
+            for &(k, gone) in &self.pending {
                 deleted += gone.count_ones() as usize;
                 // The word and, where a pixel at its end went, the word beside it.
                 spread |= groups.bit(k)
@@ -465,7 +459,16 @@ impl Band<'_> {
                 self.last_changed = spread;
             }
         }
+        apply(&self.pending, &mut self.words[(n - 1) * s..]);
+        self.pending.clear();
         deleted
+    }
+}
+
+/// Clears a row's deleted pixels.
+fn apply(deletions: &[(usize, u64)], row: &mut [u64]) {
+    for &(k, gone) in deletions {
+        row[k] &= !gone;
     }
 }
 
