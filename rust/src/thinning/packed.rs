@@ -1,19 +1,22 @@
-//! Word-parallel thinning: the image packed 64 pixels to a word, and each sub-iteration's rule
-//! evaluated as boolean logic on whole words ([`super::rules`]).
+//! Tile-parallel thinning: the image packed into 8x8-pixel tiles of one word each, and each
+//! sub-iteration's rule evaluated as boolean logic on whole tiles ([`super::rules`]).
 //!
 //! Both algorithms are synchronous (every pixel is judged on the image as the sub-iteration found
-//! it), so the result does not depend on the order of evaluation or the thread count. Three
+//! it), so the result does not depend on the order of evaluation or the thread count. Four
 //! things keep the work small:
-//! - **Dirty words.** A word's verdict depends only on its 3x3 block of words, so a word is judged
-//!   again only after a word of that block changed. Each row keeps, per sub-iteration, a mask of
-//!   its words to judge (bit `k` for word `k`); a thick branch costs its contour's words per
-//!   sub-iteration, not the image's.
-//! - **In place.** Rows are swept top to bottom and each row's deletions are applied at once; the
-//!   row below still needs the old row, so a changed row is first copied aside.
-//! - **One barrier per sub-iteration.** Worker `w` owns a band of rows. Before each barrier it
-//!   publishes its first and last rows and which of their words changed ("edges", one slot per
-//!   sub-iteration parity); after it, each worker reads its neighbours' edges. A slot is written
-//!   again two barriers later, when every reader is done with it.
+//! - **Tiles, not row words.** A sub-iteration's work is the tiles along the contours being
+//!   peeled. A square tile holds eight pixels of a contour in any direction; a 64x1 row word
+//!   holds one of a vertical contour. On branch masks the tiles with deletions are a quarter of
+//!   the row words with deletions, at every density.
+//! - **Dirty tiles.** A tile's verdict depends only on its 3x3 block of tiles, so a tile is judged
+//!   again only after a pixel of that block next to it changed. Each tile row keeps, per
+//!   sub-iteration, a mask of its tiles to judge.
+//! - **In place.** Tile rows are swept top to bottom. A tile row's deletions wait until the row
+//!   below has been judged, the last reader of the row as it was, so nothing is copied.
+//! - **One barrier per sub-iteration.** Worker `w` owns a band of tile rows. Before each barrier
+//!   it publishes its first and last tile rows and which tiles around them their deletions made
+//!   dirty ("edges", one slot per sub-iteration parity); after it, each worker reads its
+//!   neighbours' edges. A slot is written again two barriers later, when every reader is done.
 
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -24,8 +27,15 @@ use super::Method;
 use crate::image::BinaryImage;
 use crate::parallel;
 
-/// Bands of fewer rows than this cost more in synchronisation than they save.
-const MIN_BAND_ROWS: usize = 32;
+/// Bands of fewer tile rows than this cost more in synchronisation than they save.
+const MIN_BAND_TILE_ROWS: usize = 4;
+
+/// Bit `8 r + c` of a tile is its pixel in row `r`, column `c`: these are column 0, column 7,
+/// row 0 and row 7.
+const COL0: u64 = 0x0101_0101_0101_0101;
+const COL7: u64 = COL0 << 7;
+const ROW0: u64 = 0xff;
+const ROW7: u64 = ROW0 << 56;
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations (`None`: until an
 /// iteration deletes nothing).
@@ -41,15 +51,15 @@ pub(super) fn thin(image: &mut BinaryImage, method: Method, max_iter: Option<u32
     packed.unpack_into(image);
 }
 
-/// A bit-packed image: pixel `(y, x)` is bit `x % 64` of word `1 + x / 64` of row `y + 1`. A zero
-/// word pads every row on either side and a zero row lies above and below, so every word of the
-/// image has its eight neighbour words.
+/// A tiled image: pixel `(y, x)` is bit `8 (y % 8) + x % 8` of tile `1 + x / 8` of tile row
+/// `1 + y / 8`. A zero tile pads every tile row on either side and a zero tile row lies above and
+/// below, so every tile of the image has its eight neighbour tiles.
 struct Packed {
     rows: usize,
     cols: usize,
-    /// Words per padded row.
+    /// Tiles per padded tile row.
     stride: usize,
-    words: Vec<u64>,
+    tiles: Vec<u64>,
 }
 
 /// Packs eight 0/1 bytes into the low eight bits, first byte lowest: every product term lands in
@@ -75,145 +85,257 @@ const SPREAD: [u64; 256] = {
 };
 
 impl Packed {
-    /// Packs `image` and counts each row's foreground (the weights of the thinning bands).
+    /// Packs `image` and counts each tile row's foreground (the weights of the thinning bands).
     fn pack(image: &BinaryImage) -> (Self, Vec<u64>) {
         let (rows, cols) = (image.rows, image.cols);
-        let stride = cols.div_ceil(64) + 2;
-        let mut words = vec![0u64; (rows + 2) * stride];
-        let bands = parallel::row_bands(rows);
-        let chunks: Vec<_> = words[stride..]
-            .chunks_mut(parallel::BAND_ROWS * stride)
-            .zip(bands)
+        let stride = cols.div_ceil(8) + 2;
+        let mut tiles = vec![0u64; (rows.div_ceil(8) + 2) * stride];
+        // Work items of `BAND_ROWS` image rows, eight tile rows.
+        let per_item = parallel::BAND_ROWS / 8;
+        let chunks: Vec<_> = tiles[stride..]
+            .chunks_mut(per_item * stride)
+            .enumerate()
             .collect();
-        let counts = parallel::map(chunks, |(chunk, band)| {
-            let mut counts = Vec::with_capacity(band.len());
-            for (y, dst) in band.zip(chunk.chunks_mut(stride)) {
-                let mut count = 0;
-                for (word, src) in dst[1..].iter_mut().zip(image.row(y).chunks(64)) {
-                    *word = pack_word(src);
-                    count += u64::from(word.count_ones());
+        let counts = parallel::map(chunks, |(item, chunk)| {
+            let mut counts = Vec::with_capacity(per_item);
+            for (i, dst) in chunk.chunks_mut(stride).enumerate() {
+                let top = (item * per_item + i) * 8;
+                for (r, y) in (top..(top + 8).min(rows)).enumerate() {
+                    for (tile, bytes) in dst[1..].iter_mut().zip(image.row(y).chunks(8)) {
+                        *tile |= pack_bytes(bytes) << (8 * r);
+                    }
                 }
-                counts.push(count);
+                counts.push(dst.iter().map(|t| u64::from(t.count_ones())).sum());
             }
             counts
         });
+        let mut counts = counts.concat();
+        // (The last chunk may hold the zero tile row below the image.)
+        counts.truncate(rows.div_ceil(8));
         let packed = Self {
             rows,
             cols,
             stride,
-            words,
+            tiles,
         };
-        (packed, counts.concat())
+        (packed, counts)
     }
 
     /// Writes the packed pixels back into `image`'s bytes (its border stays background).
     fn unpack_into(&self, image: &mut BinaryImage) {
-        let (stride, cols) = (self.stride, self.cols);
-        parallel::for_each_row(&mut image.data, cols + 2, self.rows, |y, dst| {
-            let row = &self.words[(y + 1) * stride + 1..(y + 2) * stride - 1];
-            for (&word, dst) in row.iter().zip(dst.chunks_mut(64)) {
-                unpack_word(word, dst);
+        let stride = self.stride;
+        parallel::for_each_row(&mut image.data, self.cols + 2, self.rows, |y, dst| {
+            let tiles = &self.tiles[(y / 8 + 1) * stride + 1..(y / 8 + 2) * stride - 1];
+            let shift = 8 * (y % 8);
+            for (&tile, bytes) in tiles.iter().zip(dst.chunks_mut(8)) {
+                let spread = SPREAD[(tile >> shift) as usize & 255].to_le_bytes();
+                if bytes.len() == 8 {
+                    bytes.copy_from_slice(&spread);
+                } else {
+                    bytes.copy_from_slice(&spread[..bytes.len()]);
+                }
             }
         });
     }
 }
 
-/// Up to 64 bytes of 0/1 as a word, first byte in bit 0.
-fn pack_word(src: &[u8]) -> u64 {
-    let mut chunks = src.chunks_exact(8);
-    let mut word = 0;
-    for (i, bytes) in (&mut chunks).enumerate() {
-        word |= pack8(bytes.try_into().expect("8 bytes")) << (8 * i);
-    }
-    let rest = chunks.remainder();
-    if !rest.is_empty() {
-        let mut eight = [0u8; 8];
-        eight[..rest.len()].copy_from_slice(rest);
-        word |= pack8(eight) << (src.len() - rest.len());
-    }
-    word
-}
-
-/// Writes a word's low `dst.len()` (at most 64) bits into `dst` as 0/1 bytes.
-fn unpack_word(word: u64, dst: &mut [u8]) {
-    let byte = |i: usize| SPREAD[(word >> (8 * i)) as usize & 255].to_le_bytes();
-    let full = dst.len() / 8;
-    let mut chunks = dst.chunks_exact_mut(8);
-    for (i, bytes) in (&mut chunks).enumerate() {
-        bytes.copy_from_slice(&byte(i));
-    }
-    let rest = chunks.into_remainder();
-    if !rest.is_empty() {
-        rest.copy_from_slice(&byte(full)[..rest.len()]);
+/// Up to eight 0/1 bytes as the low bits of a word, first byte in bit 0.
+#[inline(always)]
+fn pack_bytes(bytes: &[u8]) -> u64 {
+    match bytes.try_into() {
+        Ok(eight) => pack8(eight),
+        Err(_) => {
+            let mut eight = [0u8; 8];
+            eight[..bytes.len()].copy_from_slice(bytes);
+            pack8(eight)
+        }
     }
 }
 
-/// The eight neighbour words of word `k` of `mid`, with `up` and `down` the rows around it.
+/// The eight neighbour planes of tile `k` of `mid`, with `up` and `down` the tile rows around it:
+/// bit `i` of `n` is the north neighbour of pixel `i`, and so on.
 #[inline(always)]
 fn neighbours(up: &[u64], mid: &[u64], down: &[u64], k: usize) -> Neighbours {
-    // Bit `i` of a row's west word is the pixel left of bit `i`: the word shifted up one bit,
-    // with the top bit of the word before it.
-    let west = |r: &[u64]| (r[k] << 1) | (r[k - 1] >> 63);
-    let east = |r: &[u64]| (r[k] >> 1) | (r[k + 1] << 63);
+    // Shifting a tile by a row moves its pixels down (north plane) or up (south plane), the
+    // missing row coming from the tile above or below; shifting by a column likewise.
+    let north = |i: usize| (mid[i] << 8) | (up[i] >> 56);
+    let south = |i: usize| (mid[i] >> 8) | (down[i] << 56);
+    let west = |tile: u64, left: u64| ((tile << 1) & !COL0) | ((left >> 7) & COL0);
+    let east = |tile: u64, right: u64| ((tile >> 1) & !COL7) | ((right << 7) & COL7);
+    let (n, s) = (north(k), south(k));
     Neighbours {
-        nw: west(up),
-        n: up[k],
-        ne: east(up),
-        e: east(mid),
-        se: east(down),
-        s: down[k],
-        sw: west(down),
-        w: west(mid),
+        nw: west(n, north(k - 1)),
+        n,
+        ne: east(n, north(k + 1)),
+        e: east(mid[k], mid[k + 1]),
+        se: east(s, south(k + 1)),
+        s,
+        sw: west(s, south(k - 1)),
+        w: west(mid[k], mid[k - 1]),
     }
 }
 
-/// A band's first and last rows and the masks of their words that changed, as of one barrier.
+/// A set of tiles of one tile row: bit `k >> shift` (of 256) for tile `k` (see [`Groups`]).
+#[derive(Clone, Copy, Default, PartialEq, Eq, Debug)]
+struct Mask([u64; 4]);
+
+impl Mask {
+    #[inline(always)]
+    fn is_empty(self) -> bool {
+        self.0 == [0; 4]
+    }
+
+    /// Adds bit `b` if `on`.
+    #[inline(always)]
+    fn set(&mut self, b: usize, on: bool) {
+        self.0[b / 64] |= u64::from(on) << (b % 64);
+    }
+
+    #[inline(always)]
+    fn or(&mut self, other: Mask) {
+        for (a, b) in self.0.iter_mut().zip(other.0) {
+            *a |= b;
+        }
+    }
+
+    /// Calls `f` with each set bit, in order.
+    #[inline(always)]
+    fn for_each(self, mut f: impl FnMut(usize)) {
+        for (i, mut word) in self.0.into_iter().enumerate() {
+            while word != 0 {
+                f(64 * i + word.trailing_zeros() as usize);
+                word &= word - 1;
+            }
+        }
+    }
+}
+
+/// The mask bits: bit `b` stands for the tiles `b << shift ..`, `1 << shift` the fewest tiles
+/// per bit (a power of two, so no division) that fit a tile row into 256 bits: one tile per bit
+/// up to 2032 columns, two for 4K frames.
+#[derive(Clone, Copy)]
+struct Groups {
+    shift: u32,
+    stride: usize,
+    /// The bits of the image's tiles (not the padding tiles).
+    all: Mask,
+}
+
+impl Groups {
+    fn new(stride: usize) -> Self {
+        let shift = stride.div_ceil(256).next_power_of_two().trailing_zeros();
+        let mut all = Mask::default();
+        for k in 1..stride - 1 {
+            all.set(k >> shift, true);
+        }
+        Self { shift, stride, all }
+    }
+
+    /// The image tiles of bit `b`.
+    #[inline(always)]
+    fn tiles(self, b: usize) -> Range<usize> {
+        (b << self.shift).max(1)..((b + 1) << self.shift).min(self.stride - 1)
+    }
+
+    /// The tiles that a tile's deletions `gone` make dirty in the tile rows above, at and below
+    /// it: a deletion reaches a neighbour tile only from the pixels on their shared side.
+    #[inline(always)]
+    fn reach(self, k: usize, gone: u64) -> [Mask; 3] {
+        let (left, here, right) = (
+            (k - 1) >> self.shift,
+            k >> self.shift,
+            (k + 1) >> self.shift,
+        );
+        let [mut up, mut mid, mut down] = [Mask::default(); 3];
+        up.set(left, gone & 1 != 0);
+        up.set(here, gone & ROW0 != 0);
+        up.set(right, gone & (1 << 7) != 0);
+        mid.set(left, gone & COL0 != 0);
+        mid.set(here, true);
+        mid.set(right, gone & COL7 != 0);
+        down.set(left, gone & (1 << 56) != 0);
+        down.set(here, gone & ROW7 != 0);
+        down.set(right, gone & (1 << 63) != 0);
+        [up, mid, down]
+    }
+}
+
+/// A band's first and last tile rows and the tiles their deletions made dirty outside the band
+/// (above the first row, below the last), as of one barrier.
 #[derive(Clone)]
 struct Edges {
     first: Vec<u64>,
     last: Vec<u64>,
-    first_changed: u64,
-    last_changed: u64,
+    above: Mask,
+    below: Mask,
+}
+
+/// What OpenCV's methods may not delete: the image's border pixels, as the clear bits of a
+/// tile row's and a tile column's masks.
+struct Border {
+    rows: Vec<u64>,
+    cols: Vec<u64>,
+}
+
+impl Border {
+    fn new(packed: &Packed) -> Self {
+        let edge = |i: usize, last: usize, first_line: u64, line: fn(usize) -> u64| {
+            let mut frozen = 0;
+            if i == 0 {
+                frozen |= first_line;
+            }
+            if i == last / 8 {
+                frozen |= line(last % 8);
+            }
+            !frozen
+        };
+        let (rows, cols) = (packed.rows, packed.cols);
+        Self {
+            rows: (0..rows.div_ceil(8))
+                .map(|ty| edge(ty, rows - 1, ROW0, |r| ROW0 << (8 * r)))
+                .collect(),
+            // Tile 0 is padding: tile `k` holds columns `8 (k - 1) ..`.
+            cols: (0..packed.stride)
+                .map(|k| match k {
+                    0 => 0,
+                    _ => edge(k - 1, cols - 1, COL0, |c| COL0 << c),
+                })
+                .collect(),
+        }
+    }
 }
 
 /// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`; `counts` are the
-/// rows' foreground pixels.
+/// tile rows' foreground pixels.
 fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_iter: Option<u32>) {
-    let (rows, stride) = (packed.rows, packed.stride);
-    let workers = parallel::spmd_threads().min(rows / MIN_BAND_ROWS).max(1);
+    let (tile_rows, stride) = (counts.len(), packed.stride);
+    let workers = parallel::spmd_threads()
+        .min(tile_rows / MIN_BAND_TILE_ROWS)
+        .max(1);
     // The work follows the foreground, so bands of equal foreground keep the workers equally busy.
     let weights: Vec<u64> = counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
     let groups = Groups::new(stride);
-    let border = Border {
-        last_row: rows - 1,
-        movable: (0..stride)
-            .map(|k| {
-                let first = u64::from(k == 1);
-                let last = if k == stride - 2 {
-                    1 << ((packed.cols - 1) % 64)
-                } else {
-                    0
-                };
-                !(first | last)
-            })
-            .collect(),
+    let border = if FROZEN {
+        Some(Border::new(packed))
+    } else {
+        None
     };
 
-    let row = |y: usize| packed.words[(y + 1) * stride..(y + 2) * stride].to_vec();
+    let row = |ty: usize| packed.tiles[(ty + 1) * stride..(ty + 2) * stride].to_vec();
     let edges: Vec<[Mutex<Edges>; 2]> = ranges
         .iter()
         .map(|band| {
             let now = Edges {
                 first: row(band.start),
                 last: row(band.end - 1),
-                first_changed: 0,
-                last_changed: 0,
+                above: Mask::default(),
+                below: Mask::default(),
             };
             [Mutex::new(now.clone()), Mutex::new(now)]
         })
         .collect();
-    let bands: Vec<Mutex<Option<&mut [u64]>>> = split_bands(&mut packed.words, &ranges, stride)
+    let bands: Vec<Mutex<Option<&mut [u64]>>> = split_bands(&mut packed.tiles, &ranges, stride)
         .into_iter()
         .map(|band| Mutex::new(Some(band)))
         .collect();
@@ -232,14 +354,14 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
             rows: ranges[w].clone(),
             stride,
             groups,
-            words: mine,
+            tiles: mine,
             dirty: [vec![groups.all; n], vec![groups.all; n]],
             above: vec![0; stride],
             below: vec![0; stride],
             judged: Vec::with_capacity(stride),
             pending: Vec::with_capacity(stride),
-            first_changed: 0,
-            last_changed: 0,
+            reach_above: Mask::default(),
+            reach_below: Mask::default(),
         };
         let mut iterations = 0;
         while max_iter.is_none_or(|m| iterations < m) {
@@ -249,14 +371,14 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
                 if w > 0 {
                     let e = read(w - 1);
                     band.above.copy_from_slice(&e.last);
-                    band.dirty[0][0] |= e.last_changed;
-                    band.dirty[1][0] |= e.last_changed;
+                    band.dirty[0][0].or(e.below);
+                    band.dirty[1][0].or(e.below);
                 }
                 if w + 1 < ranges.len() {
                     let e = read(w + 1);
                     band.below.copy_from_slice(&e.first);
-                    band.dirty[0][n - 1] |= e.first_changed;
-                    band.dirty[1][n - 1] |= e.first_changed;
+                    band.dirty[0][n - 1].or(e.above);
+                    band.dirty[1][n - 1].or(e.above);
                 }
                 if sub == 1 && w == 0 {
                     // Every worker read the other counter before the barrier just passed, and
@@ -264,9 +386,9 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
                     deleted[(iterations as usize + 1) % 2].store(0, Ordering::Relaxed);
                 }
                 let gone = if sub == 0 {
-                    band.sweep::<FROZEN>(0, R::first, &border)
+                    band.sweep::<FROZEN>(0, R::first, border.as_ref())
                 } else {
-                    band.sweep::<FROZEN>(1, R::second, &border)
+                    band.sweep::<FROZEN>(1, R::second, border.as_ref())
                 };
                 counter.fetch_add(gone, Ordering::Relaxed);
                 band.publish(&mut edges[w][1 - sub].lock().unwrap_or_else(|e| e.into_inner()));
@@ -280,51 +402,14 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
     });
 }
 
-/// What OpenCV's methods may not delete: the first and last rows, and in every row the bits of
-/// `movable` that are clear (the first and last columns).
-struct Border {
-    last_row: usize,
-    movable: Vec<u64>,
-}
-
-/// The dirty masks' bits: bit `b` of a row's mask stands for the row's words `b << shift ..`,
-/// `1 << shift` the fewest words per bit (a power of two, so no division) that fit a row into 64
-/// bits: one word per bit up to 3968 columns, which covers 4K frames.
-#[derive(Clone, Copy)]
-struct Groups {
-    shift: u32,
-    stride: usize,
-    /// The bits of the image's words (not the padding words).
-    all: u64,
-}
-
-impl Groups {
-    fn new(stride: usize) -> Self {
-        let shift = stride.div_ceil(64).next_power_of_two().trailing_zeros();
-        let all = (1..stride - 1).fold(0, |m, k| m | 1 << (k >> shift));
-        Self { shift, stride, all }
-    }
-
-    /// The bit of word `k`.
-    #[inline(always)]
-    fn bit(self, k: usize) -> u64 {
-        1 << (k >> self.shift)
-    }
-
-    /// The image words of bit `b`.
-    #[inline(always)]
-    fn words(self, b: usize) -> Range<usize> {
-        (b << self.shift).max(1)..((b + 1) << self.shift).min(self.stride - 1)
-    }
-}
-
-/// The padded rows of each band as disjoint mutable slices (band rows `y` are padded rows `y + 1`).
+/// The padded tile rows of each band as disjoint mutable slices (band row `ty` is padded row
+/// `ty + 1`).
 fn split_bands<'a>(
-    words: &'a mut [u64],
+    tiles: &'a mut [u64],
     ranges: &[Range<usize>],
     stride: usize,
 ) -> Vec<&'a mut [u64]> {
-    let mut rest = &mut words[stride..];
+    let mut rest = &mut tiles[stride..];
     let mut out = Vec::with_capacity(ranges.len());
     for r in ranges {
         let (chunk, tail) = rest.split_at_mut(r.len() * stride);
@@ -334,138 +419,131 @@ fn split_bands<'a>(
     out
 }
 
-/// One worker's rows and what it knows of the rows around them.
+/// One worker's tile rows and what it knows of the rows around them.
 struct Band<'a> {
     rows: Range<usize>,
     stride: usize,
     groups: Groups,
-    words: &'a mut [u64],
-    /// Per sub-iteration, per row, the mask of words to judge.
-    dirty: [Vec<u64>; 2],
-    /// The rows just outside the band as the neighbours last published them (zero at the image's
-    /// top and bottom).
+    tiles: &'a mut [u64],
+    /// Per sub-iteration, per tile row, the tiles to judge.
+    dirty: [Vec<Mask>; 2],
+    /// The tile rows just outside the band as the neighbours last published them (zero at the
+    /// image's top and bottom).
     above: Vec<u64>,
     below: Vec<u64>,
-    /// `(word, deletions)` of the row being judged, and of the row above, not yet applied.
+    /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
-    /// The masks of the words that the first and last rows' deletions made dirty.
-    first_changed: u64,
-    last_changed: u64,
+    /// The tiles outside the band that its first and last rows' deletions made dirty.
+    reach_above: Mask,
+    reach_below: Mask,
 }
 
 impl Band<'_> {
     /// Publishes the band's edge rows for the neighbours' next sub-iteration.
     fn publish(&self, edges: &mut Edges) {
         let s = self.stride;
-        edges.first.copy_from_slice(&self.words[..s]);
+        edges.first.copy_from_slice(&self.tiles[..s]);
         edges
             .last
-            .copy_from_slice(&self.words[self.words.len() - s..]);
-        edges.first_changed = self.first_changed;
-        edges.last_changed = self.last_changed;
+            .copy_from_slice(&self.tiles[self.tiles.len() - s..]);
+        edges.above = self.reach_above;
+        edges.below = self.reach_below;
     }
 
-    /// One sub-iteration over the band: judges the dirty words of every row against the image
-    /// as the sub-iteration found it, deletes, and marks the words around each deletion dirty.
-    /// Returns the number of pixels deleted.
-    ///
-    /// A row's deletions wait until the row below has been judged, the last reader of the row
-    /// as it was, so no row needs copying.
+    /// One sub-iteration over the band: judges the dirty tiles of every tile row against the
+    /// image as the sub-iteration found it, deletes, and marks the tiles each deletion reaches
+    /// dirty. Returns the number of pixels deleted.
     fn sweep<const FROZEN: bool>(
         &mut self,
         sub: usize,
         rule: impl Fn(Neighbours) -> u64,
-        border: &Border,
+        border: Option<&Border>,
     ) -> usize {
         let (s, n, groups) = (self.stride, self.rows.len(), self.groups);
         let other = 1 - sub;
         let mut deleted = 0;
-        // The words that the row above's deletions make dirty for this row in this sweep: they
+        // The tiles that the row above's deletions make dirty in this row for this sweep: they
         // are for the next time, as this row is judged on the image before them.
-        let mut carry = 0;
-        self.first_changed = 0;
-        self.last_changed = 0;
+        let mut carry = Mask::default();
+        self.reach_above = Mask::default();
+        self.reach_below = Mask::default();
         for r in 0..n {
             let todo = std::mem::replace(&mut self.dirty[sub][r], carry);
-            carry = 0;
-            let y = self.rows.start + r;
+            carry = Mask::default();
             self.judged.clear();
-            if todo != 0 && !(FROZEN && (y == 0 || y == border.last_row)) {
+            if !todo.is_empty() {
                 let up: &[u64] = if r == 0 {
                     &self.above
                 } else {
-                    &self.words[(r - 1) * s..r * s]
+                    &self.tiles[(r - 1) * s..r * s]
                 };
-                let mid = &self.words[r * s..(r + 1) * s];
+                let mid = &self.tiles[r * s..(r + 1) * s];
                 let down: &[u64] = if r + 1 == n {
                     &self.below
                 } else {
-                    &self.words[(r + 1) * s..(r + 2) * s]
+                    &self.tiles[(r + 1) * s..(r + 2) * s]
                 };
+                let movable_row = border.map_or(!0, |b| b.rows[self.rows.start + r]);
                 let mut judge = |k: usize| {
                     if mid[k] != 0 {
                         let mut gone = mid[k] & rule(neighbours(up, mid, down, k));
                         if FROZEN {
-                            gone &= border.movable[k];
+                            gone &= movable_row & border.map_or(!0, |b| b.cols[k]);
                         }
                         if gone != 0 {
                             self.judged.push((k, gone));
                         }
                     }
                 };
-                let mut bits = todo;
-                while bits != 0 {
-                    let b = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    // (One word per bit, as in all but very wide images, spares the loop.)
+                todo.for_each(|b| {
+                    // (One tile per bit, as in all but very wide images, spares the loop.)
                     if groups.shift == 0 {
                         judge(b);
                     } else {
-                        groups.words(b).for_each(&mut judge);
+                        groups.tiles(b).for_each(&mut judge);
                     }
-                }
+                });
             }
             if r > 0 {
-                apply(&self.pending, &mut self.words[(r - 1) * s..r * s]);
+                apply(&self.pending, &mut self.tiles[(r - 1) * s..r * s]);
             }
             std::mem::swap(&mut self.pending, &mut self.judged);
             if self.pending.is_empty() {
                 continue;
             }
-            let mut spread = 0;
+            let [mut up, mut here, mut down] = [Mask::default(); 3];
             for &(k, gone) in &self.pending {
                 deleted += gone.count_ones() as usize;
-                // The word and, where a pixel at its end went, the word beside it.
-                spread |= groups.bit(k)
-                    | groups.bit(k - usize::from(gone & 1 != 0))
-                    | groups.bit(k + (gone >> 63) as usize);
+                let [u, h, d] = groups.reach(k, gone);
+                up.or(u);
+                here.or(h);
+                down.or(d);
             }
-            spread &= groups.all;
-            // Judged again: in the other sub-iteration the rows around the change, in this one
-            // the row above and this row next time, and the row below (not yet judged) next time.
+            // Judged again: in the other sub-iteration every tile reached, in this one the rows
+            // above and at the change next time, and the row below (not yet judged) next time.
             if r > 0 {
-                self.dirty[sub][r - 1] |= spread;
-                self.dirty[other][r - 1] |= spread;
+                self.dirty[sub][r - 1].or(up);
+                self.dirty[other][r - 1].or(up);
             } else {
-                self.first_changed = spread;
+                self.reach_above = up;
             }
-            self.dirty[sub][r] |= spread;
-            self.dirty[other][r] |= spread;
+            self.dirty[sub][r].or(here);
+            self.dirty[other][r].or(here);
             if r + 1 < n {
-                self.dirty[other][r + 1] |= spread;
-                carry = spread;
+                self.dirty[other][r + 1].or(down);
+                carry = down;
             } else {
-                self.last_changed = spread;
+                self.reach_below = down;
             }
         }
-        apply(&self.pending, &mut self.words[(n - 1) * s..]);
+        apply(&self.pending, &mut self.tiles[(n - 1) * s..]);
         self.pending.clear();
         deleted
     }
 }
 
-/// Clears a row's deleted pixels.
+/// Clears a tile row's deleted pixels.
 fn apply(deletions: &[(usize, u64)], row: &mut [u64]) {
     for &(k, gone) in deletions {
         row[k] &= !gone;
@@ -478,18 +556,21 @@ mod tests {
     use crate::image::{parse, random_image, render, test_rng};
 
     #[test]
-    fn groups_cover_every_image_word_once() {
-        for stride in [3, 22, 64, 65, 66, 200] {
+    fn groups_cover_every_image_tile_once() {
+        for stride in [3, 22, 256, 257, 258, 600] {
             let g = Groups::new(stride);
-            let words: Vec<usize> = (0..64).flat_map(|b| g.words(b)).collect();
+            let tiles: Vec<usize> = (0..256).flat_map(|b| g.tiles(b)).collect();
             assert_eq!(
-                words,
+                tiles,
                 (1..stride - 1).collect::<Vec<_>>(),
                 "stride {stride}"
             );
-            assert!(words.iter().all(|&k| g.all & g.bit(k) != 0));
+            let mut all = Mask::default();
+            tiles.iter().for_each(|&k| all.set(k >> g.shift, true));
+            assert_eq!(all, g.all);
         }
     }
+
     #[test]
     fn pack8_puts_the_first_byte_lowest() {
         assert_eq!(pack8([1, 0, 0, 0, 0, 0, 0, 0]), 1);
@@ -502,35 +583,73 @@ mod tests {
     }
 
     #[test]
-    fn packing_round_trips_at_every_width() {
-        for cols in [1, 7, 63, 64, 65, 130, 200] {
-            let image = random_image(&mut test_rng(cols as u64), 9, cols, 5);
+    fn packing_round_trips_at_every_size() {
+        for (rows, cols) in [(1, 1), (9, 7), (8, 64), (17, 65), (30, 130)] {
+            let image = random_image(&mut test_rng(cols as u64), rows, cols, 5);
             let (packed, counts) = Packed::pack(&image);
-            let expected: Vec<u64> = (0..image.rows)
-                .map(|y| image.row(y).iter().map(|&v| u64::from(v)).sum())
+            let expected: Vec<u64> = (0..rows.div_ceil(8))
+                .map(|ty| {
+                    (8 * ty..(8 * ty + 8).min(rows))
+                        .flat_map(|y| image.row(y).iter().map(|&v| u64::from(v)))
+                        .sum()
+                })
                 .collect();
             assert_eq!(counts, expected);
             let mut back = image.scratch_like();
             back.data.fill(0);
             packed.unpack_into(&mut back);
-            assert_eq!(render(&back), render(&image), "{cols} columns");
+            assert_eq!(render(&back), render(&image), "{rows}x{cols}");
         }
     }
 
     #[test]
-    fn neighbour_words_cross_word_boundaries() {
-        // Pixel 64 (bit 0 of the second word) has west neighbour 63 and pixel 63 has east 64.
-        let mut art = vec![vec!['.'; 130]; 3];
-        art[0][63] = '#';
-        art[1][64] = '#';
-        art[2][65] = '#';
+    fn neighbour_planes_cross_tile_edges() {
+        // Pixel (8, 8) is the top-left pixel of tile (1, 1): its neighbours lie in four tiles.
+        let mut art = vec![vec!['.'; 20]; 20];
+        for (y, x) in [
+            (7, 7),
+            (7, 8),
+            (7, 9),
+            (8, 9),
+            (9, 9),
+            (9, 8),
+            (9, 7),
+            (8, 7),
+        ] {
+            art[y][x] = '#';
+        }
         let text: Vec<String> = art.iter().map(|r| r.iter().collect()).collect();
         let (packed, _) = Packed::pack(&parse(&text.join("\n")));
         let s = packed.stride;
-        let row = |y: usize| &packed.words[(y + 1) * s..(y + 2) * s];
-        let second = neighbours(row(0), row(1), row(2), 2);
-        assert_eq!((second.nw & 1, second.se & 1), (1, 1));
-        let first = neighbours(row(0), row(1), row(2), 1);
-        assert_eq!(first.e >> 63, 1);
+        let row = |ty: usize| &packed.tiles[(ty + 1) * s..(ty + 2) * s];
+        let x = neighbours(row(0), row(1), row(2), 2);
+        for plane in [x.nw, x.n, x.ne, x.e, x.se, x.s, x.sw, x.w] {
+            assert_eq!(plane & 1, 1, "{x:?}");
+        }
+        // Pixel (8, 9) has the ring's pixels above and below, and itself to the west.
+        assert_eq!((x.n >> 1 & 1, x.s >> 1 & 1, x.w >> 1 & 1), (1, 1, 0));
+    }
+
+    #[test]
+    fn a_deletion_reaches_the_tiles_beside_its_pixel() {
+        let g = Groups::new(10);
+        let bits = |m: Mask| {
+            let mut v = Vec::new();
+            m.for_each(|b| v.push(b));
+            v
+        };
+        let reach = |gone| g.reach(4, gone).map(bits);
+        assert_eq!(reach(1 << 27), [vec![], vec![4], vec![]], "inner pixel");
+        assert_eq!(
+            reach(1),
+            [vec![3, 4], vec![3, 4], vec![]],
+            "top-left corner"
+        );
+        assert_eq!(
+            reach(1 << 63),
+            [vec![], vec![4, 5], vec![4, 5]],
+            "bottom-right"
+        );
+        assert_eq!(reach(1 << 15), [vec![], vec![4, 5], vec![]], "east side");
     }
 }
