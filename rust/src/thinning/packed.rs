@@ -13,10 +13,12 @@
 //!   sub-iteration, a mask of its tiles to judge.
 //! - **In place.** Tile rows are swept top to bottom. A tile row's deletions wait until the row
 //!   below has been judged, the last reader of the row as it was, so nothing is copied.
-//! - **One barrier per sub-iteration.** Worker `w` owns a band of tile rows. Before each barrier
-//!   it publishes its first and last tile rows and which tiles around them their deletions made
-//!   dirty ("edges", one slot per sub-iteration parity); after it, each worker reads its
-//!   neighbours' edges. A slot is written again two barriers later, when every reader is done.
+//! - **One barrier per sub-iteration.** Worker `w` owns a band of tile rows (bands of equal
+//!   foreground). Before each barrier it publishes which tiles of its first and last rows changed
+//!   and which tiles outside the band its deletions made dirty ("edges", one slot per
+//!   sub-iteration parity); after it, each worker patches its copies of the rows around its band
+//!   from its neighbours' edges. A slot is written again two barriers later, when every reader is
+//!   done with it.
 
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -260,12 +262,13 @@ impl Groups {
     }
 }
 
-/// A band's first and last tile rows and the tiles their deletions made dirty outside the band
-/// (above the first row, below the last), as of one barrier.
-#[derive(Clone)]
+/// What a band's neighbours need of its last sub-iteration: the tiles of its first and last tile
+/// rows that changed, with their new values, and the tiles outside the band (above the first
+/// row, below the last) that its deletions made dirty.
+#[derive(Default)]
 struct Edges {
-    first: Vec<u64>,
-    last: Vec<u64>,
+    first: Vec<(usize, u64)>,
+    last: Vec<(usize, u64)>,
     above: Mask,
     below: Mask,
 }
@@ -322,19 +325,13 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
         None
     };
 
-    let row = |ty: usize| packed.tiles[(ty + 1) * stride..(ty + 2) * stride].to_vec();
-    let edges: Vec<[Mutex<Edges>; 2]> = ranges
+    // The tile rows around each band as they start (padded rows `start` and `end + 1`).
+    let row = |padded: usize| packed.tiles[padded * stride..(padded + 1) * stride].to_vec();
+    let around: Vec<(Vec<u64>, Vec<u64>)> = ranges
         .iter()
-        .map(|band| {
-            let now = Edges {
-                first: row(band.start),
-                last: row(band.end - 1),
-                above: Mask::default(),
-                below: Mask::default(),
-            };
-            [Mutex::new(now.clone()), Mutex::new(now)]
-        })
+        .map(|band| (row(band.start), row(band.end + 1)))
         .collect();
+    let edges: Vec<[Mutex<Edges>; 2]> = ranges.iter().map(|_| Default::default()).collect();
     let bands: Vec<Mutex<Option<&mut [u64]>>> = split_bands(&mut packed.tiles, &ranges, stride)
         .into_iter()
         .map(|band| Mutex::new(Some(band)))
@@ -344,7 +341,7 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
     let deleted = [AtomicUsize::new(0), AtomicUsize::new(0)];
 
     parallel::spmd(ranges.len(), |w, barrier| {
-        let mine = bands[w]
+        let tiles = bands[w]
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .take()
@@ -354,12 +351,14 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
             rows: ranges[w].clone(),
             stride,
             groups,
-            tiles: mine,
+            tiles,
             dirty: [vec![groups.all; n], vec![groups.all; n]],
-            above: vec![0; stride],
-            below: vec![0; stride],
+            above: around[w].0.clone(),
+            below: around[w].1.clone(),
             judged: Vec::with_capacity(stride),
             pending: Vec::with_capacity(stride),
+            first_deleted: Vec::new(),
+            last_deleted: Vec::new(),
             reach_above: Mask::default(),
             reach_below: Mask::default(),
         };
@@ -369,16 +368,10 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
             for sub in 0..2 {
                 let read = |i: usize| edges[i][sub].lock().unwrap_or_else(|e| e.into_inner());
                 if w > 0 {
-                    let e = read(w - 1);
-                    band.above.copy_from_slice(&e.last);
-                    band.dirty[0][0].or(e.below);
-                    band.dirty[1][0].or(e.below);
+                    band.take_above(&read(w - 1));
                 }
                 if w + 1 < ranges.len() {
-                    let e = read(w + 1);
-                    band.below.copy_from_slice(&e.first);
-                    band.dirty[0][n - 1].or(e.above);
-                    band.dirty[1][n - 1].or(e.above);
+                    band.take_below(&read(w + 1));
                 }
                 if sub == 1 && w == 0 {
                     // Every worker read the other counter before the barrier just passed, and
@@ -427,26 +420,50 @@ struct Band<'a> {
     tiles: &'a mut [u64],
     /// Per sub-iteration, per tile row, the tiles to judge.
     dirty: [Vec<Mask>; 2],
-    /// The tile rows just outside the band as the neighbours last published them (zero at the
-    /// image's top and bottom).
+    /// The tile rows just outside the band, kept up to date from the neighbours' edges (zero at
+    /// the image's top and bottom).
     above: Vec<u64>,
     below: Vec<u64>,
     /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
-    /// The tiles outside the band that its first and last rows' deletions made dirty.
+    /// This sub-iteration's deletions in the first and last tile rows, and the tiles outside the
+    /// band that they made dirty.
+    first_deleted: Vec<(usize, u64)>,
+    last_deleted: Vec<(usize, u64)>,
     reach_above: Mask,
     reach_below: Mask,
 }
 
 impl Band<'_> {
-    /// Publishes the band's edge rows for the neighbours' next sub-iteration.
+    /// Takes the last sub-iteration's changes of the band above.
+    fn take_above(&mut self, edges: &Edges) {
+        for &(k, tile) in &edges.last {
+            self.above[k] = tile;
+        }
+        self.dirty[0][0].or(edges.below);
+        self.dirty[1][0].or(edges.below);
+    }
+
+    /// Takes the last sub-iteration's changes of the band below.
+    fn take_below(&mut self, edges: &Edges) {
+        for &(k, tile) in &edges.first {
+            self.below[k] = tile;
+        }
+        let last = self.rows.len() - 1;
+        self.dirty[0][last].or(edges.above);
+        self.dirty[1][last].or(edges.above);
+    }
+
+    /// Publishes this sub-iteration's changes for the neighbours' next one.
     fn publish(&self, edges: &mut Edges) {
-        let s = self.stride;
-        edges.first.copy_from_slice(&self.tiles[..s]);
-        edges
-            .last
-            .copy_from_slice(&self.tiles[self.tiles.len() - s..]);
+        let last = self.tiles.len() - self.stride;
+        let changed = |deleted: &[(usize, u64)], row: usize, out: &mut Vec<(usize, u64)>| {
+            out.clear();
+            out.extend(deleted.iter().map(|&(k, _)| (k, self.tiles[row + k])));
+        };
+        changed(&self.first_deleted, 0, &mut edges.first);
+        changed(&self.last_deleted, last, &mut edges.last);
         edges.above = self.reach_above;
         edges.below = self.reach_below;
     }
@@ -468,6 +485,8 @@ impl Band<'_> {
         let mut carry = Mask::default();
         self.reach_above = Mask::default();
         self.reach_below = Mask::default();
+        self.first_deleted.clear();
+        self.last_deleted.clear();
         for r in 0..n {
             let todo = std::mem::replace(&mut self.dirty[sub][r], carry);
             carry = Mask::default();
@@ -527,6 +546,7 @@ impl Band<'_> {
                 self.dirty[other][r - 1].or(up);
             } else {
                 self.reach_above = up;
+                self.first_deleted.extend_from_slice(&self.pending);
             }
             self.dirty[sub][r].or(here);
             self.dirty[other][r].or(here);
@@ -535,6 +555,7 @@ impl Band<'_> {
                 carry = down;
             } else {
                 self.reach_below = down;
+                self.last_deleted.extend_from_slice(&self.pending);
             }
         }
         apply(&self.pending, &mut self.tiles[(n - 1) * s..]);
