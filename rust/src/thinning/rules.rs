@@ -20,20 +20,18 @@ pub(super) struct Neighbours {
 }
 
 impl Neighbours {
-    /// The neighbourhoods turned by 180 degrees: the second sub-iteration of Zhang and Suen's and
-    /// of Guo and Hall's rules is the first one's on the turned neighbourhood.
+    /// The planes clockwise from the north-west, to name them in one line.
+    #[inline(always)]
+    fn planes(self) -> [u64; 8] {
+        [
+            self.nw, self.n, self.ne, self.e, self.se, self.s, self.sw, self.w,
+        ]
+    }
+
+    /// The neighbourhoods turned by 180 degrees.
     #[inline(always)]
     fn turned(self) -> Self {
-        let Self {
-            nw,
-            n,
-            ne,
-            e,
-            se,
-            s,
-            sw,
-            w,
-        } = self;
+        let [nw, n, ne, e, se, s, sw, w] = self.planes();
         Self {
             nw: se,
             n: s,
@@ -50,7 +48,13 @@ impl Neighbours {
 /// Which pixels each sub-iteration deletes, as `lut`'s bit 0 (`first`) and bit 1 (`second`).
 pub(super) trait Rule {
     fn first(x: Neighbours) -> u64;
-    fn second(x: Neighbours) -> u64;
+
+    /// By default the first sub-iteration on the turned neighbourhoods, as in Zhang and Suen's
+    /// and Guo and Hall's rules.
+    #[inline(always)]
+    fn second(x: Neighbours) -> u64 {
+        Self::first(x.turned())
+    }
 }
 
 /// [`super::lut::ZHANG`], scikit-image's variant, which is not symmetric under the turn.
@@ -59,16 +63,7 @@ pub(super) struct Zhang;
 impl Rule for Zhang {
     #[inline(always)]
     fn first(x: Neighbours) -> u64 {
-        let Neighbours {
-            nw,
-            n,
-            ne,
-            e,
-            se,
-            s,
-            sw,
-            w,
-        } = x;
+        let [nw, n, ne, e, se, s, sw, w] = x.planes();
         !se & (n & (!s & (!sw & (!w & (e | ne | nw)) | w & (!e | (ne & nw))) | !e & nw & sw & w)
             | !ne & (w & (!e & ((nw & sw) | (!n & !sw & s))) | !n & !nw & !sw & !w & e & s))
             | s & (!ne & (sw & (!e & ((nw & w) | (!n & !nw & se)) | !n & !nw & !w & se))
@@ -78,16 +73,7 @@ impl Rule for Zhang {
 
     #[inline(always)]
     fn second(x: Neighbours) -> u64 {
-        let Neighbours {
-            nw,
-            n,
-            ne,
-            e,
-            se,
-            s,
-            sw,
-            w,
-        } = x;
+        let [nw, n, ne, e, se, s, sw, w] = x.planes();
         !nw & (e
             & (!w & (s & (!n & (sw | !ne) | ne & se) | !sw & (!s & (se | (!ne & n))))
                 | !n & s & se & sw)
@@ -104,26 +90,12 @@ pub(super) struct ZhangSuen1984;
 impl Rule for ZhangSuen1984 {
     #[inline(always)]
     fn first(x: Neighbours) -> u64 {
-        let Neighbours {
-            nw,
-            n,
-            ne,
-            e,
-            se,
-            s,
-            sw,
-            w,
-        } = x;
+        let [nw, n, ne, e, se, s, sw, w] = x.planes();
         !s & (!sw & (ne & (n & ((e & nw) | (!se & !w)) | !nw & !w & e) | !e & !se & n & nw)
             | w & (!se & (nw & ((n & ne) | (!e & !ne)))))
             | !n & (!nw & (s & (!w & (se & (e | !ne)) | !e & !ne & sw) | !sw & !w & e & se)
                 | !e & !ne & !se & sw & w)
             | w & (!e & (sw & (nw & ((!se & n) | (!ne & s)))))
-    }
-
-    #[inline(always)]
-    fn second(x: Neighbours) -> u64 {
-        Self::first(x.turned())
     }
 }
 
@@ -133,23 +105,9 @@ pub(super) struct GuoHall;
 impl Rule for GuoHall {
     #[inline(always)]
     fn first(x: Neighbours) -> u64 {
-        let Neighbours {
-            nw,
-            n,
-            ne,
-            e,
-            se,
-            s,
-            sw,
-            w,
-        } = x;
+        let [nw, n, ne, e, se, s, sw, w] = x.planes();
         !ne & (s & (se & (!n & (!nw & (e | sw) | w)) | !e & w) | !e & !se & nw & sw & w)
             | !se & (n & (!e & (w | (!s & !sw & ne & nw))))
-    }
-
-    #[inline(always)]
-    fn second(x: Neighbours) -> u64 {
-        Self::first(x.turned())
     }
 }
 
