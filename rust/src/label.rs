@@ -36,16 +36,16 @@ impl Components {
         let mut out = like.scratch_like();
         let (rows, stride) = (like.rows, like.stride);
         let bands: Vec<_> = out.data[stride..(rows + 1) * stride]
-            .chunks_mut(PAINT_BAND_ROWS * stride)
+            .chunks_mut(parallel::BAND_ROWS * stride)
             .enumerate()
             .collect();
         parallel::map(bands, |(b, band)| {
-            let first = (b * PAINT_BAND_ROWS) as u32;
+            let first = (b * parallel::BAND_ROWS) as u32;
             band.fill(0);
             let from = self.runs.partition_point(|r| r.row < first);
             let to = self
                 .runs
-                .partition_point(|r| r.row < first + PAINT_BAND_ROWS as u32);
+                .partition_point(|r| r.row < first + parallel::BAND_ROWS as u32);
             for (run, &label) in self.runs[from..to].iter().zip(&self.labels[from..to]) {
                 if keep(label as usize) {
                     let row = (run.row - first) as usize * stride + 1;
@@ -66,9 +66,6 @@ pub(crate) fn label8(image: &BinaryImage) -> Components {
 pub(crate) fn label8_excluding(image: &BinaryImage, exclude: &BinaryImage) -> Components {
     label8_rows(image, Some(exclude))
 }
-
-/// Rows per band of [`Components::paint`].
-const PAINT_BAND_ROWS: usize = parallel::BAND_ROWS;
 
 fn label8_rows(image: &BinaryImage, exclude: Option<&BinaryImage>) -> Components {
     // Bands of rows find their runs and join those of their own adjacent rows side by side;

@@ -4,8 +4,8 @@
 //! Both algorithms are *synchronous*: in each sub-iteration every pixel is judged on the image as
 //! it stood when the sub-iteration began, and the deletions are applied together. The result is
 //! therefore a pure function of the input, whatever the order of evaluation or the thread count.
-//! Whole images are thinned 64 pixels at a time ([`packed`]); re-thinning a few pixels of a
-//! skeleton ([`rethin`]) judges them one by one with the tables of [`lut`].
+//! Whole images are thinned in 8x8-pixel tiles, 64 pixels at a time ([`packed`]); re-thinning a
+//! few pixels of a skeleton ([`rethin`]) judges them one by one with the tables of [`lut`].
 
 pub mod lut;
 mod packed;

@@ -218,6 +218,7 @@ impl Mask {
 #[derive(Clone, Copy)]
 struct Groups {
     shift: u32,
+    /// Tiles per padded tile row.
     stride: usize,
     /// The bits of the image's tiles (not the padding tiles).
     all: Mask,
@@ -319,11 +320,7 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
     let weights: Vec<u64> = counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
     let groups = Groups::new(stride);
-    let border = if FROZEN {
-        Some(Border::new(packed))
-    } else {
-        None
-    };
+    let border = FROZEN.then(|| Border::new(packed));
 
     // The tile rows around each band as they start (padded rows `start` and `end + 1`).
     let row = |padded: usize| packed.tiles[padded * stride..(padded + 1) * stride].to_vec();
@@ -349,7 +346,6 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_ite
         let n = ranges[w].len();
         let mut band = Band {
             rows: ranges[w].clone(),
-            stride,
             groups,
             tiles,
             dirty: [vec![groups.all; n], vec![groups.all; n]],
@@ -415,7 +411,6 @@ fn split_bands<'a>(
 /// One worker's tile rows and what it knows of the rows around them.
 struct Band<'a> {
     rows: Range<usize>,
-    stride: usize,
     groups: Groups,
     tiles: &'a mut [u64],
     /// Per sub-iteration, per tile row, the tiles to judge.
@@ -457,7 +452,7 @@ impl Band<'_> {
 
     /// Publishes this sub-iteration's changes for the neighbours' next one.
     fn publish(&self, edges: &mut Edges) {
-        let last = self.tiles.len() - self.stride;
+        let last = self.tiles.len() - self.groups.stride;
         let changed = |deleted: &[(usize, u64)], row: usize, out: &mut Vec<(usize, u64)>| {
             out.clear();
             out.extend(deleted.iter().map(|&(k, _)| (k, self.tiles[row + k])));
@@ -477,7 +472,7 @@ impl Band<'_> {
         rule: impl Fn(Neighbours) -> u64,
         border: Option<&Border>,
     ) -> usize {
-        let (s, n, groups) = (self.stride, self.rows.len(), self.groups);
+        let (s, n, groups) = (self.groups.stride, self.rows.len(), self.groups);
         let other = 1 - sub;
         let mut deleted = 0;
         // The tiles that the row above's deletions make dirty in this row for this sweep: they
