@@ -3,6 +3,7 @@
 //! Every 3x3 neighbourhood kernel (thinning, junction response, labelling) then reads its eight
 //! neighbours without bounds checks, which is both simpler and faster than clamping at the edges.
 
+use std::mem::MaybeUninit;
 use std::ops::Range;
 
 use ndarray::{Array2, ArrayView2, Axis};
@@ -35,7 +36,7 @@ impl BinaryImage {
     }
 
     /// Fails for empty axes or sizes beyond 32-bit indexing.
-    fn check_size(rows: usize, cols: usize) -> Result<()> {
+    pub fn check_size(rows: usize, cols: usize) -> Result<()> {
         if rows == 0 || cols == 0 {
             return Err(Error::EmptyImage { rows, cols });
         }
@@ -169,26 +170,43 @@ impl BinaryImage {
 
     /// The unpadded image as an owned `bool` array, converted in parallel bands of rows.
     pub fn to_array(&self) -> Array2<bool> {
-        const BAND_ROWS: usize = parallel::BAND_ROWS;
-        // Written once, with no zero-fill first.
-        let mut out = Array2::<bool>::uninit((self.rows, self.cols));
-        let bands: Vec<_> = out
-            .axis_chunks_iter_mut(Axis(0), BAND_ROWS)
-            .enumerate()
-            .collect();
-        parallel::map(bands, |(b, mut band)| {
-            for (i, mut row) in band.rows_mut().into_iter().enumerate() {
-                let row = row
-                    .as_slice_mut()
-                    .expect("rows of a fresh array are contiguous");
-                for (o, &v) in row.iter_mut().zip(self.row(b * BAND_ROWS + i)) {
+        // SAFETY: every row is `cols` long, like the image's rows, so the zip writes all of it.
+        unsafe {
+            bool_array(self.rows, self.cols, |y, out| {
+                for (o, &v) in out.iter_mut().zip(self.row(y)) {
                     o.write(v != 0);
                 }
-            }
-        });
-        // SAFETY: the bands cover every row, and each row was written in full (`cols` values).
-        unsafe { out.assume_init() }
+            })
+        }
     }
+}
+
+/// A `rows x cols` `bool` array whose row `y` `fill(y, row)` writes, in parallel bands of rows
+/// and with no zero-fill first.
+///
+/// # Safety
+/// `fill` must write every element of the row it is given.
+pub(crate) unsafe fn bool_array(
+    rows: usize,
+    cols: usize,
+    fill: impl Fn(usize, &mut [MaybeUninit<bool>]) + Sync,
+) -> Array2<bool> {
+    const BAND_ROWS: usize = parallel::BAND_ROWS;
+    let mut out = Array2::<bool>::uninit((rows, cols));
+    let bands: Vec<_> = out
+        .axis_chunks_iter_mut(Axis(0), BAND_ROWS)
+        .enumerate()
+        .collect();
+    parallel::map(bands, |(b, mut band)| {
+        for (i, mut row) in band.rows_mut().into_iter().enumerate() {
+            let row = row
+                .as_slice_mut()
+                .expect("rows of a fresh array are contiguous");
+            fill(b * BAND_ROWS + i, row);
+        }
+    });
+    // SAFETY: the bands cover every row, and `fill` writes each row in full (the caller's promise).
+    unsafe { out.assume_init() }
 }
 
 fn binarize<'a>(dst: &mut [u8], src: impl IntoIterator<Item = &'a u8>) {

@@ -82,9 +82,7 @@ pub fn thin_with(
             allowed: "None or an integer >= 1",
         });
     }
-    let mut image = BinaryImage::from_view(image)?;
-    thin_in_place(&mut image, method, max_num_iter);
-    Ok(image.to_array())
+    packed::thin_view(image, method, max_num_iter)
 }
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.

@@ -20,13 +20,17 @@
 //!   from its neighbours' edges. A slot is written again two barriers later, when every reader is
 //!   done with it.
 
+use std::borrow::Cow;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+use ndarray::{Array2, ArrayView2};
+
 use super::rules::{GuoHall, Neighbours, OpenCvGuoHall, Rule, Zhang, ZhangSuen1984};
 use super::Method;
-use crate::image::BinaryImage;
+use crate::error::Result;
+use crate::image::{self, BinaryImage};
 use crate::parallel;
 
 /// Bands of fewer tile rows than this cost more in synchronisation than they save.
@@ -42,15 +46,37 @@ const ROW7: u64 = ROW0 << 56;
 /// Thins `image` in place with `method`, up to `max_iter` full iterations (`None`: until an
 /// iteration deletes nothing).
 pub(super) fn thin(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
-    let (mut packed, counts) = Packed::pack(image);
+    let mut packed = Packed::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)));
+    thin_packed(&mut packed, method, max_iter);
+    packed.unpack_into(image);
+}
+
+/// The thinning of `view`'s non-zero pixels, packed straight from the view and unpacked straight
+/// into the result: the kernels called on their own skip the byte image, two passes over the frame.
+pub(super) fn thin_view(
+    view: ArrayView2<'_, u8>,
+    method: Method,
+    max_iter: Option<u32>,
+) -> Result<Array2<bool>> {
+    let (rows, cols) = view.dim();
+    BinaryImage::check_size(rows, cols)?;
+    let mut packed = Packed::pack(rows, cols, |y| {
+        let row = view.row(y);
+        row.to_slice()
+            .map_or_else(|| Cow::Owned(row.to_vec()), Cow::Borrowed)
+    });
+    thin_packed(&mut packed, method, max_iter);
+    Ok(packed.to_array())
+}
+
+fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
     match method {
-        Method::Zhang => run::<Zhang, false>(&mut packed, &counts, max_iter),
-        Method::GuoHall => run::<GuoHall, false>(&mut packed, &counts, max_iter),
-        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(&mut packed, &counts, max_iter),
-        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(&mut packed, &counts, max_iter),
+        Method::Zhang => run::<Zhang, false>(packed, max_iter),
+        Method::GuoHall => run::<GuoHall, false>(packed, max_iter),
+        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter),
+        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter),
     }
-    packed.unpack_into(image);
 }
 
 /// A tiled image: pixel `(y, x)` is bit `8 (y % 8) + x % 8` of tile `1 + x / 8` of tile row
@@ -62,13 +88,40 @@ struct Packed {
     /// Tiles per padded tile row.
     stride: usize,
     tiles: Vec<u64>,
+    /// Foreground pixels per tile row of the image as packed (the weights of the thinning bands).
+    counts: Vec<u64>,
 }
 
-/// Packs eight 0/1 bytes into the low eight bits, first byte lowest: every product term lands in
-/// its own bit of the top byte, and none carries.
+/// The non-zero bytes of a word, as its low eight bits (byte `i` in bit `i`).
 #[inline(always)]
-fn pack8(bytes: [u8; 8]) -> u64 {
-    u64::from_le_bytes(bytes).wrapping_mul(0x0102_0408_1020_4080) >> 56
+fn nonzero_bits(word: u64) -> u64 {
+    const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
+    // The top bit of each byte: set by the byte's own top bit or by a carry out of its low seven.
+    let tops = (((word & LOW7) + LOW7) | word) & !LOW7;
+    // Every product term lands in its own bit; the eight wanted ones in the top byte.
+    tops.wrapping_mul(0x0002_0408_1020_4081) >> 56
+}
+
+/// The non-zero bytes of sixteen, as the low sixteen bits (byte `i` in bit `i`).
+#[inline(always)]
+fn nonzero_bits16(bytes: &[u8; 16]) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{
+            _mm_cmpeq_epi8, _mm_loadu_si128, _mm_movemask_epi8, _mm_setzero_si128,
+        };
+        // SAFETY: SSE2 is part of x86-64, and the load reads the sixteen bytes of `bytes`.
+        let zero = unsafe {
+            let v = _mm_loadu_si128(bytes.as_ptr().cast());
+            _mm_movemask_epi8(_mm_cmpeq_epi8(v, _mm_setzero_si128()))
+        };
+        u64::from(!(zero as u16))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let half = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("eight"));
+        nonzero_bits(half(0)) | nonzero_bits(half(8)) << 8
+    }
 }
 
 /// `SPREAD[b]` holds bit `i` of `b` in byte `i`, as 0/1: unpacking is a lookup per eight pixels.
@@ -87,9 +140,8 @@ const SPREAD: [u64; 256] = {
 };
 
 impl Packed {
-    /// Packs `image` and counts each tile row's foreground (the weights of the thinning bands).
-    fn pack(image: &BinaryImage) -> (Self, Vec<u64>) {
-        let (rows, cols) = (image.rows, image.cols);
+    /// Packs the `rows x cols` image whose row `y` is `row(y)` (non-zero bytes are foreground).
+    fn pack<'a>(rows: usize, cols: usize, row: impl Fn(usize) -> Cow<'a, [u8]> + Sync) -> Self {
         let stride = cols.div_ceil(8) + 2;
         let mut tiles = vec![0u64; (rows.div_ceil(8) + 2) * stride];
         // Work items of `BAND_ROWS` image rows, eight tile rows.
@@ -102,9 +154,31 @@ impl Packed {
             let mut counts = Vec::with_capacity(per_item);
             for (i, dst) in chunk.chunks_mut(stride).enumerate() {
                 let top = (item * per_item + i) * 8;
-                for (r, y) in (top..(top + 8).min(rows)).enumerate() {
-                    for (tile, bytes) in dst[1..].iter_mut().zip(image.row(y).chunks(8)) {
-                        *tile |= pack_bytes(bytes) << (8 * r);
+                // The tile row's eight image rows (zero below the image).
+                let eight: [Cow<'_, [u8]>; 8] = std::array::from_fn(|r| match top + r {
+                    y if y < rows => row(y),
+                    _ => Cow::Owned(vec![0; cols]),
+                });
+                // Sixteen columns, two tiles, at a time.
+                let whole = 16 * (cols / 16);
+                let heads: [&[u8]; 8] = std::array::from_fn(|r| &eight[r][..whole]);
+                for (j, pair) in dst[1..=whole / 8].chunks_exact_mut(2).enumerate() {
+                    let (mut left, mut right) = (0, 0);
+                    for (r, head) in heads.iter().enumerate() {
+                        let bytes = head[16 * j..16 * j + 16].try_into().expect("sixteen bytes");
+                        let bits = nonzero_bits16(bytes);
+                        left |= (bits & 0xff) << (8 * r);
+                        right |= (bits >> 8) << (8 * r);
+                    }
+                    (pair[0], pair[1]) = (left, right);
+                }
+                // The last fifteen columns or fewer: at most two tiles, the second partial.
+                let tiles = &mut dst[1 + whole / 8..];
+                for (r, bytes) in eight.iter().enumerate() {
+                    for (tile, part) in tiles.iter_mut().zip(bytes[whole..].chunks(8)) {
+                        let mut bytes = [0u8; 8];
+                        bytes[..part.len()].copy_from_slice(part);
+                        *tile |= nonzero_bits(u64::from_le_bytes(bytes)) << (8 * r);
                     }
                 }
                 counts.push(dst.iter().map(|t| u64::from(t.count_ones())).sum());
@@ -114,42 +188,48 @@ impl Packed {
         let mut counts = counts.concat();
         // (The last chunk may hold the zero tile row below the image.)
         counts.truncate(rows.div_ceil(8));
-        let packed = Self {
+        Self {
             rows,
             cols,
             stride,
             tiles,
-        };
-        (packed, counts)
+            counts,
+        }
+    }
+
+    /// Writes image row `y` into `dst` (`cols` bytes) as 0/1 bytes.
+    #[inline(always)]
+    fn unpack_row(&self, y: usize, dst: &mut [u8]) {
+        let tiles = &self.tiles[(y / 8 + 1) * self.stride + 1..(y / 8 + 2) * self.stride - 1];
+        let shift = 8 * (y % 8);
+        let spread = |tile: u64| SPREAD[(tile >> shift) as usize & 255].to_le_bytes();
+        let mut whole = dst.chunks_exact_mut(8);
+        for (&tile, bytes) in tiles.iter().zip(&mut whole) {
+            bytes.copy_from_slice(&spread(tile));
+        }
+        let rest = whole.into_remainder();
+        if !rest.is_empty() {
+            rest.copy_from_slice(&spread(tiles[self.cols / 8])[..rest.len()]);
+        }
     }
 
     /// Writes the packed pixels back into `image`'s bytes (its border stays background).
     fn unpack_into(&self, image: &mut BinaryImage) {
-        let stride = self.stride;
         parallel::for_each_row(&mut image.data, self.cols + 2, self.rows, |y, dst| {
-            let tiles = &self.tiles[(y / 8 + 1) * stride + 1..(y / 8 + 2) * stride - 1];
-            let shift = 8 * (y % 8);
-            for (&tile, bytes) in tiles.iter().zip(dst.chunks_mut(8)) {
-                let spread = SPREAD[(tile >> shift) as usize & 255].to_le_bytes();
-                if bytes.len() == 8 {
-                    bytes.copy_from_slice(&spread);
-                } else {
-                    bytes.copy_from_slice(&spread[..bytes.len()]);
-                }
-            }
+            self.unpack_row(y, dst)
         });
     }
-}
 
-/// Up to eight 0/1 bytes as the low bits of a word, first byte in bit 0.
-#[inline(always)]
-fn pack_bytes(bytes: &[u8]) -> u64 {
-    match bytes.try_into() {
-        Ok(eight) => pack8(eight),
-        Err(_) => {
-            let mut eight = [0u8; 8];
-            eight[..bytes.len()].copy_from_slice(bytes);
-            pack8(eight)
+    /// The packed pixels as a `bool` array.
+    fn to_array(&self) -> Array2<bool> {
+        // SAFETY: `unpack_row` writes all `cols` pixels of a row.
+        unsafe {
+            image::bool_array(self.rows, self.cols, |y, out| {
+                // SAFETY: `MaybeUninit<bool>` and `u8` have the same layout, and only 0 and 1,
+                // both valid `bool`s, are written.
+                let out = std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<u8>(), out.len());
+                self.unpack_row(y, out)
+            })
         }
     }
 }
@@ -309,15 +389,14 @@ impl Border {
     }
 }
 
-/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`; `counts` are the
-/// tile rows' foreground pixels.
-fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, counts: &[u64], max_iter: Option<u32>) {
-    let (tile_rows, stride) = (counts.len(), packed.stride);
+/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`.
+fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) {
+    let (tile_rows, stride) = (packed.counts.len(), packed.stride);
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
     // The work follows the foreground, so bands of equal foreground keep the workers equally busy.
-    let weights: Vec<u64> = counts.iter().map(|n| n + 1).collect();
+    let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
     let groups = Groups::new(stride);
     let border = FROZEN.then(|| Border::new(packed));
@@ -571,6 +650,10 @@ mod tests {
     use super::*;
     use crate::image::{parse, random_image, render, test_rng};
 
+    fn pack(image: &BinaryImage) -> Packed {
+        Packed::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)))
+    }
+
     #[test]
     fn groups_cover_every_image_tile_once() {
         for stride in [3, 22, 256, 257, 258, 600] {
@@ -588,21 +671,35 @@ mod tests {
     }
 
     #[test]
-    fn pack8_puts_the_first_byte_lowest() {
-        assert_eq!(pack8([1, 0, 0, 0, 0, 0, 0, 0]), 1);
-        assert_eq!(pack8([0, 0, 0, 0, 0, 0, 0, 1]), 0x80);
-        assert_eq!(pack8([1, 1, 0, 1, 0, 0, 1, 1]), 0b1100_1011);
-        assert_eq!(pack8([1; 8]), 0xff);
+    fn nonzero_bits_puts_the_first_byte_lowest() {
+        let bits = |bytes: [u8; 8]| nonzero_bits(u64::from_le_bytes(bytes));
+        assert_eq!(bits([1, 0, 0, 0, 0, 0, 0, 0]), 1);
+        assert_eq!(bits([0, 0, 0, 0, 0, 0, 0, 1]), 0x80);
+        assert_eq!(bits([1, 1, 0, 1, 0, 0, 1, 1]), 0b1100_1011);
+        assert_eq!(bits([0x80, 0x7f, 0, 0xff, 0, 0, 2, 0x81]), 0b1100_1011);
+        assert_eq!(bits([0xff; 8]), 0xff);
         for (b, spread) in SPREAD.iter().enumerate() {
-            assert_eq!(pack8(spread.to_le_bytes()), b as u64);
+            assert_eq!(bits(spread.to_le_bytes()), b as u64);
+            // Any non-zero byte counts, whatever its bits (and no byte's carry reaches the next).
+            let scaled = spread.to_le_bytes().map(|v| v * (b as u8 | 1));
+            assert_eq!(bits(scaled), b as u64);
         }
     }
 
     #[test]
     fn packing_round_trips_at_every_size() {
-        for (rows, cols) in [(1, 1), (9, 7), (8, 64), (17, 65), (30, 130)] {
+        for (rows, cols) in [
+            (1, 1),
+            (9, 7),
+            (8, 64),
+            (17, 65),
+            (30, 130),
+            (5, 25),
+            (11, 47),
+        ] {
             let image = random_image(&mut test_rng(cols as u64), rows, cols, 5);
-            let (packed, counts) = Packed::pack(&image);
+            let packed = pack(&image);
+            let counts = &packed.counts;
             let expected: Vec<u64> = (0..rows.div_ceil(8))
                 .map(|ty| {
                     (8 * ty..(8 * ty + 8).min(rows))
@@ -610,7 +707,7 @@ mod tests {
                         .sum()
                 })
                 .collect();
-            assert_eq!(counts, expected);
+            assert_eq!(counts, &expected);
             let mut back = image.scratch_like();
             back.data.fill(0);
             packed.unpack_into(&mut back);
@@ -635,7 +732,7 @@ mod tests {
             art[y][x] = '#';
         }
         let text: Vec<String> = art.iter().map(|r| r.iter().collect()).collect();
-        let (packed, _) = Packed::pack(&parse(&text.join("\n")));
+        let packed = pack(&parse(&text.join("\n")));
         let s = packed.stride;
         let row = |ty: usize| &packed.tiles[(ty + 1) * s..(ty + 2) * s];
         let x = neighbours(row(0), row(1), row(2), 2);
@@ -667,5 +764,48 @@ mod tests {
             "bottom-right"
         );
         assert_eq!(reach(1 << 15), [vec![], vec![4, 5], vec![]], "east side");
+    }
+
+    #[test]
+    fn thinning_a_view_equals_thinning_its_byte_image() {
+        use ndarray::{s, Array2};
+        let mut next = test_rng(3);
+        let methods = [
+            Method::Zhang,
+            Method::GuoHall,
+            Method::OpenCvZhangSuen,
+            Method::OpenCvGuoHall,
+        ];
+        // Widths around the sixteen-column chunks of the packing.
+        for (rows, cols) in [
+            (1, 1),
+            (9, 7),
+            (8, 15),
+            (16, 16),
+            (17, 17),
+            (23, 24),
+            (30, 41),
+        ] {
+            let image = random_image(&mut next, rows, cols, 6);
+            // Any non-zero byte is foreground, not only 1.
+            let bytes = Array2::from_shape_fn((rows, cols), |(y, x)| {
+                image.row(y)[x] * (1 + next(255) as u8)
+            });
+            let strided = {
+                let mut wide = Array2::from_elem((rows, 2 * cols), 9u8);
+                wide.slice_mut(s![.., ..;2]).assign(&bytes);
+                wide
+            };
+            let transposed = bytes.t().as_standard_layout().into_owned();
+            for method in methods {
+                let mut expected = image.clone();
+                thin(&mut expected, method, None);
+                let expected = expected.to_array();
+                for view in [bytes.view(), strided.slice(s![.., ..;2]), transposed.t()] {
+                    let got = thin_view(view, method, None).unwrap();
+                    assert_eq!(got, expected, "{rows}x{cols} {method:?}");
+                }
+            }
+        }
     }
 }
