@@ -320,16 +320,16 @@ impl Groups {
         (b << self.shift).max(1)..((b + 1) << self.shift).min(self.stride - 1)
     }
 
-    /// The tiles that a tile's deletions `gone` make dirty in the tile rows above, at and below
-    /// it: a deletion reaches a neighbour tile only from the pixels on their shared side.
+    /// Adds to `[up, mid, down]` the tiles that tile `k`'s deletions `gone` make dirty in the
+    /// tile rows above, at and below it: a deletion reaches a neighbour tile only from the pixels
+    /// on their shared side.
     #[inline(always)]
-    fn reach(self, k: usize, gone: u64) -> [Mask; 3] {
+    fn reach(self, k: usize, gone: u64, [up, mid, down]: &mut [Mask; 3]) {
         let (left, here, right) = (
             (k - 1) >> self.shift,
             k >> self.shift,
             (k + 1) >> self.shift,
         );
-        let [mut up, mut mid, mut down] = [Mask::default(); 3];
         up.set(left, gone & 1 != 0);
         up.set(here, gone & ROW0 != 0);
         up.set(right, gone & (1 << 7) != 0);
@@ -339,7 +339,6 @@ impl Groups {
         down.set(left, gone & (1 << 56) != 0);
         down.set(here, gone & ROW7 != 0);
         down.set(right, gone & (1 << 63) != 0);
-        [up, mid, down]
     }
 }
 
@@ -605,14 +604,12 @@ impl Band<'_> {
             if self.pending.is_empty() {
                 continue;
             }
-            let [mut up, mut here, mut down] = [Mask::default(); 3];
+            let mut reached = [Mask::default(); 3];
             for &(k, gone) in &self.pending {
                 deleted += gone.count_ones() as usize;
-                let [u, h, d] = groups.reach(k, gone);
-                up.or(u);
-                here.or(h);
-                down.or(d);
+                groups.reach(k, gone, &mut reached);
             }
+            let [up, here, down] = reached;
             // Judged again: in the other sub-iteration every tile reached, in this one the rows
             // above and at the change next time, and the row below (not yet judged) next time.
             if r > 0 {
@@ -751,7 +748,11 @@ mod tests {
             m.for_each(|b| v.push(b));
             v
         };
-        let reach = |gone| g.reach(4, gone).map(bits);
+        let reach = |gone| {
+            let mut masks = [Mask::default(); 3];
+            g.reach(4, gone, &mut masks);
+            masks.map(bits)
+        };
         assert_eq!(reach(1 << 27), [vec![], vec![4], vec![]], "inner pixel");
         assert_eq!(
             reach(1),
