@@ -23,7 +23,7 @@
 use std::borrow::Cow;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::{Mutex, MutexGuard};
 
 use ndarray::{Array2, ArrayView2};
 
@@ -45,9 +45,14 @@ const ROW7: u64 = ROW0 << 56;
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations (`None`: until an
 /// iteration deletes nothing).
-pub(super) fn thin(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
+pub(super) fn thin(
+    image: &mut BinaryImage,
+    method: Method,
+    max_iter: Option<u32>,
+    serial_below: usize,
+) {
     let mut packed = Packed::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)));
-    thin_packed(&mut packed, method, max_iter);
+    thin_packed(&mut packed, method, max_iter, serial_below);
     packed.unpack_into(image);
 }
 
@@ -65,17 +70,18 @@ pub(super) fn thin_view(
         row.to_slice()
             .map_or_else(|| Cow::Owned(row.to_vec()), Cow::Borrowed)
     });
-    thin_packed(&mut packed, method, max_iter);
+    thin_packed(&mut packed, method, max_iter, SERIAL_BELOW);
     Ok(packed.to_array())
 }
 
-fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>) {
+fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>, serial_below: usize) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
+    let below = serial_below;
     match method {
-        Method::Zhang => run::<Zhang, false>(packed, max_iter),
-        Method::GuoHall => run::<GuoHall, false>(packed, max_iter),
-        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter),
-        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter),
+        Method::Zhang => run::<Zhang, false>(packed, max_iter, below),
+        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, below),
+        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, below),
+        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, below),
     }
 }
 
@@ -388,23 +394,71 @@ impl Border {
     }
 }
 
-/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`.
-fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) {
+/// An iteration that deletes fewer pixels than this ends the parallel phase: the rest of the
+/// thinning (often a long tail of such iterations) takes less time on one worker than the
+/// barriers would.
+pub(super) const SERIAL_BELOW: usize = 512;
+
+/// The tiles to judge in each sub-iteration, per tile row.
+type Dirty = [Vec<Mask>; 2];
+
+/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`: in parallel bands of
+/// tile rows while the iterations delete `serial_below` pixels or more, then on one worker.
+fn run<R: Rule, const FROZEN: bool>(
+    packed: &mut Packed,
+    max_iter: Option<u32>,
+    serial_below: usize,
+) {
     let (tile_rows, stride) = (packed.counts.len(), packed.stride);
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
+    let groups = Groups::new(stride);
+    let border = FROZEN.then(|| Border::new(packed));
+    let (dirty, mut iterations) = if workers > 1 {
+        let border = border.as_ref();
+        match in_bands::<R, FROZEN>(packed, workers, groups, border, max_iter, serial_below) {
+            Some(handoff) => handoff,
+            None => return,
+        }
+    } else {
+        (
+            [vec![groups.all; tile_rows], vec![groups.all; tile_rows]],
+            0,
+        )
+    };
+    let zero = vec![0; stride];
+    let tiles = &mut packed.tiles[stride..(tile_rows + 1) * stride];
+    let mut band = Band::new(0..tile_rows, groups, tiles, dirty, [zero.clone(), zero]);
+    while max_iter.is_none_or(|m| iterations < m) {
+        let first = band.sweep::<FROZEN>(0, R::first, border.as_ref());
+        let gone = first + band.sweep::<FROZEN>(1, R::second, border.as_ref());
+        iterations += 1;
+        if gone == 0 {
+            break;
+        }
+    }
+}
+
+/// Thins `packed` in `workers` bands until it is done (`None`) or an iteration deletes fewer than
+/// `serial_below` pixels; then returns the tiles to judge next and the iterations run.
+fn in_bands<R: Rule, const FROZEN: bool>(
+    packed: &mut Packed,
+    workers: usize,
+    groups: Groups,
+    border: Option<&Border>,
+    max_iter: Option<u32>,
+    serial_below: usize,
+) -> Option<(Dirty, u32)> {
+    let stride = packed.stride;
     // The work follows the foreground, so bands of equal foreground keep the workers equally busy.
     let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
-    let groups = Groups::new(stride);
-    let border = FROZEN.then(|| Border::new(packed));
-
     // The tile rows around each band as they start (padded rows `start` and `end + 1`).
     let row = |padded: usize| packed.tiles[padded * stride..(padded + 1) * stride].to_vec();
-    let around: Vec<(Vec<u64>, Vec<u64>)> = ranges
+    let around: Vec<[Vec<u64>; 2]> = ranges
         .iter()
-        .map(|band| (row(band.start), row(band.end + 1)))
+        .map(|band| [row(band.start), row(band.end + 1)])
         .collect();
     let edges: Vec<[Mutex<Edges>; 2]> = ranges.iter().map(|_| Default::default()).collect();
     let bands: Vec<Mutex<Option<&mut [u64]>>> = split_bands(&mut packed.tiles, &ranges, stride)
@@ -414,59 +468,70 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
     // Deletions per iteration, by iteration parity: a worker reads an iteration's count after
     // its last barrier, while others may already be counting the next one.
     let deleted = [AtomicUsize::new(0), AtomicUsize::new(0)];
+    let handoff: Vec<Mutex<Option<(Dirty, u32)>>> =
+        ranges.iter().map(|_| Mutex::new(None)).collect();
 
     parallel::spmd(ranges.len(), |w, barrier| {
-        let tiles = bands[w]
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .take()
-            .expect("each band is taken once");
+        let tiles = lock(&bands[w]).take().expect("each band is taken once");
         let n = ranges[w].len();
-        let mut band = Band {
-            rows: ranges[w].clone(),
-            groups,
-            tiles,
-            dirty: [vec![groups.all; n], vec![groups.all; n]],
-            above: around[w].0.clone(),
-            below: around[w].1.clone(),
-            judged: Vec::with_capacity(stride),
-            pending: Vec::with_capacity(stride),
-            first_deleted: Vec::new(),
-            last_deleted: Vec::new(),
-            reach_above: Mask::default(),
-            reach_below: Mask::default(),
+        let dirty = [vec![groups.all; n], vec![groups.all; n]];
+        let mut band = Band::new(ranges[w].clone(), groups, tiles, dirty, around[w].clone());
+        // The neighbours' changes in the last sub-iteration, `sub` being the next one.
+        let take_edges = |band: &mut Band, sub: usize| {
+            if w > 0 {
+                band.take_above(&lock(&edges[w - 1][sub]));
+            }
+            if w + 1 < ranges.len() {
+                band.take_below(&lock(&edges[w + 1][sub]));
+            }
         };
         let mut iterations = 0;
         while max_iter.is_none_or(|m| iterations < m) {
             let counter = &deleted[iterations as usize % 2];
             for sub in 0..2 {
-                let read = |i: usize| edges[i][sub].lock().unwrap_or_else(|e| e.into_inner());
-                if w > 0 {
-                    band.take_above(&read(w - 1));
-                }
-                if w + 1 < ranges.len() {
-                    band.take_below(&read(w + 1));
-                }
+                take_edges(&mut band, sub);
                 if sub == 1 && w == 0 {
                     // Every worker read the other counter before the barrier just passed, and
                     // none adds to it before the next one.
                     deleted[(iterations as usize + 1) % 2].store(0, Ordering::Relaxed);
                 }
                 let gone = if sub == 0 {
-                    band.sweep::<FROZEN>(0, R::first, border.as_ref())
+                    band.sweep::<FROZEN>(0, R::first, border)
                 } else {
-                    band.sweep::<FROZEN>(1, R::second, border.as_ref())
+                    band.sweep::<FROZEN>(1, R::second, border)
                 };
                 counter.fetch_add(gone, Ordering::Relaxed);
-                band.publish(&mut edges[w][1 - sub].lock().unwrap_or_else(|e| e.into_inner()));
-                barrier.wait();
+                band.publish(&mut lock(&edges[w][1 - sub]));
+                barrier.wait(w);
             }
             iterations += 1;
-            if counter.load(Ordering::Relaxed) == 0 {
-                break;
+            // Every worker reads the same count, so all stop together.
+            match counter.load(Ordering::Relaxed) {
+                0 => break,
+                gone if gone < serial_below && max_iter.is_none_or(|m| iterations < m) => {
+                    take_edges(&mut band, 0);
+                    *lock(&handoff[w]) = Some((band.dirty, iterations));
+                    return;
+                }
+                _ => {}
             }
         }
     });
+    let mut dirty: Dirty = Default::default();
+    let mut iterations = 0;
+    for slot in handoff {
+        let (band, done) = slot.into_inner().unwrap_or_else(|e| e.into_inner())?;
+        for (all, part) in dirty.iter_mut().zip(band) {
+            all.extend(part);
+        }
+        iterations = done;
+    }
+    Some((dirty, iterations))
+}
+
+/// A lock whose holder may have panicked: the panic is resumed at the end of the parallel region.
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The padded tile rows of each band as disjoint mutable slices (band row `ty` is padded row
@@ -492,7 +557,7 @@ struct Band<'a> {
     groups: Groups,
     tiles: &'a mut [u64],
     /// Per sub-iteration, per tile row, the tiles to judge.
-    dirty: [Vec<Mask>; 2],
+    dirty: Dirty,
     /// The tile rows just outside the band, kept up to date from the neighbours' edges (zero at
     /// the image's top and bottom).
     above: Vec<u64>,
@@ -508,7 +573,32 @@ struct Band<'a> {
     reach_below: Mask,
 }
 
-impl Band<'_> {
+impl<'a> Band<'a> {
+    /// Band `rows`, whose tiles are `tiles`, with the tile rows `around` it (above, below).
+    fn new(
+        rows: Range<usize>,
+        groups: Groups,
+        tiles: &'a mut [u64],
+        dirty: Dirty,
+        [above, below]: [Vec<u64>; 2],
+    ) -> Self {
+        let stride = groups.stride;
+        Self {
+            rows,
+            groups,
+            tiles,
+            dirty,
+            above,
+            below,
+            judged: Vec::with_capacity(stride),
+            pending: Vec::with_capacity(stride),
+            first_deleted: Vec::new(),
+            last_deleted: Vec::new(),
+            reach_above: Mask::default(),
+            reach_below: Mask::default(),
+        }
+    }
+
     /// Takes the last sub-iteration's changes of the band above.
     fn take_above(&mut self, edges: &Edges) {
         for &(k, tile) in &edges.last {
@@ -800,7 +890,7 @@ mod tests {
             let transposed = bytes.t().as_standard_layout().into_owned();
             for method in methods {
                 let mut expected = image.clone();
-                thin(&mut expected, method, None);
+                thin(&mut expected, method, None, SERIAL_BELOW);
                 let expected = expected.to_array();
                 for view in [bytes.view(), strided.slice(s![.., ..;2]), transposed.t()] {
                     let got = thin_view(view, method, None).unwrap();
