@@ -19,6 +19,8 @@
 //!   sub-iteration parity); after it, each worker patches its copies of the rows around its band
 //!   from its neighbours' edges. A slot is written again two barriers later, when every reader is
 //!   done with it.
+//! - **A serial tail.** Once an iteration deletes fewer than [`SERIAL_BELOW`] pixels, the bands
+//!   hand their dirty masks to one worker, which finishes alone.
 
 use std::borrow::Cow;
 use std::ops::Range;
