@@ -306,12 +306,7 @@ impl SpinBarrier {
                     !self.poisoned.load(Ordering::Relaxed),
                     "another worker panicked"
                 );
-                if spins < 1 << 14 {
-                    spins += 1;
-                    std::hint::spin_loop();
-                } else {
-                    std::thread::yield_now();
-                }
+                pause(&mut spins);
             }
         }
     }

@@ -76,9 +76,10 @@ pub(super) fn thin_view(
     Ok(packed.to_array())
 }
 
-fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>, serial_below: usize) {
+/// Thins `packed` with `method`, handing off to one worker once an iteration deletes fewer than
+/// `below` pixels.
+fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>, below: usize) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
-    let below = serial_below;
     match method {
         Method::Zhang => run::<Zhang, false>(packed, max_iter, below),
         Method::GuoHall => run::<GuoHall, false>(packed, max_iter, below),
@@ -322,6 +323,11 @@ impl Groups {
         Self { shift, stride, all }
     }
 
+    /// Every tile of `rows` tile rows, to judge in both sub-iterations (as at the start).
+    fn everywhere(self, rows: usize) -> Dirty {
+        [vec![self.all; rows], vec![self.all; rows]]
+    }
+
     /// The image tiles of bit `b`.
     #[inline(always)]
     fn tiles(self, b: usize) -> Range<usize> {
@@ -424,10 +430,7 @@ fn run<R: Rule, const FROZEN: bool>(
             None => return,
         }
     } else {
-        (
-            [vec![groups.all; tile_rows], vec![groups.all; tile_rows]],
-            0,
-        )
+        (groups.everywhere(tile_rows), 0)
     };
     let zero = vec![0; stride];
     let tiles = &mut packed.tiles[stride..(tile_rows + 1) * stride];
@@ -476,7 +479,7 @@ fn in_bands<R: Rule, const FROZEN: bool>(
     parallel::spmd(ranges.len(), |w, barrier| {
         let tiles = lock(&bands[w]).take().expect("each band is taken once");
         let n = ranges[w].len();
-        let dirty = [vec![groups.all; n], vec![groups.all; n]];
+        let dirty = groups.everywhere(n);
         let mut band = Band::new(ranges[w].clone(), groups, tiles, dirty, around[w].clone());
         // The neighbours' changes in the last sub-iteration, `sub` being the next one.
         let take_edges = |band: &mut Band, sub: usize| {
