@@ -87,7 +87,7 @@ pub fn thin_with(
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations.
 pub(crate) fn thin_in_place(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
-    packed::thin(image, method, max_iter, packed::SERIAL_BELOW);
+    packed::thin(image, method, max_iter);
 }
 
 /// Re-thins `image`, a fixed point of `method` (a thinning run to convergence, not one cut short
@@ -323,24 +323,16 @@ mod tests {
                     ..image
                 };
                 thin_by_definition(&mut expected, method);
-                // Handing off to one worker never, after the first iteration, and after many
-                // others, such as the default's.
-                let handoffs = [0, 1, 2, 3, 5, 8, 13, 21, 34, 55, 89, 144, 233, 377, 610];
-                for below in handoffs
-                    .into_iter()
-                    .chain([packed::SERIAL_BELOW, usize::MAX])
-                {
-                    for threads in [1, 2, 3, 4] {
-                        let mut got = BinaryImage {
-                            data: image.data.clone(),
-                            ..image
-                        };
-                        parallel::run(threads, || packed::thin(&mut got, method, None, below));
-                        assert!(
-                            got == expected,
-                            "{method:?}, {rows}x{cols}, {threads} threads, serial below {below}"
-                        );
-                    }
+                for threads in [1, 2, 3, 4] {
+                    let mut got = BinaryImage {
+                        data: image.data.clone(),
+                        ..image
+                    };
+                    parallel::run(threads, || thin_in_place(&mut got, method, None));
+                    assert!(
+                        got == expected,
+                        "{method:?}, {rows}x{cols}, {threads} threads"
+                    );
                 }
             }
         }

@@ -19,8 +19,6 @@
 //!   sub-iteration parity); after it, each worker patches its copies of the rows around its band
 //!   from its neighbours' edges. A slot is written again two barriers later, when every reader is
 //!   done with it.
-//! - **A serial tail.** Once an iteration deletes fewer than [`SERIAL_BELOW`] pixels, the bands
-//!   hand their dirty masks to one worker, which finishes alone.
 
 use std::borrow::Cow;
 use std::ops::Range;
@@ -47,14 +45,9 @@ const ROW7: u64 = ROW0 << 56;
 
 /// Thins `image` in place with `method`, up to `max_iter` full iterations (`None`: until an
 /// iteration deletes nothing).
-pub(super) fn thin(
-    image: &mut BinaryImage,
-    method: Method,
-    max_iter: Option<u32>,
-    serial_below: usize,
-) {
+pub(super) fn thin(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
     let mut packed = Packed::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)));
-    thin_packed(&mut packed, method, max_iter, serial_below);
+    thin_packed(&mut packed, method, max_iter);
     packed.unpack_into(image);
 }
 
@@ -72,19 +65,17 @@ pub(super) fn thin_view(
         row.to_slice()
             .map_or_else(|| Cow::Owned(row.to_vec()), Cow::Borrowed)
     });
-    thin_packed(&mut packed, method, max_iter, SERIAL_BELOW);
+    thin_packed(&mut packed, method, max_iter);
     Ok(packed.to_array())
 }
 
-/// Thins `packed` with `method`, handing off to one worker once an iteration deletes fewer than
-/// `below` pixels.
-fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>, below: usize) {
+fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
     match method {
-        Method::Zhang => run::<Zhang, false>(packed, max_iter, below),
-        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, below),
-        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, below),
-        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, below),
+        Method::Zhang => run::<Zhang, false>(packed, max_iter),
+        Method::GuoHall => run::<GuoHall, false>(packed, max_iter),
+        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter),
+        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter),
     }
 }
 
@@ -323,11 +314,6 @@ impl Groups {
         Self { shift, stride, all }
     }
 
-    /// Every tile of `rows` tile rows, to judge in both sub-iterations (as at the start).
-    fn everywhere(self, rows: usize) -> Dirty {
-        [vec![self.all; rows], vec![self.all; rows]]
-    }
-
     /// The image tiles of bit `b`.
     #[inline(always)]
     fn tiles(self, b: usize) -> Range<usize> {
@@ -402,60 +388,15 @@ impl Border {
     }
 }
 
-/// An iteration that deletes fewer pixels than this ends the parallel phase: the rest of the
-/// thinning (often a long tail of such iterations) takes less time on one worker than the
-/// barriers would.
-pub(super) const SERIAL_BELOW: usize = 512;
-
-/// The tiles to judge in each sub-iteration, per tile row.
-type Dirty = [Vec<Mask>; 2];
-
-/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`: in parallel bands of
-/// tile rows while the iterations delete `serial_below` pixels or more, then on one worker.
-fn run<R: Rule, const FROZEN: bool>(
-    packed: &mut Packed,
-    max_iter: Option<u32>,
-    serial_below: usize,
-) {
+/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`.
+fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) {
     let (tile_rows, stride) = (packed.counts.len(), packed.stride);
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
     let groups = Groups::new(stride);
     let border = FROZEN.then(|| Border::new(packed));
-    let (dirty, mut iterations) = if workers > 1 {
-        let border = border.as_ref();
-        match in_bands::<R, FROZEN>(packed, workers, groups, border, max_iter, serial_below) {
-            Some(handoff) => handoff,
-            None => return,
-        }
-    } else {
-        (groups.everywhere(tile_rows), 0)
-    };
-    let zero = vec![0; stride];
-    let tiles = &mut packed.tiles[stride..(tile_rows + 1) * stride];
-    let mut band = Band::new(0..tile_rows, groups, tiles, dirty, [zero.clone(), zero]);
-    while max_iter.is_none_or(|m| iterations < m) {
-        let first = band.sweep::<FROZEN>(0, R::first, border.as_ref());
-        let gone = first + band.sweep::<FROZEN>(1, R::second, border.as_ref());
-        iterations += 1;
-        if gone == 0 {
-            break;
-        }
-    }
-}
-
-/// Thins `packed` in `workers` bands until it is done (`None`) or an iteration deletes fewer than
-/// `serial_below` pixels; then returns the tiles to judge next and the iterations run.
-fn in_bands<R: Rule, const FROZEN: bool>(
-    packed: &mut Packed,
-    workers: usize,
-    groups: Groups,
-    border: Option<&Border>,
-    max_iter: Option<u32>,
-    serial_below: usize,
-) -> Option<(Dirty, u32)> {
-    let stride = packed.stride;
+    let border = border.as_ref();
     // The work follows the foreground, so bands of equal foreground keep the workers equally busy.
     let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
@@ -473,28 +414,22 @@ fn in_bands<R: Rule, const FROZEN: bool>(
     // Deletions per iteration, by iteration parity: a worker reads an iteration's count after
     // its last barrier, while others may already be counting the next one.
     let deleted = [AtomicUsize::new(0), AtomicUsize::new(0)];
-    let handoff: Vec<Mutex<Option<(Dirty, u32)>>> =
-        ranges.iter().map(|_| Mutex::new(None)).collect();
 
     parallel::spmd(ranges.len(), |w, barrier| {
         let tiles = lock(&bands[w]).take().expect("each band is taken once");
         let n = ranges[w].len();
-        let dirty = groups.everywhere(n);
+        let dirty = [vec![groups.all; n], vec![groups.all; n]];
         let mut band = Band::new(ranges[w].clone(), groups, tiles, dirty, around[w].clone());
-        // The neighbours' changes in the last sub-iteration, `sub` being the next one.
-        let take_edges = |band: &mut Band, sub: usize| {
-            if w > 0 {
-                band.take_above(&lock(&edges[w - 1][sub]));
-            }
-            if w + 1 < ranges.len() {
-                band.take_below(&lock(&edges[w + 1][sub]));
-            }
-        };
         let mut iterations = 0;
         while max_iter.is_none_or(|m| iterations < m) {
             let counter = &deleted[iterations as usize % 2];
             for sub in 0..2 {
-                take_edges(&mut band, sub);
+                if w > 0 {
+                    band.take_above(&lock(&edges[w - 1][sub]));
+                }
+                if w + 1 < ranges.len() {
+                    band.take_below(&lock(&edges[w + 1][sub]));
+                }
                 if sub == 1 && w == 0 {
                     // Every worker read the other counter before the barrier just passed, and
                     // none adds to it before the next one.
@@ -510,28 +445,11 @@ fn in_bands<R: Rule, const FROZEN: bool>(
                 barrier.wait(w);
             }
             iterations += 1;
-            // Every worker reads the same count, so all stop together.
-            match counter.load(Ordering::Relaxed) {
-                0 => break,
-                gone if gone < serial_below && max_iter.is_none_or(|m| iterations < m) => {
-                    take_edges(&mut band, 0);
-                    *lock(&handoff[w]) = Some((band.dirty, iterations));
-                    return;
-                }
-                _ => {}
+            if counter.load(Ordering::Relaxed) == 0 {
+                break;
             }
         }
     });
-    let mut dirty: Dirty = Default::default();
-    let mut iterations = 0;
-    for slot in handoff {
-        let (band, done) = slot.into_inner().unwrap_or_else(|e| e.into_inner())?;
-        for (all, part) in dirty.iter_mut().zip(band) {
-            all.extend(part);
-        }
-        iterations = done;
-    }
-    Some((dirty, iterations))
 }
 
 /// A lock whose holder may have panicked: the panic is resumed at the end of the parallel region.
@@ -562,7 +480,7 @@ struct Band<'a> {
     groups: Groups,
     tiles: &'a mut [u64],
     /// Per sub-iteration, per tile row, the tiles to judge.
-    dirty: Dirty,
+    dirty: [Vec<Mask>; 2],
     /// The tile rows just outside the band, kept up to date from the neighbours' edges (zero at
     /// the image's top and bottom).
     above: Vec<u64>,
@@ -584,7 +502,7 @@ impl<'a> Band<'a> {
         rows: Range<usize>,
         groups: Groups,
         tiles: &'a mut [u64],
-        dirty: Dirty,
+        dirty: [Vec<Mask>; 2],
         [above, below]: [Vec<u64>; 2],
     ) -> Self {
         let stride = groups.stride;
@@ -895,7 +813,7 @@ mod tests {
             let transposed = bytes.t().as_standard_layout().into_owned();
             for method in methods {
                 let mut expected = image.clone();
-                thin(&mut expected, method, None, SERIAL_BELOW);
+                thin(&mut expected, method, None);
                 let expected = expected.to_array();
                 for view in [bytes.view(), strided.slice(s![.., ..;2]), transposed.t()] {
                     let got = thin_view(view, method, None).unwrap();
