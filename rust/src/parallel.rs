@@ -21,7 +21,7 @@ use std::any::Any;
 use std::cell::Cell;
 use std::collections::HashMap;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, Once, OnceLock};
 
 use rayon::prelude::*;
@@ -270,43 +270,45 @@ pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
 }
 
 /// A barrier for threads that are known to be running: it spins, then yields the core.
-///
-/// Each worker counts its arrivals in a cache line of its own and waits until every other
-/// worker's count has caught up: one store and one read of each other line per barrier, about
-/// half the latency of a shared arrival counter (135 against 300 ns for two workers on the
-/// project's VM), and the thinning meets at a barrier hundreds of times per image.
 pub(crate) struct SpinBarrier {
-    arrivals: Vec<Arrivals>,
+    workers: usize,
+    arrived: AtomicUsize,
+    generation: AtomicUsize,
     poisoned: AtomicBool,
 }
-
-/// One worker's arrivals at a [`SpinBarrier`], alone in its cache line (128 bytes, as
-/// neighbouring lines are fetched in pairs).
-#[repr(align(128))]
-struct Arrivals(AtomicU64);
 
 impl SpinBarrier {
     fn new(workers: usize) -> Self {
         Self {
-            arrivals: (0..workers).map(|_| Arrivals(AtomicU64::new(0))).collect(),
+            workers,
+            arrived: AtomicUsize::new(0),
+            generation: AtomicUsize::new(0),
             poisoned: AtomicBool::new(false),
         }
     }
 
-    /// Returns once every worker has called `wait` as many times as `worker` has.
-    pub fn wait(&self, worker: usize) {
-        let mine = &self.arrivals[worker].0;
-        // Only `worker` writes its count.
-        let arrived = mine.load(Ordering::Relaxed) + 1;
-        mine.store(arrived, Ordering::Release);
-        for (other, count) in self.arrivals.iter().enumerate() {
-            let mut spins = 0u32;
-            while other != worker && count.0.load(Ordering::Acquire) < arrived {
-                assert!(
-                    !self.poisoned.load(Ordering::Relaxed),
-                    "another worker panicked"
-                );
-                pause(&mut spins);
+    /// Returns once all workers have called `wait` (as many times as this one).
+    pub fn wait(&self) {
+        if self.workers <= 1 {
+            return;
+        }
+        let generation = self.generation.load(Ordering::Acquire);
+        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.workers {
+            self.arrived.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::Release);
+            return;
+        }
+        let mut spins = 0u32;
+        while self.generation.load(Ordering::Acquire) == generation {
+            assert!(
+                !self.poisoned.load(Ordering::Relaxed),
+                "another worker panicked"
+            );
+            if spins < 1 << 14 {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
             }
         }
     }
@@ -477,12 +479,12 @@ mod tests {
     fn spmd_workers_meet_at_every_barrier() {
         let counter = AtomicUsize::new(0);
         run(3, || {
-            spmd(3, |w, barrier| {
+            spmd(3, |_, barrier| {
                 for round in 0..200 {
                     counter.fetch_add(1, Ordering::Relaxed);
-                    barrier.wait(w);
+                    barrier.wait();
                     assert_eq!(counter.load(Ordering::Relaxed), 3 * (round + 1));
-                    barrier.wait(w);
+                    barrier.wait();
                 }
             })
         });
@@ -535,7 +537,7 @@ mod tests {
     fn concurrent_calls_on_one_pool_do_not_deadlock() {
         std::thread::scope(|s| {
             for _ in 0..4 {
-                s.spawn(|| run(2, || spmd(2, |w, b| (0..100).for_each(|_| b.wait(w)))));
+                s.spawn(|| run(2, || spmd(2, |_, b| (0..100).for_each(|_| b.wait()))));
             }
         });
     }

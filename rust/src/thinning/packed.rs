@@ -23,7 +23,7 @@
 use std::borrow::Cow;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::Mutex;
 
 use ndarray::{Array2, ArrayView2};
 
@@ -394,17 +394,17 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
-    let groups = Groups::new(stride);
-    let border = FROZEN.then(|| Border::new(packed));
-    let border = border.as_ref();
     // The work follows the foreground, so bands of equal foreground keep the workers equally busy.
     let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers);
+    let groups = Groups::new(stride);
+    let border = FROZEN.then(|| Border::new(packed));
+
     // The tile rows around each band as they start (padded rows `start` and `end + 1`).
     let row = |padded: usize| packed.tiles[padded * stride..(padded + 1) * stride].to_vec();
-    let around: Vec<[Vec<u64>; 2]> = ranges
+    let around: Vec<(Vec<u64>, Vec<u64>)> = ranges
         .iter()
-        .map(|band| [row(band.start), row(band.end + 1)])
+        .map(|band| (row(band.start), row(band.end + 1)))
         .collect();
     let edges: Vec<[Mutex<Edges>; 2]> = ranges.iter().map(|_| Default::default()).collect();
     let bands: Vec<Mutex<Option<&mut [u64]>>> = split_bands(&mut packed.tiles, &ranges, stride)
@@ -416,19 +416,36 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
     let deleted = [AtomicUsize::new(0), AtomicUsize::new(0)];
 
     parallel::spmd(ranges.len(), |w, barrier| {
-        let tiles = lock(&bands[w]).take().expect("each band is taken once");
+        let tiles = bands[w]
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .expect("each band is taken once");
         let n = ranges[w].len();
-        let dirty = [vec![groups.all; n], vec![groups.all; n]];
-        let mut band = Band::new(ranges[w].clone(), groups, tiles, dirty, around[w].clone());
+        let mut band = Band {
+            rows: ranges[w].clone(),
+            groups,
+            tiles,
+            dirty: [vec![groups.all; n], vec![groups.all; n]],
+            above: around[w].0.clone(),
+            below: around[w].1.clone(),
+            judged: Vec::with_capacity(stride),
+            pending: Vec::with_capacity(stride),
+            first_deleted: Vec::new(),
+            last_deleted: Vec::new(),
+            reach_above: Mask::default(),
+            reach_below: Mask::default(),
+        };
         let mut iterations = 0;
         while max_iter.is_none_or(|m| iterations < m) {
             let counter = &deleted[iterations as usize % 2];
             for sub in 0..2 {
+                let read = |i: usize| edges[i][sub].lock().unwrap_or_else(|e| e.into_inner());
                 if w > 0 {
-                    band.take_above(&lock(&edges[w - 1][sub]));
+                    band.take_above(&read(w - 1));
                 }
                 if w + 1 < ranges.len() {
-                    band.take_below(&lock(&edges[w + 1][sub]));
+                    band.take_below(&read(w + 1));
                 }
                 if sub == 1 && w == 0 {
                     // Every worker read the other counter before the barrier just passed, and
@@ -436,13 +453,13 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
                     deleted[(iterations as usize + 1) % 2].store(0, Ordering::Relaxed);
                 }
                 let gone = if sub == 0 {
-                    band.sweep::<FROZEN>(0, R::first, border)
+                    band.sweep::<FROZEN>(0, R::first, border.as_ref())
                 } else {
-                    band.sweep::<FROZEN>(1, R::second, border)
+                    band.sweep::<FROZEN>(1, R::second, border.as_ref())
                 };
                 counter.fetch_add(gone, Ordering::Relaxed);
-                band.publish(&mut lock(&edges[w][1 - sub]));
-                barrier.wait(w);
+                band.publish(&mut edges[w][1 - sub].lock().unwrap_or_else(|e| e.into_inner()));
+                barrier.wait();
             }
             iterations += 1;
             if counter.load(Ordering::Relaxed) == 0 {
@@ -450,11 +467,6 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
             }
         }
     });
-}
-
-/// A lock whose holder may have panicked: the panic is resumed at the end of the parallel region.
-fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
-    mutex.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The padded tile rows of each band as disjoint mutable slices (band row `ty` is padded row
@@ -496,32 +508,7 @@ struct Band<'a> {
     reach_below: Mask,
 }
 
-impl<'a> Band<'a> {
-    /// Band `rows`, whose tiles are `tiles`, with the tile rows `around` it (above, below).
-    fn new(
-        rows: Range<usize>,
-        groups: Groups,
-        tiles: &'a mut [u64],
-        dirty: [Vec<Mask>; 2],
-        [above, below]: [Vec<u64>; 2],
-    ) -> Self {
-        let stride = groups.stride;
-        Self {
-            rows,
-            groups,
-            tiles,
-            dirty,
-            above,
-            below,
-            judged: Vec::with_capacity(stride),
-            pending: Vec::with_capacity(stride),
-            first_deleted: Vec::new(),
-            last_deleted: Vec::new(),
-            reach_above: Mask::default(),
-            reach_below: Mask::default(),
-        }
-    }
-
+impl Band<'_> {
     /// Takes the last sub-iteration's changes of the band above.
     fn take_above(&mut self, edges: &Edges) {
         for &(k, tile) in &edges.last {
