@@ -67,6 +67,10 @@ QUICK_SLOW_REPEATS = 1
 #: Untimed calls right before each branchfilter timing: its worker pools are per thread count,
 #: and the first calls after switching count can stall while a parked worker wakes up.
 FAST_WARMUP = 2
+#: The thread counts take turns in this many blocks of calls each, so that a drift of this
+#: shared machine's speed over seconds reaches every count alike (single calls alternating
+#: between counts would not do: the first calls after a switch are the slow ones above).
+THREAD_BLOCKS = 3
 
 
 # --------------------------------------------------------------------------------------------
@@ -144,6 +148,28 @@ def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup: int) -> list[Timi
         if was_enabled:
             gc.enable()
     return [Timing(times, steps) for times, steps in zip(samples, stages, strict=True)]
+
+
+def thread_counts_ms(
+    fast: Callable[[int], Thunk], threads: Sequence[int], repeats: int
+) -> dict[int, Timing]:
+    """``repeats`` timed calls of ``fast(count)`` for every thread count, the counts in turns.
+
+    :data:`THREAD_BLOCKS` rounds, each a block per count (the order reversed every other round)
+    of :data:`FAST_WARMUP` untimed calls and its share of the timed ones, pooled per count.
+    """
+    thunks = {count: fast(count) for count in threads}
+    timings = {count: Timing([]) for count in threads}
+    blocks = max(1, min(THREAD_BLOCKS, repeats))
+    for block in range(blocks):
+        calls = repeats // blocks + (block < repeats % blocks)
+        order = list(thunks) if block % 2 == 0 else list(reversed(thunks))
+        for count in order:
+            part = median_ms(thunks[count], calls, FAST_WARMUP)
+            timings[count].samples.extend(part.samples)
+            for name, values in part.stages.items():
+                timings[count].stages.setdefault(name, []).extend(values)
+    return timings
 
 
 def added_ms(pair: tuple[Timing, Timing]) -> float:
@@ -421,10 +447,7 @@ def run_scene(scene: Scene, options: Options) -> SceneResult:
             cases[kernel.key] = CaseResult(None, {}, skip[kernel.key])
             log(f"  {kernel.key:<19} {skip[kernel.key]}")
             continue
-        fast = {
-            count: median_ms(kernel.fast(mask, count), options.repeats, FAST_WARMUP)
-            for count in options.threads
-        }
+        fast = thread_counts_ms(partial(kernel.fast, mask), options.threads, options.repeats)
         baseline = median_ms(kernel.baseline(mask), options.slow_repeats)
         cases[kernel.key] = CaseResult(baseline, fast)
         timings = ", ".join(f"{fmt_ms(t.ms)} ms @{count}" for count, t in fast.items())
@@ -479,10 +502,9 @@ def run_scaling(options: Options) -> list[ScalingPoint]:
         for key in SCALING_KERNELS:
             kernel = KERNEL_BY_KEY[key]
             check_kernel(kernel, mask, options.threads)
-            timings[key] = {
-                count: median_ms(kernel.fast(mask, count), options.repeats, FAST_WARMUP)
-                for count in options.threads
-            }
+            timings[key] = thread_counts_ms(
+                partial(kernel.fast, mask), options.threads, options.repeats
+            )
         points.append(ScalingPoint(scene, timings))
     return points
 
@@ -791,10 +813,11 @@ def write_table5_report(
         "",
         f"Times are medians of {options.repeats} calls for branchfilter and of"
         f" {options.slow_repeats} for the baselines, wall clock around the Python call, garbage"
-        f" collector paused; each branchfilter timing starts with {FAST_WARMUP} untimed calls"
-        " (its worker pools are per thread count). Stage columns are each the median of the"
-        " stage times the filter reports, so they need not add up to the total, which also"
-        " holds input validation."
+        f" collector paused. branchfilter's thread counts took turns in {THREAD_BLOCKS} blocks"
+        f" of calls each (pooled), every block after {FAST_WARMUP} untimed calls (its worker"
+        " pools are per thread count), so that the speed-ups compare the same machine. Stage"
+        " columns are each the median of the stage times the filter reports, so they need not"
+        " add up to the total, which also holds input validation."
         f" OpenCV ran with {machine['opencv_threads']} threads (`cv2.setNumThreads`), in"
         " `cv2.ximgproc.thinning` and in the reference filter's OpenCV stages; scikit-image's"
         " thinning is single-threaded.",
@@ -858,7 +881,8 @@ def write_scaling_report(
     note = (
         f"Masks: `branchfilter.synthetic.branch_scene(rows, cols, {SCALING_BRANCHES},"
         f" {SCALING_FOREGROUND}, seed={options.seed})`; outputs checked equal to the reference"
-        f" filter and scikit-image at every size first; medians of {options.repeats} calls."
+        f" filter and scikit-image at every size first; medians of {options.repeats} calls, the"
+        f" thread counts taking turns in {THREAD_BLOCKS} blocks."
         " An exponent of 1 is linear growth in the pixel count, above 1 worse than linear; below"
         " 1 on small frames is fixed per-call overhead."
     )

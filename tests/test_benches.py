@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.util
+import itertools
 import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 BENCHES = Path(__file__).resolve().parents[1] / "benches"
 
@@ -39,3 +43,19 @@ def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) ->
     report = (tmp_path / "table5.md").read_text()
     assert "## Table 5" in report and "| 10%" in report
     assert "Medial clearance" in report
+
+
+def test_thread_counts_take_turns_in_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
+    spec = importlib.util.spec_from_file_location("table5", BENCHES / "table5.py")
+    assert spec is not None and spec.loader is not None
+    table5 = importlib.util.module_from_spec(spec)
+    # (Its dataclasses look their module up while it loads.)
+    monkeypatch.setitem(sys.modules, "table5", table5)
+    spec.loader.exec_module(table5)
+    calls: list[int] = []
+    timings = table5.thread_counts_ms(lambda count: lambda: calls.append(count), [1, 2], 7)
+    assert [len(timings[count].samples) for count in (1, 2)] == [7, 7]
+    # Three blocks of 3, 2 and 2 timed calls per count, each after 2 warm-up calls; the order of
+    # the counts reversed in the second block, so that its first block joins the run before it.
+    runs = [(count, len(list(run))) for count, run in itertools.groupby(calls)]
+    assert runs == [(1, 5), (2, 5 + 4), (1, 4 + 4), (2, 4)]

@@ -22,7 +22,7 @@ use std::cell::Cell;
 use std::collections::HashMap;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, Once, OnceLock};
+use std::sync::{Arc, Mutex, MutexGuard, Once, OnceLock};
 
 use rayon::prelude::*;
 use rayon::{ThreadPool, ThreadPoolBuilder};
@@ -60,8 +60,8 @@ pub fn run<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
         let _serial = Flag::set(&SERIAL);
         f()
     } else {
-        let (pool, lock) = &*pool(threads);
-        let _exclusive_use = lock.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let (pool, exclusive) = &*pool(threads);
+        let _exclusive_use = lock(exclusive);
         let crew = Crew::new(pool.current_num_threads());
         let f = Mutex::new(Some(f));
         let mut results = pool.broadcast(|ctx| {
@@ -71,7 +71,7 @@ pub fn run<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
             }
             // Members stop serving however the call ends.
             let _dismiss = Dismiss(&crew);
-            let f = f.lock().unwrap_or_else(|e| e.into_inner()).take();
+            let f = lock(&f).take();
             // SAFETY: the reference is removed again before `crew` goes out of scope: the
             // guard restores the previous value when this closure returns or unwinds, and
             // `broadcast` returns only after this closure has.
@@ -167,12 +167,11 @@ impl Crew {
                 pause(&mut spins);
             };
             seen = generation;
-            let task = (*self.task.lock().unwrap_or_else(|e| e.into_inner()))
-                .expect("a task is posted with each generation");
+            let task = (*lock(&self.task)).expect("a task is posted with each generation");
             // SAFETY: the poster waits for `finished` before the closure can go away.
             let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*task.0)(member) }));
             if let Err(payload) = outcome {
-                *self.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
+                *lock(&self.panic) = Some(payload);
             }
             self.finished.fetch_add(1, Ordering::AcqRel);
         }
@@ -184,7 +183,7 @@ impl Crew {
         // SAFETY (lifetime erasure): this function does not return before every member has
         // finished the task, and the slot is cleared before it returns.
         let erased: *const (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(f) };
-        *self.task.lock().unwrap_or_else(|e| e.into_inner()) = Some(Task(erased));
+        *lock(&self.task) = Some(Task(erased));
         self.finished.store(0, Ordering::Relaxed);
         self.generation.fetch_add(1, Ordering::AcqRel);
         let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
@@ -192,11 +191,11 @@ impl Crew {
         while self.finished.load(Ordering::Acquire) < self.members - 1 {
             pause(&mut spins);
         }
-        *self.task.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        *lock(&self.task) = None;
         if let Err(payload) = mine {
             resume_unwind(payload);
         }
-        if let Some(payload) = self.panic.lock().unwrap_or_else(|e| e.into_inner()).take() {
+        if let Some(payload) = lock(&self.panic).take() {
             resume_unwind(payload);
         }
     }
@@ -269,6 +268,14 @@ pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
     }
 }
 
+/// Locks `mutex`, whether or not a thread panicked while holding it: what the mutexes here
+/// guard stays consistent (a panic is re-raised once the work is done).
+pub(crate) fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// A barrier for threads that are known to be running: it spins, then yields the core.
 pub(crate) struct SpinBarrier {
     workers: usize,
@@ -329,10 +336,7 @@ type Pool = (ThreadPool, Mutex<()>);
 fn pool(threads: usize) -> Arc<Pool> {
     REGISTER_FORK_HANDLER.call_once(register_fork_handler);
     static POOLS: OnceLock<Mutex<HashMap<usize, Arc<Pool>>>> = OnceLock::new();
-    let mut pools = POOLS
-        .get_or_init(Default::default)
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let mut pools = lock(POOLS.get_or_init(Default::default));
     pools
         .entry(threads)
         .or_insert_with(|| {
@@ -376,7 +380,7 @@ pub(crate) fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + S
             crew.run(&|_| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(slot) = slots.get(i) else { break };
-                let mut slot = slot.lock().unwrap_or_else(|e| e.into_inner());
+                let mut slot = lock(slot);
                 if let Some(item) = slot.0.take() {
                     slot.1 = Some(f(item));
                 }
@@ -427,23 +431,28 @@ pub(crate) fn row_bands(rows: usize) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// Splits `0..weights.len()` into at most `parts` contiguous, non-empty bands of near-equal
-/// total weight.
+/// Splits `0..weights.len()` into `parts` contiguous, non-empty bands of near-equal total weight
+/// (fewer if there are fewer rows).
 pub(crate) fn balanced_bands(weights: &[u64], parts: usize) -> Vec<std::ops::Range<usize>> {
     let parts = parts.clamp(1, weights.len().max(1));
     let total: u64 = weights.iter().sum();
     let mut bands = Vec::with_capacity(parts);
-    let (mut start, mut sum) = (0, 0u64);
+    // `before`: the weight of the rows before row `i`.
+    let (mut start, mut before) = (0, 0u64);
     for (i, &w) in weights.iter().enumerate() {
-        sum += w;
-        let done = bands.len() as u64 + 1;
-        let rows_left = weights.len() - i - 1;
-        let bands_left = parts - bands.len() - 1;
-        // Close the band once it holds its share, keeping a row for every band still to come.
-        if bands_left > 0 && (sum * parts as u64 >= total * done || rows_left == bands_left) {
-            bands.push(start..i + 1);
-            start = i + 1;
+        if bands.len() + 1 < parts && i > start {
+            // The band ends at its share of the weight, on whichever side of row `i` is nearer
+            // (a heavy row must not always fall to the band before it), keeping a row for every
+            // band still to come.
+            let share = total * (bands.len() as u64 + 1) / parts as u64;
+            let after = before + w;
+            let nearer_before = after > share && after - share > share.saturating_sub(before);
+            if nearer_before || weights.len() - i == parts - bands.len() - 1 {
+                bands.push(start..i);
+                start = i;
+            }
         }
+        before += w;
     }
     bands.push(start..weights.len());
     bands
@@ -456,7 +465,8 @@ mod tests {
     #[test]
     fn balanced_bands_split_the_weight_evenly() {
         assert_eq!(balanced_bands(&[1, 1, 1, 1], 2), vec![0..2, 2..4]);
-        assert_eq!(balanced_bands(&[1, 1, 1, 9, 1, 1], 2), vec![0..4, 4..6]);
+        assert_eq!(balanced_bands(&[1, 1, 1, 9, 1, 1], 2), vec![0..3, 3..6]);
+        assert_eq!(balanced_bands(&[3, 3, 1, 3], 2), vec![0..2, 2..4]);
         assert_eq!(balanced_bands(&[5], 3), vec![0..1]);
         for parts in 1..6 {
             let weights = [3, 0, 0, 7, 1, 1, 1, 8, 2];
