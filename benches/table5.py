@@ -129,13 +129,16 @@ def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup: int) -> list[Timi
     """``repeats`` rounds calling each of ``fns`` once, in order; see :func:`median_ms`."""
     samples: list[list[float]] = [[] for _ in fns]
     stages: list[dict[str, list[float]]] = [{} for _ in fns]
-    for _ in range(warmup):
-        for fn in fns:
-            fn()
+    # Collect before the warm-up calls, not between them and the timed ones: the collection
+    # takes milliseconds, long enough for an idle worker's vCPU to be put to sleep again, and
+    # the first call after that pays ~10 ms to wake it.
     gc.collect()
     was_enabled = gc.isenabled()
     gc.disable()
     try:
+        for _ in range(warmup):
+            for fn in fns:
+                fn()
         for _ in range(repeats):
             for fn, times, steps in zip(fns, samples, stages, strict=True):
                 start = time.perf_counter()
