@@ -268,8 +268,8 @@ pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
     }
 }
 
-/// Locks `mutex`, whether or not a thread panicked while holding it: what the mutexes here
-/// guard stays consistent (a panic is re-raised once the work is done).
+/// Locks `mutex`, whether or not a thread panicked while holding it: what the crate's mutexes
+/// guard stays consistent, and the panic itself is re-raised once the parallel work is done.
 pub(crate) fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     mutex
         .lock()

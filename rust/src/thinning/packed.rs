@@ -416,9 +416,7 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
     let deleted = [AtomicUsize::new(0), AtomicUsize::new(0)];
 
     parallel::spmd(ranges.len(), |w, barrier| {
-        let tiles = bands[w]
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
+        let tiles = parallel::lock(&bands[w])
             .take()
             .expect("each band is taken once");
         let n = ranges[w].len();
@@ -440,7 +438,7 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
         while max_iter.is_none_or(|m| iterations < m) {
             let counter = &deleted[iterations as usize % 2];
             for sub in 0..2 {
-                let read = |i: usize| edges[i][sub].lock().unwrap_or_else(|e| e.into_inner());
+                let read = |i: usize| parallel::lock(&edges[i][sub]);
                 if w > 0 {
                     band.take_above(&read(w - 1));
                 }
@@ -458,7 +456,7 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) 
                     band.sweep::<FROZEN>(1, R::second, border.as_ref())
                 };
                 counter.fetch_add(gone, Ordering::Relaxed);
-                band.publish(&mut edges[w][1 - sub].lock().unwrap_or_else(|e| e.into_inner()));
+                band.publish(&mut parallel::lock(&edges[w][1 - sub]));
                 barrier.wait();
             }
             iterations += 1;
