@@ -64,8 +64,8 @@ DEFAULT_REPEATS = 15
 DEFAULT_SLOW_REPEATS = 3
 QUICK_REPEATS = 3
 QUICK_SLOW_REPEATS = 1
-#: Untimed calls right before each branchfilter timing: its worker pools are per thread count,
-#: and the first calls after switching count can stall while a parked worker wakes up.
+#: Untimed calls before each block of branchfilter timings: its worker pools are per thread
+#: count, and the first calls after switching count can stall while a parked worker wakes up.
 FAST_WARMUP = 2
 #: The thread counts take turns in this many blocks of calls each, so that a drift of this
 #: shared machine's speed over seconds reaches every count alike (single calls alternating

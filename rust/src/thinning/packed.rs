@@ -46,7 +46,7 @@ const ROW7: u64 = ROW0 << 56;
 /// Thins `image` in place with `method`, up to `max_iter` full iterations (`None`: until an
 /// iteration deletes nothing).
 pub(super) fn thin(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
-    let mut packed = Packed::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)));
+    let mut packed = Packed::from_image(image);
     thin_packed(&mut packed, method, max_iter);
     packed.unpack_into(image);
 }
@@ -195,6 +195,11 @@ impl Packed {
             tiles,
             counts,
         }
+    }
+
+    /// Packs a byte image.
+    fn from_image(image: &BinaryImage) -> Self {
+        Self::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)))
     }
 
     /// Writes image row `y` into `dst` (`cols` bytes) as 0/1 bytes.
@@ -645,10 +650,6 @@ mod tests {
     use super::*;
     use crate::image::{parse, random_image, render, test_rng};
 
-    fn pack(image: &BinaryImage) -> Packed {
-        Packed::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)))
-    }
-
     #[test]
     fn groups_cover_every_image_tile_once() {
         for stride in [3, 22, 256, 257, 258, 600] {
@@ -693,7 +694,7 @@ mod tests {
             (11, 47),
         ] {
             let image = random_image(&mut test_rng(cols as u64), rows, cols, 5);
-            let packed = pack(&image);
+            let packed = Packed::from_image(&image);
             let counts = &packed.counts;
             let expected: Vec<u64> = (0..rows.div_ceil(8))
                 .map(|ty| {
@@ -727,7 +728,7 @@ mod tests {
             art[y][x] = '#';
         }
         let text: Vec<String> = art.iter().map(|r| r.iter().collect()).collect();
-        let packed = pack(&parse(&text.join("\n")));
+        let packed = Packed::from_image(&parse(&text.join("\n")));
         let s = packed.stride;
         let row = |ty: usize| &packed.tiles[(ty + 1) * s..(ty + 2) * s];
         let x = neighbours(row(0), row(1), row(2), 2);
