@@ -12,6 +12,7 @@ use crate::label::{
     components_touching, keep_large, label8, label8_excluding, remove_small_components,
 };
 use crate::morphology::{dilate_box, open_cross};
+use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 
@@ -413,24 +414,29 @@ pub fn filter_mask_layers(
         clearance_conflicts: clearance.as_ref().map_or(0, |c| c.conflicts),
         pruned_spurs: clearance.as_ref().map_or(0, |c| c.pruned_spurs),
     };
-    // One output array per layer asked for (each converted in parallel bands of rows).
+    // The layers asked for become the output arrays in place, one layer per worker.
     let images = [
-        &mask_clean,
-        &skeleton,
-        &junction,
-        &overlap_buffer,
-        &junction_buffer,
-        &skeleton_refined,
-        &mask_filtered,
+        mask_clean,
+        skeleton,
+        junction,
+        overlap_buffer,
+        junction_buffer,
+        skeleton_refined,
+        mask_filtered,
     ];
-    let [mask_clean, skeleton, junctions, overlap_buffer, junction_buffer, skeleton_refined, mask_filtered]: [Option<Array2<bool>>; 7] =
-        Layers::NAMED
-            .iter()
-            .zip(images)
-            .map(|(&(_, which), image)| layers.contains(which).then(|| image.to_array()))
-            .collect::<Vec<_>>()
-            .try_into()
-            .expect("seven layers");
+    let wanted: Vec<(usize, BinaryImage)> = Layers::NAMED
+        .iter()
+        .zip(images)
+        .enumerate()
+        .filter(|(_, (&(_, which), _))| layers.contains(which))
+        .map(|(i, (_, image))| (i, image))
+        .collect();
+    let mut arrays: [Option<Array2<bool>>; 7] = Default::default();
+    for (i, array) in parallel::map(wanted, |(i, image)| (i, image.into_array())) {
+        arrays[i] = Some(array);
+    }
+    let [mask_clean, skeleton, junctions, overlap_buffer, junction_buffer, skeleton_refined, mask_filtered] =
+        arrays;
     let mut output = FilterOutput {
         mask_clean,
         skeleton,
@@ -458,7 +464,7 @@ mod tests {
     }
 
     fn img_view(img: &BinaryImage) -> Array2<u8> {
-        img.to_array().mapv(u8::from)
+        img.clone().into_array().mapv(u8::from)
     }
 
     fn art(a: &Array2<bool>) -> String {

@@ -168,16 +168,29 @@ impl BinaryImage {
         out
     }
 
-    /// The unpadded image as an owned `bool` array, converted in parallel bands of rows.
-    pub fn to_array(&self) -> Array2<bool> {
-        // SAFETY: every row is `cols` long, like the image's rows, so the zip writes all of it.
-        unsafe {
-            bool_array(self.rows, self.cols, |y, out| {
-                for (o, &v) in out.iter_mut().zip(self.row(y)) {
-                    o.write(v != 0);
-                }
-            })
+    /// The unpadded image as an owned `bool` array, made in its own buffer: each row moves down
+    /// over the border bytes before it. The filter's layers leave this way, which writes no
+    /// second full-size buffer per layer and frame.
+    pub fn into_array(mut self) -> Array2<bool> {
+        let (rows, cols) = (self.rows, self.cols);
+        let mut data = std::mem::take(&mut self.data);
+        for y in 0..rows {
+            // Row y starts cols + 2y + 3 bytes after where it goes, so the two never overlap.
+            let (head, tail) = data.split_at_mut(self.index(y, 0));
+            binarize(&mut head[y * cols..(y + 1) * cols], &tail[..cols]);
         }
+        data.truncate(rows * cols);
+        let mut data = std::mem::ManuallyDrop::new(data);
+        // SAFETY: the first `rows * cols` bytes are each 0 or 1, valid `bool`s, which have the
+        // size and alignment of `u8`; the allocation is handed over with its capacity.
+        let bools = unsafe {
+            Vec::from_raw_parts(
+                data.as_mut_ptr().cast::<bool>(),
+                data.len(),
+                data.capacity(),
+            )
+        };
+        Array2::from_shape_vec((rows, cols), bools).expect("rows * cols pixels")
     }
 }
 
@@ -437,6 +450,21 @@ mod tests {
         assert_eq!(img, t);
         assert_eq!(render(&img), ".#.\n#.#");
         assert_eq!(img.count(), 3);
+    }
+
+    #[test]
+    fn into_array_moves_every_row_to_its_place_for_any_shape() {
+        for (rows, cols) in [(1, 1), (1, 9), (9, 1), (40, 2), (3, 300), (37, 53)] {
+            let pixels =
+                Array2::from_shape_fn((rows, cols), |(y, x)| u8::from((y * 7 + x * 3) % 5 < 2));
+            let img = BinaryImage::from_view(pixels.view()).unwrap();
+            assert_eq!(img.into_array(), pixels.mapv(|v| v != 0), "{rows}x{cols}");
+        }
+        // Any non-zero byte reads as foreground, so a stray value cannot make an invalid `bool`.
+        let mut img = BinaryImage::from_view(array![[0u8, 1], [0, 0]].view()).unwrap();
+        let i = img.index(1, 0);
+        img.data[i] = 7;
+        assert_eq!(img.into_array(), array![[false, true], [true, false]]);
     }
 
     #[test]

@@ -800,7 +800,7 @@ mod tests {
             for method in methods {
                 let mut expected = image.clone();
                 thin(&mut expected, method, None);
-                let expected = expected.to_array();
+                let expected = expected.into_array();
                 for view in [bytes.view(), strided.slice(s![.., ..;2]), transposed.t()] {
                     let got = thin_view(view, method, None).unwrap();
                     assert_eq!(got, expected, "{rows}x{cols} {method:?}");
