@@ -61,6 +61,26 @@ def test_a_frame_loop_of_changing_sizes_reuses_buffers_without_leaks() -> None:
             assert_same_result(loop(frame), reference)
 
 
+def test_layers_kept_by_the_caller_are_never_reused_while_alive() -> None:
+    # A layer's buffer goes back to the filter's cache only when numpy frees the array.
+    frames = [table5_scene(i) for i in range(5)]
+    expected = [branchfilter.reference.filter_mask(f) for f in frames]
+    loop = Filter(threads=2)
+    kept = [loop(f) for f in frames]
+    kept[0].mask_filtered[:] = True  # the caller owns its arrays and may write into them
+    for _ in range(3):
+        for frame in frames:
+            loop(frame)
+    for result, reference in zip(kept[1:], expected[1:], strict=True):
+        assert_same_result(result, reference)
+    assert kept[0].mask_filtered.all()
+    skeleton = kept[0].skeleton
+    del kept, result
+    for frame, reference in zip(frames, expected, strict=True):
+        assert_same_result(loop(frame), reference)
+    assert np.array_equal(skeleton, expected[0].skeleton)
+
+
 def _filter_in_child(queue: multiprocessing.Queue) -> None:  # type: ignore[type-arg]
     result = branchfilter.filter_mask(table5_scene(1), threads=2)
     queue.put(result.stats)

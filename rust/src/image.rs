@@ -6,7 +6,7 @@
 use std::mem::MaybeUninit;
 use std::ops::Range;
 
-use ndarray::{Array2, ArrayView2, Axis};
+use ndarray::{Array2, ArrayView2, Axis, ShapeBuilder};
 
 use crate::error::{Error, Result};
 use crate::parallel;
@@ -170,7 +170,8 @@ impl BinaryImage {
 
     /// The unpadded image as an owned `bool` array, made in its own buffer: each row moves down
     /// over the border bytes before it. The filter's layers leave this way, which writes no
-    /// second full-size buffer per layer and frame.
+    /// second full-size buffer per layer and frame. The array keeps the whole buffer (its
+    /// unused tail zeroed), so [`buffers::give_back_array`] can return it for the next frame.
     pub fn into_array(mut self) -> Array2<bool> {
         let (rows, cols) = (self.rows, self.cols);
         let mut data = std::mem::take(&mut self.data);
@@ -179,10 +180,10 @@ impl BinaryImage {
             let (head, tail) = data.split_at_mut(self.index(y, 0));
             binarize(&mut head[y * cols..(y + 1) * cols], &tail[..cols]);
         }
-        data.truncate(rows * cols);
+        data[rows * cols..].fill(0);
         let mut data = std::mem::ManuallyDrop::new(data);
-        // SAFETY: the first `rows * cols` bytes are each 0 or 1, valid `bool`s, which have the
-        // size and alignment of `u8`; the allocation is handed over with its capacity.
+        // SAFETY: every byte is now 0 or 1, a valid `bool`, which has the size and alignment
+        // of `u8`; the allocation is handed over with its length and capacity.
         let bools = unsafe {
             Vec::from_raw_parts(
                 data.as_mut_ptr().cast::<bool>(),
@@ -190,7 +191,8 @@ impl BinaryImage {
                 data.capacity(),
             )
         };
-        Array2::from_shape_vec((rows, cols), bools).expect("rows * cols pixels")
+        // Explicit C strides let the array sit at the start of a longer buffer.
+        Array2::from_shape_vec((rows, cols).strides((cols, 1)), bools).expect("rows * cols pixels")
     }
 }
 
@@ -242,58 +244,147 @@ impl Drop for BinaryImage {
     }
 }
 
-/// A per-thread cache of image buffers: the filter makes a dozen full-size images per frame, and
-/// fresh allocations of that size come straight from the kernel as pages that fault in on first
+/// A cache of image buffers: the filter makes a dozen full-size images per frame, and fresh
+/// allocations of that size come straight from the kernel as pages that fault in on first
 /// touch, which costs more than the work done on them. Reusing them makes a frame loop allocate
-/// nothing after its first frame.
+/// nothing after its first frame. One cache serves every thread, because the filter runs on a
+/// pool thread while Python frees the layers it returned on the caller's.
 pub(crate) mod buffers {
-    use std::cell::RefCell;
+    use std::sync::{Mutex, MutexGuard, TryLockError};
 
-    /// At most this many bytes are kept per thread.
-    const KEEP_BYTES: usize = 96 << 20;
-
-    thread_local! {
-        static SPARE: RefCell<Vec<Vec<u8>>> = const { RefCell::new(Vec::new()) };
-    }
+    static CACHE: Cache = Cache::new(96 << 20);
 
     /// A zeroed buffer of `len` bytes, reused when one of that size is spare.
     pub fn take(len: usize) -> Vec<u8> {
-        match reuse(len) {
-            Some(mut buffer) => {
-                buffer.fill(0);
-                buffer
-            }
-            None => vec![0; len],
-        }
+        CACHE.take(len)
     }
 
     /// A buffer of `len` bytes with arbitrary contents.
     pub fn take_dirty(len: usize) -> Vec<u8> {
-        reuse(len).unwrap_or_else(|| vec![0; len])
+        CACHE.take_dirty(len)
     }
 
-    fn reuse(len: usize) -> Option<Vec<u8>> {
-        SPARE
-            .try_with(|spare| {
-                let mut spare = spare.borrow_mut();
-                let i = spare.iter().position(|b| b.len() == len)?;
-                Some(spare.swap_remove(i))
-            })
-            .ok()
-            .flatten()
-    }
-
+    /// Keeps `buffer` for a later [`take`] of its length, while the cache has room.
     pub fn give_back(buffer: Vec<u8>) {
-        if buffer.is_empty() {
-            return;
+        CACHE.give_back(buffer);
+    }
+
+    /// Gives the buffer of a `bool` array back, for the filter's layers (made by
+    /// [`super::BinaryImage::into_array`]) that their user is done with; other arrays are kept
+    /// too, but no image asks for their size.
+    #[cfg(feature = "python")]
+    pub fn give_back_array(array: ndarray::Array2<bool>) {
+        CACHE.give_back(bytes_of(array));
+    }
+
+    /// The allocation of a `bool` array as bytes.
+    #[cfg(any(test, feature = "python"))]
+    fn bytes_of(array: ndarray::Array2<bool>) -> Vec<u8> {
+        let (bools, _) = array.into_raw_vec_and_offset();
+        let mut bools = std::mem::ManuallyDrop::new(bools);
+        // SAFETY: a `bool` is a valid `u8` of the same size and alignment, and the allocation
+        // moves over whole.
+        unsafe {
+            Vec::from_raw_parts(
+                bools.as_mut_ptr().cast::<u8>(),
+                bools.len(),
+                bools.capacity(),
+            )
         }
-        let _ = SPARE.try_with(|spare| {
-            let mut spare = spare.borrow_mut();
-            let kept: usize = spare.iter().map(Vec::len).sum();
-            if kept + buffer.len() <= KEEP_BYTES {
-                spare.push(buffer);
+    }
+
+    struct Cache {
+        spare: Mutex<Vec<Vec<u8>>>,
+        /// At most this many bytes are kept.
+        keep_bytes: usize,
+    }
+
+    impl Cache {
+        const fn new(keep_bytes: usize) -> Self {
+            Self {
+                spare: Mutex::new(Vec::new()),
+                keep_bytes,
             }
-        });
+        }
+
+        /// The spare buffers, or `None` while another thread holds them: the caller then
+        /// allocates or frees as if there were no cache, rather than wait (and a lock held by a
+        /// thread that did not survive a `fork` cannot hang the child).
+        fn spare(&self) -> Option<MutexGuard<'_, Vec<Vec<u8>>>> {
+            match self.spare.try_lock() {
+                Ok(guard) => Some(guard),
+                Err(TryLockError::Poisoned(poisoned)) => Some(poisoned.into_inner()),
+                Err(TryLockError::WouldBlock) => None,
+            }
+        }
+
+        fn take(&self, len: usize) -> Vec<u8> {
+            match self.reuse(len) {
+                Some(mut buffer) => {
+                    buffer.fill(0);
+                    buffer
+                }
+                None => vec![0; len],
+            }
+        }
+
+        fn take_dirty(&self, len: usize) -> Vec<u8> {
+            self.reuse(len).unwrap_or_else(|| vec![0; len])
+        }
+
+        /// The spare buffer of `len` bytes given back last, the likeliest to be in cache.
+        fn reuse(&self, len: usize) -> Option<Vec<u8>> {
+            let mut spare = self.spare()?;
+            let i = spare.iter().rposition(|b| b.len() == len)?;
+            Some(spare.remove(i))
+        }
+
+        fn give_back(&self, buffer: Vec<u8>) {
+            if buffer.is_empty() {
+                return;
+            }
+            if let Some(mut spare) = self.spare() {
+                let kept: usize = spare.iter().map(Vec::len).sum();
+                if kept + buffer.len() <= self.keep_bytes {
+                    spare.push(buffer);
+                }
+            }
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use crate::image::BinaryImage;
+
+        #[test]
+        fn an_array_given_back_is_the_next_buffer_of_its_size() {
+            let cache = Cache::new(1 << 20);
+            let img = BinaryImage::from_view(ndarray::array![[1u8, 0, 1]].view()).unwrap();
+            let len = img.data.len();
+            let array = img.into_array();
+            let ptr = array.as_ptr().cast::<u8>();
+            cache.give_back(vec![0; len]);
+            cache.give_back(bytes_of(array));
+            cache.give_back(vec![0; len + 1]);
+            let next = cache.take_dirty(len);
+            assert_eq!((next.as_ptr(), next.len()), (ptr, len));
+            assert_eq!(cache.take(len), vec![0; len], "the older one, zeroed");
+            assert_eq!(cache.spare().unwrap().len(), 1);
+        }
+
+        #[test]
+        fn a_full_or_busy_cache_keeps_nothing() {
+            let cache = Cache::new(100);
+            cache.give_back(vec![1; 60]);
+            cache.give_back(vec![1; 60]);
+            assert_eq!(cache.spare().unwrap().len(), 1, "over keep_bytes");
+            let held = cache.spare();
+            assert!(
+                cache.reuse(60).is_none() && held.is_some(),
+                "a busy cache is bypassed"
+            );
+        }
     }
 }
 

@@ -1,10 +1,12 @@
 //! A global allocator that keeps freed large blocks for the next allocation of the same size.
 //!
 //! The Python extension installs it (only there: a library must not choose the allocator of a
-//! Rust program that links it). The filter hands numpy a fresh full-size array per returned
-//! layer and frame; when Python frees last frame's arrays, the system allocator returns their
-//! pages to the kernel, and the next frame's arrays fault every page in again, which costs more
-//! than filling them. Keeping a few such blocks makes a frame loop reuse the same memory.
+//! Rust program that links it). `skeletonize` and `thin` hand numpy a fresh full-size array per
+//! call, and medial clearance builds full-size distance maps per frame; when those are freed,
+//! the system allocator returns their pages to the kernel, and the next call faults every page
+//! in again, which costs more than filling them. Keeping a few such blocks makes a frame loop
+//! reuse the same memory. (The filter's own layers go back to its image cache instead, see
+//! `LayerBuffer` in the bindings.)
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::UnsafeCell;

@@ -9,10 +9,13 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use ndarray::Array2;
+
 use crate::error::Error;
+use crate::image::buffers;
 use crate::recycle::Recycling;
 
-/// Layers handed to numpy come back here when Python frees them, ready for the next frame.
+/// Large arrays handed to numpy come back here when Python frees them, ready for the next call.
 #[global_allocator]
 static ALLOCATOR: Recycling = Recycling::new();
 use crate::filter::{
@@ -106,6 +109,25 @@ fn parse_choice<T: Copy>(
     })
 }
 
+/// Owns a filter layer while numpy uses its memory (it is the numpy array's `base`). When
+/// Python frees the array, the buffer goes back to the filter's image cache on that thread, so
+/// the next frame reuses it without zeroing a fresh one.
+#[pyclass(frozen, module = "branchfilter._core")]
+struct LayerBuffer(Array2<bool>);
+
+impl Drop for LayerBuffer {
+    fn drop(&mut self) {
+        buffers::give_back_array(std::mem::take(&mut self.0));
+    }
+}
+
+fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArray2<bool>>> {
+    let owner = Bound::new(py, LayerBuffer(layer))?;
+    // SAFETY: the numpy array holds `owner` as its base, and a frozen `LayerBuffer` never
+    // moves or reallocates its array's data before it is dropped.
+    Ok(unsafe { PyArray2::borrow_from_array(&owner.get().0, owner.clone().into_any()) })
+}
+
 #[pyfunction]
 #[pyo3(signature = (
     mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
@@ -164,7 +186,7 @@ fn filter_mask<'py>(
     let mut out = compute(py, threads, || filter_mask_layers(view, &params, wanted))?;
     let layers = PyDict::new(py);
     for (name, array) in out.take_layers() {
-        layers.set_item(name, array.into_pyarray(py))?;
+        layers.set_item(name, layer_array(py, array)?)?;
     }
     let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
     layers.set_item("column_runs", runs)?;
