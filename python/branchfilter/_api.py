@@ -89,8 +89,10 @@ class Filter:
     """The filter with its parameters, layers and threads checked once, for frame loops.
 
     ``Filter(**options)(mask)`` equals ``filter_mask(mask, **options)``. The core keeps its
-    working images between calls on the same thread, so after the first frame a loop allocates
-    only the layers it asks for.
+    working images between calls, and each layer it returns is one of them, handed over without
+    a copy and taken back when numpy frees it; so after the first frame a loop that lets go of
+    each result allocates nothing. Ask only for the layers you use: the others are not made
+    into arrays at all.
 
     Examples
     --------

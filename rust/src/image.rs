@@ -364,7 +364,7 @@ pub(crate) mod buffers {
             let len = img.data.len();
             let array = img.into_array();
             let ptr = array.as_ptr().cast::<u8>();
-            cache.give_back(vec![0; len]);
+            cache.give_back(vec![1; len]);
             cache.give_back(bytes_of(array));
             cache.give_back(vec![0; len + 1]);
             let next = cache.take_dirty(len);
