@@ -276,6 +276,10 @@ impl StageTimings {
 }
 
 /// The filter's layers as `rows x cols` boolean images (those asked for), `N(x)` and statistics.
+///
+/// Each layer is the working image it was computed in, so its allocation is the padded
+/// buffer's: `into_raw_vec_and_offset` gives a vector longer than `rows x cols`, whose tail
+/// is `false`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilterOutput {
     pub mask_clean: Option<Array2<bool>>,
