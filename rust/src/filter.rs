@@ -428,12 +428,10 @@ pub fn filter_mask_layers(
         skeleton_refined,
         mask_filtered,
     ];
-    let wanted: Vec<(usize, BinaryImage)> = Layers::NAMED
-        .iter()
-        .zip(images)
+    let wanted: Vec<(usize, BinaryImage)> = images
+        .into_iter()
         .enumerate()
-        .filter(|(_, (&(_, which), _))| layers.contains(which))
-        .map(|(i, (_, image))| (i, image))
+        .filter(|&(i, _)| layers.contains(Layers::NAMED[i].1))
         .collect();
     let mut arrays: [Option<Array2<bool>>; 7] = Default::default();
     for (i, array) in parallel::map(wanted, |(i, image)| (i, image.into_array())) {

@@ -384,6 +384,9 @@ pub(crate) mod buffers {
                 cache.reuse(60).is_none() && held.is_some(),
                 "a busy cache is bypassed"
             );
+            cache.give_back(vec![1; 30]);
+            drop(held);
+            assert_eq!(cache.spare().unwrap().len(), 1, "nothing kept while busy");
         }
     }
 }
