@@ -9,7 +9,7 @@ import pytest
 
 from branchseg.__main__ import main as cli
 from branchseg.data import FolderDataset
-from branchseg.data.synthetic import SceneConfig, generate
+from branchseg.data.synthetic import SceneConfig, _bark_tile, generate
 
 SMALL = SceneConfig(width=96, height=72)
 
@@ -24,6 +24,9 @@ def test_deterministic_by_seed_domain_and_index() -> None:
     r_img = generate(3, 7, "randomized", SMALL)[0]
     assert np.array_equal(r_img, generate(3, 7, "randomized", SMALL)[0])
     assert not np.array_equal(r_img, a_img)
+    v_img = generate(3, 7, "varied", SMALL)[0]
+    assert np.array_equal(v_img, generate(3, 7, "varied", SMALL)[0])
+    assert not np.array_equal(v_img, r_img)
 
 
 def test_randomized_domain_spans_the_colour_space() -> None:
@@ -41,6 +44,18 @@ def test_randomized_domain_spans_the_colour_space() -> None:
         return hues
 
     assert np.std(branch_hues("randomized")) > 2 * np.std(branch_hues("train"))
+
+
+def test_varied_bark_is_mostly_light_or_mostly_dark() -> None:
+    # "randomized" bark tiles are a half-and-half mix of their two colours; "varied" ones may
+    # lean far either way (the tone curve), which is what makes birch-like or dark bark possible.
+    def tile_means(domain: str) -> np.ndarray:
+        rng = np.random.default_rng(0)
+        return np.array([_bark_tile(rng, domain, style % 4).mean() for style in range(40)])
+
+    randomized, varied = tile_means("randomized"), tile_means("varied")
+    assert 0.3 < randomized.min() and randomized.max() < 0.7
+    assert varied.min() < 0.25 and varied.max() > 0.75
 
 
 def test_images_and_masks_are_plausible() -> None:

@@ -19,6 +19,9 @@ memory of one look:
   textures plus generic ones (plain noise bark, blocky man-made surfaces), and any sun
   elevation. It uses none of ``heldout``'s textures (lenticels, moss, brick, pavement, snow), so
   a model trained on it and tested on ``heldout`` still meets those for the first time.
+- ``varied``: ``randomized`` with a random tone curve on each tree's bark, so that a bark can be
+  nearly all its light colour with a few dark marks, or the reverse, rather than always a
+  half-and-half mix of the two. Still none of ``heldout``'s textures.
 
 Every image is a pure function of ``(seed, domain, index)``, so any subset can be regenerated
 independently and in parallel.
@@ -41,7 +44,9 @@ from branchseg.data.folder import write_sample
 
 __all__ = ["DOMAINS", "SceneConfig", "contact_sheet", "generate", "main"]
 
-DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized")
+DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized", "varied")
+# The domains that draw every colour afresh per scene.
+_RANDOM_COLOURS = ("randomized", "varied")
 _DOMAIN_ID = {name: i for i, name in enumerate(DOMAINS)}
 
 # RGB in 0..1. Bark base colours: (dark furrow colour, light ridge colour).
@@ -73,6 +78,7 @@ _GROUND = {
     "train": ["grass", "soil"],
     "heldout": ["snow", "pavement", "brick"],
     "randomized": ["grass", "soil", "blocks"],
+    "varied": ["grass", "soil", "blocks"],
 }
 _GROUND_COLOURS = {
     "grass": ((0.10, 0.25, 0.05), (0.35, 0.55, 0.15)),
@@ -172,8 +178,8 @@ def _random_pair(rng: np.random.Generator) -> tuple[tuple[float, ...], tuple[flo
 def _pick(
     rng: np.random.Generator, table: dict[str, list], domain: str
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """A colour pair from ``table[domain]``; the ``randomized`` domain draws a fresh one."""
-    if domain == "randomized":
+    """A colour pair from ``table[domain]``; the random-colour domains draw a fresh one."""
+    if domain in _RANDOM_COLOURS:
         return _random_pair(rng)
     options = table[domain]
     return options[int(rng.integers(len(options)))]
@@ -182,7 +188,7 @@ def _pick(
 def _bark_tile(rng: np.random.Generator, domain: str, style: int) -> np.ndarray:
     """A (256, 64) bark texture in [0, 1], rows along the branch, columns across it."""
     h, w = 256, 64
-    if domain == "randomized" and style >= 2:
+    if domain in _RANDOM_COLOURS and style >= 2:
         # Smooth or blotchy bark: isotropic noise at a random scale, no furrows.
         tex = _noise(rng, h, w, rng.uniform(3, 30), int(rng.integers(2, 5)))
     elif domain != "heldout":
@@ -204,7 +210,11 @@ def _bark_tile(rng: np.random.Generator, domain: str, style: int) -> np.ndarray:
         if style == 1:  # moss patches
             tex = np.minimum(tex, 0.5 + 0.5 * _noise(rng, h, w, 5, 3))
     lo, hi = float(tex.min()), float(tex.max())
-    return ((tex - lo) / max(hi - lo, 1e-6)).astype(np.float32)
+    tex = (tex - lo) / max(hi - lo, 1e-6)
+    if domain == "varied":
+        # A gamma from 1/4 to 4: bark mostly light, mostly dark, or anything between.
+        tex = tex ** math.exp(rng.uniform(-math.log(4), math.log(4)))
+    return tex.astype(np.float32)
 
 
 # --------------------------------------------------------------------------- backgrounds
@@ -235,7 +245,7 @@ def _foliage(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarra
 
 def _ground(rng: np.random.Generator, h: int, w: int, domain: str) -> np.ndarray:
     kind = _GROUND[domain][int(rng.integers(len(_GROUND[domain])))]
-    lo, hi = _random_pair(rng) if domain == "randomized" else _GROUND_COLOURS[kind]
+    lo, hi = _random_pair(rng) if domain in _RANDOM_COLOURS else _GROUND_COLOURS[kind]
     lo, hi = _jitter(rng, lo, 0.15), _jitter(rng, hi, 0.15)
     if kind == "blocks":
         # Man-made surfaces: overlapping flat rectangles (walls, windows, signs, vehicles).
@@ -552,7 +562,7 @@ def generate(
     index
         Index of the scene; with ``seed`` and ``domain`` it fixes the scene completely.
     domain
-        ``"train"``, ``"heldout"`` or ``"randomized"`` (see the module docstring).
+        ``"train"``, ``"heldout"``, ``"randomized"`` or ``"varied"`` (see the module docstring).
     config
         Size and density knobs; defaults to :class:`SceneConfig()`.
 
@@ -597,7 +607,7 @@ def generate(
         img = img * (1 - alpha[..., None]) + far * alpha[..., None]
     _distractors(rng, img, domain)
     mask = np.zeros((h, w), np.uint8)
-    if domain == "randomized":
+    if domain in _RANDOM_COLOURS:
         tint = rng.uniform(0.7, 1.0, 3)
         elev_rng, int_rng, tint = (5.0, 90.0), (0.45, 1.3), tuple(tint / tint.max())
     else:
@@ -610,9 +620,10 @@ def generate(
     light = (light_dir, float(rng.uniform(*int_rng)), np.asarray(tint, np.float32))
     ambient = float(rng.uniform(0.15, 0.4))
     for _ in range(int(rng.integers(cfg.trees[0], cfg.trees[1] + 1))):
-        style = int(rng.integers(4 if domain == "randomized" else len(_BARK[domain])))
+        random_colours = domain in _RANDOM_COLOURS
+        style = int(rng.integers(4 if random_colours else len(_BARK[domain])))
         bark = _bark_tile(rng, domain, style)
-        dark, bright = _random_pair(rng) if domain == "randomized" else _BARK[domain][style]
+        dark, bright = _random_pair(rng) if random_colours else _BARK[domain][style]
         colours = (_jitter(rng, dark, 0.15), _jitter(rng, bright, 0.15))
         depth = int(rng.integers(cfg.depth[0], cfg.depth[1] + 1))
         # Thinner branches first so the trunk-side ones lie in front of them.
