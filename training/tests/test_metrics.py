@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from branchseg.metrics import ConfusionMatrix, confusion_matrix, scores
+from branchseg.metrics import (
+    ConfusionMatrix,
+    WidthRecall,
+    confusion_matrix,
+    scores,
+    width_classes,
+)
 
 
 def test_confusion_matrix_counts_by_hand() -> None:
@@ -72,3 +78,40 @@ def test_torch_input_and_errors() -> None:
         confusion_matrix(np.zeros(3), np.zeros(4), 2)
     with pytest.raises(ValueError, match="at least 2"):
         ConfusionMatrix(1)
+
+
+def test_width_classes_follow_the_largest_disk_inside() -> None:
+    mask = np.zeros((40, 60), bool)
+    mask[5, 5:50] = True  # 1 px wide
+    mask[10:14, 5:50] = True  # 4 px
+    mask[20:32, 5:50] = True  # 12 px
+    mask[36:40, 20:30] = True  # 4 px, cut by the bottom edge: as wide as it is inside
+    classes = width_classes(mask)
+    assert (classes[~mask] == -1).all()
+    assert (classes[5, 5:50] == 0).all()
+    assert (classes[11, 10:45] == 1).all()  # a 3-disk fits, a 5-disk does not
+    assert (classes[26, 10:45] == 3).all()  # a 9-disk fits, a 17-disk does not
+    assert (classes[20, 10:45] == 3).all()  # edge rows of the 12 px bar are as wide as its middle
+    assert (classes[38:40, 22:28] >= 2).all()  # replicated past the frame
+
+
+def test_width_recall_by_hand() -> None:
+    target = np.zeros((30, 40), np.uint8)
+    target[3, 2:38] = 1  # a 1 px twig: 36 pixels, missed
+    target[10:21, 2:38] = 1  # an 11 px limb, found
+    target[25, :] = 255  # ignored
+    pred = (target == 1).astype(np.uint8)
+    pred[3] = 0
+    wr = WidthRecall()
+    wr.update(pred, target)
+    s = wr.scores()
+    assert list(s) == ["<3", "3-4", "5-8", "9-16", "17-32", ">=33"]
+    # The twig, and the limb's four corners, which no disk of 3 covers; only the corners found.
+    assert s["<3"]["pixels"] == 36 + 4 and s["<3"]["recall"] == pytest.approx(4 / 40)
+    limb = {k: v for k, v in s.items() if k != "<3" and v["pixels"]}
+    assert sum(v["pixels"] for v in limb.values()) == 11 * 36 - 4
+    assert all(v["recall"] == 1.0 for v in limb.values())
+    assert math.isnan(s[">=33"]["recall"]) and s[">=33"]["share"] == 0.0
+    assert sum(v["share"] for v in s.values()) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="2-D"):
+        wr.update(pred[None], target[None])

@@ -288,6 +288,9 @@ def test_eval_checkpoint_and_onnx_agree(
     assert cm.sum() == res["pixels"] == 2 * 48 * 40  # whole frames, not crops
     iou = np.diag(cm) / (cm.sum(0) + cm.sum(1) - np.diag(cm))
     assert res["mIoU"] == pytest.approx(iou.mean()) and res["fps"] > 0
+    # The width classes split the true branch pixels: their counts add up to the matrix's row.
+    assert sum(v["pixels"] for v in res["recall_by_width"].values()) == cm[1].sum()
+    assert "| branch width (px) |" in table
 
     from branchseg.export import export_onnx
 

@@ -7,7 +7,9 @@ and the argmax is compared with the mask. One confusion matrix is accumulated ov
 split (:mod:`branchseg.metrics`). A checkpoint (``.pt``) is evaluated in its deploy
 (re-parameterized) form; an ONNX model (``.onnx``) through ONNX Runtime's CPU provider, reading
 mean, std and stride from its metadata. Latency is the median of timed forward passes at one
-frame size on the current device (batch 1, after warm-up); FPS is its inverse.
+frame size on the current device (batch 1, after warm-up); FPS is its inverse. Beside the
+paper's metrics, the branch class's recall is split by the local width of the true branch
+(:class:`branchseg.metrics.WidthRecall`): whether thin twigs or thick limbs are missed.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 
 from branchseg.data.folder import DatasetError
 from branchseg.data.torch_data import PairSource, normalize, pad_to_stride
-from branchseg.metrics import ConfusionMatrix, scores
+from branchseg.metrics import ConfusionMatrix, WidthRecall, scores
 
 __all__ = ["evaluate_torch", "load_predictor", "main", "markdown_table", "run_eval"]
 
@@ -66,6 +68,7 @@ def _confusion(
     num_classes: int,
     indices: Any,
     progress: bool = False,
+    widths: WidthRecall | None = None,
 ) -> np.ndarray:
     cm = ConfusionMatrix(num_classes)
     from tqdm import tqdm
@@ -74,8 +77,10 @@ def _confusion(
         image, mask = source.load(i)
         h, w = mask.shape
         x = pad_to_stride(normalize(image, mean, std), stride)[None]
-        logits = forward(x)
-        cm.update(logits[0, :, :h, :w].argmax(axis=0), mask)
+        pred = forward(x)[0, :, :h, :w].argmax(axis=0)
+        cm.update(pred, mask)
+        if widths is not None:
+            widths.update(pred, mask)
     return cm.matrix
 
 
@@ -214,6 +219,8 @@ def run_eval(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Metrics over the whole split, parameter counts and (``latency_runs > 0``) speed."""
+    names = pred.class_names
+    widths = WidthRecall(names.index("branch") if "branch" in names else len(names) - 1)
     cm = _confusion(
         pred.forward,
         source,
@@ -223,9 +230,11 @@ def run_eval(
         len(pred.class_names),
         range(len(source)),
         progress,
+        widths,
     )
     result = scores(cm, pred.class_names)
     result["confusion_matrix"] = cm.tolist()
+    result["recall_by_width"] = widths.scores()
     result["images"] = len(source)
     result["params_train"] = pred.params_train
     result["params_deploy"] = pred.params_deploy
@@ -268,6 +277,20 @@ def markdown_table(result: dict[str, Any]) -> str:
         f"speed on {result['device']}"
         + (f" at {result['latency_size']}, batch 1." if "latency_size" in result else ".")
     )
+    by_width = result.get("recall_by_width")
+    if by_width:
+        classes = list(by_width)
+        note += (
+            "\n\n| branch width (px) | "
+            + " | ".join(classes)
+            + " |\n|---|"
+            + "---|" * len(classes)
+            + "\n| recall | "
+            + " | ".join(f"{100 * v['recall']:.2f}" for v in by_width.values())
+            + " |\n| share of branch pixels | "
+            + " | ".join(f"{100 * v['share']:.1f}" for v in by_width.values())
+            + " |"
+        )
     return "\n".join([head, sep, row]) + note
 
 

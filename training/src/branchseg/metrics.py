@@ -10,15 +10,29 @@ image. Rows are the true class, columns the predicted class; ignored pixels are 
 
 A class that occurs neither in the ground truth nor in the predictions has no defined IoU or
 accuracy; it is reported as NaN and left out of the means.
+
+Beyond the paper, :class:`WidthRecall` splits the recall of one class by how wide the
+structure is where each pixel lies: a thin twig and a trunk weigh the same per pixel in IoU,
+but not for a drone. A pixel is at least ``D`` pixels wide when a disk of diameter ``D`` inside
+the class's mask covers it (it survives the opening with that disk, the granulometry
+definition of local width).
 """
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
 
-__all__ = ["ConfusionMatrix", "confusion_matrix", "scores"]
+__all__ = [
+    "WIDTHS",
+    "ConfusionMatrix",
+    "WidthRecall",
+    "confusion_matrix",
+    "scores",
+    "width_classes",
+]
 
 
 def confusion_matrix(
@@ -90,3 +104,70 @@ def _numpy(a: Any) -> np.ndarray:
     if hasattr(a, "detach"):
         return a.detach().cpu().numpy()
     return np.asarray(a)
+
+
+#: Disk diameters (pixels) that bound the width classes: under 3, 3 to 4, 5 to 8, ..., 33 and more.
+WIDTHS: tuple[int, ...] = (3, 5, 9, 17, 33)
+
+
+def width_classes(mask: np.ndarray, widths: tuple[int, ...] = WIDTHS) -> np.ndarray:
+    """Per pixel of boolean ``mask``, the number of ``widths`` whose disk covers it inside the
+    mask (0: narrower than ``widths[0]``); ``-1`` outside the mask.
+
+    >>> bar = np.zeros((12, 20), bool); bar[2:9, 2:18] = True; bar[10, :] = True
+    >>> width_classes(bar)[[5, 10], 10].tolist()  # a 7-pixel bar and a 1-pixel line
+    [2, 0]
+    """
+    import cv2
+
+    mask = np.asarray(mask, bool)
+    out = np.where(mask, 0, -1).astype(np.int8)
+    u8 = mask.astype(np.uint8)
+    for k, d in enumerate(widths, start=1):
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
+        # Outside the frame counts as inside the mask: a branch cut by the border keeps its width.
+        opened = cv2.morphologyEx(u8, cv2.MORPH_OPEN, disk, borderType=cv2.BORDER_REPLICATE)
+        if not opened.any():
+            break
+        out[opened.astype(bool)] = k
+    return out
+
+
+class WidthRecall:
+    """Accumulates, per width class of the true pixels of class ``positive``, how many there
+    are and how many were predicted as ``positive`` (see :func:`width_classes`)."""
+
+    def __init__(self, positive: int = 1, widths: tuple[int, ...] = WIDTHS) -> None:
+        self.positive, self.widths = positive, widths
+        self.total = np.zeros(len(widths) + 1, np.int64)
+        self.found = np.zeros(len(widths) + 1, np.int64)
+
+    def update(self, pred: Any, target: Any) -> None:
+        """Add one image's predicted and true labels (2-D, the same shape)."""
+        pred, target = _numpy(pred), _numpy(target)
+        if pred.shape != target.shape or target.ndim != 2:
+            raise ValueError(
+                f"need two 2-D label images of one shape, got {pred.shape} and {target.shape}"
+            )
+        classes = width_classes(target == self.positive, self.widths)
+        inside = classes >= 0
+        n = len(self.total)
+        self.total += np.bincount(classes[inside], minlength=n)
+        self.found += np.bincount(classes[inside & (pred == self.positive)], minlength=n)
+
+    def labels(self) -> list[str]:
+        """The classes' names: ``"<3"``, ``"3-4"``, ..., ``">=33"`` (pixels of width)."""
+        w = self.widths
+        return [f"<{w[0]}"] + [f"{a}-{b - 1}" for a, b in itertools.pairwise(w)] + [f">={w[-1]}"]
+
+    def scores(self) -> dict[str, dict[str, float]]:
+        """Per class: the recall (NaN for an empty class) and the share of all true pixels."""
+        all_pixels = max(int(self.total.sum()), 1)
+        return {
+            name: {
+                "recall": float(f / t) if t else float("nan"),
+                "share": float(t / all_pixels),
+                "pixels": int(t),
+            }
+            for name, t, f in zip(self.labels(), self.total, self.found, strict=True)
+        }
