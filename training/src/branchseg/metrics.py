@@ -111,8 +111,9 @@ WIDTHS: tuple[int, ...] = (3, 5, 9, 17, 33)
 
 
 def width_classes(mask: np.ndarray, widths: tuple[int, ...] = WIDTHS) -> np.ndarray:
-    """Per pixel of boolean ``mask``, the number of ``widths`` whose disk covers it inside the
-    mask (0: narrower than ``widths[0]``); ``-1`` outside the mask.
+    """Per pixel of boolean ``mask``: ``k`` when ``widths[k - 1]`` is the largest diameter
+    whose disk (OpenCV's elliptic structuring element) covers it inside the mask, 0 when none
+    does (narrower than ``widths[0]``), ``-1`` outside the mask.
 
     >>> bar = np.zeros((12, 20), bool); bar[2:9, 2:18] = True; bar[10, :] = True
     >>> width_classes(bar)[[5, 10], 10].tolist()  # a 7-pixel bar and a 1-pixel line
