@@ -161,7 +161,7 @@ class WidthRecall:
         w = self.widths
         return [f"<{w[0]}"] + [f"{a}-{b - 1}" for a, b in itertools.pairwise(w)] + [f">={w[-1]}"]
 
-    def scores(self) -> dict[str, dict[str, float]]:
+    def scores(self) -> dict[str, dict[str, float | int]]:
         """Per class: the recall (NaN for an empty class) and the share of all true pixels."""
         all_pixels = max(int(self.total.sum()), 1)
         return {
