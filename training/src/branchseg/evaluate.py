@@ -220,7 +220,8 @@ def run_eval(
 ) -> dict[str, Any]:
     """Metrics over the whole split, parameter counts and (``latency_runs > 0``) speed."""
     names = pred.class_names
-    widths = WidthRecall(names.index("branch") if "branch" in names else len(names) - 1)
+    # (Split only a class named "branch": any other guess could name the wrong one.)
+    widths = WidthRecall(names.index("branch")) if "branch" in names else None
     cm = _confusion(
         pred.forward,
         source,
@@ -234,7 +235,8 @@ def run_eval(
     )
     result = scores(cm, pred.class_names)
     result["confusion_matrix"] = cm.tolist()
-    result["recall_by_width"] = widths.scores()
+    if widths is not None:
+        result["recall_by_width"] = widths.scores()
     result["images"] = len(source)
     result["params_train"] = pred.params_train
     result["params_deploy"] = pred.params_deploy

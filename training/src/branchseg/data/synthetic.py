@@ -78,8 +78,8 @@ _GROUND = {
     "train": ["grass", "soil"],
     "heldout": ["snow", "pavement", "brick"],
     "randomized": ["grass", "soil", "blocks"],
-    "varied": ["grass", "soil", "blocks"],
 }
+_GROUND["varied"] = _GROUND["randomized"]
 _GROUND_COLOURS = {
     "grass": ((0.10, 0.25, 0.05), (0.35, 0.55, 0.15)),
     "soil": ((0.20, 0.14, 0.08), (0.45, 0.35, 0.22)),
@@ -619,8 +619,8 @@ def generate(
     )
     light = (light_dir, float(rng.uniform(*int_rng)), np.asarray(tint, np.float32))
     ambient = float(rng.uniform(0.15, 0.4))
+    random_colours = domain in _RANDOM_COLOURS
     for _ in range(int(rng.integers(cfg.trees[0], cfg.trees[1] + 1))):
-        random_colours = domain in _RANDOM_COLOURS
         style = int(rng.integers(4 if random_colours else len(_BARK[domain])))
         bark = _bark_tile(rng, domain, style)
         dark, bright = _random_pair(rng) if random_colours else _BARK[domain][style]
