@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -27,6 +28,9 @@ def test_deterministic_by_seed_domain_and_index() -> None:
     v_img = generate(3, 7, "varied", SMALL)[0]
     assert np.array_equal(v_img, generate(3, 7, "varied", SMALL)[0])
     assert not np.array_equal(v_img, r_img)
+    c_img = generate(3, 7, "camouflage", SMALL)[0]
+    assert np.array_equal(c_img, generate(3, 7, "camouflage", SMALL)[0])
+    assert not np.array_equal(c_img, v_img)
 
 
 def test_randomized_domain_spans_the_colour_space() -> None:
@@ -116,3 +120,22 @@ def test_cli_writes_folder_format(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert "error" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli(["synth", "-n", "1", "-o", str(tmp_path), "--size", "big"])
+
+
+def test_camouflage_bark_takes_the_colours_behind_it() -> None:
+    # Half of the "camouflage" trees are coloured from the background behind them, so far more
+    # branches are close in colour to their surroundings than in "varied", which draws bark
+    # colours independently (shading still sets them apart in brightness).
+    def close_fraction(domain: str) -> float:
+        gaps = []
+        for i in range(40):
+            cfg = SceneConfig(width=96, height=72, trees=(1, 1), leaves=(0, 0))
+            img, mask = generate(9, i, domain, cfg)
+            ring = cv2.dilate(mask, np.ones((9, 9), np.uint8)) - mask
+            if mask.sum() > 50 and ring.sum() > 50:
+                branch = img[mask == 1].astype(float).mean(axis=0)
+                around = img[ring == 1].astype(float).mean(axis=0)
+                gaps.append(float(np.linalg.norm(branch - around)))
+        return float(np.mean(np.array(gaps) < 20))
+
+    assert close_fraction("camouflage") > 2 * close_fraction("varied")

@@ -12,6 +12,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("branchseg.data.synthetic", "write synthetic branch scenes in the folder format"),
     "train": ("branchseg.train", "train a model"),
     "eval": ("branchseg.evaluate", "evaluate a checkpoint or ONNX model on a split"),
+    "lift": ("branchseg.lift", "turn a deploy-form ONNX model into a checkpoint to fine-tune"),
 }
 
 

@@ -22,6 +22,10 @@ memory of one look:
 - ``varied``: ``randomized`` with a random tone curve on each tree's bark, so that a bark can be
   nearly all its light colour with a few dark marks, or the reverse, rather than always a
   half-and-half mix of the two. Still none of ``heldout``'s textures.
+- ``camouflage``: ``varied``, but half of the trees take their bark colours from the background
+  behind them (its darkest and lightest tenth), so that colour alone cannot tell branch from
+  background and only shape, shading and texture can: a pale trunk against a pale sky, a
+  red-brown limb against a red-brown wall.
 
 Every image is a pure function of ``(seed, domain, index)``, so any subset can be regenerated
 independently and in parallel.
@@ -44,9 +48,10 @@ from branchseg.data.folder import write_sample
 
 __all__ = ["DOMAINS", "SceneConfig", "contact_sheet", "generate", "main"]
 
-DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized", "varied")
-# The domains that draw every colour afresh per scene.
-_RANDOM_COLOURS = ("randomized", "varied")
+DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized", "varied", "camouflage")
+# The domains that draw every colour afresh per scene, and those that tone-map their bark.
+_RANDOM_COLOURS = ("randomized", "varied", "camouflage")
+_TONED = ("varied", "camouflage")
 _DOMAIN_ID = {name: i for i, name in enumerate(DOMAINS)}
 
 # RGB in 0..1. Bark base colours: (dark furrow colour, light ridge colour).
@@ -79,7 +84,7 @@ _GROUND = {
     "heldout": ["snow", "pavement", "brick"],
     "randomized": ["grass", "soil", "blocks"],
 }
-_GROUND["varied"] = _GROUND["randomized"]
+_GROUND["varied"] = _GROUND["camouflage"] = _GROUND["randomized"]
 _GROUND_COLOURS = {
     "grass": ((0.10, 0.25, 0.05), (0.35, 0.55, 0.15)),
     "soil": ((0.20, 0.14, 0.08), (0.45, 0.35, 0.22)),
@@ -211,7 +216,7 @@ def _bark_tile(rng: np.random.Generator, domain: str, style: int) -> np.ndarray:
             tex = np.minimum(tex, 0.5 + 0.5 * _noise(rng, h, w, 5, 3))
     lo, hi = float(tex.min()), float(tex.max())
     tex = (tex - lo) / max(hi - lo, 1e-6)
-    if domain == "varied":
+    if domain in _TONED:
         # A gamma from 1/4 to 4: bark mostly light, mostly dark, or anything between.
         tex = tex ** math.exp(rng.uniform(-math.log(4), math.log(4)))
     return tex.astype(np.float32)
@@ -381,6 +386,22 @@ def _tree(rng: np.random.Generator, h: int, w: int, depth: int) -> list[_Branch]
         rng.uniform(0.05, 0.5),
     )
     return branches
+
+
+def _colours_behind(
+    rng: np.random.Generator, img: np.ndarray, branches: list[_Branch]
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A (dark, light) pair: the mean colours of the darkest and lightest tenth of the image
+    inside the trees' bounding box, jittered a little."""
+    h, w = img.shape[:2]
+    pts = np.concatenate([b.points for b in branches])
+    x0, y0 = np.clip(np.floor(pts.min(axis=0)).astype(int), 0, [w - 1, h - 1])
+    x1, y1 = np.clip(np.ceil(pts.max(axis=0)).astype(int) + 1, [x0 + 1, y0 + 1], [w, h])
+    behind = img[y0:y1, x0:x1].reshape(-1, 3)
+    order = np.argsort(behind @ np.array([0.299, 0.587, 0.114], np.float32))
+    tenth = max(1, order.size // 10)
+    dark, light = behind[order[:tenth]].mean(axis=0), behind[order[-tenth:]].mean(axis=0)
+    return _jitter(rng, tuple(dark), 0.1), _jitter(rng, tuple(light), 0.1)
 
 
 def _render_branch(
@@ -562,7 +583,7 @@ def generate(
     index
         Index of the scene; with ``seed`` and ``domain`` it fixes the scene completely.
     domain
-        ``"train"``, ``"heldout"``, ``"randomized"`` or ``"varied"`` (see the module docstring).
+        One of :data:`DOMAINS` (see the module docstring).
     config
         Size and density knobs; defaults to :class:`SceneConfig()`.
 
@@ -627,7 +648,10 @@ def generate(
         colours = (_jitter(rng, dark, 0.15), _jitter(rng, bright, 0.15))
         depth = int(rng.integers(cfg.depth[0], cfg.depth[1] + 1))
         # Thinner branches first so the trunk-side ones lie in front of them.
-        for br in sorted(_tree(rng, h, w, depth), key=lambda b: b.depth):
+        branches = sorted(_tree(rng, h, w, depth), key=lambda b: b.depth)
+        if domain == "camouflage" and rng.random() < 0.5:
+            colours = _colours_behind(rng, img, branches)
+        for br in branches:
             _render_branch(img, mask, br, bark, colours, light, ambient)
     for _ in range(int(rng.integers(cfg.leaves[0], cfg.leaves[1] + 1))):
         _leaf_clump(rng, img, mask, domain, occlude=True)
