@@ -156,6 +156,11 @@ def test_files_it_cannot_lift_are_refused(
     onnx.save_model(proto, str(bad))
     with pytest.raises(LiftError, match="not in deploy form"):
         lift_onnx(bad, _images(1))
+    with pytest.raises(LiftError, match="no ONNX file"):
+        lift_onnx(tmp_path / "missing.onnx", _images(1))
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a protobuf \x00\xff")
+    with pytest.raises(LiftError, match="cannot read"):
+        lift_onnx(tmp_path / "checkpoint.pt", _images(1))
     with pytest.raises(LiftError, match="no images"):
         lift_onnx(path, [])
     data = str(_folder(tmp_path / "data", 1))

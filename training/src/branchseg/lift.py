@@ -55,7 +55,12 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, np.ndarray], list[Any]]:
     import onnx
     from onnx import numpy_helper
 
-    proto = onnx.load(str(path))
+    if not path.is_file():
+        raise LiftError(f"no ONNX file at {path}")
+    try:
+        proto = onnx.load(str(path))
+    except Exception as exc:  # protobuf's DecodeError and friends: not an ONNX file
+        raise LiftError(f"cannot read {path} as ONNX: {exc}") from exc
     meta = {p.key: p.value for p in proto.metadata_props}
     try:
         record = json.loads(meta["branchfilter.config"])
