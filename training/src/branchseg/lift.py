@@ -104,8 +104,7 @@ def _load_in_order(
     The graph lists them in the order the forward pass called the modules, which is how they
     are matched: names cannot be trusted, since the exporter shares one initializer among
     equal tensors. A conv that has a bias in the file but none in the model had the BatchNorm
-    after it folded in. Returns
-    the folded BatchNorms' names with the folded biases.
+    after it folded in. Returns the folded BatchNorms' names with the folded biases.
     """
     ops = [n for n in nodes if n.op_type in ("Conv", "BatchNormalization")]
     order = _execution_order(model, stride)
@@ -313,10 +312,11 @@ def main(argv: list[str] | None = None) -> int:
         model, config, count = lift_onnx(a.model, (split.load(int(i))[0] for i in picks))
         worst = deviation(model, a.model, split.load(int(picks[0]))[0], config.stride)
     except (LiftError, ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"branchseg lift: error: {exc}", file=sys.stderr)
         return 2
     if worst > TOLERANCE:
-        print(f"error: the lifted model deviates from ONNX Runtime by {worst:.2e}", file=sys.stderr)
+        msg = f"the lifted model deviates from ONNX Runtime by {worst:.2e}"
+        print(f"branchseg lift: error: {msg}", file=sys.stderr)
         return 1
     save_checkpoint(_record(model, config, a), a.out)
     print(
