@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -67,7 +68,7 @@ def test_the_lifted_model_computes_what_the_file_does(original: tuple[nn.Module,
         assert deviation(lifted, path, image, config.stride) <= 1e-4
     # Folding the lifted model again gives the shipped kernels back.
     again = dict(reparameterize(lifted).named_modules())
-    for name, block in reparameterize(model).named_modules():
+    for name, block in reparameterize(copy.deepcopy(model)).named_modules():
         if isinstance(block, GCBlock):
             torch.testing.assert_close(again[name].conv.weight, block.conv.weight)
 
