@@ -20,6 +20,7 @@ from branchseg.checkpoint import CheckpointError, save_checkpoint
 from branchseg.config import ModelConfig
 from branchseg.constants import CLASS_NAMES, MEAN, STD
 from branchseg.export import (
+    FP16_RELATIVE_TOLERANCE,
     ExportError,
     check_onnx,
     export_onnx,
@@ -121,6 +122,31 @@ def test_onnxruntime_matches_pytorch(full_model: nn.Module, exported: Path) -> N
     with torch.no_grad():
         ref = reparameterize(copy.deepcopy(full_model).eval())(x).numpy()
     assert (got.argmax(1) == ref.argmax(1)).mean() > 0.999
+
+
+def test_fp16_weights_halve_the_file_and_keep_the_outputs(
+    full_model: nn.Module, exported: Path, tmp_path: Path
+) -> None:
+    path = export_onnx(full_model, tmp_path / "half.onnx", config=ModelConfig(), fp16=True)
+    assert path.stat().st_size < 0.55 * exported.stat().st_size
+    proto = onnx.load(str(path))
+    stored = {t.data_type for t in proto.graph.initializer}
+    assert onnx.TensorProto.FLOAT16 in stored and onnx.TensorProto.FLOAT not in stored
+    for value in (proto.graph.input[0], proto.graph.output[0]):
+        assert value.type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+    weights = {
+        p: json.loads(read_metadata(p)["branchfilter.config"])["weights"] for p in (path, exported)
+    }
+    assert weights == {path: "float16", exported: "float32"}
+    worst = max(r["rel"] for r in check_onnx(path, full_model, [(128, 192)]))
+    assert 0 < worst <= FP16_RELATIVE_TOLERANCE
+
+
+def test_cli_exports_fp16_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "baseline.onnx"
+    assert export_main(["--model", "baseline", "--fp16", "-o", str(out)]) == 0
+    assert "relative" in capsys.readouterr().out
+    assert onnx.TensorProto.FLOAT16 in {t.data_type for t in onnx.load(str(out)).graph.initializer}
 
 
 def test_bad_metadata_is_refused(full_model: nn.Module, tmp_path: Path) -> None:

@@ -122,6 +122,14 @@ def test_a_lifted_model_trains(original: tuple[nn.Module, Path]) -> None:
     assert lifted.aux_head.classifier[-1].weight.abs().sum().item() > 0
 
 
+def test_a_file_with_fp16_weights_lifts(original: tuple[nn.Module, Path], tmp_path: Path) -> None:
+    model, _ = original
+    path = export_onnx(model, tmp_path / "half.onnx", config=model.config, fp16=True)
+    lifted, _, _ = lift_onnx(path, _images(4))
+    for image in _images(2, seed=6):
+        assert deviation(lifted, path, image, model.config.stride) <= 1e-4
+
+
 def _folder(root: Path, n: int) -> Path:
     for i, image in enumerate(_images(n)):
         write_sample(root, "train", f"s{i}", image, np.zeros(image.shape[:2], np.uint8))

@@ -33,6 +33,9 @@ OUTPUT_NAME = "logits"
 AXES = {0: "batch", 2: "height", 3: "width"}
 #: tolerance of :func:`check_onnx` (max absolute difference over max absolute PyTorch output)
 RELATIVE_TOLERANCE = 1e-4
+#: the same for FP16 weights, each rounded to 11 significant bits: the trained default model
+#: reaches 4.7e-3, models with random weights up to 2.1e-2
+FP16_RELATIVE_TOLERANCE = 5e-2
 
 
 class ExportError(ValueError):
@@ -68,6 +71,30 @@ def _name_axes(proto: Any) -> None:
             dims[i].dim_param = name
 
 
+def half_weights(proto: Any) -> None:
+    """Store the float32 initializers of ``proto`` as float16, each cast back where it is used.
+
+    Storage only: ONNX Runtime folds the casts when it loads the file, so the graph still
+    computes in float32 and keeps docs/model-format.md's float32 input and output; the file is
+    half the size.
+    """
+    from onnx import TensorProto, helper, numpy_helper
+
+    casts, initializers = [], []
+    for init in proto.graph.initializer:
+        if init.data_type != TensorProto.FLOAT:
+            initializers.append(init)
+            continue
+        half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16))
+        half.name = f"{init.name}.fp16"
+        initializers.append(half)
+        casts.append(helper.make_node("Cast", [half.name], [init.name], to=TensorProto.FLOAT))
+    nodes = casts + list(proto.graph.node)
+    del proto.graph.initializer[:], proto.graph.node[:]
+    proto.graph.initializer.extend(initializers)
+    proto.graph.node.extend(nodes)
+
+
 def export_onnx(
     model: nn.Module,
     path: str | Path,
@@ -80,12 +107,14 @@ def export_onnx(
     opset: int = OPSET,
     extra_config: Mapping[str, Any] | None = None,
     deploy: bool = True,
+    fp16: bool = False,
 ) -> Path:
     """Write ``model``'s deploy form to ``path`` and return the path.
 
     ``model`` itself is not changed: a copy is converted to eval and deploy form
     (``deploy=False`` keeps the training form's GCBlocks, to measure what folding saves; the
-    record's ``form`` says which). ``stride``
+    record's ``form`` says which). ``fp16`` stores the weights as float16 (:func:`half_weights`;
+    the record's ``weights`` says so). ``stride``
     defaults to ``model.stride`` (or ``config.stride``). ``branchfilter.config`` holds
     ``config.to_dict()``, the training- and deploy-form parameter counts (``params_train``,
     ``params_deploy``) and ``extra_config``.
@@ -111,6 +140,7 @@ def export_onnx(
         "params_train": count_parameters(model),
         "params_deploy": count_parameters(deploy_copy(model)),
         "form": "deploy" if deploy else "training",
+        "weights": "float16" if fp16 else "float32",
         **(dict(extra_config) if extra_config else {}),
     }
     deployed = deploy_copy(model) if deploy else eval_copy(model)
@@ -140,6 +170,8 @@ def export_onnx(
         raise ExportError("torch.onnx.export returned no program")
     proto = program.model_proto
     _name_axes(proto)
+    if fp16:
+        half_weights(proto)
     del proto.metadata_props[:]
     for key, value in metadata.items():
         entry = proto.metadata_props.add()
@@ -233,6 +265,11 @@ def main(argv: list[str] | None = None) -> int:
         "its BatchNorm statistics set from random inputs",
     )
     p.add_argument("--opset", type=int, default=OPSET, help=f"ONNX opset (>= 17; {OPSET})")
+    p.add_argument(
+        "--fp16",
+        action="store_true",
+        help="store the weights as float16 (half the file; the graph still computes in float32)",
+    )
     p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime comparison")
     args = p.parse_args(argv)
     if (args.checkpoint is None) == (args.model is None):
@@ -259,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
             std=std,
             class_names=class_names,
             opset=args.opset,
+            fp16=args.fp16,
         )
     except (CheckpointError, ExportError, ValueError) as exc:
         print(f"branchseg export: error: {exc}", file=sys.stderr)
@@ -269,15 +307,16 @@ def main(argv: list[str] | None = None) -> int:
         s = int(meta["branchfilter.stride"])
         results = check_onnx(path, model, [(2 * s, 3 * s), (3 * s, 2 * s)])
         worst = max(r["rel"] for r in results)
+        tolerance = FP16_RELATIVE_TOLERANCE if args.fp16 else RELATIVE_TOLERANCE
         for r in results:
             h, w = r["size"]
             print(
                 f"onnxruntime vs PyTorch at {h}x{w}: max |diff| {r['max_abs']:.3g} "
                 f"(output max {r['scale']:.3g}, relative {r['rel']:.3g})"
             )
-        if worst > RELATIVE_TOLERANCE:
+        if worst > tolerance:
             print(
-                f"branchseg export: error: relative difference {worst:.3g} > {RELATIVE_TOLERANCE}",
+                f"branchseg export: error: relative difference {worst:.3g} > {tolerance}",
                 file=sys.stderr,
             )
             return 1

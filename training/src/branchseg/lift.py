@@ -78,6 +78,10 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, np.ndarray], list[Any]]:
     fields = set(ModelConfig.__dataclass_fields__) | {"name", "stride"}
     config = ModelConfig.from_dict({k: v for k, v in record.items() if k in fields})
     arrays = {t.name: numpy_helper.to_array(t) for t in proto.graph.initializer}
+    # FP16 weights (``export --fp16``) reach their layers through a Cast each.
+    for node in proto.graph.node:
+        if node.op_type == "Cast" and node.input[0] in arrays:
+            arrays[node.output[0]] = arrays[node.input[0]].astype(np.float32)
     return config, arrays, list(proto.graph.node)
 
 
