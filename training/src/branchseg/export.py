@@ -33,8 +33,8 @@ OUTPUT_NAME = "logits"
 AXES = {0: "batch", 2: "height", 3: "width"}
 #: tolerance of :func:`check_onnx` (max absolute difference over max absolute PyTorch output)
 RELATIVE_TOLERANCE = 1e-4
-#: the same for FP16 weights, each rounded to 11 significant bits: the trained default model
-#: reaches 4.7e-3, models with random weights up to 2.1e-2
+#: the same for FP16 weights, each rounded to 11 significant bits: trained models reach 1.4e-3
+#: to 4.7e-3, models with random weights up to 2.1e-2
 FP16_RELATIVE_TOLERANCE = 5e-2
 
 
