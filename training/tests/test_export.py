@@ -140,6 +140,13 @@ def test_fp16_weights_halve_the_file_and_keep_the_outputs(
     assert weights == {path: "float16", exported: "float32"}
     worst = max(r["rel"] for r in check_onnx(path, full_model, [(128, 192)]))
     assert 0 < worst <= FP16_RELATIVE_TOLERANCE
+    # ONNX Runtime folds the casts on loading: the graph it runs holds float32 weights only.
+    options = ort.SessionOptions()
+    options.optimized_model_filepath = str(tmp_path / "optimized.onnx")
+    ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    optimized = onnx.load(options.optimized_model_filepath)
+    assert "Cast" not in {n.op_type for n in optimized.graph.node}
+    assert onnx.TensorProto.FLOAT16 not in {t.data_type for t in optimized.graph.initializer}
 
 
 def test_cli_exports_fp16_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
