@@ -150,6 +150,28 @@ def test_boundary_weight_scales_bom(data: Path, tmp_path: Path) -> None:
     assert losses("paper", "--boundary-weight", "5") != without
 
 
+def test_channels_last_is_only_a_layout(data: Path, tmp_path: Path) -> None:
+    def run(name: str, *extra: str) -> tuple[list[float], dict[str, torch.Tensor]]:
+        assert train.main(_args(data, tmp_path / name, "--epochs", "1", *extra)) == 0
+        rows = _rows(tmp_path / name / "metrics.csv")
+        return [float(r["loss"]) for r in rows], load_checkpoint(tmp_path / name / "last.pt")[
+            "model"
+        ]
+
+    # At a vanishing learning rate both runs see the same weights at every step (a chaotic tiny
+    # run would magnify rounding into two different models).
+    nhwc_loss, nhwc = run("nhwc", "--lr", "1e-9")
+    nchw_loss, nchw = run("nchw", "--lr", "1e-9", "--no-channels-last")
+    conv = "body.0.weight"
+    assert nhwc[conv].is_contiguous(memory_format=torch.channels_last)
+    assert not nchw[conv].is_contiguous(memory_format=torch.channels_last)
+    # The same arithmetic in another order: equal to float32 rounding, BatchNorm's running
+    # statistics included.
+    assert nhwc_loss == pytest.approx(nchw_loss, rel=1e-5)
+    for k in nchw:
+        torch.testing.assert_close(nhwc[k], nchw[k])
+
+
 def test_killed_run_resumes_bit_for_bit(
     data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
