@@ -13,9 +13,9 @@
 //! serial work, against 120 us serially). The parallel helpers below hand their work to the
 //! crew, which takes items from a shared counter.
 //!
-//! Thinning runs hundreds of short phases (two per sub-iteration), too short to schedule even so.
-//! It runs as one `spmd` region instead: every crew member works on its own band of rows and the
-//! phases are separated by a `SpinBarrier`.
+//! Thinning runs hundreds of short sub-iterations, too short to schedule even so. It runs as one
+//! `spmd` region instead: every crew member works on its own band of rows, and they meet at a
+//! `SpinBarrier` every few iterations.
 
 use std::any::Any;
 use std::cell::Cell;
@@ -431,23 +431,30 @@ pub(crate) fn row_bands(rows: usize) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// Splits `0..weights.len()` into `parts` contiguous, non-empty bands of near-equal total weight
-/// (fewer if there are fewer rows).
-pub(crate) fn balanced_bands(weights: &[u64], parts: usize) -> Vec<std::ops::Range<usize>> {
-    let parts = parts.clamp(1, weights.len().max(1));
+/// Splits `0..weights.len()` into `parts` contiguous bands of at least `min_len` items and
+/// near-equal total weight (fewer bands if there are too few items).
+pub(crate) fn balanced_bands(
+    weights: &[u64],
+    parts: usize,
+    min_len: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let min_len = min_len.max(1);
+    let parts = parts.clamp(1, (weights.len() / min_len).max(1));
     let total: u64 = weights.iter().sum();
     let mut bands = Vec::with_capacity(parts);
-    // `before`: the weight of the rows before row `i`.
+    // `before`: the weight of the items before item `i`.
     let (mut start, mut before) = (0, 0u64);
     for (i, &w) in weights.iter().enumerate() {
-        if bands.len() + 1 < parts && i > start {
-            // The band ends at its share of the weight, on whichever side of row `i` is nearer
-            // (a heavy row must not always fall to the band before it), keeping a row for every
-            // band still to come.
+        // Bands to start after the current one.
+        let later = parts - bands.len() - 1;
+        if later > 0 && i - start >= min_len {
+            // The band ends at its share of the weight, on whichever side of item `i` is nearer
+            // (a heavy item must not always fall to the band before it), keeping enough items
+            // for the bands still to come.
             let share = total * (bands.len() as u64 + 1) / parts as u64;
             let after = before + w;
             let nearer_before = after > share && after - share > share.saturating_sub(before);
-            if nearer_before || weights.len() - i == parts - bands.len() - 1 {
+            if nearer_before || weights.len() - i == later * min_len {
                 bands.push(start..i);
                 start = i;
             }
@@ -464,16 +471,25 @@ mod tests {
 
     #[test]
     fn balanced_bands_split_the_weight_evenly() {
-        assert_eq!(balanced_bands(&[1, 1, 1, 1], 2), vec![0..2, 2..4]);
-        assert_eq!(balanced_bands(&[1, 1, 1, 9, 1, 1], 2), vec![0..3, 3..6]);
-        assert_eq!(balanced_bands(&[3, 3, 1, 3], 2), vec![0..2, 2..4]);
-        assert_eq!(balanced_bands(&[5], 3), vec![0..1]);
-        for parts in 1..6 {
-            let weights = [3, 0, 0, 7, 1, 1, 1, 8, 2];
-            let b = balanced_bands(&weights, parts);
-            assert_eq!(b.len(), parts);
-            assert!(b.windows(2).all(|w| w[0].end == w[1].start) && b[0].start == 0);
-            assert!(b.iter().all(|r| !r.is_empty()) && b.last().unwrap().end == weights.len());
+        assert_eq!(balanced_bands(&[1, 1, 1, 1], 2, 1), vec![0..2, 2..4]);
+        assert_eq!(balanced_bands(&[1, 1, 1, 9, 1, 1], 2, 1), vec![0..3, 3..6]);
+        assert_eq!(balanced_bands(&[3, 3, 1, 3], 2, 1), vec![0..2, 2..4]);
+        assert_eq!(balanced_bands(&[5], 3, 1), vec![0..1]);
+        assert_eq!(balanced_bands(&[9, 1, 1, 1, 1, 1], 2, 3), vec![0..3, 3..6]);
+        assert_eq!(balanced_bands(&[1, 1, 1, 1, 1, 9], 2, 2), vec![0..4, 4..6]);
+        assert_eq!(balanced_bands(&[1; 5], 2, 3), vec![0..5], "too few for two");
+        let weights = [3, 0, 0, 7, 1, 1, 1, 8, 2, 0, 0, 6];
+        for min_len in 1..4 {
+            for parts in 1..=weights.len() / min_len {
+                let b = balanced_bands(&weights, parts, min_len);
+                assert_eq!(b.len(), parts);
+                assert!(b.windows(2).all(|w| w[0].end == w[1].start) && b[0].start == 0);
+                assert!(
+                    b.iter().all(|r| r.len() >= min_len),
+                    "{parts} bands of {min_len}"
+                );
+                assert_eq!(b.last().unwrap().end, weights.len());
+            }
         }
     }
 

@@ -2,8 +2,8 @@
 //! sub-iteration's rule evaluated as boolean logic on whole tiles ([`super::rules`]).
 //!
 //! Both algorithms are synchronous (every pixel is judged on the image as the sub-iteration found
-//! it), so the result does not depend on the order of evaluation or the thread count. Four
-//! things keep the work small:
+//! it), so the result does not depend on the order of evaluation or the thread count. Five
+//! things keep the work small and the workers apart:
 //! - **Tiles, not row words.** A sub-iteration's work is the tiles along the contours being
 //!   peeled. A square tile holds eight pixels of a contour in any direction; a 64x1 row word
 //!   holds one of a vertical contour. On branch masks the tiles with deletions are a quarter of
@@ -12,18 +12,23 @@
 //!   again only after a pixel of that block next to it changed. Each tile row keeps, per
 //!   sub-iteration, a mask of its tiles to judge.
 //! - **In place.** Tile rows are swept top to bottom. A tile row's deletions wait until the row
-//!   below has been judged, the last reader of the row as it was, so nothing is copied.
-//! - **One barrier per sub-iteration.** Worker `w` owns a band of tile rows (bands of equal
-//!   foreground). Before each barrier it publishes which tiles of its first and last rows changed
-//!   and which tiles outside the band its deletions made dirty ("edges", one slot per
-//!   sub-iteration parity); after it, each worker patches its copies of the rows around its band
-//!   from its neighbours' edges. A slot is written again two barriers later, when every reader is
-//!   done with it.
+//!   below has been judged, the last reader of the row as it was, so a sweep copies nothing.
+//! - **One barrier per four iterations.** Worker `w` sweeps its own copy of a band of tile rows
+//!   and of one tile row of each neighbour (its halo) for four iterations alone. A pixel's
+//!   verdict depends on its 3x3 neighbourhood, so an error that the halo's stale surroundings
+//!   cause spreads a pixel per sub-iteration, too slowly to reach the band in eight. Then each
+//!   band reports its deletions, its time and its boundary rows, and after a barrier every
+//!   worker takes its halo's true rows from its neighbours. Thick masks take hundreds of
+//!   sub-iterations of a few microseconds each, about what a barrier and an exchange of edges
+//!   cost on a 2-core VM.
+//! - **Rows move to the idler band.** Bands start with equal foreground, but the work ends where
+//!   the thickest shapes are: at each exchange a band more than an eighth busier than its
+//!   neighbour gives it its boundary row.
 
 use std::borrow::Cow;
 use std::ops::Range;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 use ndarray::{Array2, ArrayView2};
 
@@ -70,12 +75,17 @@ pub(super) fn thin_view(
 }
 
 fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>) {
+    thin_balanced(packed, method, max_iter, busier);
+}
+
+/// [`thin_packed`], with `balance` choosing which way rows move between bands.
+fn thin_balanced(packed: &mut Packed, method: Method, max_iter: Option<u32>, balance: Balance) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
     match method {
-        Method::Zhang => run::<Zhang, false>(packed, max_iter),
-        Method::GuoHall => run::<GuoHall, false>(packed, max_iter),
-        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter),
-        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter),
+        Method::Zhang => run::<Zhang, false>(packed, max_iter, balance),
+        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, balance),
+        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, balance),
+        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, balance),
     }
 }
 
@@ -345,17 +355,14 @@ impl Groups {
         down.set(here, gone & ROW7 != 0);
         down.set(right, gone & (1 << 63) != 0);
     }
-}
 
-/// What a band's neighbours need of its last sub-iteration: the tiles of its first and last tile
-/// rows that changed, with their new values, and the tiles outside the band (above the first
-/// row, below the last) that its deletions made dirty.
-#[derive(Default)]
-struct Edges {
-    first: Vec<(usize, u64)>,
-    last: Vec<(usize, u64)>,
-    above: Mask,
-    below: Mask,
+    /// Adds tiles `k - 1`, `k` and `k + 1` to `mask`.
+    #[inline(always)]
+    fn touch(self, k: usize, mask: &mut Mask) {
+        for t in [k - 1, k, k + 1] {
+            mask.set(t >> self.shift, true);
+        }
+    }
 }
 
 /// What OpenCV's methods may not delete: the image's border pixels, as the clear bits of a
@@ -393,193 +400,300 @@ impl Border {
     }
 }
 
+/// Iterations a band runs between exchanges with its neighbours. A band also sweeps the tile row
+/// next to it in each neighbour (its halo), against a frozen copy of the row beyond: an error
+/// from the frozen row spreads one pixel per sub-iteration, starting in the second, so after
+/// these eight sub-iterations it has not reached the halo's pixel row next to the band.
+const ITERATIONS_PER_EXCHANGE: usize = 4;
+
+/// What a band tells the others at the end of an exchange period.
+#[derive(Default)]
+struct Report {
+    /// Pixels deleted from the band's own rows in each iteration of the period.
+    deleted: [usize; ITERATIONS_PER_EXCHANGE],
+    /// Time the band's sweeps took, and its number of own rows.
+    nanos: u64,
+    rows: usize,
+    /// The band's first and last three own tile rows, outermost first: what a neighbour needs
+    /// for its halo and frozen rows, and for a row that changes hands.
+    top: [Vec<u64>; 3],
+    bottom: [Vec<u64>; 3],
+}
+
+/// From the reports of two neighbouring bands, `1` if the band above should give its last row to
+/// the band below, `-1` if the band below should give its first row, else `0`.
+type Balance = fn(&Report, &Report) -> isize;
+
+/// Moves a row away from the busier band, if it is more than an eighth busier.
+fn busier(above: &Report, below: &Report) -> isize {
+    let margin = above.nanos.max(below.nanos) / 8;
+    if above.nanos > below.nanos + margin {
+        1
+    } else if below.nanos > above.nanos + margin {
+        -1
+    } else {
+        0
+    }
+}
+
+/// What `balance` wants, if the giving band keeps enough rows (it may give a row at each end in
+/// the same exchange). Both neighbours decide from the same two reports.
+fn row_moves(above: &Report, below: &Report, balance: Balance) -> isize {
+    let can_give = |r: &Report| r.rows >= MIN_BAND_TILE_ROWS + 2;
+    match balance(above, below) {
+        1 if can_give(above) => 1,
+        -1 if can_give(below) => -1,
+        _ => 0,
+    }
+}
+
 /// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`.
-fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>) {
+fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, balance: Balance) {
     let (tile_rows, stride) = (packed.counts.len(), packed.stride);
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
-    // The work follows the foreground, so bands of equal foreground keep the workers equally busy.
+    // The work follows the foreground, so bands of equal foreground start the workers equally
+    // busy; rows then move from the busier to the idler neighbour as the work concentrates.
     let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
-    let ranges = parallel::balanced_bands(&weights, workers);
+    let ranges = parallel::balanced_bands(&weights, workers, MIN_BAND_TILE_ROWS);
+    let last = ranges.len() - 1;
     let groups = Groups::new(stride);
     let border = FROZEN.then(|| Border::new(packed));
+    // A lone band has nobody to exchange with, and stops after the first idle iteration.
+    let per_exchange = if last > 0 { ITERATIONS_PER_EXCHANGE } else { 1 };
 
-    // The tile rows around each band as they start (padded rows `start` and `end + 1`).
-    let row = |padded: usize| packed.tiles[padded * stride..(padded + 1) * stride].to_vec();
-    let around: Vec<(Vec<u64>, Vec<u64>)> = ranges
-        .iter()
-        .map(|band| (row(band.start), row(band.end + 1)))
-        .collect();
-    let edges: Vec<[Mutex<Edges>; 2]> = ranges.iter().map(|_| Default::default()).collect();
-    let bands: Vec<Mutex<Option<&mut [u64]>>> = split_bands(&mut packed.tiles, &ranges, stride)
-        .into_iter()
-        .map(|band| Mutex::new(Some(band)))
-        .collect();
-    // Deletions per iteration, by iteration parity: a worker reads an iteration's count after
-    // its last barrier, while others may already be counting the next one.
-    let deleted = [AtomicUsize::new(0), AtomicUsize::new(0)];
+    let image = &packed.tiles;
+    let done: Vec<Mutex<Option<Band>>> = ranges.iter().map(|_| Mutex::new(None)).collect();
+    // By period parity: written before the barrier that ends a period, read after it, and
+    // written again only after the next barrier.
+    let reports: Vec<[Mutex<Report>; 2]> = ranges.iter().map(|_| Default::default()).collect();
 
     parallel::spmd(ranges.len(), |w, barrier| {
-        let tiles = parallel::lock(&bands[w])
-            .take()
-            .expect("each band is taken once");
-        let n = ranges[w].len();
-        let mut band = Band {
-            rows: ranges[w].clone(),
-            groups,
-            tiles,
-            dirty: [vec![groups.all; n], vec![groups.all; n]],
-            above: around[w].0.clone(),
-            below: around[w].1.clone(),
-            judged: Vec::with_capacity(stride),
-            pending: Vec::with_capacity(stride),
-            first_deleted: Vec::new(),
-            last_deleted: Vec::new(),
-            reach_above: Mask::default(),
-            reach_below: Mask::default(),
-        };
-        let mut iterations = 0;
-        while max_iter.is_none_or(|m| iterations < m) {
-            let counter = &deleted[iterations as usize % 2];
-            for sub in 0..2 {
-                let read = |i: usize| parallel::lock(&edges[i][sub]);
-                if w > 0 {
-                    band.take_above(&read(w - 1));
-                }
-                if w + 1 < ranges.len() {
-                    band.take_below(&read(w + 1));
-                }
-                if sub == 1 && w == 0 {
-                    // Every worker read the other counter before the barrier just passed, and
-                    // none adds to it before the next one.
-                    deleted[(iterations as usize + 1) % 2].store(0, Ordering::Relaxed);
-                }
-                let gone = if sub == 0 {
-                    band.sweep::<FROZEN>(0, R::first, border.as_ref())
-                } else {
-                    band.sweep::<FROZEN>(1, R::second, border.as_ref())
-                };
-                counter.fetch_add(gone, Ordering::Relaxed);
-                band.publish(&mut parallel::lock(&edges[w][1 - sub]));
-                barrier.wait();
-            }
-            iterations += 1;
-            if counter.load(Ordering::Relaxed) == 0 {
+        let mut band = Band::new(image, ranges[w].clone(), w > 0, w < last, groups);
+        let (mut iterations, mut period) = (0, 0);
+        loop {
+            let todo = max_iter.map_or(per_exchange, |m| {
+                per_exchange.min((m as usize).saturating_sub(iterations))
+            });
+            if todo == 0 {
                 break;
             }
+            let start = Instant::now();
+            let mut deleted = [0; ITERATIONS_PER_EXCHANGE];
+            for gone in &mut deleted[..todo] {
+                *gone = band.sweep::<FROZEN>(0, R::first, border.as_ref())
+                    + band.sweep::<FROZEN>(1, R::second, border.as_ref());
+            }
+            let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
+            let slot = period % 2;
+            band.report(deleted, nanos, &mut parallel::lock(&reports[w][slot]));
+            barrier.wait();
+            iterations += todo;
+            // Every worker reads the same reports, so all stop after the same period. An
+            // iteration that deleted nothing anywhere left a fixed point, which the later ones
+            // of its period kept.
+            let idle = (0..todo).any(|j| {
+                reports
+                    .iter()
+                    .all(|r| parallel::lock(&r[slot]).deleted[j] == 0)
+            });
+            if idle {
+                break;
+            }
+            // (Reports are locked in band order, two at a time.)
+            let report = |i: usize| parallel::lock(&reports[i][slot]);
+            if w > 0 {
+                let above = report(w - 1);
+                let moves = row_moves(&above, &report(w), balance);
+                band.take_above(&above, moves);
+            }
+            if w < last {
+                let moves = row_moves(&report(w), &report(w + 1), balance);
+                band.take_below(&report(w + 1), moves);
+            }
+            period += 1;
         }
+        *parallel::lock(&done[w]) = Some(band);
     });
-}
-
-/// The padded tile rows of each band as disjoint mutable slices (band row `ty` is padded row
-/// `ty + 1`).
-fn split_bands<'a>(
-    tiles: &'a mut [u64],
-    ranges: &[Range<usize>],
-    stride: usize,
-) -> Vec<&'a mut [u64]> {
-    let mut rest = &mut tiles[stride..];
-    let mut out = Vec::with_capacity(ranges.len());
-    for r in ranges {
-        let (chunk, tail) = rest.split_at_mut(r.len() * stride);
-        out.push(chunk);
-        rest = tail;
+    for band in done {
+        let band = band.into_inner().unwrap_or_else(|e| e.into_inner());
+        band.expect("every band finished")
+            .write_own(&mut packed.tiles);
     }
-    out
 }
 
-/// One worker's tile rows and what it knows of the rows around them.
-struct Band<'a> {
-    rows: Range<usize>,
+/// One worker's copy of the image, of which it sweeps its own tile rows and a halo row on each
+/// side with a neighbour. Rows are padded rows of the image (image tile row `t` is row `t + 1`).
+struct Band {
+    /// The rows swept: the halo above (if any), the own rows, the halo below.
+    swept: Range<usize>,
+    own: Range<usize>,
     groups: Groups,
-    tiles: &'a mut [u64],
-    /// Per sub-iteration, per tile row, the tiles to judge.
+    tiles: Vec<u64>,
+    /// Per sub-iteration, per row, the tiles to judge.
     dirty: [Vec<Mask>; 2],
-    /// The tile rows just outside the band, kept up to date from the neighbours' edges (zero at
-    /// the image's top and bottom).
-    above: Vec<u64>,
-    below: Vec<u64>,
     /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
-    /// This sub-iteration's deletions in the first and last tile rows, and the tiles outside the
-    /// band that they made dirty.
-    first_deleted: Vec<(usize, u64)>,
-    last_deleted: Vec<(usize, u64)>,
-    reach_above: Mask,
-    reach_below: Mask,
 }
 
-impl Band<'_> {
-    /// Takes the last sub-iteration's changes of the band above.
-    fn take_above(&mut self, edges: &Edges) {
-        for &(k, tile) in &edges.last {
-            self.above[k] = tile;
+impl Band {
+    /// The band that owns image tile rows `own` of the padded `tiles`.
+    fn new(
+        tiles: &[u64],
+        own: Range<usize>,
+        halo_above: bool,
+        halo_below: bool,
+        groups: Groups,
+    ) -> Self {
+        let (s, n) = (groups.stride, tiles.len() / groups.stride);
+        let own = own.start + 1..own.end + 1;
+        let swept = own.start - usize::from(halo_above)..own.end + usize::from(halo_below);
+        // The swept rows and the frozen ones around them; a row is copied in before any other
+        // is read.
+        let mut copy = vec![0; tiles.len()];
+        let read = (swept.start - 1) * s..(swept.end + 1) * s;
+        copy[read.clone()].copy_from_slice(&tiles[read]);
+        Self {
+            swept,
+            own,
+            groups,
+            tiles: copy,
+            dirty: [vec![groups.all; n], vec![groups.all; n]],
+            judged: Vec::with_capacity(groups.stride),
+            pending: Vec::with_capacity(groups.stride),
         }
-        self.dirty[0][0].or(edges.below);
-        self.dirty[1][0].or(edges.below);
     }
 
-    /// Takes the last sub-iteration's changes of the band below.
-    fn take_below(&mut self, edges: &Edges) {
-        for &(k, tile) in &edges.first {
-            self.below[k] = tile;
-        }
-        let last = self.rows.len() - 1;
-        self.dirty[0][last].or(edges.above);
-        self.dirty[1][last].or(edges.above);
+    fn row_mut(&mut self, r: usize) -> &mut [u64] {
+        let s = self.groups.stride;
+        &mut self.tiles[r * s..(r + 1) * s]
     }
 
-    /// Publishes this sub-iteration's changes for the neighbours' next one.
-    fn publish(&self, edges: &mut Edges) {
-        let last = self.tiles.len() - self.groups.stride;
-        let changed = |deleted: &[(usize, u64)], row: usize, out: &mut Vec<(usize, u64)>| {
-            out.clear();
-            out.extend(deleted.iter().map(|&(k, _)| (k, self.tiles[row + k])));
+    /// Publishes the period's deletions and time, and the own rows the neighbours may need (a
+    /// band with a neighbour has at least [`MIN_BAND_TILE_ROWS`] rows).
+    fn report(&self, deleted: [usize; ITERATIONS_PER_EXCHANGE], nanos: u64, report: &mut Report) {
+        report.deleted = deleted;
+        report.nanos = nanos;
+        report.rows = self.own.len();
+        let s = self.groups.stride;
+        let copy = |copies: &mut [Vec<u64>; 3], rows: [usize; 3]| {
+            for (copy, r) in copies.iter_mut().zip(rows) {
+                copy.clear();
+                copy.extend_from_slice(&self.tiles[r * s..(r + 1) * s]);
+            }
         };
-        changed(&self.first_deleted, 0, &mut edges.first);
-        changed(&self.last_deleted, last, &mut edges.last);
-        edges.above = self.reach_above;
-        edges.below = self.reach_below;
+        let (first, end) = (self.own.start, self.own.end);
+        if self.swept.start < first {
+            copy(&mut report.top, [first, first + 1, first + 2]);
+        }
+        if end < self.swept.end {
+            copy(&mut report.bottom, [end - 1, end - 2, end - 3]);
+        }
     }
 
-    /// One sub-iteration over the band: judges the dirty tiles of every tile row against the
-    /// image as the sub-iteration found it, deletes, and marks the tiles each deletion reaches
-    /// dirty. Returns the number of pixels deleted.
+    /// Takes the true rows of the band above, `moves` rows of which change hands (see
+    /// [`row_moves`]): that band's last own rows are this band's halo and frozen rows.
+    fn take_above(&mut self, above: &Report, moves: isize) {
+        match moves {
+            1 => {
+                // Its last row becomes this band's first, with new halo and frozen rows.
+                self.own.start -= 1;
+                self.swept.start -= 1;
+                let (first, halo) = (self.own.start, self.swept.start);
+                self.take_rows(&[first, halo, halo - 1], &above.bottom);
+            }
+            -1 => {
+                // This band's first row becomes the halo, exact as it is, and the old halo the
+                // frozen row: the halo reads only its pixel row next to this band, also exact.
+                self.own.start += 1;
+                self.swept.start += 1;
+            }
+            _ => self.replace_halo(self.swept.start, -1, &above.bottom),
+        }
+    }
+
+    /// Takes the true rows of the band below (`moves` as in [`row_moves`]).
+    fn take_below(&mut self, below: &Report, moves: isize) {
+        match moves {
+            1 => {
+                self.own.end -= 1;
+                self.swept.end -= 1;
+            }
+            -1 => {
+                self.own.end += 1;
+                self.swept.end += 1;
+                let (last, halo) = (self.own.end - 1, self.swept.end - 1);
+                self.take_rows(&[last, halo, halo + 1], &below.top);
+            }
+            _ => self.replace_halo(self.swept.end - 1, 1, &below.top),
+        }
+    }
+
+    /// Copies rows `[own, halo, frozen]` in and marks the two swept ones dirty throughout:
+    /// their marks were the other band's.
+    fn take_rows(&mut self, rows: &[usize; 3], from: &[Vec<u64>; 3]) {
+        for (&r, row) in rows.iter().zip(from) {
+            self.row_mut(r).copy_from_slice(row);
+        }
+        for dirty in &mut self.dirty {
+            dirty[rows[0]] = self.groups.all;
+            dirty[rows[1]] = self.groups.all;
+        }
+    }
+
+    /// Overwrites halo row `halo` and the frozen row beyond it (`halo + beyond`) with the other
+    /// band's rows, and marks dirty the halo tiles whose 3x3 block of tiles changed. (The own
+    /// rows need no marks: the halo's pixel row next to them was exact.)
+    fn replace_halo(&mut self, halo: usize, beyond: isize, from: &[Vec<u64>; 3]) {
+        let mut changed = Mask::default();
+        let frozen = halo.wrapping_add_signed(beyond);
+        for (r, truth) in [(frozen, &from[1]), (halo, &from[0])] {
+            let groups = self.groups;
+            for (k, (tile, &true_tile)) in self.row_mut(r).iter_mut().zip(truth).enumerate() {
+                if *tile != true_tile {
+                    *tile = true_tile;
+                    groups.touch(k, &mut changed);
+                }
+            }
+        }
+        for dirty in &mut self.dirty {
+            dirty[halo].or(changed);
+        }
+    }
+
+    /// Copies the own rows into the padded `tiles`.
+    fn write_own(&self, tiles: &mut [u64]) {
+        let s = self.groups.stride;
+        let rows = self.own.start * s..self.own.end * s;
+        tiles[rows.clone()].copy_from_slice(&self.tiles[rows]);
+    }
+
+    /// One sub-iteration over the swept rows: judges the dirty tiles of every row against the
+    /// rows as the sub-iteration found them, deletes, and marks the tiles each deletion reaches
+    /// dirty. Returns the number of pixels deleted from the own rows.
     fn sweep<const FROZEN: bool>(
         &mut self,
         sub: usize,
         rule: impl Fn(Neighbours) -> u64,
         border: Option<&Border>,
     ) -> usize {
-        let (s, n, groups) = (self.groups.stride, self.rows.len(), self.groups);
+        let (s, groups) = (self.groups.stride, self.groups);
         let other = 1 - sub;
         let mut deleted = 0;
         // The tiles that the row above's deletions make dirty in this row for this sweep: they
         // are for the next time, as this row is judged on the image before them.
         let mut carry = Mask::default();
-        self.reach_above = Mask::default();
-        self.reach_below = Mask::default();
-        self.first_deleted.clear();
-        self.last_deleted.clear();
-        for r in 0..n {
+        for r in self.swept.clone() {
             let todo = std::mem::replace(&mut self.dirty[sub][r], carry);
             carry = Mask::default();
             self.judged.clear();
             if !todo.is_empty() {
-                let up: &[u64] = if r == 0 {
-                    &self.above
-                } else {
-                    &self.tiles[(r - 1) * s..r * s]
-                };
+                let up = &self.tiles[(r - 1) * s..r * s];
                 let mid = &self.tiles[r * s..(r + 1) * s];
-                let down: &[u64] = if r + 1 == n {
-                    &self.below
-                } else {
-                    &self.tiles[(r + 1) * s..(r + 2) * s]
-                };
-                let movable_row = border.map_or(!0, |b| b.rows[self.rows.start + r]);
+                let down = &self.tiles[(r + 1) * s..(r + 2) * s];
+                let movable_row = border.map_or(!0, |b| b.rows[r - 1]);
                 let mut judge = |k: usize| {
                     if mid[k] != 0 {
                         let mut gone = mid[k] & rule(neighbours(up, mid, down, k));
@@ -600,7 +714,7 @@ impl Band<'_> {
                     }
                 });
             }
-            if r > 0 {
+            if r > self.swept.start {
                 apply(&self.pending, &mut self.tiles[(r - 1) * s..r * s]);
             }
             std::mem::swap(&mut self.pending, &mut self.judged);
@@ -608,31 +722,27 @@ impl Band<'_> {
                 continue;
             }
             let mut reached = [Mask::default(); 3];
+            let mut gone_here = 0;
             for &(k, gone) in &self.pending {
-                deleted += gone.count_ones() as usize;
+                gone_here += gone.count_ones() as usize;
                 groups.reach(k, gone, &mut reached);
+            }
+            if self.own.contains(&r) {
+                deleted += gone_here;
             }
             let [up, here, down] = reached;
             // Judged again: in the other sub-iteration every tile reached, in this one the rows
             // above and at the change next time, and the row below (not yet judged) next time.
-            if r > 0 {
-                self.dirty[sub][r - 1].or(up);
-                self.dirty[other][r - 1].or(up);
-            } else {
-                self.reach_above = up;
-                self.first_deleted.extend_from_slice(&self.pending);
-            }
+            // (Marks on the frozen rows are overwritten when a row enters the swept ones.)
+            self.dirty[sub][r - 1].or(up);
+            self.dirty[other][r - 1].or(up);
             self.dirty[sub][r].or(here);
             self.dirty[other][r].or(here);
-            if r + 1 < n {
-                self.dirty[other][r + 1].or(down);
-                carry = down;
-            } else {
-                self.reach_below = down;
-                self.last_deleted.extend_from_slice(&self.pending);
-            }
+            self.dirty[other][r + 1].or(down);
+            carry = down;
         }
-        apply(&self.pending, &mut self.tiles[(n - 1) * s..]);
+        let end = self.swept.end;
+        apply(&self.pending, &mut self.tiles[(end - 1) * s..end * s]);
         self.pending.clear();
         deleted
     }
@@ -764,6 +874,79 @@ mod tests {
             "bottom-right"
         );
         assert_eq!(reach(1 << 15), [vec![], vec![4, 5], vec![]], "east side");
+    }
+
+    /// Moves rows in either direction at most exchanges, whatever the timing.
+    fn shuffled(above: &Report, below: &Report) -> isize {
+        [1, -1, 0, 1, -1][(above.deleted[0] + 3 * below.deleted[1] + above.rows) % 5]
+    }
+
+    /// Several bands exchange rows only every few iterations, and move rows between them: stopped
+    /// after any number of iterations, on shapes thick enough to keep peeling across band edges
+    /// for many periods, they equal one band.
+    #[test]
+    fn bands_equal_one_band_after_every_iteration() {
+        let mut images = Vec::new();
+        for seed in [2, 5] {
+            let scene = crate::synth::branch_scene(300, 90, 2, 0.6, seed);
+            images.push(BinaryImage::from_view(scene.view()).unwrap());
+        }
+        let mut next = test_rng(11);
+        let mut blobs = BinaryImage::zeros(260, 70).unwrap();
+        for _ in 0..6 {
+            let (cy, cx, r) = (next(260) as i64, next(70) as i64, 8 + next(30) as i64);
+            for y in 0..260i64 {
+                for x in 0..70i64 {
+                    if (y - cy).pow(2) + (x - cx).pow(2) <= r * r {
+                        blobs.row_mut(y as usize)[x as usize] = 1;
+                    }
+                }
+            }
+        }
+        images.push(blobs);
+        // Nearly all foreground in the first tile row: bands of equal weight would leave it alone.
+        let mut top_heavy = BinaryImage::zeros(64, 24).unwrap();
+        for y in 0..64 {
+            let row = top_heavy.row_mut(y);
+            if y < 10 {
+                row.fill(1);
+            } else {
+                row[5..7].fill(1);
+            }
+        }
+        images.push(top_heavy);
+        let methods = [
+            Method::Zhang,
+            Method::GuoHall,
+            Method::OpenCvZhangSuen,
+            Method::OpenCvGuoHall,
+        ];
+        for (i, image) in images.iter().enumerate() {
+            for method in methods {
+                for max_iter in (1..=11).map(Some).chain([None]) {
+                    let thinned = |threads, balance| {
+                        let mut packed = Packed::from_image(image);
+                        parallel::run(threads, || {
+                            thin_balanced(&mut packed, method, max_iter, balance)
+                        });
+                        let mut got = image.clone();
+                        packed.unpack_into(&mut got);
+                        got
+                    };
+                    let serial = thinned(1, busier);
+                    for threads in [2, 3, 4] {
+                        for (name, balance) in
+                            [("busier", busier as Balance), ("shuffled", shuffled)]
+                        {
+                            assert!(
+                                thinned(threads, balance) == serial,
+                                "image {i}, {method:?}, {max_iter:?} iterations, {threads} threads, {name}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]
