@@ -19,8 +19,8 @@
 //!   cause spreads a pixel per sub-iteration, too slowly to reach the band in eight. Then each
 //!   band reports its deletions, its time and its boundary rows, and after a barrier every
 //!   worker takes its halo's true rows from its neighbours. Thick masks take hundreds of
-//!   sub-iterations of a few microseconds each, about what a barrier and an exchange of edges
-//!   cost on a 2-core VM.
+//!   sub-iterations of a few microseconds each, and at a barrier after each one every worker
+//!   waits for that sub-iteration's slowest.
 //! - **Rows move to the idler band.** Bands start with equal foreground, but the work ends where
 //!   the thickest shapes are: at each exchange a band more than an eighth busier than its
 //!   neighbour gives it its boundary row.
