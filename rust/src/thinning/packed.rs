@@ -566,6 +566,10 @@ impl Band {
         }
     }
 
+    fn row(&self, r: usize) -> &[u64] {
+        &self.tiles[r * self.groups.stride..(r + 1) * self.groups.stride]
+    }
+
     fn row_mut(&mut self, r: usize) -> &mut [u64] {
         let s = self.groups.stride;
         &mut self.tiles[r * s..(r + 1) * s]
@@ -577,11 +581,10 @@ impl Band {
         report.deleted = deleted;
         report.nanos = nanos;
         report.rows = self.own.len();
-        let s = self.groups.stride;
         let copy = |copies: &mut [Vec<u64>; 3], rows: [usize; 3]| {
             for (copy, r) in copies.iter_mut().zip(rows) {
                 copy.clear();
-                copy.extend_from_slice(&self.tiles[r * s..(r + 1) * s]);
+                copy.extend_from_slice(self.row(r));
             }
         };
         let (first, end) = (self.own.start, self.own.end);
@@ -610,7 +613,7 @@ impl Band {
                 self.own.start += 1;
                 self.swept.start += 1;
             }
-            _ => self.replace_halo(self.swept.start, -1, &above.bottom),
+            _ => self.replace_halo([self.swept.start, self.swept.start - 1], &above.bottom),
         }
     }
 
@@ -627,7 +630,7 @@ impl Band {
                 let (last, halo) = (self.own.end - 1, self.swept.end - 1);
                 self.take_rows(&[last, halo, halo + 1], &below.top);
             }
-            _ => self.replace_halo(self.swept.end - 1, 1, &below.top),
+            _ => self.replace_halo([self.swept.end - 1, self.swept.end], &below.top),
         }
     }
 
@@ -643,12 +646,11 @@ impl Band {
         }
     }
 
-    /// Overwrites halo row `halo` and the frozen row beyond it (`halo + beyond`) with the other
-    /// band's rows, and marks dirty the halo tiles whose 3x3 block of tiles changed. (The own
-    /// rows need no marks: the halo's pixel row next to them was exact.)
-    fn replace_halo(&mut self, halo: usize, beyond: isize, from: &[Vec<u64>; 3]) {
+    /// Overwrites rows `[halo, frozen]` with the other band's, and marks dirty the halo tiles
+    /// whose 3x3 block of tiles changed. (The own rows need no marks: the halo's pixel row next
+    /// to them was exact.)
+    fn replace_halo(&mut self, [halo, frozen]: [usize; 2], from: &[Vec<u64>; 3]) {
         let mut changed = Mask::default();
-        let frozen = halo.wrapping_add_signed(beyond);
         for (r, truth) in [(frozen, &from[1]), (halo, &from[0])] {
             let groups = self.groups;
             for (k, (tile, &true_tile)) in self.row_mut(r).iter_mut().zip(truth).enumerate() {

@@ -162,8 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--channels-last",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="train in the NHWC memory layout (the same network and arithmetic; 12%% faster "
-        "steps on the CPU, and what CUDA's tensor cores want)",
+        help="train in the NHWC memory layout (the same network and arithmetic; 2.2 s against "
+        "2.5 s a step at batch 4 and 384-pixel crops on one CPU thread)",
     )
     o.add_argument("--seed", type=int, default=0)
     r = p.add_argument_group("run")
