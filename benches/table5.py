@@ -67,10 +67,15 @@ QUICK_SLOW_REPEATS = 1
 #: Untimed calls before each block of branchfilter timings: its worker pools are per thread
 #: count, and the first calls after switching count can stall while a parked worker wakes up.
 FAST_WARMUP = 2
-#: The thread counts take turns in this many blocks of calls each, so that a drift of this
-#: shared machine's speed over seconds reaches every count alike (single calls alternating
-#: between counts would not do: the first calls after a switch are the slow ones above).
-THREAD_BLOCKS = 3
+#: branchfilter's timed calls of a run are spread over it in this many passes over all its
+#: masks (between the baselines' calls, which take most of the run). This VM has slow spells of
+#: seconds in which every two-thread call waits for a vCPU that the host has taken away; a case
+#: timed all at once (a tenth of a second) can fall inside one entirely, as every two-thread
+#: `skeletonize` call on one mask did in session 14's run. In each pass the thread counts take
+#: turns in a block of calls each, the order reversed every other pass, so that a drift of the
+#: machine's speed reaches every count alike (single calls alternating between counts would not
+#: do: the first calls after a switch are the slow ones above).
+PASSES = 5
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,6 +97,12 @@ class Timing:
     def stage_ms(self, stage: str) -> float:
         """Median of one stage's reported times (each stage's median taken on its own)."""
         return statistics.median(self.stages[stage])
+
+    def extend(self, other: Timing) -> None:
+        """Pool ``other``'s samples into this timing."""
+        self.samples.extend(other.samples)
+        for name, values in other.stages.items():
+            self.stages.setdefault(name, []).extend(values)
 
     def as_json(self) -> dict[str, Any]:
         """Medians and every raw sample, JSON-ready."""
@@ -153,26 +164,66 @@ def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup: int) -> list[Timi
     return [Timing(times, steps) for times, steps in zip(samples, stages, strict=True)]
 
 
-def thread_counts_ms(
-    fast: Callable[[int], Thunk], threads: Sequence[int], repeats: int
-) -> dict[int, Timing]:
-    """``repeats`` timed calls of ``fast(count)`` for every thread count, the counts in turns.
+def share(repeats: int, parts: int, part: int) -> int:
+    """Part ``part`` of ``repeats`` calls split into ``parts`` near-equal parts."""
+    return repeats // parts + (part < repeats % parts)
 
-    :data:`THREAD_BLOCKS` rounds, each a block per count (the order reversed every other round)
-    of :data:`FAST_WARMUP` untimed calls and its share of the timed ones, pooled per count.
-    """
-    thunks = {count: fast(count) for count in threads}
-    timings = {count: Timing([]) for count in threads}
-    blocks = max(1, min(THREAD_BLOCKS, repeats))
-    for block in range(blocks):
-        calls = repeats // blocks + (block < repeats % blocks)
-        order = list(thunks) if block % 2 == 0 else list(reversed(thunks))
-        for count in order:
-            part = median_ms(thunks[count], calls, FAST_WARMUP)
-            timings[count].samples.extend(part.samples)
-            for name, values in part.stages.items():
-                timings[count].stages.setdefault(name, []).extend(values)
-    return timings
+
+def thread_counts_ms(
+    fast: Callable[[int], Thunk], threads: Sequence[int], calls: int, turn: int
+) -> dict[int, Timing]:
+    """A block of :data:`FAST_WARMUP` untimed and ``calls`` timed calls of ``fast(count)`` per
+    thread count, in the order given if ``turn`` is even, else reversed (see :data:`PASSES`)."""
+    order = list(threads) if turn % 2 == 0 else list(reversed(threads))
+    return {count: median_ms(fast(count), calls, FAST_WARMUP) for count in order}
+
+
+@dataclass
+class Spread:
+    """Cases timed in :data:`PASSES` passes; see :func:`Spread.run_pass`."""
+
+    threads: tuple[int, ...]
+    repeats: int
+    #: Per case: its prepared call per thread count, and its pooled timings.
+    cases: dict[Any, tuple[Callable[[int], Thunk], dict[int, Timing]]] = field(default_factory=dict)
+    #: Per case timed in alternation: the two prepared calls per thread count, their timings.
+    pairs: dict[
+        Any, tuple[Callable[[int], tuple[Thunk, Thunk]], dict[int, tuple[Timing, Timing]]]
+    ] = field(default_factory=dict)
+
+    @property
+    def passes(self) -> int:
+        """Passes of the run (fewer than :data:`PASSES` when there are fewer repeats)."""
+        return min(PASSES, self.repeats)
+
+    def add(self, key: Any, fast: Callable[[int], Thunk]) -> dict[int, Timing]:
+        """Time ``fast(count)`` at every thread count; the passes fill the timings returned."""
+        timings = {count: Timing([]) for count in self.threads}
+        self.cases[key] = (fast, timings)
+        return timings
+
+    def add_pair(
+        self, key: Any, fast: Callable[[int], tuple[Thunk, Thunk]]
+    ) -> dict[int, tuple[Timing, Timing]]:
+        """Time the two calls of ``fast(count)`` in alternation (:func:`paired_ms`) likewise."""
+        timings = {count: (Timing([]), Timing([])) for count in self.threads}
+        self.pairs[key] = (fast, timings)
+        return timings
+
+    def run_pass(self, turn: int) -> None:
+        """Pass ``turn``: its share of the calls of every case, in the order they were added."""
+        calls = share(self.repeats, self.passes, turn)
+        started = time.perf_counter()
+        for fast, timings in self.cases.values():
+            for count, part in thread_counts_ms(fast, self.threads, calls, turn).items():
+                timings[count].extend(part)
+        for both, pair_timings in self.pairs.values():
+            for count in self.threads:
+                first, second = both(count)
+                parts = paired_ms(first, second, calls, FAST_WARMUP)
+                for timing, part in zip(pair_timings[count], parts, strict=True):
+                    timing.extend(part)
+        log(f"  branchfilter pass {turn + 1}/{self.passes}: {time.perf_counter() - started:.1f} s")
 
 
 def added_ms(pair: tuple[Timing, Timing]) -> float:
@@ -431,52 +482,80 @@ def table5_scenes(options: Options) -> list[Scene]:
     return scenes
 
 
-def run_scene(scene: Scene, options: Options) -> SceneResult:
-    """Check every kernel on one mask, then time it (branchfilter first, then the baseline)."""
-    mask = scene.mask
-    skip = {
+def quick_skips(scene: Scene, options: Options) -> dict[str, str]:
+    """The kernels that ``--quick`` skips on ``scene``, with the reason."""
+    return {
         kernel.key: f"skipped (--quick, foreground > {kernel.quick_max_share:.0%})"
         for kernel in KERNELS
         if options.quick and scene.share > kernel.quick_max_share
     }
-    started = time.perf_counter()
-    for kernel in KERNELS:
-        if kernel.key not in skip:
-            check_kernel(kernel, mask, options.threads)
-    log(f"  outputs equal the baselines ({time.perf_counter() - started:.1f} s)")
-    cases = {}
-    for kernel in KERNELS:
-        if kernel.key in skip:
-            cases[kernel.key] = CaseResult(None, {}, skip[kernel.key])
-            log(f"  {kernel.key:<19} {skip[kernel.key]}")
-            continue
-        fast = thread_counts_ms(partial(kernel.fast, mask), options.threads, options.repeats)
-        baseline = median_ms(kernel.baseline(mask), options.slow_repeats)
-        cases[kernel.key] = CaseResult(baseline, fast)
-        timings = ", ".join(f"{fmt_ms(t.ms)} ms @{count}" for count, t in fast.items())
-        log(f"  {kernel.key:<19} branchfilter {timings}; baseline {fmt_ms(baseline.ms)} ms")
-    pairs = {
-        count: paired_ms(
-            KERNEL_BY_KEY["filter_mask"].fast(mask, count),
-            KERNEL_BY_KEY["filter_mask_clearance"].fast(mask, count),
-            options.repeats,
-            FAST_WARMUP,
-        )
-        for count in options.threads
-    }
-    costs = ", ".join(f"{added_ms(pair):+.2f} ms @{count}" for count, pair in pairs.items())
-    log(f"  clearance, alternating with the default: {costs}")
-    stats = bf.filter_mask(mask, threads=options.threads[0]).stats
-    return SceneResult(scene, stats, cases, pairs)
+
+
+def default_and_clearance(mask: Mask, threads: int) -> tuple[Thunk, Thunk]:
+    """The default filter and medial clearance on ``mask``, to be timed in alternation."""
+    return (
+        KERNEL_BY_KEY["filter_mask"].fast(mask, threads),
+        KERNEL_BY_KEY["filter_mask_clearance"].fast(mask, threads),
+    )
 
 
 def run_table5(options: Options) -> list[SceneResult]:
-    """Every Table 5 mask, checked and timed."""
+    """Every Table 5 mask checked, then timed: the baselines mask by mask, and branchfilter in
+    :data:`PASSES` passes over all masks spread between them."""
     scenes = table5_scenes(options)
-    results = []
-    for index, scene in enumerate(scenes, 1):
+    skips = [quick_skips(scene, options) for scene in scenes]
+    spread = Spread(options.threads, options.repeats)
+    fast: list[dict[str, dict[int, Timing]]] = []
+    pairs = []
+    for index, (scene, skip) in enumerate(zip(scenes, skips, strict=True), 1):
         log(f"[{index}/{len(scenes)}] {scene.label} foreground, {scene.branches} branches")
-        results.append(run_scene(scene, options))
+        started = time.perf_counter()
+        for kernel in KERNELS:
+            if kernel.key not in skip:
+                check_kernel(kernel, scene.mask, options.threads)
+        log(f"  outputs equal the baselines ({time.perf_counter() - started:.1f} s)")
+        fast.append(
+            {
+                kernel.key: spread.add((index, kernel.key), partial(kernel.fast, scene.mask))
+                for kernel in KERNELS
+                if kernel.key not in skip
+            }
+        )
+        pairs.append(spread.add_pair(index, partial(default_and_clearance, scene.mask)))
+    baselines: list[dict[str, Timing]] = []
+    done = 0
+    for index, (scene, skip) in enumerate(zip(scenes, skips, strict=True)):
+        # Pass p runs before the baselines of mask p * len(scenes) // passes.
+        while done < spread.passes and done * len(scenes) // spread.passes <= index:
+            spread.run_pass(done)
+            done += 1
+        log(f"  baselines on {scene.label}")
+        baselines.append(
+            {
+                kernel.key: median_ms(kernel.baseline(scene.mask), options.slow_repeats)
+                for kernel in KERNELS
+                if kernel.key not in skip
+            }
+        )
+    results = []
+    for scene, skip, by_kernel, slow, pair in zip(
+        scenes, skips, fast, baselines, pairs, strict=True
+    ):
+        log(f"{scene.label}:")
+        cases = {}
+        for kernel in KERNELS:
+            if kernel.key in skip:
+                cases[kernel.key] = CaseResult(None, {}, skip[kernel.key])
+                log(f"  {kernel.key:<19} {skip[kernel.key]}")
+                continue
+            baseline, timed = slow[kernel.key], by_kernel[kernel.key]
+            cases[kernel.key] = CaseResult(baseline, timed)
+            timings = ", ".join(f"{fmt_ms(t.ms)} ms @{count}" for count, t in timed.items())
+            log(f"  {kernel.key:<19} branchfilter {timings}; baseline {fmt_ms(baseline.ms)} ms")
+        costs = ", ".join(f"{added_ms(p):+.2f} ms @{count}" for count, p in pair.items())
+        log(f"  clearance, alternating with the default: {costs}")
+        stats = bf.filter_mask(scene.mask, threads=options.threads[0]).stats
+        results.append(SceneResult(scene, stats, cases, pair))
     return results
 
 
@@ -495,6 +574,7 @@ class ScalingPoint:
 def run_scaling(options: Options) -> list[ScalingPoint]:
     """``filter_mask`` and ``skeletonize`` on growing frames of the same kind of tree."""
     points = []
+    spread = Spread(options.threads, options.repeats)
     for index, (rows, cols) in enumerate(SCALING_SIZES, 1):
         mask = synthetic.branch_scene(
             rows, cols, SCALING_BRANCHES, SCALING_FOREGROUND, options.seed
@@ -505,10 +585,10 @@ def run_scaling(options: Options) -> list[ScalingPoint]:
         for key in SCALING_KERNELS:
             kernel = KERNEL_BY_KEY[key]
             check_kernel(kernel, mask, options.threads)
-            timings[key] = thread_counts_ms(
-                partial(kernel.fast, mask), options.threads, options.repeats
-            )
+            timings[key] = spread.add((scene.label, key), partial(kernel.fast, mask))
         points.append(ScalingPoint(scene, timings))
+    for turn in range(spread.passes):
+        spread.run_pass(turn)
     return points
 
 
@@ -816,9 +896,12 @@ def write_table5_report(
         "",
         f"Times are medians of {options.repeats} calls for branchfilter and of"
         f" {options.slow_repeats} for the baselines, wall clock around the Python call, garbage"
-        f" collector paused. branchfilter's thread counts took turns in {THREAD_BLOCKS} blocks"
-        f" of calls each (pooled), every block after {FAST_WARMUP} untimed calls (its worker"
-        " pools are per thread count), so that the speed-ups compare the same machine. Stage"
+        f" collector paused. branchfilter's calls were spread over the run in {PASSES} passes"
+        " over all masks, between the baselines' calls, so that a slow spell of the machine of"
+        " a few seconds reaches a fifth of a case's calls, not all of them. In each pass the"
+        " thread counts took turns in a block of calls each (the order reversed every other"
+        f" pass), every block after {FAST_WARMUP} untimed calls (its worker pools are per thread"
+        " count), so that the speed-ups compare the same machine. Stage"
         " columns are each the median of the stage times the filter reports, so they need not"
         " add up to the total, which also holds input validation."
         f" OpenCV ran with {machine['opencv_threads']} threads (`cv2.setNumThreads`), in"
@@ -884,8 +967,9 @@ def write_scaling_report(
     note = (
         f"Masks: `branchfilter.synthetic.branch_scene(rows, cols, {SCALING_BRANCHES},"
         f" {SCALING_FOREGROUND}, seed={options.seed})`; outputs checked equal to the reference"
-        f" filter and scikit-image at every size first; medians of {options.repeats} calls, the"
-        f" thread counts taking turns in {THREAD_BLOCKS} blocks."
+        f" filter and scikit-image at every size first; medians of {options.repeats} calls, in"
+        f" {PASSES} passes over all sizes, the thread counts taking turns in a block each per"
+        " pass."
         " An exponent of 1 is linear growth in the pixel count, above 1 worse than linear; below"
         " 1 on small frames is fixed per-call overhead."
     )

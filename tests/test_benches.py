@@ -45,7 +45,9 @@ def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) ->
     assert "Medial clearance" in report
 
 
-def test_thread_counts_take_turns_in_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     spec = importlib.util.spec_from_file_location("table5", BENCHES / "table5.py")
     assert spec is not None and spec.loader is not None
     table5 = importlib.util.module_from_spec(spec)
@@ -53,9 +55,14 @@ def test_thread_counts_take_turns_in_blocks(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setitem(sys.modules, "table5", table5)
     spec.loader.exec_module(table5)
     calls: list[int] = []
-    timings = table5.thread_counts_ms(lambda count: lambda: calls.append(count), [1, 2], 7)
+    spread = table5.Spread((1, 2), 7)
+    timings = spread.add("case", lambda count: lambda: calls.append(count))
+    assert spread.passes == table5.PASSES == 5
+    for turn in range(spread.passes):
+        spread.run_pass(turn)
     assert [len(timings[count].samples) for count in (1, 2)] == [7, 7]
-    # Three blocks of 3, 2 and 2 timed calls per count, each after 2 warm-up calls; the order of
-    # the counts reversed in the second block, so that its first block joins the run before it.
+    # Five passes of 2, 2, 1, 1 and 1 timed calls per count, each block after 2 warm-up calls;
+    # the order of the counts reversed every other pass, so that a pass's first block joins the
+    # pass before it.
     runs = [(count, len(list(run))) for count, run in itertools.groupby(calls)]
-    assert runs == [(1, 5), (2, 5 + 4), (1, 4 + 4), (2, 4)]
+    assert runs == [(1, 4), (2, 4 + 4), (1, 4 + 3), (2, 3 + 3), (1, 3 + 3), (2, 3)]
