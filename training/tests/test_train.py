@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from branchseg.checkpoint import (
 from branchseg.config import ModelConfig
 from branchseg.data.folder import write_sample
 from branchseg.data.synthetic import SceneConfig, generate
+from branchseg.data.torch_data import normalize, pad_to_stride
 
 
 class TinyNet(nn.Module):
@@ -321,6 +323,75 @@ def test_eval_checkpoint_and_onnx_agree(
     onnx_path = export_onnx(model, tmp_path / "tiny.onnx", config=ModelConfig())
     assert evaluate.main([str(onnx_path), *common, "--latency-runs", "0"]) == 0
     assert json.loads(res_json.read_text())["confusion_matrix"] == cm.tolist()
+
+
+def test_calibration_folds_the_chosen_offset_into_the_head(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from branchseg import calibrate
+    from branchseg.data.sources import open_split
+
+    out = tmp_path / "run"
+    assert train.main(_args(data, out)) == 0
+    source = open_split(data, "folder", "val")
+    ckpt = load_checkpoint(out / "best.pt")
+    key = calibrate.classifier_bias_key(ckpt)
+    assert key == "head.bias"
+
+    def matrix(state: dict[str, Any]) -> np.ndarray:
+        model = TinyNet(ModelConfig())
+        load_state_dict_strict(model, state)
+        return evaluate.evaluate_torch(model.eval(), source, ckpt["mean"], ckpt["std"], 4, "cpu")
+
+    # Folding an offset into the bias predicts what adding it to the logits does; the offsets
+    # are quartiles of the margin l0 - l1, so that each one moves pixels.
+    forward = partial(_tiny_forward, ckpt["model"])
+    margins = []
+    for i in range(len(source)):
+        x = pad_to_stride(normalize(source.load(i)[0], ckpt["mean"], ckpt["std"]), 4)[None]
+        logits = forward(x)[0]
+        margins.append((logits[0] - logits[1]).ravel())
+    offsets = [0.0, *np.quantile(np.concatenate(margins), [0.25, 0.5, 0.75]).tolist()]
+    predicted = calibrate.sweep(forward, source, ckpt["mean"], ckpt["std"], 4, 1, offsets)
+    for offset, cm in zip(offsets, predicted, strict=True):
+        folded = {k: v.clone() for k, v in ckpt["model"].items()}
+        calibrate.fold({"model": folded}, key, 1, offset)
+        assert np.abs(matrix(folded) - cm).sum() <= 2, offset  # (float ties at most)
+    assert len({tuple(cm.ravel()) for cm in predicted}) == 4, "each offset must move pixels"
+
+    # The command picks the best offset of its grid and writes the folded checkpoint.
+    record_path = tmp_path / "cal.json"
+    argv = [str(out / "best.pt"), "-o", str(tmp_path / "cal.pt"), "--data", str(data)]
+    low, high = offsets[1], offsets[3]
+    argv += [f"--offsets={low}:{high}:{(high - low) / 8}", "--threads", "1"]
+    argv += ["--json", str(record_path)]
+    assert calibrate.main(argv) == 0
+    assert "(chosen)" in capsys.readouterr().out
+    record = json.loads(record_path.read_text())
+    best = max(point["mIoU"] for point in record["curve"])
+    assert record["mIoU"] == best >= record["mIoU_plain"]
+    written = load_checkpoint(tmp_path / "cal.pt")
+    assert written["calibration"][-1]["offset"] == record["offset"]
+    for name, value in ckpt["model"].items():
+        expected = value.clone()
+        if name == key:
+            expected[1] += record["offset"]
+        assert torch.equal(written["model"][name], expected), name
+    assert np.abs(matrix(written["model"]) - np.array(record["confusion_matrix"])).sum() <= 2
+
+    for bad, message in (
+        (["--class", "trunk"], "no class 'trunk'"),
+        (["-o", str(out / "best.pt")], "must not overwrite"),
+    ):
+        assert calibrate.main([*argv, *bad]) == 2
+        assert message in capsys.readouterr().err
+
+
+def _tiny_forward(state: dict[str, torch.Tensor], x: np.ndarray) -> np.ndarray:
+    model = TinyNet(ModelConfig())
+    load_state_dict_strict(model, state)
+    with torch.inference_mode():
+        return model.eval()(torch.from_numpy(x)).numpy()
 
 
 def test_bad_input_is_one_line_exit_2(

@@ -12,13 +12,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("branchseg.data.synthetic", "write synthetic branch scenes in the folder format"),
     "train": ("branchseg.train", "train a model"),
     "eval": ("branchseg.evaluate", "evaluate a checkpoint or ONNX model on a split"),
+    "calibrate": ("branchseg.calibrate", "choose a class's logit offset on a split, fold it in"),
     "lift": ("branchseg.lift", "turn a deploy-form ONNX model into a checkpoint to fine-tune"),
 }
 
 
 def _usage() -> str:
     lines = ["usage: python -m branchseg COMMAND [options]", "", "commands:"]
-    lines += [f"  {name:<8} {summary}" for name, (_, summary) in COMMANDS.items()]
+    lines += [f"  {name:<10} {summary}" for name, (_, summary) in COMMANDS.items()]
     lines.append("\nRun 'python -m branchseg COMMAND --help' for a command's options.")
     return "\n".join(lines)
 
