@@ -123,7 +123,8 @@ def _parse_offsets(text: str) -> list[float]:
     count = int(np.floor((stop - start) / step + 1e-9)) + 1
     if count > 4096:
         raise argparse.ArgumentTypeError(f"{count} offsets is too many (at most 4096)")
-    offsets = [start + i * step for i in range(count)]
+    # (Rounded, so that a grid through zero holds 0.0 itself, not a rounding error near it.)
+    offsets = [round(start + i * step, 12) for i in range(count)]
     return offsets if 0.0 in offsets else sorted([*offsets, 0.0])
 
 
@@ -180,6 +181,8 @@ def calibrate(
         )
     pred = load_predictor(checkpoint, device, threads)
     names = pred.class_names
+    if len(names) < 2:
+        raise CalibrationError(f"the model has one class ({names}): nothing to decide")
     if class_name not in names:
         raise CalibrationError(f"no class {class_name!r}; the model has {names}")
     cls = names.index(class_name)
