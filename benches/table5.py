@@ -64,9 +64,11 @@ DEFAULT_REPEATS = 15
 DEFAULT_SLOW_REPEATS = 3
 QUICK_REPEATS = 3
 QUICK_SLOW_REPEATS = 1
-#: Untimed calls before each block of branchfilter timings: its worker pools are per thread
-#: count, and the first calls after switching count can stall while a parked worker wakes up.
-FAST_WARMUP = 2
+#: Untimed calls before each block of branchfilter timings, for at least this many
+#: milliseconds: its worker pools are per thread count, and after a pool's second worker has
+#: idled, its vCPU can stay slow for a while (session 15: 8 two-thread calls of 2.6 ms instead
+#: of 0.6 at 10 %, 21 ms in all, after 20 ms of one-thread calls).
+FAST_WARMUP_MS = 30.0
 #: branchfilter's timed calls of a run are spread over it in this many passes over all its
 #: masks (between the baselines' calls, which take most of the run). This VM has slow spells of
 #: seconds in which every two-thread call waits for a vCPU that the host has taken away; a case
@@ -114,17 +116,20 @@ class Timing:
         }
 
 
-def median_ms(fn: Thunk, repeats: int, warmup: int = 0) -> Timing:
-    """Call ``fn`` ``warmup`` times untimed, then ``repeats`` times timed (milliseconds each).
+def median_ms(fn: Thunk, repeats: int, warmup_ms: float = 0.0) -> Timing:
+    """Call ``fn`` untimed for ``warmup_ms`` (at least once if positive), then ``repeats``
+    times timed (milliseconds each).
 
     The garbage collector is paused while timing (as ``timeit`` does). When ``fn`` returns an
     object with a ``timings`` dict (a ``FilterResult``), its per-stage times are collected too.
     Callers also run ``fn`` once beforehand (the correctness check), so no timed call is cold.
     """
-    return alternating_ms([fn], repeats, warmup)[0]
+    return alternating_ms([fn], repeats, warmup_ms)[0]
 
 
-def paired_ms(first: Thunk, second: Thunk, repeats: int, warmup: int = 0) -> tuple[Timing, Timing]:
+def paired_ms(
+    first: Thunk, second: Thunk, repeats: int, warmup_ms: float = 0.0
+) -> tuple[Timing, Timing]:
     """Time ``first`` and ``second`` in alternation (first, second, first, ...), ``repeats`` each.
 
     On a shared machine whose speed drifts over seconds, two medians taken one after the other
@@ -132,11 +137,11 @@ def paired_ms(first: Thunk, second: Thunk, repeats: int, warmup: int = 0) -> tup
     the median of the pairwise differences (:func:`added_ms`) is the cost of ``second`` over
     ``first``.
     """
-    a, b = alternating_ms([first, second], repeats, warmup)
+    a, b = alternating_ms([first, second], repeats, warmup_ms)
     return a, b
 
 
-def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup: int) -> list[Timing]:
+def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup_ms: float) -> list[Timing]:
     """``repeats`` rounds calling each of ``fns`` once, in order; see :func:`median_ms`."""
     samples: list[list[float]] = [[] for _ in fns]
     stages: list[dict[str, list[float]]] = [{} for _ in fns]
@@ -147,9 +152,13 @@ def alternating_ms(fns: Sequence[Thunk], repeats: int, warmup: int) -> list[Timi
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for _ in range(warmup):
-            for fn in fns:
-                fn()
+        if warmup_ms > 0:
+            start = time.perf_counter()
+            while True:
+                for fn in fns:
+                    fn()
+                if (time.perf_counter() - start) * 1e3 >= warmup_ms:
+                    break
         for _ in range(repeats):
             for fn, times, steps in zip(fns, samples, stages, strict=True):
                 start = time.perf_counter()
@@ -172,10 +181,11 @@ def share(repeats: int, parts: int, part: int) -> int:
 def thread_counts_ms(
     fast: Callable[[int], Thunk], threads: Sequence[int], calls: int, turn: int
 ) -> dict[int, Timing]:
-    """A block of :data:`FAST_WARMUP` untimed and ``calls`` timed calls of ``fast(count)`` per
-    thread count, in the order given if ``turn`` is even, else reversed (see :data:`PASSES`)."""
+    """A block of untimed calls (:data:`FAST_WARMUP_MS`) and ``calls`` timed ones of
+    ``fast(count)`` per thread count, in the order given if ``turn`` is even, else reversed
+    (see :data:`PASSES`)."""
     order = list(threads) if turn % 2 == 0 else list(reversed(threads))
-    return {count: median_ms(fast(count), calls, FAST_WARMUP) for count in order}
+    return {count: median_ms(fast(count), calls, FAST_WARMUP_MS) for count in order}
 
 
 @dataclass
@@ -220,7 +230,7 @@ class Spread:
         for both, pair_timings in self.pairs.values():
             for count in self.threads:
                 first, second = both(count)
-                parts = paired_ms(first, second, calls, FAST_WARMUP)
+                parts = paired_ms(first, second, calls, FAST_WARMUP_MS)
                 for timing, part in zip(pair_timings[count], parts, strict=True):
                     timing.extend(part)
         log(f"  branchfilter pass {turn + 1}/{self.passes}: {time.perf_counter() - started:.1f} s")
@@ -900,8 +910,9 @@ def write_table5_report(
         " over all masks, between the baselines' calls, so that a slow spell of the machine of"
         " a few seconds reaches a fifth of a case's calls, not all of them. In each pass the"
         " thread counts took turns in a block of calls each (the order reversed every other"
-        f" pass), every block after {FAST_WARMUP} untimed calls (its worker pools are per thread"
-        " count), so that the speed-ups compare the same machine. Stage"
+        f" pass), every block after {FAST_WARMUP_MS:.0f} ms of untimed calls (its worker pools"
+        " are per thread count, and an idled worker's vCPU can stay slow for a while), so that"
+        " the speed-ups compare the same machine. Stage"
         " columns are each the median of the stage times the filter reports, so they need not"
         " add up to the total, which also holds input validation."
         f" OpenCV ran with {machine['opencv_threads']} threads (`cv2.setNumThreads`), in"

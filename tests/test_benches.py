@@ -7,7 +7,9 @@ import itertools
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -45,15 +47,21 @@ def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) ->
     assert "Medial clearance" in report
 
 
-def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def _table5(monkeypatch: pytest.MonkeyPatch) -> Any:
     spec = importlib.util.spec_from_file_location("table5", BENCHES / "table5.py")
     assert spec is not None and spec.loader is not None
     table5 = importlib.util.module_from_spec(spec)
     # (Its dataclasses look their module up while it loads.)
     monkeypatch.setitem(sys.modules, "table5", table5)
     spec.loader.exec_module(table5)
+    return table5
+
+
+def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    table5 = _table5(monkeypatch)
+    monkeypatch.setattr(table5, "FAST_WARMUP_MS", 0.0)
     calls: list[int] = []
     spread = table5.Spread((1, 2), 7)
     timings = spread.add("case", lambda count: lambda: calls.append(count))
@@ -61,8 +69,24 @@ def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
     for turn in range(spread.passes):
         spread.run_pass(turn)
     assert [len(timings[count].samples) for count in (1, 2)] == [7, 7]
-    # Five passes of 2, 2, 1, 1 and 1 timed calls per count, each block after 2 warm-up calls;
-    # the order of the counts reversed every other pass, so that a pass's first block joins the
-    # pass before it.
+    # Five passes of 2, 2, 1, 1 and 1 calls per count; the order of the counts reversed every
+    # other pass, so that a pass's first block joins the pass before it.
     runs = [(count, len(list(run))) for count, run in itertools.groupby(calls)]
-    assert runs == [(1, 4), (2, 4 + 4), (1, 4 + 3), (2, 3 + 3), (1, 3 + 3), (2, 3)]
+    assert runs == [(1, 2), (2, 2 + 2), (1, 2 + 1), (2, 1 + 1), (1, 1 + 1), (2, 1)]
+
+
+def test_warm_up_lasts_its_milliseconds(monkeypatch: pytest.MonkeyPatch) -> None:
+    table5 = _table5(monkeypatch)
+    calls: list[float] = []
+
+    def call() -> None:
+        calls.append(time.perf_counter())
+        time.sleep(0.004)
+
+    timing = table5.median_ms(call, 3, warmup_ms=30.0)
+    assert len(timing.samples) == 3
+    warm = calls[:-3]
+    assert len(warm) >= 2 and (calls[-3] - warm[0]) * 1e3 >= 30.0
+    calls.clear()
+    table5.median_ms(call, 2)
+    assert len(calls) == 2, "no warm-up unless asked"
