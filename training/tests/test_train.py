@@ -346,13 +346,17 @@ def test_calibration_folds_the_chosen_offset_into_the_head(
     # Folding an offset into the bias predicts what adding it to the logits does; the offsets
     # are quartiles of the margin l0 - l1, so that each one moves pixels.
     forward = partial(_tiny_forward, ckpt["model"])
+    pred = evaluate.Predictor(
+        forward, mean=ckpt["mean"], std=ckpt["std"], stride=4, class_names=["background", "branch"],
+        config={}, params_train=None, params_deploy=0, device="cpu",
+    )  # fmt: skip
     margins = []
     for i in range(len(source)):
         x = pad_to_stride(normalize(source.load(i)[0], ckpt["mean"], ckpt["std"]), 4)[None]
         logits = forward(x)[0]
         margins.append((logits[0] - logits[1]).ravel())
     offsets = [0.0, *np.quantile(np.concatenate(margins), [0.25, 0.5, 0.75]).tolist()]
-    predicted = calibrate.sweep(forward, source, ckpt["mean"], ckpt["std"], 4, 1, offsets)
+    predicted = calibrate.sweep(pred, source, 1, offsets)
     for offset, cm in zip(offsets, predicted, strict=True):
         folded = {k: v.clone() for k, v in ckpt["model"].items()}
         calibrate.fold({"model": folded}, key, 1, offset)

@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from branchseg.data.folder import DatasetError
-from branchseg.data.torch_data import PairSource, normalize, pad_to_stride
+from branchseg.data.torch_data import PairSource
+from branchseg.evaluate import Predictor, frame_logits, load_predictor
 from branchseg.metrics import scores
 
 __all__ = [
@@ -82,24 +83,16 @@ def offset_confusions(
 
 
 def sweep(
-    forward: Any,
-    source: PairSource,
-    mean: tuple[float, ...],
-    std: tuple[float, ...],
-    stride: int,
-    cls: int,
-    offsets: Sequence[float],
-    progress: bool = False,
+    pred: Predictor, source: PairSource, cls: int, offsets: Sequence[float], progress: bool = False
 ) -> np.ndarray:
-    """:func:`offset_confusions` summed over every frame of ``source``."""
-    from tqdm import tqdm
-
+    """:func:`offset_confusions` of ``pred``'s logits, summed over every frame of ``source``."""
     total: np.ndarray | None = None
-    for i in tqdm(range(len(source)), disable=not progress, desc="calibrate"):
-        image, mask = source.load(i)
-        h, w = mask.shape
-        x = pad_to_stride(normalize(image, mean, std), stride)[None]
-        cms = offset_confusions(forward(x)[0, :, :h, :w], mask, cls, offsets)
+    indices = range(len(source))
+    frames = frame_logits(
+        pred.forward, source, pred.mean, pred.std, pred.stride, indices, progress, "calibrate"
+    )
+    for logits, mask in frames:
+        cms = offset_confusions(logits, mask, cls, offsets)
         total = cms if total is None else total + cms
     if total is None:
         raise DatasetError("the split has no frames")
@@ -173,7 +166,6 @@ def calibrate(
     """Sweep ``offsets`` on ``source`` (named ``split`` in the record), write the calibrated
     checkpoint to ``output``; return the record it holds."""
     from branchseg.checkpoint import load_checkpoint, save_checkpoint
-    from branchseg.evaluate import load_predictor
 
     if checkpoint.suffix.lower() == ".onnx":
         raise CalibrationError(
@@ -188,9 +180,7 @@ def calibrate(
     cls = names.index(class_name)
     ckpt = load_checkpoint(checkpoint)
     key = classifier_bias_key(ckpt)
-    cms = sweep(
-        pred.forward, source, pred.mean, pred.std, pred.stride, cls, offsets, progress=progress
-    )
+    cms = sweep(pred, source, cls, offsets, progress=progress)
     curve = [scores(cm, names) for cm in cms]
     best = choose(offsets, [s["mIoU"] for s in curve])
     plain = list(offsets).index(0.0)

@@ -19,7 +19,7 @@ import json
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,15 @@ from branchseg.data.folder import DatasetError
 from branchseg.data.torch_data import PairSource, normalize, pad_to_stride
 from branchseg.metrics import ConfusionMatrix, WidthRecall, scores
 
-__all__ = ["evaluate_torch", "load_predictor", "main", "markdown_table", "run_eval"]
+__all__ = [
+    "Predictor",
+    "evaluate_torch",
+    "frame_logits",
+    "load_predictor",
+    "main",
+    "markdown_table",
+    "run_eval",
+]
 
 #: a function from a normalized, padded ``(1, 3, H, W)`` float32 array to ``(1, C, H, W)`` logits
 Forward = Callable[[np.ndarray], np.ndarray]
@@ -59,6 +67,27 @@ def evaluate_torch(
     )
 
 
+def frame_logits(
+    forward: Forward,
+    source: PairSource,
+    mean: tuple[float, ...],
+    std: tuple[float, ...],
+    stride: int,
+    indices: Any,
+    progress: bool = False,
+    desc: str = "eval",
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(logits, mask)`` of each frame of ``source`` at ``indices``: the whole frame,
+    normalized and padded as the runtime does, its ``(C, H, W)`` logits cropped back."""
+    from tqdm import tqdm
+
+    for i in tqdm(indices, disable=not progress, desc=desc):
+        image, mask = source.load(i)
+        h, w = mask.shape
+        x = pad_to_stride(normalize(image, mean, std), stride)[None]
+        yield forward(x)[0, :, :h, :w], mask
+
+
 def _confusion(
     forward: Forward,
     source: PairSource,
@@ -71,13 +100,8 @@ def _confusion(
     widths: WidthRecall | None = None,
 ) -> np.ndarray:
     cm = ConfusionMatrix(num_classes)
-    from tqdm import tqdm
-
-    for i in tqdm(indices, disable=not progress, desc="eval"):
-        image, mask = source.load(i)
-        h, w = mask.shape
-        x = pad_to_stride(normalize(image, mean, std), stride)[None]
-        pred = forward(x)[0, :, :h, :w].argmax(axis=0)
+    for logits, mask in frame_logits(forward, source, mean, std, stride, indices, progress):
+        pred = logits.argmax(axis=0)
         cm.update(pred, mask)
         if widths is not None:
             widths.update(pred, mask)
