@@ -13,6 +13,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("branchseg.train", "train a model"),
     "eval": ("branchseg.evaluate", "evaluate a checkpoint or ONNX model on a split"),
     "calibrate": ("branchseg.calibrate", "choose a class's logit offset on a split, fold it in"),
+    "average": ("branchseg.average", "average the weights of checkpoints (a model soup)"),
     "lift": ("branchseg.lift", "turn a deploy-form ONNX model into a checkpoint to fine-tune"),
 }
 
