@@ -30,7 +30,7 @@ import numpy as np
 
 from branchseg.data.folder import DatasetError
 from branchseg.data.torch_data import PairSource
-from branchseg.evaluate import Predictor, frame_logits, load_predictor
+from branchseg.evaluate import Predictor, frame_logits, torch_predictor
 from branchseg.metrics import scores
 
 __all__ = [
@@ -171,14 +171,14 @@ def calibrate(
         raise CalibrationError(
             "calibrate needs a checkpoint (.pt), not an ONNX model (`branchseg lift` makes one)"
         )
-    pred = load_predictor(checkpoint, device, threads)
+    ckpt = load_checkpoint(checkpoint)
+    pred = torch_predictor(ckpt, device, threads)
     names = pred.class_names
     if len(names) < 2:
         raise CalibrationError(f"the model has one class ({names}): nothing to decide")
     if class_name not in names:
         raise CalibrationError(f"no class {class_name!r}; the model has {names}")
     cls = names.index(class_name)
-    ckpt = load_checkpoint(checkpoint)
     key = classifier_bias_key(ckpt)
     cms = sweep(pred, source, cls, offsets, progress=progress)
     curve = [scores(cm, names) for cm in cms]

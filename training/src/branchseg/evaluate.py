@@ -37,6 +37,7 @@ __all__ = [
     "main",
     "markdown_table",
     "run_eval",
+    "torch_predictor",
 ]
 
 #: a function from a normalized, padded ``(1, 3, H, W)`` float32 array to ``(1, C, H, W)`` logits
@@ -168,16 +169,16 @@ def _onnx_predictor(path: Path, threads: int | None) -> Predictor:
     )
 
 
-def _torch_predictor(path: Path, device_arg: str, threads: int | None) -> Predictor:
+def torch_predictor(ckpt: dict[str, Any], device_arg: str, threads: int | None) -> Predictor:
+    """A :class:`Predictor` for a loaded checkpoint dict, in deploy form."""
     import torch
 
-    from branchseg.checkpoint import load_checkpoint, load_state_dict_strict
+    from branchseg.checkpoint import load_state_dict_strict
     from branchseg.config import ModelConfig
     from branchseg.models import build_model, count_parameters, reparameterize
 
     if threads:
         torch.set_num_threads(threads)
-    ckpt = load_checkpoint(path)
     config = ModelConfig.from_dict(ckpt["config"])
     model = build_model(config)
     load_state_dict_strict(model, ckpt["model"])
@@ -218,7 +219,9 @@ def load_predictor(path: str | Path, device: str = "auto", threads: int | None =
         raise DatasetError(f"no model file at {path}")
     if path.suffix.lower() == ".onnx":
         return _onnx_predictor(path, threads)
-    return _torch_predictor(path, device, threads)
+    from branchseg.checkpoint import load_checkpoint
+
+    return torch_predictor(load_checkpoint(path), device, threads)
 
 
 def _latency(pred: Predictor, size: tuple[int, int], runs: int, warmup: int = 2) -> float:
