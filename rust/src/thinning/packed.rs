@@ -400,11 +400,20 @@ impl Border {
     }
 }
 
-/// Iterations a band runs between exchanges with its neighbours. A band also sweeps the tile row
-/// next to it in each neighbour (its halo), against a frozen copy of the row beyond: an error
-/// from the frozen row spreads one pixel per sub-iteration, starting in the second, so after
-/// these eight sub-iterations it has not reached the halo's pixel row next to the band.
-const ITERATIONS_PER_EXCHANGE: usize = 4;
+/// Tile rows of each neighbour that a band sweeps as its halo, against a frozen copy of the row
+/// beyond. An error from the frozen row spreads one pixel per sub-iteration, starting in the
+/// second, so it needs `16 * HALO_TILE_ROWS + 1` sub-iterations to reach the halo's pixel row next
+/// to the band. Two rows would halve the exchanges for the price of sweeping one more row each
+/// side: no faster on the Table 5 masks (README, "Changes").
+const HALO_TILE_ROWS: usize = 1;
+
+/// Iterations a band runs between exchanges with its neighbours: as many as keep the band's own
+/// rows exact ([`HALO_TILE_ROWS`]).
+const ITERATIONS_PER_EXCHANGE: usize = 4 * HALO_TILE_ROWS;
+
+/// Own rows a band shows each neighbour: its halo, its frozen row and a row that changes hands.
+const EDGE_ROWS: usize = HALO_TILE_ROWS + 2;
+const _: () = assert!(MIN_BAND_TILE_ROWS >= EDGE_ROWS);
 
 /// What a band tells the others at the end of an exchange period.
 #[derive(Default)]
@@ -414,10 +423,9 @@ struct Report {
     /// Time the band's sweeps took, and its number of own rows.
     nanos: u64,
     rows: usize,
-    /// The band's first and last three own tile rows, outermost first: what a neighbour needs
-    /// for its halo and frozen rows, and for a row that changes hands.
-    top: [Vec<u64>; 3],
-    bottom: [Vec<u64>; 3],
+    /// The band's first and last [`EDGE_ROWS`] own tile rows, outermost first.
+    top: [Vec<u64>; EDGE_ROWS],
+    bottom: [Vec<u64>; EDGE_ROWS],
 }
 
 /// From the reports of two neighbouring bands, `1` if the band above should give its last row to
@@ -506,11 +514,11 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, 
             if w > 0 {
                 let above = report(w - 1);
                 let moves = row_moves(&above, &report(w), balance);
-                band.take_above(&above, moves);
+                band.take_edge(Side::Above, &above.bottom, moves);
             }
             if w < last {
                 let moves = row_moves(&report(w), &report(w + 1), balance);
-                band.take_below(&report(w + 1), moves);
+                band.take_edge(Side::Below, &report(w + 1).top, -moves);
             }
             period += 1;
         }
@@ -523,7 +531,14 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, 
     }
 }
 
-/// One worker's copy of the image, of which it sweeps its own tile rows and a halo row on each
+/// The end of a band that faces a neighbour.
+#[derive(Clone, Copy)]
+enum Side {
+    Above,
+    Below,
+}
+
+/// One worker's copy of the image, of which it sweeps its own tile rows and the halo rows on each
 /// side with a neighbour. Rows are padded rows of the image (image tile row `t` is row `t + 1`).
 struct Band {
     /// The rows swept: the halo above (if any), the own rows, the halo below.
@@ -549,7 +564,8 @@ impl Band {
     ) -> Self {
         let (s, n) = (groups.stride, tiles.len() / groups.stride);
         let own = own.start + 1..own.end + 1;
-        let swept = own.start - usize::from(halo_above)..own.end + usize::from(halo_below);
+        let halo = |neighbour: bool| if neighbour { HALO_TILE_ROWS } else { 0 };
+        let swept = own.start - halo(halo_above)..own.end + halo(halo_below);
         // The swept rows and the frozen ones around them; a row is copied in before any other
         // is read.
         let mut copy = vec![0; tiles.len()];
@@ -581,78 +597,66 @@ impl Band {
         report.deleted = deleted;
         report.nanos = nanos;
         report.rows = self.own.len();
-        let copy = |copies: &mut [Vec<u64>; 3], rows: [usize; 3]| {
+        let copy = |copies: &mut [Vec<u64>; EDGE_ROWS], rows: &mut dyn Iterator<Item = usize>| {
             for (copy, r) in copies.iter_mut().zip(rows) {
                 copy.clear();
                 copy.extend_from_slice(self.row(r));
             }
         };
-        let (first, end) = (self.own.start, self.own.end);
-        if self.swept.start < first {
-            copy(&mut report.top, [first, first + 1, first + 2]);
+        if self.swept.start < self.own.start {
+            copy(&mut report.top, &mut self.own.clone());
         }
-        if end < self.swept.end {
-            copy(&mut report.bottom, [end - 1, end - 2, end - 3]);
-        }
-    }
-
-    /// Takes the true rows of the band above, `moves` rows of which change hands (see
-    /// [`row_moves`]): that band's last own rows are this band's halo and frozen rows.
-    fn take_above(&mut self, above: &Report, moves: isize) {
-        match moves {
-            1 => {
-                // Its last row becomes this band's first, with new halo and frozen rows.
-                self.own.start -= 1;
-                self.swept.start -= 1;
-                let (first, halo) = (self.own.start, self.swept.start);
-                self.take_rows(&[first, halo, halo - 1], &above.bottom);
-            }
-            -1 => {
-                // This band's first row becomes the halo, exact as it is, and the old halo the
-                // frozen row: the halo reads only its pixel row next to this band, also exact.
-                self.own.start += 1;
-                self.swept.start += 1;
-            }
-            _ => self.replace_halo([self.swept.start, self.swept.start - 1], &above.bottom),
+        if self.own.end < self.swept.end {
+            copy(&mut report.bottom, &mut self.own.clone().rev());
         }
     }
 
-    /// Takes the true rows of the band below (`moves` as in [`row_moves`]).
-    fn take_below(&mut self, below: &Report, moves: isize) {
-        match moves {
-            1 => {
-                self.own.end -= 1;
-                self.swept.end -= 1;
-            }
-            -1 => {
-                self.own.end += 1;
-                self.swept.end += 1;
-                let (last, halo) = (self.own.end - 1, self.swept.end - 1);
-                self.take_rows(&[last, halo, halo + 1], &below.top);
-            }
-            _ => self.replace_halo([self.swept.end - 1, self.swept.end], &below.top),
+    /// Row `p` from the band's `side`: its own row at that end for 0, then the halo rows, then
+    /// the frozen row.
+    fn outward(&self, side: Side, p: usize) -> usize {
+        match side {
+            Side::Above => self.own.start - p,
+            Side::Below => self.own.end - 1 + p,
         }
     }
 
-    /// Copies rows `[own, halo, frozen]` in and marks the two swept ones dirty throughout:
-    /// their marks were the other band's.
-    fn take_rows(&mut self, rows: &[usize; 3], from: &[Vec<u64>; 3]) {
-        for (&r, row) in rows.iter().zip(from) {
-            self.row_mut(r).copy_from_slice(row);
+    /// Takes the true rows of the neighbour at `side` from its report's `edge` rows, after
+    /// `gained` rows (see [`row_moves`]: 1, 0 or -1) changed hands at that end.
+    fn take_edge(&mut self, side: Side, edge: &[Vec<u64>; EDGE_ROWS], gained: isize) {
+        let (own, swept) = match side {
+            Side::Above => (&mut self.own.start, &mut self.swept.start),
+            Side::Below => (&mut self.own.end, &mut self.swept.end),
+        };
+        let grow = |end: &mut usize| match side {
+            Side::Above => *end = end.wrapping_add_signed(-gained),
+            Side::Below => *end = end.wrapping_add_signed(gained),
+        };
+        grow(own);
+        grow(swept);
+        // The edge rows, outermost first, fill the rows from the new own row (a row gained), the
+        // first halo row, or the second (a row given: its old own row is the first, exact).
+        let first = usize::try_from(1 - gained).expect("at most one row changes hands");
+        let groups = self.groups;
+        if gained == 1 {
+            // The gained row's and the halo rows' marks were the other band's, or the frozen
+            // row's.
+            for (p, truth) in edge.iter().enumerate() {
+                let r = self.outward(side, p);
+                self.row_mut(r).copy_from_slice(truth);
+                if p <= HALO_TILE_ROWS {
+                    for dirty in &mut self.dirty {
+                        dirty[r] = groups.all;
+                    }
+                }
+            }
+            return;
         }
-        for dirty in &mut self.dirty {
-            dirty[rows[0]] = self.groups.all;
-            dirty[rows[1]] = self.groups.all;
-        }
-    }
-
-    /// Overwrites rows `[halo, frozen]` with the other band's, and marks dirty the halo tiles
-    /// whose 3x3 block of tiles changed. (The own rows need no marks: the halo's pixel row next
-    /// to them was exact.)
-    fn replace_halo(&mut self, [halo, frozen]: [usize; 2], from: &[Vec<u64>; 3]) {
+        // Otherwise the halo rows' marks hold for the rows as they were, so a halo tile is judged
+        // again if a tile of its 3x3 block changed. (The own rows need no marks: the halo's pixel
+        // row next to them was exact.)
         let mut changed = Mask::default();
-        for (r, truth) in [(frozen, &from[1]), (halo, &from[0])] {
-            let groups = self.groups;
+        for (p, truth) in (first..).zip(&edge[..EDGE_ROWS - first]) {
+            let r = self.outward(side, p);
             for (k, (tile, &true_tile)) in self.row_mut(r).iter_mut().zip(truth).enumerate() {
                 if *tile != true_tile {
                     *tile = true_tile;
@@ -660,8 +664,11 @@ impl Band {
                 }
             }
         }
-        for dirty in &mut self.dirty {
-            dirty[halo].or(changed);
+        for p in 1..=HALO_TILE_ROWS {
+            let r = self.outward(side, p);
+            for dirty in &mut self.dirty {
+                dirty[r].or(changed);
+            }
         }
     }
 
@@ -878,6 +885,77 @@ mod tests {
         assert_eq!(reach(1 << 15), [vec![], vec![4, 5], vec![]], "east side");
     }
 
+    /// A period of rule `R` on band `own` alone, its frozen rows scrambled before every
+    /// sub-iteration: its own tiles, and those of one band thinning the whole image.
+    fn period_alone<R: Rule>(packed: &Packed, own: Range<usize>, seed: u64) -> [Vec<u64>; 2] {
+        let mut next = test_rng(seed);
+        let mut scramble = |band: &mut Band| {
+            for r in [band.swept.start - 1, band.swept.end] {
+                let row = band.row_mut(r);
+                let last = row.len() - 1;
+                for tile in &mut row[1..last] {
+                    *tile = next(1 << 31) | next(1 << 31) << 31 | next(4) << 62;
+                }
+            }
+        };
+        let mut band = Band::new(
+            &packed.tiles,
+            own.clone(),
+            true,
+            true,
+            Groups::new(packed.stride),
+        );
+        for _ in 0..ITERATIONS_PER_EXCHANGE {
+            scramble(&mut band);
+            band.sweep::<false>(0, R::first, None);
+            scramble(&mut band);
+            band.sweep::<false>(1, R::second, None);
+        }
+        let mut whole = Packed {
+            tiles: packed.tiles.clone(),
+            counts: packed.counts.clone(),
+            ..*packed
+        };
+        let iterations = Some(ITERATIONS_PER_EXCHANGE as u32);
+        parallel::run(1, || run::<R, false>(&mut whole, iterations, busier));
+        let rows = (own.start + 1) * packed.stride..(own.end + 1) * packed.stride;
+        [
+            band.tiles[rows.clone()].to_vec(),
+            whole.tiles[rows].to_vec(),
+        ]
+    }
+
+    /// What the exchanges rest on: after a period a band's own rows are exact whatever the rows
+    /// beyond its halo did meanwhile, on noise (where verdicts depend on each other most) as on
+    /// branches.
+    #[test]
+    fn a_period_keeps_the_own_rows_exact_whatever_lies_beyond_the_halo() {
+        let mut images = Vec::new();
+        let mut next = test_rng(1);
+        for tenths in [3, 5, 7, 9] {
+            images.push(random_image(&mut next, 120, 70, tenths));
+        }
+        for seed in [2, 5] {
+            let scene = crate::synth::branch_scene(120, 70, 2, 0.6, seed);
+            images.push(BinaryImage::from_view(scene.view()).unwrap());
+        }
+        for (i, image) in images.iter().enumerate() {
+            let packed = Packed::from_image(image);
+            let own = 3..packed.counts.len() - 3;
+            for seed in 0..4 {
+                let periods = [
+                    period_alone::<Zhang>(&packed, own.clone(), seed),
+                    period_alone::<GuoHall>(&packed, own.clone(), seed),
+                    period_alone::<ZhangSuen1984>(&packed, own.clone(), seed),
+                    period_alone::<OpenCvGuoHall>(&packed, own.clone(), seed),
+                ];
+                for (rule, [band, whole]) in periods.iter().enumerate() {
+                    assert!(band == whole, "image {i}, rule {rule}, scramble {seed}");
+                }
+            }
+        }
+    }
+
     /// Moves rows in either direction at most exchanges, whatever the timing.
     fn shuffled(above: &Report, below: &Report) -> isize {
         [1, -1, 0, 1, -1][(above.deleted[0] + 3 * below.deleted[1] + above.rows) % 5]
@@ -925,7 +1003,7 @@ mod tests {
         ];
         for (i, image) in images.iter().enumerate() {
             for method in methods {
-                for max_iter in (1..=11).map(Some).chain([None]) {
+                for max_iter in (1..=19).map(Some).chain([None]) {
                     let thinned = |threads, balance| {
                         let mut packed = Packed::from_image(image);
                         parallel::run(threads, || {
