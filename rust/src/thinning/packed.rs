@@ -633,13 +633,10 @@ impl Band {
         };
         grow(own);
         grow(swept);
-        // The edge rows, outermost first, fill the rows from the new own row (a row gained), the
-        // first halo row, or the second (a row given: its old own row is the first, exact).
-        let first = usize::try_from(1 - gained).expect("at most one row changes hands");
         let groups = self.groups;
         if gained == 1 {
-            // The gained row's and the halo rows' marks were the other band's, or the frozen
-            // row's.
+            // The edge rows fill the gained row, the halo and the frozen row. The gained row's
+            // and the halo rows' marks were the other band's, or the frozen row's.
             for (p, truth) in edge.iter().enumerate() {
                 let r = self.outward(side, p);
                 self.row_mut(r).copy_from_slice(truth);
@@ -654,6 +651,9 @@ impl Band {
         // Otherwise the halo rows' marks hold for the rows as they were, so a halo tile is judged
         // again if a tile of its 3x3 block changed. (The own rows need no marks: the halo's pixel
         // row next to them was exact.)
+        // The edge rows fill the rows from the first halo row on, or, after a row was given,
+        // from the second (the first is the old own row, exact).
+        let first = usize::try_from(1 - gained).expect("at most one row changes hands");
         let mut changed = Mask::default();
         for (p, truth) in (first..).zip(&edge[..EDGE_ROWS - first]) {
             let r = self.outward(side, p);
