@@ -401,9 +401,9 @@ impl Border {
 }
 
 /// Tile rows of each neighbour that a band sweeps as its halo, against a frozen copy of the row
-/// beyond. An error from the frozen row spreads one pixel per sub-iteration, starting in the
-/// second, so it needs `16 * HALO_TILE_ROWS + 1` sub-iterations to reach the halo's pixel row next
-/// to the band. Two rows would halve the exchanges for the price of sweeping one more row each
+/// beyond. An error from the frozen row spreads at most one pixel per sub-iteration, starting in
+/// the second, so it needs `8 * HALO_TILE_ROWS + 1` sub-iterations to reach the halo's pixel row
+/// next to the band, one more than a period holds. Two rows would halve the exchanges for the price of sweeping one more row each
 /// side: no faster on the Table 5 masks (README, "Changes").
 const HALO_TILE_ROWS: usize = 1;
 
@@ -927,7 +927,8 @@ mod tests {
 
     /// What the exchanges rest on: after a period a band's own rows are exact whatever the rows
     /// beyond its halo did meanwhile, on noise (where verdicts depend on each other most) as on
-    /// branches.
+    /// branches. The bound in [`HALO_TILE_ROWS`] is the guarantee; these images reach it less
+    /// fast (with a one-row halo they first fail at eight iterations a period, not five).
     #[test]
     fn a_period_keeps_the_own_rows_exact_whatever_lies_beyond_the_halo() {
         let mut images = Vec::new();
