@@ -18,7 +18,8 @@
 //!   verdict depends on its 3x3 neighbourhood, so an error that the halo's stale surroundings
 //!   cause spreads a pixel per sub-iteration, too slowly to reach the band in eight. Then each
 //!   band reports its deletions, its time and its boundary rows, and after a barrier every
-//!   worker takes its halo's true rows from its neighbours. Thick masks take hundreds of
+//!   worker takes its halo's true rows from its neighbours, skipping those that neither side
+//!   changed; the reports are atomics, so nobody waits on a lock. Thick masks take hundreds of
 //!   sub-iterations of a few microseconds each, and at a barrier after each one every worker
 //!   waits for that sub-iteration's slowest.
 //! - **Rows move to the idler band.** Bands start with equal foreground, but the work ends where
@@ -27,6 +28,7 @@
 
 use std::borrow::Cow;
 use std::ops::Range;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::Relaxed};
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -415,25 +417,74 @@ const ITERATIONS_PER_EXCHANGE: usize = 4 * HALO_TILE_ROWS;
 const EDGE_ROWS: usize = HALO_TILE_ROWS + 2;
 const _: () = assert!(MIN_BAND_TILE_ROWS >= EDGE_ROWS);
 
-/// What a band tells the others at the end of an exchange period.
-#[derive(Default)]
-struct Report {
+/// How a band's exchange period went.
+#[derive(Clone, Copy, Default)]
+struct Load {
     /// Pixels deleted from the band's own rows in each iteration of the period.
     deleted: [usize; ITERATIONS_PER_EXCHANGE],
     /// Time the band's sweeps took, and its number of own rows.
     nanos: u64,
     rows: usize,
-    /// The band's first and last [`EDGE_ROWS`] own tile rows, outermost first.
-    top: [Vec<u64>; EDGE_ROWS],
-    bottom: [Vec<u64>; EDGE_ROWS],
 }
 
-/// From the reports of two neighbouring bands, `1` if the band above should give its last row to
+/// What a band tells the others at the end of an exchange period. The band writes it before the
+/// barrier that ends the period and the others read it after; it is written again only after the
+/// next barrier (reports alternate by period parity). The barrier orders every access, so relaxed
+/// atomics do, and no worker waits on a lock or moves a lock's cache line at the exchange.
+struct Report {
+    deleted: [AtomicUsize; ITERATIONS_PER_EXCHANGE],
+    nanos: AtomicU64,
+    rows: AtomicUsize,
+    /// The band's first and last [`EDGE_ROWS`] own tile rows, outermost first.
+    top: [EdgeRow; EDGE_ROWS],
+    bottom: [EdgeRow; EDGE_ROWS],
+}
+
+/// An own tile row of a band, as its neighbour needs it.
+struct EdgeRow {
+    /// Whether the row changed in the period: a neighbour whose copy of it did not change either
+    /// skips it. Late in a thick mask's thinning most edge rows are settled.
+    changed: AtomicBool,
+    tiles: Vec<AtomicU64>,
+}
+
+impl Report {
+    fn new(stride: usize) -> Self {
+        let edge = || EdgeRow {
+            changed: AtomicBool::new(true),
+            tiles: (0..stride).map(|_| AtomicU64::new(0)).collect(),
+        };
+        Self {
+            deleted: Default::default(),
+            nanos: AtomicU64::new(0),
+            rows: AtomicUsize::new(0),
+            top: std::array::from_fn(|_| edge()),
+            bottom: std::array::from_fn(|_| edge()),
+        }
+    }
+
+    fn load(&self) -> Load {
+        Load {
+            deleted: std::array::from_fn(|j| self.deleted[j].load(Relaxed)),
+            nanos: self.nanos.load(Relaxed),
+            rows: self.rows.load(Relaxed),
+        }
+    }
+
+    fn edges(&self, side: Side) -> &[EdgeRow; EDGE_ROWS] {
+        match side {
+            Side::Above => &self.top,
+            Side::Below => &self.bottom,
+        }
+    }
+}
+
+/// From the loads of two neighbouring bands, `1` if the band above should give its last row to
 /// the band below, `-1` if the band below should give its first row, else `0`.
-type Balance = fn(&Report, &Report) -> isize;
+type Balance = fn(&Load, &Load) -> isize;
 
 /// Moves a row away from the busier band, if it is more than an eighth busier.
-fn busier(above: &Report, below: &Report) -> isize {
+fn busier(above: &Load, below: &Load) -> isize {
     let margin = above.nanos.max(below.nanos) / 8;
     if above.nanos > below.nanos + margin {
         1
@@ -445,9 +496,9 @@ fn busier(above: &Report, below: &Report) -> isize {
 }
 
 /// What `balance` wants, if the giving band keeps enough rows (it may give a row at each end in
-/// the same exchange). Both neighbours decide from the same two reports.
-fn row_moves(above: &Report, below: &Report, balance: Balance) -> isize {
-    let can_give = |r: &Report| r.rows >= MIN_BAND_TILE_ROWS + 2;
+/// the same exchange). Both neighbours decide from the same two loads.
+fn row_moves(above: &Load, below: &Load, balance: Balance) -> isize {
+    let can_give = |r: &Load| r.rows >= MIN_BAND_TILE_ROWS + 2;
     match balance(above, below) {
         1 if can_give(above) => 1,
         -1 if can_give(below) => -1,
@@ -473,9 +524,10 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, 
 
     let image = &packed.tiles;
     let done: Vec<Mutex<Option<Band>>> = ranges.iter().map(|_| Mutex::new(None)).collect();
-    // By period parity: written before the barrier that ends a period, read after it, and
-    // written again only after the next barrier.
-    let reports: Vec<[Mutex<Report>; 2]> = ranges.iter().map(|_| Default::default()).collect();
+    let reports: Vec<[Report; 2]> = ranges
+        .iter()
+        .map(|_| [Report::new(stride), Report::new(stride)])
+        .collect();
 
     parallel::spmd(ranges.len(), |w, barrier| {
         let mut band = Band::new(image, ranges[w].clone(), w > 0, w < last, groups);
@@ -495,30 +547,23 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, 
             }
             let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
             let slot = period % 2;
-            band.report(deleted, nanos, &mut parallel::lock(&reports[w][slot]));
+            band.report(&reports[w][slot], slot, deleted, nanos);
             barrier.wait();
             iterations += todo;
             // Every worker reads the same reports, so all stop after the same period. An
             // iteration that deleted nothing anywhere left a fixed point, which the later ones
             // of its period kept.
-            let idle = (0..todo).any(|j| {
-                reports
-                    .iter()
-                    .all(|r| parallel::lock(&r[slot]).deleted[j] == 0)
-            });
-            if idle {
+            let loads: Vec<Load> = reports.iter().map(|r| r[slot].load()).collect();
+            if (0..todo).any(|j| loads.iter().all(|load| load.deleted[j] == 0)) {
                 break;
             }
-            // (Reports are locked in band order, two at a time.)
-            let report = |i: usize| parallel::lock(&reports[i][slot]);
             if w > 0 {
-                let above = report(w - 1);
-                let moves = row_moves(&above, &report(w), balance);
-                band.take_edge(Side::Above, &above.bottom, moves);
+                let moves = row_moves(&loads[w - 1], &loads[w], balance);
+                band.take_edge(Side::Above, reports[w - 1][slot].edges(Side::Below), moves);
             }
             if w < last {
-                let moves = row_moves(&report(w), &report(w + 1), balance);
-                band.take_edge(Side::Below, &report(w + 1).top, -moves);
+                let moves = row_moves(&loads[w], &loads[w + 1], balance);
+                band.take_edge(Side::Below, reports[w + 1][slot].edges(Side::Above), -moves);
             }
             period += 1;
         }
@@ -551,6 +596,11 @@ struct Band {
     /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
+    /// Reports written so far, plus one; per row, the value it had when the row last changed.
+    epoch: u32,
+    stamps: Vec<u32>,
+    /// Per report slot and side, per edge row: the row it holds and the epoch it was written at.
+    sent: [[[(usize, u32); EDGE_ROWS]; 2]; 2],
 }
 
 impl Band {
@@ -579,6 +629,17 @@ impl Band {
             dirty: [vec![groups.all; n], vec![groups.all; n]],
             judged: Vec::with_capacity(groups.stride),
             pending: Vec::with_capacity(groups.stride),
+            epoch: 1,
+            stamps: vec![0; n],
+            sent: [[[(usize::MAX, 0); EDGE_ROWS]; 2]; 2],
+        }
+    }
+
+    /// Whether the band has a neighbour at `side`.
+    fn faces(&self, side: Side) -> bool {
+        match side {
+            Side::Above => self.swept.start < self.own.start,
+            Side::Below => self.own.end < self.swept.end,
         }
     }
 
@@ -592,23 +653,40 @@ impl Band {
     }
 
     /// Publishes the period's deletions and time, and the own rows the neighbours may need (a
-    /// band with a neighbour has at least [`MIN_BAND_TILE_ROWS`] rows).
-    fn report(&self, deleted: [usize; ITERATIONS_PER_EXCHANGE], nanos: u64, report: &mut Report) {
-        report.deleted = deleted;
-        report.nanos = nanos;
-        report.rows = self.own.len();
-        let copy = |copies: &mut [Vec<u64>; EDGE_ROWS], rows: &mut dyn Iterator<Item = usize>| {
-            for (copy, r) in copies.iter_mut().zip(rows) {
-                copy.clear();
-                copy.extend_from_slice(self.row(r));
+    /// band with a neighbour has at least [`MIN_BAND_TILE_ROWS`] rows) into `report`, the one of
+    /// parity `slot`. A row that slot holds already, unchanged since, is not copied again.
+    fn report(
+        &mut self,
+        report: &Report,
+        slot: usize,
+        deleted: [usize; ITERATIONS_PER_EXCHANGE],
+        nanos: u64,
+    ) {
+        for (to, gone) in report.deleted.iter().zip(deleted) {
+            to.store(gone, Relaxed);
+        }
+        report.nanos.store(nanos, Relaxed);
+        report.rows.store(self.own.len(), Relaxed);
+        for side in [Side::Above, Side::Below] {
+            if !self.faces(side) {
+                continue;
             }
-        };
-        if self.swept.start < self.own.start {
-            copy(&mut report.top, &mut self.own.clone());
+            for (p, edge) in report.edges(side).iter().enumerate() {
+                let r = match side {
+                    Side::Above => self.own.start + p,
+                    Side::Below => self.own.end - 1 - p,
+                };
+                edge.changed.store(self.stamps[r] == self.epoch, Relaxed);
+                let sent = &mut self.sent[slot][side as usize][p];
+                if sent.0 != r || self.stamps[r] > sent.1 {
+                    *sent = (r, self.epoch);
+                    for (to, &tile) in edge.tiles.iter().zip(self.row(r)) {
+                        to.store(tile, Relaxed);
+                    }
+                }
+            }
         }
-        if self.own.end < self.swept.end {
-            copy(&mut report.bottom, &mut self.own.clone().rev());
-        }
+        self.epoch += 1;
     }
 
     /// Row `p` from the band's `side`: its own row at that end for 0, then the halo rows, then
@@ -622,7 +700,7 @@ impl Band {
 
     /// Takes the true rows of the neighbour at `side` from its report's `edge` rows, after
     /// `gained` rows (see [`row_moves`]: 1, 0 or -1) changed hands at that end.
-    fn take_edge(&mut self, side: Side, edge: &[Vec<u64>; EDGE_ROWS], gained: isize) {
+    fn take_edge(&mut self, side: Side, edge: &[EdgeRow; EDGE_ROWS], gained: isize) {
         let (own, swept) = match side {
             Side::Above => (&mut self.own.start, &mut self.swept.start),
             Side::Below => (&mut self.own.end, &mut self.swept.end),
@@ -639,7 +717,9 @@ impl Band {
             // and the halo rows' marks were the other band's, or the frozen row's.
             for (p, truth) in edge.iter().enumerate() {
                 let r = self.outward(side, p);
-                self.row_mut(r).copy_from_slice(truth);
+                for (tile, true_tile) in self.row_mut(r).iter_mut().zip(&truth.tiles) {
+                    *tile = true_tile.load(Relaxed);
+                }
                 if p <= HALO_TILE_ROWS {
                     for dirty in &mut self.dirty {
                         dirty[r] = groups.all;
@@ -653,11 +733,18 @@ impl Band {
         // row next to them was exact.)
         // The edge rows fill the rows from the first halo row on, or, after a row was given,
         // from the second (the first is the old own row, exact).
+        // A row that neither band changed in the period was exact after the last exchange and
+        // still is (the halo rows and the frozen row are the neighbour's rows of the same index).
         let first = usize::try_from(1 - gained).expect("at most one row changes hands");
         let mut changed = Mask::default();
         for (p, truth) in (first..).zip(&edge[..EDGE_ROWS - first]) {
             let r = self.outward(side, p);
-            for (k, (tile, &true_tile)) in self.row_mut(r).iter_mut().zip(truth).enumerate() {
+            let swept_here = self.stamps[r] + 1 >= self.epoch;
+            if !swept_here && !truth.changed.load(Relaxed) {
+                continue;
+            }
+            for (k, (tile, true_tile)) in self.row_mut(r).iter_mut().zip(&truth.tiles).enumerate() {
+                let true_tile = true_tile.load(Relaxed);
                 if *tile != true_tile {
                     *tile = true_tile;
                     groups.touch(k, &mut changed);
@@ -723,8 +810,9 @@ impl Band {
                     }
                 });
             }
-            if r > self.swept.start {
+            if r > self.swept.start && !self.pending.is_empty() {
                 apply(&self.pending, &mut self.tiles[(r - 1) * s..r * s]);
+                self.stamps[r - 1] = self.epoch;
             }
             std::mem::swap(&mut self.pending, &mut self.judged);
             if self.pending.is_empty() {
@@ -751,7 +839,10 @@ impl Band {
             carry = down;
         }
         let end = self.swept.end;
-        apply(&self.pending, &mut self.tiles[(end - 1) * s..end * s]);
+        if !self.pending.is_empty() {
+            apply(&self.pending, &mut self.tiles[(end - 1) * s..end * s]);
+            self.stamps[end - 1] = self.epoch;
+        }
         self.pending.clear();
         deleted
     }
@@ -957,8 +1048,55 @@ mod tests {
         }
     }
 
+    /// Deletes the first foreground pixel of row `r` of `band`, as a sweep would.
+    fn erase_one(band: &mut Band, r: usize) {
+        let row = band.row_mut(r);
+        let k = row.iter().position(|&t| t != 0).expect("a foreground tile");
+        row[k] &= row[k] - 1;
+        band.stamps[r] = band.epoch;
+    }
+
+    /// The skipped rows are the unchanged ones: after a period in which only the band changed its
+    /// halo row, only its neighbour changed the rows the band copies, or nobody changed anything,
+    /// an exchange leaves every halo and frozen row equal to its owner's row.
+    #[test]
+    fn an_exchange_restores_every_row_that_either_band_changed() {
+        let image = random_image(&mut test_rng(4), 80, 40, 8);
+        let packed = Packed::from_image(&image);
+        let groups = Groups::new(packed.stride);
+        let mut above = Band::new(&packed.tiles, 0..5, false, true, groups);
+        let mut below = Band::new(&packed.tiles, 5..10, true, false, groups);
+        let reports = [Report::new(packed.stride), Report::new(packed.stride)];
+        let seam = below.own.start;
+        // Per period, the pixel deleted: by which band (above?) and in which row.
+        let changes = [
+            Some((false, seam - 1)),
+            Some((true, seam - 1)),
+            Some((true, seam - 2)),
+            None,
+        ];
+        for (period, change) in changes.into_iter().enumerate() {
+            match change {
+                Some((true, r)) => erase_one(&mut above, r),
+                Some((false, r)) => erase_one(&mut below, r),
+                None => {}
+            }
+            let slot = period % 2;
+            above.report(&reports[0], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
+            below.report(&reports[1], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
+            above.take_edge(Side::Below, reports[1].edges(Side::Above), 0);
+            below.take_edge(Side::Above, reports[0].edges(Side::Below), 0);
+            for r in [seam - 2, seam - 1] {
+                assert_eq!(below.row(r), above.row(r), "period {period}, row {r} below");
+            }
+            for r in [seam, seam + 1] {
+                assert_eq!(above.row(r), below.row(r), "period {period}, row {r} above");
+            }
+        }
+    }
+
     /// Moves rows in either direction at most exchanges, whatever the timing.
-    fn shuffled(above: &Report, below: &Report) -> isize {
+    fn shuffled(above: &Load, below: &Load) -> isize {
         [1, -1, 0, 1, -1][(above.deleted[0] + 3 * below.deleted[1] + above.rows) % 5]
     }
 
