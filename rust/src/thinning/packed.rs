@@ -726,6 +726,10 @@ impl Band {
                     }
                 }
             }
+            // The gained row may be one the band reported before it gave it away: the report
+            // slot that still holds that copy must not pass for current.
+            let gained_row = self.outward(side, 0);
+            self.stamps[gained_row] = self.epoch;
             return;
         }
         // Otherwise the halo rows' marks hold for the rows as they were, so a halo tile is judged
@@ -1056,17 +1060,46 @@ mod tests {
         band.stamps[r] = band.epoch;
     }
 
+    /// Two bands either side of tile row 5 of a random image, and their two report slots each.
+    fn two_bands() -> (Band, Band, [[Report; 2]; 2]) {
+        let packed = Packed::from_image(&random_image(&mut test_rng(4), 80, 40, 8));
+        let groups = Groups::new(packed.stride);
+        let report = || [Report::new(packed.stride), Report::new(packed.stride)];
+        (
+            Band::new(&packed.tiles, 0..5, false, true, groups),
+            Band::new(&packed.tiles, 5..10, true, false, groups),
+            [report(), report()],
+        )
+    }
+
+    /// One exchange as `run` makes it, with `moves` rows going from `above` to `below`; then
+    /// checks that each band's halo and frozen rows equal their owner's.
+    fn exchange(
+        [above, below]: [&mut Band; 2],
+        reports: &[[Report; 2]; 2],
+        period: usize,
+        moves: isize,
+    ) {
+        let slot = period % 2;
+        above.report(&reports[0][slot], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
+        below.report(&reports[1][slot], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
+        above.take_edge(Side::Below, reports[1][slot].edges(Side::Above), -moves);
+        below.take_edge(Side::Above, reports[0][slot].edges(Side::Below), moves);
+        let seam = below.own.start;
+        for r in [seam - 2, seam - 1] {
+            assert_eq!(below.row(r), above.row(r), "period {period}, row {r} below");
+        }
+        for r in [seam, seam + 1] {
+            assert_eq!(above.row(r), below.row(r), "period {period}, row {r} above");
+        }
+    }
+
     /// The skipped rows are the unchanged ones: after a period in which only the band changed its
     /// halo row, only its neighbour changed the rows the band copies, or nobody changed anything,
     /// an exchange leaves every halo and frozen row equal to its owner's row.
     #[test]
     fn an_exchange_restores_every_row_that_either_band_changed() {
-        let image = random_image(&mut test_rng(4), 80, 40, 8);
-        let packed = Packed::from_image(&image);
-        let groups = Groups::new(packed.stride);
-        let mut above = Band::new(&packed.tiles, 0..5, false, true, groups);
-        let mut below = Band::new(&packed.tiles, 5..10, true, false, groups);
-        let reports = [Report::new(packed.stride), Report::new(packed.stride)];
+        let (mut above, mut below, reports) = two_bands();
         let seam = below.own.start;
         // Per period, the pixel deleted: by which band (above?) and in which row.
         let changes = [
@@ -1081,18 +1114,23 @@ mod tests {
                 Some((false, r)) => erase_one(&mut below, r),
                 None => {}
             }
-            let slot = period % 2;
-            above.report(&reports[0], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
-            below.report(&reports[1], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
-            above.take_edge(Side::Below, reports[1].edges(Side::Above), 0);
-            below.take_edge(Side::Above, reports[0].edges(Side::Below), 0);
-            for r in [seam - 2, seam - 1] {
-                assert_eq!(below.row(r), above.row(r), "period {period}, row {r} below");
-            }
-            for r in [seam, seam + 1] {
-                assert_eq!(above.row(r), below.row(r), "period {period}, row {r} above");
-            }
+            exchange([&mut above, &mut below], &reports, period, 0);
         }
+    }
+
+    /// A row that comes back to a band is news, though the band did not sweep it: the report slot
+    /// that holds the band's copy from before it gave the row away is stale.
+    #[test]
+    fn a_row_taken_back_is_reported_again() {
+        let (mut above, mut below, reports) = two_bands();
+        let row = below.own.start;
+        // `below` reports `row` into slot 0, then gives it to `above`, which changes it and
+        // gives it back; then `above` changes its halo copy of it, so it reads slot 0 again.
+        exchange([&mut above, &mut below], &reports, 0, -1);
+        erase_one(&mut above, row);
+        exchange([&mut above, &mut below], &reports, 1, 1);
+        erase_one(&mut above, row);
+        exchange([&mut above, &mut below], &reports, 2, 0);
     }
 
     /// Moves rows in either direction at most exchanges, whatever the timing.
