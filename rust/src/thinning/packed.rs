@@ -405,8 +405,8 @@ impl Border {
 /// Tile rows of each neighbour that a band sweeps as its halo, against a frozen copy of the row
 /// beyond. An error from the frozen row spreads at most one pixel per sub-iteration, starting in
 /// the second, so it needs `8 * HALO_TILE_ROWS + 1` sub-iterations to reach the halo's pixel row
-/// next to the band, one more than a period holds. Two rows would halve the exchanges for the price of sweeping one more row each
-/// side: no faster on the Table 5 masks (README, "Changes").
+/// next to the band, one more than a period holds. Two rows would halve the exchanges for the
+/// price of sweeping one more row each side: no faster on the Table 5 masks (README, "Changes").
 const HALO_TILE_ROWS: usize = 1;
 
 /// Iterations a band runs between exchanges with its neighbours: as many as keep the band's own
@@ -814,9 +814,8 @@ impl Band {
                     }
                 });
             }
-            if r > self.swept.start && !self.pending.is_empty() {
-                apply(&self.pending, &mut self.tiles[(r - 1) * s..r * s]);
-                self.stamps[r - 1] = self.epoch;
+            if r > self.swept.start {
+                self.apply_pending(r - 1);
             }
             std::mem::swap(&mut self.pending, &mut self.judged);
             if self.pending.is_empty() {
@@ -842,20 +841,21 @@ impl Band {
             self.dirty[other][r + 1].or(down);
             carry = down;
         }
-        let end = self.swept.end;
-        if !self.pending.is_empty() {
-            apply(&self.pending, &mut self.tiles[(end - 1) * s..end * s]);
-            self.stamps[end - 1] = self.epoch;
-        }
+        self.apply_pending(self.swept.end - 1);
         self.pending.clear();
         deleted
     }
-}
 
-/// Clears a tile row's deleted pixels.
-fn apply(deletions: &[(usize, u64)], row: &mut [u64]) {
-    for &(k, gone) in deletions {
-        row[k] &= !gone;
+    /// Clears the pending deletions from row `r`, and stamps it as changed if any.
+    fn apply_pending(&mut self, r: usize) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let row = &mut self.tiles[r * self.groups.stride..(r + 1) * self.groups.stride];
+        for &(k, gone) in &self.pending {
+            row[k] &= !gone;
+        }
+        self.stamps[r] = self.epoch;
     }
 }
 
@@ -1054,10 +1054,11 @@ mod tests {
 
     /// Deletes the first foreground pixel of row `r` of `band`, as a sweep would.
     fn erase_one(band: &mut Band, r: usize) {
-        let row = band.row_mut(r);
+        let row = band.row(r);
         let k = row.iter().position(|&t| t != 0).expect("a foreground tile");
-        row[k] &= row[k] - 1;
-        band.stamps[r] = band.epoch;
+        band.pending = vec![(k, row[k] & row[k].wrapping_neg())];
+        band.apply_pending(r);
+        band.pending.clear();
     }
 
     /// Two bands either side of tile row 5 of a random image, and their two report slots each.
