@@ -406,7 +406,8 @@ impl Border {
 /// beyond. An error from the frozen row spreads at most one pixel per sub-iteration, starting in
 /// the second, so it needs `8 * HALO_TILE_ROWS + 1` sub-iterations to reach the halo's pixel row
 /// next to the band, one more than a period holds. Two rows would halve the exchanges for the
-/// price of sweeping one more row each side: no faster on the Table 5 masks (README, "Changes").
+/// price of sweeping one more row each side: no faster on the Table 5 masks
+/// (`docs/performance-history.md`).
 const HALO_TILE_ROWS: usize = 1;
 
 /// Iterations a band runs between exchanges with its neighbours: as many as keep the band's own
