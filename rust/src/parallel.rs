@@ -1,17 +1,19 @@
-//! Every use of rayon goes through this module: one dedicated pool per thread count, a serial mode
-//! for `threads = 1`, and fork safety (a forked child, such as a PyTorch data-loader worker, has no
-//! pool threads, so it computes serially instead of waiting forever on them).
+//! Every use of rayon goes through this module: one dedicated pool of helpers per thread count,
+//! a serial mode for `threads = 1`, and fork safety (a forked child, such as a PyTorch
+//! data-loader worker, has no pool threads, so it computes serially instead of waiting forever on
+//! them).
 //!
 //! The kernels are synchronous (each pass reads a snapshot), so their results do not depend on the
 //! thread count; only the speed does.
 //!
-//! A `run` call holds its pool exclusively and keeps the pool's other threads spinning, ready,
-//! for its whole duration (a [`Crew`]): the filter is a chain of parallel steps of tens to
+//! A `run` call works on the calling thread, holds a pool of helpers exclusively and keeps them
+//! spinning, ready, for its whole duration (a [`Crew`]): the filter is a chain of parallel steps of tens to
 //! hundreds of microseconds with serial work between them, and a rayon worker that has gone to
 //! sleep takes tens of microseconds to wake on the project's 2-core VM (`cargo bench --bench
 //! cores`: a 12-way map of 10 us items takes 62 us right after another, 133 us after 2 ms of
 //! serial work, against 120 us serially). The parallel helpers below hand their work to the
-//! crew, which takes items from a shared counter.
+//! crew, which takes items from a shared counter; a helper that is not awake yet misses the
+//! step rather than holding it up.
 //!
 //! Thinning runs hundreds of short sub-iterations, too short to schedule even so. It runs as one
 //! `spmd` region instead: every crew member works on its own band of rows, and they meet at a
@@ -21,7 +23,7 @@ use std::any::Any;
 use std::cell::Cell;
 use std::collections::HashMap;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, Once, OnceLock};
 
 use rayon::prelude::*;
@@ -54,35 +56,34 @@ pub fn forked() -> bool {
     FORKED.load(Ordering::Relaxed)
 }
 
-/// Runs `f` with `threads` worker threads (serially on the calling thread for 1 or after a fork).
-pub fn run<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+/// Runs `f` with `threads` worker threads: the calling thread and `threads - 1` pool threads
+/// (serially on the calling thread for 1 or after a fork).
+///
+/// The caller works as the crew's first member rather than handing `f` to the pool and sleeping
+/// until it returns: that would put two thread wake-ups on every call's critical path (hundreds
+/// of microseconds when the vCPUs have idled), and the helpers' wake-up now overlaps with the
+/// caller's own share of the first parallel step.
+pub fn run<R>(threads: usize, f: impl FnOnce() -> R) -> R {
     if threads <= 1 || forked() {
         let _serial = Flag::set(&SERIAL);
-        f()
-    } else {
-        let (pool, exclusive) = &*pool(threads);
-        let _exclusive_use = lock(exclusive);
-        let crew = Crew::new(pool.current_num_threads());
-        let f = Mutex::new(Some(f));
-        let mut results = pool.broadcast(|ctx| {
-            if ctx.index() != 0 {
-                crew.serve(ctx.index());
-                return None;
-            }
-            // Members stop serving however the call ends.
-            let _dismiss = Dismiss(&crew);
-            let f = lock(&f).take();
-            // SAFETY: the reference is removed again before `crew` goes out of scope: the
-            // guard restores the previous value when this closure returns or unwinds, and
-            // `broadcast` returns only after this closure has.
-            let crew: &'static Crew = unsafe { &*(&crew as *const Crew) };
-            let _on_crew = Restore(CREW.with(|c| c.replace(Some(crew))));
-            f.map(|f| f())
-        });
-        results
-            .swap_remove(0)
-            .expect("the caller's thread ran the call")
+        return f();
     }
+    let helpers = pool(threads - 1);
+    let (pool, exclusive) = &*helpers;
+    let _exclusive_use = lock(exclusive);
+    let crew = Arc::new(Crew::new(threads));
+    for member in 1..threads {
+        let crew = Arc::clone(&crew);
+        // A helper that starts after the call has ended finds the crew dismissed and leaves.
+        pool.spawn(move || crew.serve(member));
+    }
+    // Members stop serving however the call ends.
+    let _dismiss = Dismiss(&crew);
+    // SAFETY: the reference is removed again before `crew` goes out of scope: the guard,
+    // declared after `crew`, restores the previous value when `f` returns or unwinds.
+    let crew: &'static Crew = unsafe { &*Arc::as_ptr(&crew) };
+    let _on_crew = Restore(CREW.with(|c| c.replace(Some(crew))));
+    f()
 }
 
 /// Sets a thread-local flag for the life of the guard, restoring its previous value after.
@@ -123,17 +124,25 @@ impl Drop for Dismiss<'_> {
 struct Task(*const (dyn Fn(usize) + Sync));
 
 // SAFETY: the closure behind the pointer is `Sync`, and `Crew::run` keeps it alive until every
-// member has finished with it.
+// member that entered the task has finished with it.
 unsafe impl Send for Task {}
 
-/// The threads of a `run` call's pool, spinning while the call lasts and running each task the
-/// caller posts on every member at once.
+/// [`Crew::state`]: the posted task's number above this bit, ...
+const GENERATION_SHIFT: u32 = 32;
+/// ... whether it is closed to helpers that have not entered it yet, ...
+const CLOSED: u64 = 1 << 31;
+/// ... and how many helpers have entered it.
+const ENTERED: u64 = CLOSED - 1;
+
+/// The calling thread and the pool threads of a `run` call, spinning while the call lasts and
+/// running each task the caller posts.
 struct Crew {
     members: usize,
-    /// Bumped for each posted task.
-    generation: AtomicUsize,
+    /// The current task's generation, `CLOSED` flag and entered count, in one word so that a
+    /// helper enters exactly the task it saw posted, or none.
+    state: AtomicU64,
     task: Mutex<Option<Task>>,
-    /// Members other than the caller that have finished the current task.
+    /// Helpers that have finished the current task.
     finished: AtomicUsize,
     panic: Mutex<Option<Box<dyn Any + Send>>>,
     dismissed: AtomicBool,
@@ -143,7 +152,7 @@ impl Crew {
     fn new(members: usize) -> Self {
         Self {
             members,
-            generation: AtomicUsize::new(0),
+            state: AtomicU64::new(0),
             task: Mutex::new(None),
             finished: AtomicUsize::new(0),
             panic: Mutex::new(None),
@@ -151,44 +160,73 @@ impl Crew {
         }
     }
 
-    /// A member's loop: run every posted task until the call is over.
+    /// A helper's loop: enter every task posted and still open until the call is over.
     fn serve(&self, member: usize) {
+        // Parallel helpers called inside a task run serially.
+        let _serial = Flag::set(&SERIAL);
         let mut seen = 0;
         loop {
             let mut spins = 0u32;
-            let generation = loop {
-                let generation = self.generation.load(Ordering::Acquire);
-                if generation != seen {
-                    break generation;
-                }
+            let state = loop {
                 if self.dismissed.load(Ordering::Acquire) {
                     return;
                 }
+                let state = self.state.load(Ordering::Acquire);
+                let generation = state >> GENERATION_SHIFT;
+                if generation != seen {
+                    if state & CLOSED == 0 {
+                        break state;
+                    }
+                    seen = generation;
+                }
                 pause(&mut spins);
             };
-            seen = generation;
-            let task = (*lock(&self.task)).expect("a task is posted with each generation");
-            // SAFETY: the poster waits for `finished` before the closure can go away.
-            let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*task.0)(member) }));
-            if let Err(payload) = outcome {
-                *lock(&self.panic) = Some(payload);
+            if self
+                .state
+                .compare_exchange(state, state + 1, Ordering::AcqRel, Ordering::Acquire)
+                .is_err()
+            {
+                continue;
+            }
+            seen = state >> GENERATION_SHIFT;
+            // The caller waits for this helper's `finished` before it clears the slot. (The
+            // guard must go at once: the other members read the slot too.)
+            let task = *lock(&self.task);
+            if let Some(task) = task {
+                // SAFETY: the caller keeps the closure alive until this helper has finished.
+                let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*task.0)(member) }));
+                if let Err(payload) = outcome {
+                    *lock(&self.panic) = Some(payload);
+                }
             }
             self.finished.fetch_add(1, Ordering::AcqRel);
         }
     }
 
-    /// Runs `f(member)` on every member at once (the caller is member 0) and returns when all
-    /// have finished; a panic in any member is resumed here.
-    fn run(&self, f: &(dyn Fn(usize) + Sync)) {
-        // SAFETY (lifetime erasure): this function does not return before every member has
-        // finished the task, and the slot is cleared before it returns.
+    /// Runs `f(member)` on the caller (member 0) and on the helpers, and returns when all that
+    /// took part have finished; a panic in any of them is resumed here. With `everyone`, every
+    /// helper must take part (and the caller waits for those not yet awake); otherwise the task
+    /// closes when the caller's own part is done, and helpers still asleep skip it.
+    fn run(&self, f: &(dyn Fn(usize) + Sync), everyone: bool) {
+        // SAFETY (lifetime erasure): this function does not return before every member that
+        // entered the task has finished it, and the slot is cleared before it returns.
         let erased: *const (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(f) };
         *lock(&self.task) = Some(Task(erased));
         self.finished.store(0, Ordering::Relaxed);
-        self.generation.fetch_add(1, Ordering::AcqRel);
-        let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
+        let generation = (self.state.load(Ordering::Relaxed) >> GENERATION_SHIFT) + 1;
+        self.state
+            .store(generation << GENERATION_SHIFT, Ordering::Release);
+        let mine = {
+            let _serial = Flag::set(&SERIAL);
+            catch_unwind(AssertUnwindSafe(|| f(0)))
+        };
+        let helpers = if everyone {
+            self.members - 1
+        } else {
+            (self.state.fetch_or(CLOSED, Ordering::AcqRel) & ENTERED) as usize
+        };
         let mut spins = 0u32;
-        while self.finished.load(Ordering::Acquire) < self.members - 1 {
+        while self.finished.load(Ordering::Acquire) < helpers {
             pause(&mut spins);
         }
         *lock(&self.task) = None;
@@ -259,11 +297,14 @@ pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
         );
         with_crew(|crew| {
             let crew = crew.expect("spmd_threads > 1 means a crew");
-            crew.run(&|member| {
-                if member < workers {
-                    work(member);
-                }
-            })
+            crew.run(
+                &|member| {
+                    if member < workers {
+                        work(member);
+                    }
+                },
+                true,
+            )
         });
     }
 }
@@ -377,14 +418,16 @@ pub(crate) fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + S
                 .map(|t| Mutex::new((Some(t), None)))
                 .collect();
             let next = AtomicUsize::new(0);
-            crew.run(&|_| loop {
+            // Items go to whoever asks first; a helper still waking up may find none left.
+            let take_items = |_| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(slot) = slots.get(i) else { break };
                 let mut slot = lock(slot);
                 if let Some(item) = slot.0.take() {
                     slot.1 = Some(f(item));
                 }
-            });
+            };
+            crew.run(&take_items, false);
             slots
                 .into_iter()
                 .map(|s| {
@@ -542,6 +585,22 @@ mod tests {
                 row[1..stride - 1].iter().all(|&v| v == y as u8 + 1),
                 "row {y}"
             );
+        }
+    }
+
+    #[test]
+    fn helpers_called_inside_a_task_run_serially() {
+        // On the caller's thread too, which belongs to no pool: a nested parallel map there
+        // must not start rayon's global pool beside the crew.
+        let inner = run(2, || {
+            map((0..64).collect(), |i: usize| {
+                let nested = map(vec![i, i + 1], |j| (j, std::thread::current().id()));
+                (current_threads(), spmd_threads(), nested)
+            })
+        });
+        for (threads, spmd, nested) in inner {
+            assert_eq!((threads, spmd), (1, 1));
+            assert!(nested.iter().all(|&(_, id)| id == nested[0].1));
         }
     }
 
