@@ -3,10 +3,9 @@
 //! Every 3x3 neighbourhood kernel (thinning, junction response, labelling) then reads its eight
 //! neighbours without bounds checks, which is both simpler and faster than clamping at the edges.
 
-use std::mem::MaybeUninit;
 use std::ops::Range;
 
-use ndarray::{Array2, ArrayView2, Axis, ShapeBuilder};
+use ndarray::{Array2, ArrayView2, ShapeBuilder};
 
 use crate::error::{Error, Result};
 use crate::parallel;
@@ -194,34 +193,6 @@ impl BinaryImage {
         // Explicit C strides let the array sit at the start of a longer buffer.
         Array2::from_shape_vec((rows, cols).strides((cols, 1)), bools).expect("rows * cols pixels")
     }
-}
-
-/// A `rows x cols` `bool` array whose row `y` `fill(y, row)` writes, in parallel bands of rows
-/// and with no zero-fill first.
-///
-/// # Safety
-/// `fill` must write every element of the row it is given.
-pub(crate) unsafe fn bool_array(
-    rows: usize,
-    cols: usize,
-    fill: impl Fn(usize, &mut [MaybeUninit<bool>]) + Sync,
-) -> Array2<bool> {
-    const BAND_ROWS: usize = parallel::BAND_ROWS;
-    let mut out = Array2::<bool>::uninit((rows, cols));
-    let bands: Vec<_> = out
-        .axis_chunks_iter_mut(Axis(0), BAND_ROWS)
-        .enumerate()
-        .collect();
-    parallel::map(bands, |(b, mut band)| {
-        for (i, mut row) in band.rows_mut().into_iter().enumerate() {
-            let row = row
-                .as_slice_mut()
-                .expect("rows of a fresh array are contiguous");
-            fill(b * BAND_ROWS + i, row);
-        }
-    });
-    // SAFETY: the bands cover every row, and `fill` writes each row in full (the caller's promise).
-    unsafe { out.assume_init() }
 }
 
 fn binarize<'a>(dst: &mut [u8], src: impl IntoIterator<Item = &'a u8>) {

@@ -27,9 +27,10 @@
 //!   neighbour gives it its boundary row.
 
 use std::borrow::Cow;
+use std::marker::PhantomData;
+use std::mem::MaybeUninit;
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::Relaxed};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use ndarray::{Array2, ArrayView2};
@@ -37,7 +38,7 @@ use ndarray::{Array2, ArrayView2};
 use super::rules::{GuoHall, Neighbours, OpenCvGuoHall, Rule, Zhang, ZhangSuen1984};
 use super::Method;
 use crate::error::Result;
-use crate::image::{self, BinaryImage};
+use crate::image::BinaryImage;
 use crate::parallel;
 
 /// Bands of fewer tile rows than this cost more in synchronisation than they save.
@@ -53,9 +54,8 @@ const ROW7: u64 = ROW0 << 56;
 /// Thins `image` in place with `method`, up to `max_iter` full iterations (`None`: until an
 /// iteration deletes nothing).
 pub(super) fn thin(image: &mut BinaryImage, method: Method, max_iter: Option<u32>) {
-    let mut packed = Packed::from_image(image);
-    thin_packed(&mut packed, method, max_iter);
-    packed.unpack_into(image);
+    let packed = Packed::from_image(image);
+    thin_packed(&packed, method, max_iter, &RowsOut::of_image(image));
 }
 
 /// The thinning of `view`'s non-zero pixels, packed straight from the view and unpacked straight
@@ -67,27 +67,36 @@ pub(super) fn thin_view(
 ) -> Result<Array2<bool>> {
     let (rows, cols) = view.dim();
     BinaryImage::check_size(rows, cols)?;
-    let mut packed = Packed::pack(rows, cols, |y| {
+    let packed = Packed::pack(rows, cols, |y| {
         let row = view.row(y);
         row.to_slice()
             .map_or_else(|| Cow::Owned(row.to_vec()), Cow::Borrowed)
     });
-    thin_packed(&mut packed, method, max_iter);
-    Ok(packed.to_array())
+    let mut out = Array2::<bool>::uninit((rows, cols));
+    thin_packed(&packed, method, max_iter, &RowsOut::of_bools(&mut out));
+    // SAFETY: the bands wrote every pixel (`RowsOut`).
+    Ok(unsafe { out.assume_init() })
 }
 
-fn thin_packed(packed: &mut Packed, method: Method, max_iter: Option<u32>) {
-    thin_balanced(packed, method, max_iter, busier);
+/// Thins `packed` into `out`.
+fn thin_packed(packed: &Packed, method: Method, max_iter: Option<u32>, out: &RowsOut) {
+    thin_balanced(packed, method, max_iter, busier, out);
 }
 
 /// [`thin_packed`], with `balance` choosing which way rows move between bands.
-fn thin_balanced(packed: &mut Packed, method: Method, max_iter: Option<u32>, balance: Balance) {
+fn thin_balanced(
+    packed: &Packed,
+    method: Method,
+    max_iter: Option<u32>,
+    balance: Balance,
+    out: &RowsOut,
+) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
     match method {
-        Method::Zhang => run::<Zhang, false>(packed, max_iter, balance),
-        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, balance),
-        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, balance),
-        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, balance),
+        Method::Zhang => run::<Zhang, false>(packed, max_iter, balance, out),
+        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, balance, out),
+        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, balance, out),
+        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, balance, out),
     }
 }
 
@@ -213,40 +222,81 @@ impl Packed {
     fn from_image(image: &BinaryImage) -> Self {
         Self::pack(image.rows, image.cols, |y| Cow::Borrowed(image.row(y)))
     }
+}
 
-    /// Writes image row `y` into `dst` (`cols` bytes) as 0/1 bytes.
-    #[inline(always)]
-    fn unpack_row(&self, y: usize, dst: &mut [u8]) {
-        let tiles = &self.tiles[(y / 8 + 1) * self.stride + 1..(y / 8 + 2) * self.stride - 1];
-        let shift = 8 * (y % 8);
-        let spread = |tile: u64| SPREAD[(tile >> shift) as usize & 255].to_le_bytes();
-        let mut whole = dst.chunks_exact_mut(8);
-        for (&tile, bytes) in tiles.iter().zip(&mut whole) {
-            bytes.copy_from_slice(&spread(tile));
-        }
-        let rest = whole.into_remainder();
-        if !rest.is_empty() {
-            rest.copy_from_slice(&spread(tiles[self.cols / 8])[..rest.len()]);
+/// Writes pixel row `y8` (0..8) of the padded tile row `tiles`, of an image `dst.len()` pixels
+/// wide, into `dst` as 0/1 bytes.
+#[inline(always)]
+fn unpack_row(tiles: &[u64], y8: usize, dst: &mut [u8]) {
+    let spread = |tile: u64| SPREAD[(tile >> (8 * y8)) as usize & 255].to_le_bytes();
+    let last = tiles[1 + dst.len() / 8];
+    let mut whole = dst.chunks_exact_mut(8);
+    // (Tile 0 is the padding.)
+    for (&tile, bytes) in tiles[1..].iter().zip(&mut whole) {
+        bytes.copy_from_slice(&spread(tile));
+    }
+    let rest = whole.into_remainder();
+    if !rest.is_empty() {
+        rest.copy_from_slice(&spread(last)[..rest.len()]);
+    }
+}
+
+/// The pixel rows of a thinning's result, which each band writes for its own tile rows when it
+/// is done: one pass over the result, shared out as the thinning's work was.
+struct RowsOut<'a> {
+    /// Pixel `(y, x)` is byte `y * stride + x` from here, as 0 or 1.
+    first: *mut u8,
+    stride: usize,
+    rows: usize,
+    cols: usize,
+    _borrow: PhantomData<&'a mut [u8]>,
+}
+
+// SAFETY: the bands write disjoint rows (`RowsOut::write`).
+unsafe impl Sync for RowsOut<'_> {}
+
+impl<'a> RowsOut<'a> {
+    /// The inner pixels of `image` (its border stays as it is).
+    fn of_image(image: &'a mut BinaryImage) -> Self {
+        Self {
+            first: image.data[image.stride + 1..].as_mut_ptr(),
+            stride: image.stride,
+            rows: image.rows,
+            cols: image.cols,
+            _borrow: PhantomData,
         }
     }
 
-    /// Writes the packed pixels back into `image`'s bytes (its border stays background).
-    fn unpack_into(&self, image: &mut BinaryImage) {
-        parallel::for_each_row(&mut image.data, self.cols + 2, self.rows, |y, dst| {
-            self.unpack_row(y, dst)
-        });
+    /// A fresh array: `u8` 0 and 1 are the `bool`s `false` and `true`, of the same layout.
+    fn of_bools(out: &'a mut Array2<MaybeUninit<bool>>) -> Self {
+        let (rows, cols) = out.dim();
+        let data = out
+            .as_slice_mut()
+            .expect("a fresh array is contiguous, in row order");
+        Self {
+            first: data.as_mut_ptr().cast(),
+            stride: cols,
+            rows,
+            cols,
+            _borrow: PhantomData,
+        }
     }
 
-    /// The packed pixels as a `bool` array.
-    fn to_array(&self) -> Array2<bool> {
-        // SAFETY: `unpack_row` writes all `cols` pixels of a row.
-        unsafe {
-            image::bool_array(self.rows, self.cols, |y, out| {
-                // SAFETY: `MaybeUninit<bool>` and `u8` have the same layout, and only 0 and 1,
-                // both valid `bool`s, are written.
-                let out = std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<u8>(), out.len());
-                self.unpack_row(y, out)
-            })
+    /// Writes the pixels of the padded tile rows `own` from `tiles`, a padded tiled image.
+    ///
+    /// # Safety
+    /// No other thread writes the same tile rows meanwhile. (The bands' own rows partition the
+    /// image's tile rows at every exchange, and so when the bands are done.)
+    unsafe fn write(&self, own: Range<usize>, tiles: &[u64], tile_stride: usize) {
+        for r in own {
+            let row = &tiles[r * tile_stride..(r + 1) * tile_stride];
+            for y in 8 * (r - 1)..(8 * r).min(self.rows) {
+                // SAFETY: row `y` lies in the buffer, and only this band writes it (above).
+                let dst = unsafe {
+                    std::slice::from_raw_parts_mut(self.first.add(y * self.stride), self.cols)
+                };
+                unpack_row(row, y % 8, dst);
+            }
         }
     }
 }
@@ -507,8 +557,13 @@ fn row_moves(above: &Load, below: &Load, balance: Balance) -> isize {
     }
 }
 
-/// Thins `packed` with rule `R`, never deleting a border pixel if `FROZEN`.
-fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, balance: Balance) {
+/// Thins `packed` into `out` with rule `R`, never deleting a border pixel if `FROZEN`.
+fn run<R: Rule, const FROZEN: bool>(
+    packed: &Packed,
+    max_iter: Option<u32>,
+    balance: Balance,
+    out: &RowsOut,
+) {
     let (tile_rows, stride) = (packed.counts.len(), packed.stride);
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
@@ -524,7 +579,6 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, 
     let per_exchange = if last > 0 { ITERATIONS_PER_EXCHANGE } else { 1 };
 
     let image = &packed.tiles;
-    let done: Vec<Mutex<Option<Band>>> = ranges.iter().map(|_| Mutex::new(None)).collect();
     let reports: Vec<[Report; 2]> = ranges
         .iter()
         .map(|_| [Report::new(stride), Report::new(stride)])
@@ -568,13 +622,9 @@ fn run<R: Rule, const FROZEN: bool>(packed: &mut Packed, max_iter: Option<u32>, 
             }
             period += 1;
         }
-        *parallel::lock(&done[w]) = Some(band);
+        // SAFETY: every band writes only its own rows.
+        unsafe { out.write(band.own.clone(), &band.tiles, stride) };
     });
-    for band in done {
-        let band = band.into_inner().unwrap_or_else(|e| e.into_inner());
-        band.expect("every band finished")
-            .write_own(&mut packed.tiles);
-    }
 }
 
 /// The end of a band that faces a neighbour.
@@ -764,13 +814,6 @@ impl Band {
         }
     }
 
-    /// Copies the own rows into the padded `tiles`.
-    fn write_own(&self, tiles: &mut [u64]) {
-        let s = self.groups.stride;
-        let rows = self.own.start * s..self.own.end * s;
-        tiles[rows.clone()].copy_from_slice(&self.tiles[rows]);
-    }
-
     /// One sub-iteration over the swept rows: judges the dirty tiles of every row against the
     /// rows as the sub-iteration found them, deletes, and marks the tiles each deletion reaches
     /// dirty. Returns the number of pixels deleted from the own rows.
@@ -921,7 +964,9 @@ mod tests {
             assert_eq!(counts, &expected);
             let mut back = image.scratch_like();
             back.data.fill(0);
-            packed.unpack_into(&mut back);
+            let all = 1..packed.counts.len() + 1;
+            // SAFETY: one thread writes.
+            unsafe { RowsOut::of_image(&mut back).write(all, &packed.tiles, packed.stride) };
             assert_eq!(render(&back), render(&image), "{rows}x{cols}");
         }
     }
@@ -982,8 +1027,9 @@ mod tests {
     }
 
     /// A period of rule `R` on band `own` alone, its frozen rows scrambled before every
-    /// sub-iteration: its own tiles, and those of one band thinning the whole image.
-    fn period_alone<R: Rule>(packed: &Packed, own: Range<usize>, seed: u64) -> [Vec<u64>; 2] {
+    /// sub-iteration: the pixels of its own rows, and those of one band thinning the whole image.
+    fn period_alone<R: Rule>(image: &BinaryImage, own: Range<usize>, seed: u64) -> [Vec<u8>; 2] {
+        let packed = Packed::from_image(image);
         let mut next = test_rng(seed);
         let mut scramble = |band: &mut Band| {
             for r in [band.swept.start - 1, band.swept.end] {
@@ -1007,18 +1053,20 @@ mod tests {
             scramble(&mut band);
             band.sweep::<false>(1, R::second, None);
         }
-        let mut whole = Packed {
-            tiles: packed.tiles.clone(),
-            counts: packed.counts.clone(),
-            ..*packed
+        let (mut alone, mut whole) = (image.clone(), image.clone());
+        // SAFETY: one thread writes.
+        unsafe {
+            RowsOut::of_image(&mut alone).write(band.own.clone(), &band.tiles, packed.stride)
         };
         let iterations = Some(ITERATIONS_PER_EXCHANGE as u32);
-        parallel::run(1, || run::<R, false>(&mut whole, iterations, busier));
-        let rows = (own.start + 1) * packed.stride..(own.end + 1) * packed.stride;
-        [
-            band.tiles[rows.clone()].to_vec(),
-            whole.tiles[rows].to_vec(),
-        ]
+        let out = RowsOut::of_image(&mut whole);
+        parallel::run(1, || run::<R, false>(&packed, iterations, busier, &out));
+        let pixels = |img: &BinaryImage| -> Vec<u8> {
+            (8 * own.start..8 * own.end)
+                .flat_map(|y| img.row(y).to_vec())
+                .collect()
+        };
+        [pixels(&alone), pixels(&whole)]
     }
 
     /// What the exchanges rest on: after a period a band's own rows are exact whatever the rows
@@ -1037,14 +1085,13 @@ mod tests {
             images.push(BinaryImage::from_view(scene.view()).unwrap());
         }
         for (i, image) in images.iter().enumerate() {
-            let packed = Packed::from_image(image);
-            let own = 3..packed.counts.len() - 3;
+            let own = 3..image.rows.div_ceil(8) - 3;
             for seed in 0..4 {
                 let periods = [
-                    period_alone::<Zhang>(&packed, own.clone(), seed),
-                    period_alone::<GuoHall>(&packed, own.clone(), seed),
-                    period_alone::<ZhangSuen1984>(&packed, own.clone(), seed),
-                    period_alone::<OpenCvGuoHall>(&packed, own.clone(), seed),
+                    period_alone::<Zhang>(image, own.clone(), seed),
+                    period_alone::<GuoHall>(image, own.clone(), seed),
+                    period_alone::<ZhangSuen1984>(image, own.clone(), seed),
+                    period_alone::<OpenCvGuoHall>(image, own.clone(), seed),
                 ];
                 for (rule, [band, whole]) in periods.iter().enumerate() {
                     assert!(band == whole, "image {i}, rule {rule}, scramble {seed}");
@@ -1184,12 +1231,12 @@ mod tests {
             for method in methods {
                 for max_iter in (1..=19).map(Some).chain([None]) {
                     let thinned = |threads, balance| {
-                        let mut packed = Packed::from_image(image);
-                        parallel::run(threads, || {
-                            thin_balanced(&mut packed, method, max_iter, balance)
-                        });
+                        let packed = Packed::from_image(image);
                         let mut got = image.clone();
-                        packed.unpack_into(&mut got);
+                        let out = RowsOut::of_image(&mut got);
+                        parallel::run(threads, || {
+                            thin_balanced(&packed, method, max_iter, balance, &out)
+                        });
                         got
                     };
                     let serial = thinned(1, busier);
