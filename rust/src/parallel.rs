@@ -7,11 +7,11 @@
 //! thread count; only the speed does.
 //!
 //! A `run` call works on the calling thread, holds a pool of helpers exclusively and keeps them
-//! spinning, ready, for its whole duration (a [`Crew`]): the filter is a chain of parallel steps of tens to
-//! hundreds of microseconds with serial work between them, and a rayon worker that has gone to
-//! sleep takes tens of microseconds to wake on the project's 2-core VM (`cargo bench --bench
-//! cores`: a 12-way map of 10 us items takes 62 us right after another, 133 us after 2 ms of
-//! serial work, against 120 us serially). The parallel helpers below hand their work to the
+//! spinning, ready, for its whole duration (a [`Crew`]): the filter is a chain of parallel steps
+//! of tens to hundreds of microseconds with serial work between them, and a rayon worker that
+//! has gone to sleep takes tens of microseconds to wake on the project's 2-core VM (`cargo bench
+//! --bench cores`: a 12-way map of 10 us items takes 62 us right after another, 133 us after 2 ms
+//! of serial work, against 120 us serially). The parallel helpers below hand their work to the
 //! crew, which takes items from a shared counter; a helper that is not awake yet misses the
 //! step rather than holding it up.
 //!
@@ -60,9 +60,9 @@ pub fn forked() -> bool {
 /// (serially on the calling thread for 1 or after a fork).
 ///
 /// The caller works as the crew's first member rather than handing `f` to the pool and sleeping
-/// until it returns: that would put two thread wake-ups on every call's critical path (hundreds
-/// of microseconds when the vCPUs have idled), and the helpers' wake-up now overlaps with the
-/// caller's own share of the first parallel step.
+/// until it returns: that put two thread wake-ups on every call's critical path (up to about
+/// 170 us when the vCPUs had idled), and the helpers' wake-up now overlaps with the caller's own
+/// share of the first parallel step.
 pub fn run<R>(threads: usize, f: impl FnOnce() -> R) -> R {
     if threads <= 1 || forked() {
         let _serial = Flag::set(&SERIAL);
