@@ -374,15 +374,16 @@ impl Drop for PoisonOnPanic<'_> {
 
 type Pool = (ThreadPool, Mutex<()>);
 
-fn pool(threads: usize) -> Arc<Pool> {
+/// The pool of `helpers` threads, shared by the calls of one thread count (`helpers + 1`).
+fn pool(helpers: usize) -> Arc<Pool> {
     REGISTER_FORK_HANDLER.call_once(register_fork_handler);
     static POOLS: OnceLock<Mutex<HashMap<usize, Arc<Pool>>>> = OnceLock::new();
     let mut pools = lock(POOLS.get_or_init(Default::default));
     pools
-        .entry(threads)
+        .entry(helpers)
         .or_insert_with(|| {
             let pool = ThreadPoolBuilder::new()
-                .num_threads(threads)
+                .num_threads(helpers)
                 .thread_name(|i| format!("branchfilter-{i}"))
                 .build()
                 .expect("spawning rayon worker threads");
