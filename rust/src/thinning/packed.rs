@@ -23,14 +23,19 @@
 //!   sub-iterations of a few microseconds each, and at a barrier after each one every worker
 //!   waits for that sub-iteration's slowest.
 //! - **Rows move to the idler band.** Bands start with equal foreground, but the work ends where
-//!   the thickest shapes are: at each exchange a band more than an eighth busier than its
-//!   neighbour gives it its boundary row.
+//!   the thickest shapes are and swings between the bands from period to period, and a vCPU of
+//!   this VM can run slower than the other for seconds. At each exchange a band more than an
+//!   eighth slower than its neighbour gives it up to [`MAX_ROW_MOVE`] rows: as many as even out
+//!   the period's times, if each row took the band's time in proportion to the tiles judged in
+//!   it (a row's work changes little from one period to the next: a contour moves four pixels).
+//!   The giver shows the rows, with their dirty marks, after a second barrier that only periods
+//!   with moves take, so the reports carry just the halo rows otherwise.
 
 use std::borrow::Cow;
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
 use std::ops::Range;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering::Relaxed};
 use std::time::Instant;
 
 use ndarray::{Array2, ArrayView2};
@@ -80,7 +85,7 @@ pub(super) fn thin_view(
 
 /// Thins `packed` into `out`.
 fn thin_packed(packed: &Packed, method: Method, max_iter: Option<u32>, out: &RowsOut) {
-    thin_balanced(packed, method, max_iter, busier, out);
+    thin_balanced(packed, method, max_iter, even_times, out);
 }
 
 /// [`thin_packed`], with `balance` choosing which way rows move between bands.
@@ -347,6 +352,11 @@ impl Mask {
         }
     }
 
+    #[inline(always)]
+    fn count(self) -> u32 {
+        self.0.iter().map(|word| word.count_ones()).sum()
+    }
+
     /// Calls `f` with each set bit, in order.
     #[inline(always)]
     fn for_each(self, mut f: impl FnMut(usize)) {
@@ -464,18 +474,52 @@ const HALO_TILE_ROWS: usize = 1;
 /// rows exact ([`HALO_TILE_ROWS`]).
 const ITERATIONS_PER_EXCHANGE: usize = 4 * HALO_TILE_ROWS;
 
-/// Own rows a band shows each neighbour: its halo, its frozen row and a row that changes hands.
-const EDGE_ROWS: usize = HALO_TILE_ROWS + 2;
-const _: () = assert!(MIN_BAND_TILE_ROWS >= EDGE_ROWS);
+/// Most rows that change hands at one seam in one exchange. The work of a thick mask swings
+/// between two bands by a few rows' worth in a period; one row per exchange followed too slowly
+/// (`docs/performance-history.md`, session 20).
+const MAX_ROW_MOVE: usize = 8;
+
+/// Own rows a band shows each neighbour at every exchange: the neighbour's halo and frozen row.
+const SHOWN_ROWS: usize = HALO_TILE_ROWS + 1;
+
+/// Own rows a band may show a neighbour at an exchange: up to [`MAX_ROW_MOVE`] that change
+/// hands, then the neighbour's halo and frozen row beyond them.
+const EDGE_ROWS: usize = MAX_ROW_MOVE + SHOWN_ROWS;
+const _: () = assert!(MIN_BAND_TILE_ROWS >= SHOWN_ROWS);
 
 /// How a band's exchange period went.
-#[derive(Clone, Copy, Default)]
-struct Load {
+struct Load<'a> {
     /// Pixels deleted from the band's own rows in each iteration of the period.
     deleted: [usize; ITERATIONS_PER_EXCHANGE],
-    /// Time the band's sweeps took, and its number of own rows.
+    /// Per own row, top first: the tiles judged in the period.
+    work: &'a [AtomicU32],
+    /// Time the band's sweeps took.
     nanos: u64,
-    rows: usize,
+}
+
+impl Load<'_> {
+    fn rows(&self) -> usize {
+        self.work.len()
+    }
+
+    /// The work of the own rows, from the seam at `side` inwards.
+    fn work_from(&self, side: Side) -> impl Iterator<Item = u64> + '_ {
+        let n = self.work.len();
+        (0..n).map(move |i| {
+            let r = match side {
+                Side::Above => i,
+                Side::Below => n - 1 - i,
+            };
+            u64::from(self.work[r].load(Relaxed))
+        })
+    }
+
+    /// Rows the band can give at each end, keeping at least [`MIN_BAND_TILE_ROWS`]; its edge
+    /// rows hold them and the rows beyond that the neighbour needs.
+    fn can_give(&self) -> isize {
+        let rows = self.rows().saturating_sub(MIN_BAND_TILE_ROWS) / 2;
+        rows.min(MAX_ROW_MOVE) as isize
+    }
 }
 
 /// What a band tells the others at the end of an exchange period. The band writes it before the
@@ -484,9 +528,12 @@ struct Load {
 /// atomics do, and no worker waits on a lock or moves a lock's cache line at the exchange.
 struct Report {
     deleted: [AtomicUsize; ITERATIONS_PER_EXCHANGE],
-    nanos: AtomicU64,
     rows: AtomicUsize,
-    /// The band's first and last [`EDGE_ROWS`] own tile rows, outermost first.
+    /// Per own row, top first (room for every tile row): [`Load::work`].
+    work: Vec<AtomicU32>,
+    nanos: AtomicU64,
+    /// The band's first and last own tile rows, outermost first: [`SHOWN_ROWS`] of them, and
+    /// those a neighbour takes over with their marks, once the moves are known.
     top: [EdgeRow; EDGE_ROWS],
     bottom: [EdgeRow; EDGE_ROWS],
 }
@@ -497,28 +544,33 @@ struct EdgeRow {
     /// skips it. Late in a thick mask's thinning most edge rows are settled.
     changed: AtomicBool,
     tiles: Vec<AtomicU64>,
+    /// The row's dirty tiles per sub-iteration, for a neighbour that takes the row over.
+    dirty: [[AtomicU64; 4]; 2],
 }
 
 impl Report {
-    fn new(stride: usize) -> Self {
+    /// A report of edge rows of `edge_tiles` tiles, with room for the work of `tile_rows` rows.
+    fn new(edge_tiles: usize, tile_rows: usize) -> Self {
         let edge = || EdgeRow {
             changed: AtomicBool::new(true),
-            tiles: (0..stride).map(|_| AtomicU64::new(0)).collect(),
+            tiles: (0..edge_tiles).map(|_| AtomicU64::new(0)).collect(),
+            dirty: Default::default(),
         };
         Self {
             deleted: Default::default(),
-            nanos: AtomicU64::new(0),
             rows: AtomicUsize::new(0),
+            work: (0..tile_rows).map(|_| AtomicU32::new(0)).collect(),
+            nanos: AtomicU64::new(0),
             top: std::array::from_fn(|_| edge()),
             bottom: std::array::from_fn(|_| edge()),
         }
     }
 
-    fn load(&self) -> Load {
+    fn load(&self) -> Load<'_> {
         Load {
             deleted: std::array::from_fn(|j| self.deleted[j].load(Relaxed)),
+            work: &self.work[..self.rows.load(Relaxed)],
             nanos: self.nanos.load(Relaxed),
-            rows: self.rows.load(Relaxed),
         }
     }
 
@@ -530,31 +582,46 @@ impl Report {
     }
 }
 
-/// From the loads of two neighbouring bands, `1` if the band above should give its last row to
-/// the band below, `-1` if the band below should give its first row, else `0`.
+/// From the loads of two neighbouring bands, how many of its last rows the band above should
+/// give the band below (negative: how many of its first rows the band below should give).
 type Balance = fn(&Load, &Load) -> isize;
 
-/// Moves a row away from the busier band, if it is more than an eighth busier.
-fn busier(above: &Load, below: &Load) -> isize {
-    let margin = above.nanos.max(below.nanos) / 8;
-    if above.nanos > below.nanos + margin {
-        1
-    } else if below.nanos > above.nanos + margin {
-        -1
-    } else {
-        0
+/// Moves rows from the slower band, if it was more than an eighth slower, to even out the two
+/// bands' times, each row taking its band's time in proportion to its judged tiles plus one (a
+/// row with none still costs a pass). The tiles alone do not say it: in a trial that evened
+/// them out, the two bands' times differed more than with one row moved per exchange.
+fn even_times(above: &Load, below: &Load) -> isize {
+    let (a, b) = (above.nanos, below.nanos);
+    if a.abs_diff(b) <= a.max(b) / 8 {
+        return 0;
     }
+    let (giver, side, sign) = if a > b {
+        (above, Side::Below, 1)
+    } else {
+        (below, Side::Above, -1)
+    };
+    let tiles = giver.work_from(side).sum::<u64>() + giver.rows() as u64;
+    let per_tile = giver.nanos as f64 / tiles as f64;
+    // Each row given moves its time from one side of the difference to the other; ties keep
+    // the fewer moves.
+    let mut excess = a.abs_diff(b) as f64;
+    let (mut best, mut best_rows) = (excess, 0);
+    for (rows, work) in (1..=MAX_ROW_MOVE as isize).zip(giver.work_from(side)) {
+        excess -= 2.0 * per_tile * (work + 1) as f64;
+        if excess.abs() < best {
+            (best, best_rows) = (excess.abs(), rows);
+        }
+        if excess <= 0.0 {
+            break;
+        }
+    }
+    sign * best_rows
 }
 
-/// What `balance` wants, if the giving band keeps enough rows (it may give a row at each end in
-/// the same exchange). Both neighbours decide from the same two loads.
+/// What `balance` wants, as far as the giving band can give (it may give rows at each end in the
+/// same exchange). Both neighbours decide from the same two loads.
 fn row_moves(above: &Load, below: &Load, balance: Balance) -> isize {
-    let can_give = |r: &Load| r.rows >= MIN_BAND_TILE_ROWS + 2;
-    match balance(above, below) {
-        1 if can_give(above) => 1,
-        -1 if can_give(below) => -1,
-        _ => 0,
-    }
+    balance(above, below).clamp(-below.can_give(), above.can_give())
 }
 
 /// Thins `packed` into `out` with rule `R`, never deleting a border pixel if `FROZEN`.
@@ -569,7 +636,7 @@ fn run<R: Rule, const FROZEN: bool>(
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
     // The work follows the foreground, so bands of equal foreground start the workers equally
-    // busy; rows then move from the busier to the idler neighbour as the work concentrates.
+    // busy; rows then move to where the work is as it concentrates.
     let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers, MIN_BAND_TILE_ROWS);
     let last = ranges.len() - 1;
@@ -579,9 +646,11 @@ fn run<R: Rule, const FROZEN: bool>(
     let per_exchange = if last > 0 { ITERATIONS_PER_EXCHANGE } else { 1 };
 
     let image = &packed.tiles;
+    // (A lone band shows nobody any rows.)
+    let shown = if last > 0 { stride } else { 0 };
     let reports: Vec<[Report; 2]> = ranges
         .iter()
-        .map(|_| [Report::new(stride), Report::new(stride)])
+        .map(|_| [Report::new(shown, tile_rows), Report::new(shown, tile_rows)])
         .collect();
 
     parallel::spmd(ranges.len(), |w, barrier| {
@@ -612,13 +681,23 @@ fn run<R: Rule, const FROZEN: bool>(
             if (0..todo).any(|j| loads.iter().all(|load| load.deleted[j] == 0)) {
                 break;
             }
+            // Per seam, the rows the band above gives the band below. Every worker knows them
+            // all, so all meet again if any rows change hands, once the givers have shown them.
+            let moves = |seam: usize| row_moves(&loads[seam], &loads[seam + 1], balance);
+            let (above, below) = (
+                if w > 0 { moves(w - 1) } else { 0 },
+                if w < last { moves(w) } else { 0 },
+            );
+            if (0..last).any(|seam| moves(seam) != 0) {
+                band.hand_over(&reports[w][slot], Side::Above, -above);
+                band.hand_over(&reports[w][slot], Side::Below, below);
+                barrier.wait();
+            }
             if w > 0 {
-                let moves = row_moves(&loads[w - 1], &loads[w], balance);
-                band.take_edge(Side::Above, reports[w - 1][slot].edges(Side::Below), moves);
+                band.take_edge(Side::Above, reports[w - 1][slot].edges(Side::Below), above);
             }
             if w < last {
-                let moves = row_moves(&loads[w], &loads[w + 1], balance);
-                band.take_edge(Side::Below, reports[w + 1][slot].edges(Side::Above), -moves);
+                band.take_edge(Side::Below, reports[w + 1][slot].edges(Side::Above), -below);
             }
             period += 1;
         }
@@ -644,6 +723,9 @@ struct Band {
     tiles: Vec<u64>,
     /// Per sub-iteration, per row, the tiles to judge.
     dirty: [Vec<Mask>; 2],
+    /// Per row, the tiles judged since the last report, counted if the band has a neighbour.
+    work: Vec<u32>,
+    faces_any: bool,
     /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
@@ -651,7 +733,7 @@ struct Band {
     epoch: u32,
     stamps: Vec<u32>,
     /// Per report slot and side, per edge row: the row it holds and the epoch it was written at.
-    sent: [[[(usize, u32); EDGE_ROWS]; 2]; 2],
+    sent: [[[(usize, u32); SHOWN_ROWS]; 2]; 2],
 }
 
 impl Band {
@@ -678,11 +760,13 @@ impl Band {
             groups,
             tiles: copy,
             dirty: [vec![groups.all; n], vec![groups.all; n]],
+            work: vec![0; n],
+            faces_any: halo_above || halo_below,
             judged: Vec::with_capacity(groups.stride),
             pending: Vec::with_capacity(groups.stride),
             epoch: 1,
             stamps: vec![0; n],
-            sent: [[[(usize::MAX, 0); EDGE_ROWS]; 2]; 2],
+            sent: [[[(usize::MAX, 0); SHOWN_ROWS]; 2]; 2],
         }
     }
 
@@ -703,9 +787,9 @@ impl Band {
         &mut self.tiles[r * s..(r + 1) * s]
     }
 
-    /// Publishes the period's deletions and time, and the own rows the neighbours may need (a
-    /// band with a neighbour has at least [`MIN_BAND_TILE_ROWS`] rows) into `report`, the one of
-    /// parity `slot`. A row that slot holds already, unchanged since, is not copied again.
+    /// Publishes the period's deletions, work and time, and the [`SHOWN_ROWS`] own rows at each
+    /// end that face a neighbour, into `report`, the one of parity `slot`. A row that slot holds
+    /// already, unchanged since, is not copied again.
     fn report(
         &mut self,
         report: &Report,
@@ -718,15 +802,18 @@ impl Band {
         }
         report.nanos.store(nanos, Relaxed);
         report.rows.store(self.own.len(), Relaxed);
+        if self.faces_any {
+            for (to, &work) in report.work.iter().zip(&self.work[self.own.clone()]) {
+                to.store(work, Relaxed);
+            }
+            self.work.fill(0);
+        }
         for side in [Side::Above, Side::Below] {
             if !self.faces(side) {
                 continue;
             }
-            for (p, edge) in report.edges(side).iter().enumerate() {
-                let r = match side {
-                    Side::Above => self.own.start + p,
-                    Side::Below => self.own.end - 1 - p,
-                };
+            for (p, edge) in report.edges(side)[..SHOWN_ROWS].iter().enumerate() {
+                let r = self.inward(side, p);
                 edge.changed.store(self.stamps[r] == self.epoch, Relaxed);
                 let sent = &mut self.sent[slot][side as usize][p];
                 if sent.0 != r || self.stamps[r] > sent.1 {
@@ -740,6 +827,37 @@ impl Band {
         self.epoch += 1;
     }
 
+    /// Own row `p` from the band's `side`, its own row at that end for 0.
+    fn inward(&self, side: Side, p: usize) -> usize {
+        match side {
+            Side::Above => self.own.start + p,
+            Side::Below => self.own.end - 1 - p,
+        }
+    }
+
+    /// Shows the neighbour at `side`, in `report` (this exchange's), the rest of the rows it
+    /// takes over when the band gives it `given` rows, and the marks of all it takes over. (A
+    /// band keeps at least [`MIN_BAND_TILE_ROWS`] rows, so it has them: see [`Load::can_give`].)
+    fn hand_over(&self, report: &Report, side: Side, given: isize) {
+        let Ok(given @ 1..) = usize::try_from(given) else {
+            return;
+        };
+        let edge = &report.edges(side)[..given + SHOWN_ROWS];
+        for (p, row) in edge.iter().enumerate() {
+            let r = self.inward(side, p);
+            if p >= SHOWN_ROWS {
+                for (to, &tile) in row.tiles.iter().zip(self.row(r)) {
+                    to.store(tile, Relaxed);
+                }
+            }
+            for (to, marks) in row.dirty.iter().zip(&self.dirty) {
+                for (to, &word) in to.iter().zip(&marks[r].0) {
+                    to.store(word, Relaxed);
+                }
+            }
+        }
+    }
+
     /// Row `p` from the band's `side`: its own row at that end for 0, then the halo rows, then
     /// the frozen row.
     fn outward(&self, side: Side, p: usize) -> usize {
@@ -749,9 +867,16 @@ impl Band {
         }
     }
 
-    /// Takes the true rows of the neighbour at `side` from its report's `edge` rows, after
-    /// `gained` rows (see [`row_moves`]: 1, 0 or -1) changed hands at that end.
+    /// Takes the true rows of the neighbour at `side` from its report's `edge` rows (its own rows
+    /// from the seam on), after `gained` rows (see [`row_moves`]) changed hands at that end (the
+    /// neighbour handed them over, [`Band::hand_over`]).
     fn take_edge(&mut self, side: Side, edge: &[EdgeRow; EDGE_ROWS], gained: isize) {
+        let old = self.own.clone();
+        // Edge row `j`'s row: the `j`th beyond the seam as it was.
+        let beyond = |j: usize| match side {
+            Side::Above => old.start - 1 - j,
+            Side::Below => old.end + j,
+        };
         let (own, swept) = match side {
             Side::Above => (&mut self.own.start, &mut self.swept.start),
             Side::Below => (&mut self.own.end, &mut self.swept.end),
@@ -763,37 +888,38 @@ impl Band {
         grow(own);
         grow(swept);
         let groups = self.groups;
-        if gained == 1 {
-            // The edge rows fill the gained row, the halo and the frozen row. The gained row's
-            // and the halo rows' marks were the other band's, or the frozen row's.
-            for (p, truth) in edge.iter().enumerate() {
-                let r = self.outward(side, p);
+        if let Ok(gained @ 1..) = usize::try_from(gained) {
+            // The edge rows fill the gained rows, the halo and the frozen row. The neighbour swept
+            // the gained and the halo rows as its own, exact rows, and the rows around them are
+            // now the true ones here too, so its marks hold for them.
+            for (j, truth) in edge[..gained + HALO_TILE_ROWS + 1].iter().enumerate() {
+                let r = beyond(j);
                 for (tile, true_tile) in self.row_mut(r).iter_mut().zip(&truth.tiles) {
                     *tile = true_tile.load(Relaxed);
                 }
-                if p <= HALO_TILE_ROWS {
-                    for dirty in &mut self.dirty {
-                        dirty[r] = groups.all;
-                    }
+                for (dirty, marks) in self.dirty.iter_mut().zip(&truth.dirty) {
+                    dirty[r] = Mask(std::array::from_fn(|i| marks[i].load(Relaxed)));
+                }
+                // A gained row may be one the band reported before it gave it away: the report
+                // slot that still holds that copy must not pass for current.
+                if j < gained {
+                    self.stamps[r] = self.epoch;
                 }
             }
-            // The gained row may be one the band reported before it gave it away: the report
-            // slot that still holds that copy must not pass for current.
-            let gained_row = self.outward(side, 0);
-            self.stamps[gained_row] = self.epoch;
             return;
         }
         // Otherwise the halo rows' marks hold for the rows as they were, so a halo tile is judged
         // again if a tile of its 3x3 block changed. (The own rows need no marks: the halo's pixel
         // row next to them was exact.)
-        // The edge rows fill the rows from the first halo row on, or, after a row was given,
-        // from the second (the first is the old own row, exact).
+        // The edge rows fill the halo and frozen rows beyond the old seam; those before it, after
+        // rows were given, are old own rows, exact.
         // A row that neither band changed in the period was exact after the last exchange and
         // still is (the halo rows and the frozen row are the neighbour's rows of the same index).
-        let first = usize::try_from(1 - gained).expect("at most one row changes hands");
+        let given = gained.unsigned_abs();
         let mut changed = Mask::default();
-        for (p, truth) in (first..).zip(&edge[..EDGE_ROWS - first]) {
-            let r = self.outward(side, p);
+        let rows_beyond = (HALO_TILE_ROWS + 1).saturating_sub(given);
+        for (j, truth) in edge[..rows_beyond].iter().enumerate() {
+            let r = beyond(j);
             let swept_here = self.stamps[r] + 1 >= self.epoch;
             if !swept_here && !truth.changed.load(Relaxed) {
                 continue;
@@ -857,6 +983,9 @@ impl Band {
                         groups.tiles(b).for_each(&mut judge);
                     }
                 });
+                if self.faces_any {
+                    self.work[r] += todo.count();
+                }
             }
             if r > self.swept.start {
                 self.apply_pending(r - 1);
@@ -1060,7 +1189,7 @@ mod tests {
         };
         let iterations = Some(ITERATIONS_PER_EXCHANGE as u32);
         let out = RowsOut::of_image(&mut whole);
-        parallel::run(1, || run::<R, false>(&packed, iterations, busier, &out));
+        parallel::run(1, || run::<R, false>(&packed, iterations, even_times, &out));
         let pixels = |img: &BinaryImage| -> Vec<u8> {
             (8 * own.start..8 * own.end)
                 .flat_map(|y| img.row(y).to_vec())
@@ -1109,14 +1238,20 @@ mod tests {
         band.pending.clear();
     }
 
-    /// Two bands either side of tile row 5 of a random image, and their two report slots each.
+    /// Two bands either side of tile row 10 of a random image, and their two report slots each.
     fn two_bands() -> (Band, Band, [[Report; 2]; 2]) {
-        let packed = Packed::from_image(&random_image(&mut test_rng(4), 80, 40, 8));
+        let packed = Packed::from_image(&random_image(&mut test_rng(4), 160, 40, 8));
         let groups = Groups::new(packed.stride);
-        let report = || [Report::new(packed.stride), Report::new(packed.stride)];
+        let tile_rows = packed.counts.len();
+        let report = || {
+            [
+                Report::new(packed.stride, tile_rows),
+                Report::new(packed.stride, tile_rows),
+            ]
+        };
         (
-            Band::new(&packed.tiles, 0..5, false, true, groups),
-            Band::new(&packed.tiles, 5..10, true, false, groups),
+            Band::new(&packed.tiles, 0..10, false, true, groups),
+            Band::new(&packed.tiles, 10..20, true, false, groups),
             [report(), report()],
         )
     }
@@ -1132,13 +1267,16 @@ mod tests {
         let slot = period % 2;
         above.report(&reports[0][slot], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
         below.report(&reports[1][slot], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
+        above.hand_over(&reports[0][slot], Side::Below, moves);
+        below.hand_over(&reports[1][slot], Side::Above, -moves);
         above.take_edge(Side::Below, reports[1][slot].edges(Side::Above), -moves);
         below.take_edge(Side::Above, reports[0][slot].edges(Side::Below), moves);
         let seam = below.own.start;
-        for r in [seam - 2, seam - 1] {
+        assert_eq!(above.own.end, seam);
+        for r in seam - HALO_TILE_ROWS - 1..seam {
             assert_eq!(below.row(r), above.row(r), "period {period}, row {r} below");
         }
-        for r in [seam, seam + 1] {
+        for r in seam..seam + HALO_TILE_ROWS + 1 {
             assert_eq!(above.row(r), below.row(r), "period {period}, row {r} above");
         }
     }
@@ -1171,20 +1309,24 @@ mod tests {
     /// that holds the band's copy from before it gave the row away is stale.
     #[test]
     fn a_row_taken_back_is_reported_again() {
-        let (mut above, mut below, reports) = two_bands();
-        let row = below.own.start;
-        // `below` reports `row` into slot 0, then gives it to `above`, which changes it and
-        // gives it back; then `above` changes its halo copy of it, so it reads slot 0 again.
-        exchange([&mut above, &mut below], &reports, 0, -1);
-        erase_one(&mut above, row);
-        exchange([&mut above, &mut below], &reports, 1, 1);
-        erase_one(&mut above, row);
-        exchange([&mut above, &mut below], &reports, 2, 0);
+        for moved in [1, 2, MAX_ROW_MOVE] {
+            let (mut above, mut below, reports) = two_bands();
+            // `below` reports its first rows into slot 0, then gives them to `above`, which
+            // changes the first of them and gives them back; then `above` changes its halo copy
+            // of it, so it reads slot 0 again.
+            let row = below.own.start;
+            exchange([&mut above, &mut below], &reports, 0, -(moved as isize));
+            erase_one(&mut above, row);
+            exchange([&mut above, &mut below], &reports, 1, moved as isize);
+            erase_one(&mut above, row);
+            exchange([&mut above, &mut below], &reports, 2, 0);
+        }
     }
 
-    /// Moves rows in either direction at most exchanges, whatever the timing.
+    /// Moves up to [`MAX_ROW_MOVE`] rows either way at most exchanges, whatever the work.
     fn shuffled(above: &Load, below: &Load) -> isize {
-        [1, -1, 0, 1, -1][(above.deleted[0] + 3 * below.deleted[1] + above.rows) % 5]
+        let choice = above.deleted[0] + 3 * below.deleted[1] + above.rows();
+        [1, -1, 0, 3, -2, 8, -8][choice % 7]
     }
 
     /// Several bands exchange rows only every few iterations, and move rows between them: stopped
@@ -1239,11 +1381,12 @@ mod tests {
                         });
                         got
                     };
-                    let serial = thinned(1, busier);
+                    let serial = thinned(1, even_times);
                     for threads in [2, 3, 4] {
-                        for (name, balance) in
-                            [("busier", busier as Balance), ("shuffled", shuffled)]
-                        {
+                        for (name, balance) in [
+                            ("even times", even_times as Balance),
+                            ("shuffled", shuffled),
+                        ] {
                             assert!(
                                 thinned(threads, balance) == serial,
                                 "image {i}, {method:?}, {max_iter:?} iterations, {threads} threads, {name}"
