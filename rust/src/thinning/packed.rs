@@ -36,6 +36,7 @@ use std::marker::PhantomData;
 use std::mem::MaybeUninit;
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering::Relaxed};
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use ndarray::{Array2, ArrayView2};
@@ -246,8 +247,8 @@ fn unpack_row(tiles: &[u64], y8: usize, dst: &mut [u8]) {
     }
 }
 
-/// The pixel rows of a thinning's result, which each band writes for its own tile rows when it
-/// is done: one pass over the result, shared out as the thinning's work was.
+/// The pixel rows of a thinning's result, which the workers write in even shares when the bands
+/// are done: one pass over the result, shared out.
 struct RowsOut<'a> {
     /// Pixel `(y, x)` is byte `y * stride + x` from here, as 0 or 1.
     first: *mut u8,
@@ -290,13 +291,12 @@ impl<'a> RowsOut<'a> {
     /// Writes the pixels of the padded tile rows `own` from `tiles`, a padded tiled image.
     ///
     /// # Safety
-    /// No other thread writes the same tile rows meanwhile. (The bands' own rows partition the
-    /// image's tile rows at every exchange, and so when the bands are done.)
+    /// No other thread writes the same tile rows meanwhile.
     unsafe fn write(&self, own: Range<usize>, tiles: &[u64], tile_stride: usize) {
         for r in own {
             let row = &tiles[r * tile_stride..(r + 1) * tile_stride];
             for y in 8 * (r - 1)..(8 * r).min(self.rows) {
-                // SAFETY: row `y` lies in the buffer, and only this band writes it (above).
+                // SAFETY: row `y` lies in the buffer, and only this thread writes it (above).
                 let dst = unsafe {
                     std::slice::from_raw_parts_mut(self.first.add(y * self.stride), self.cols)
                 };
@@ -653,6 +653,7 @@ fn run<R: Rule, const FROZEN: bool>(
         .map(|_| [Report::new(shown, tile_rows), Report::new(shown, tile_rows)])
         .collect();
 
+    let done: Vec<OnceLock<Band>> = ranges.iter().map(|_| OnceLock::new()).collect();
     parallel::spmd(ranges.len(), |w, barrier| {
         let mut band = Band::new(image, ranges[w].clone(), w > 0, w < last, groups);
         let (mut iterations, mut period) = (0, 0);
@@ -665,9 +666,14 @@ fn run<R: Rule, const FROZEN: bool>(
             }
             let start = Instant::now();
             let mut deleted = [0; ITERATIONS_PER_EXCHANGE];
-            for gone in &mut deleted[..todo] {
-                *gone = band.sweep::<FROZEN>(0, R::first, border.as_ref())
-                    + band.sweep::<FROZEN>(1, R::second, border.as_ref());
+            for (j, gone) in deleted[..todo].iter_mut().enumerate() {
+                // The balance needs to know where the work lies, and one iteration a period
+                // shows it (counting in every one cost a lone band 1.5 %).
+                *gone = if last > 0 && j + 1 == todo {
+                    band.iterate::<R, FROZEN, true>(border.as_ref())
+                } else {
+                    band.iterate::<R, FROZEN, false>(border.as_ref())
+                };
             }
             let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
             let slot = period % 2;
@@ -701,8 +707,18 @@ fn run<R: Rule, const FROZEN: bool>(
             }
             period += 1;
         }
-        // SAFETY: every band writes only its own rows.
-        unsafe { out.write(band.own.clone(), &band.tiles, stride) };
+        // Rows move, so the bands end up of any size: the result's rows are written in even
+        // shares, each from the band that owns it, once all are done.
+        done[w].get_or_init(|| band);
+        barrier.wait();
+        let workers = ranges.len();
+        let share = 1 + tile_rows * w / workers..1 + tile_rows * (w + 1) / workers;
+        for band in &done {
+            let band = band.get().expect("every band is done after the barrier");
+            let rows = band.own.start.max(share.start)..band.own.end.min(share.end);
+            // SAFETY: the shares partition the image's tile rows, one to each worker.
+            unsafe { out.write(rows, &band.tiles, stride) };
+        }
     });
 }
 
@@ -723,9 +739,8 @@ struct Band {
     tiles: Vec<u64>,
     /// Per sub-iteration, per row, the tiles to judge.
     dirty: [Vec<Mask>; 2],
-    /// Per row, the tiles judged since the last report, counted if the band has a neighbour.
+    /// Per row, the tiles judged in the sweeps that count them since the last report.
     work: Vec<u32>,
-    faces_any: bool,
     /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
@@ -761,7 +776,6 @@ impl Band {
             tiles: copy,
             dirty: [vec![groups.all; n], vec![groups.all; n]],
             work: vec![0; n],
-            faces_any: halo_above || halo_below,
             judged: Vec::with_capacity(groups.stride),
             pending: Vec::with_capacity(groups.stride),
             epoch: 1,
@@ -802,7 +816,7 @@ impl Band {
         }
         report.nanos.store(nanos, Relaxed);
         report.rows.store(self.own.len(), Relaxed);
-        if self.faces_any {
+        if self.faces(Side::Above) || self.faces(Side::Below) {
             for (to, &work) in report.work.iter().zip(&self.work[self.own.clone()]) {
                 to.store(work, Relaxed);
             }
@@ -940,10 +954,20 @@ impl Band {
         }
     }
 
+    /// One iteration of rule `R`: its two sub-iterations ([`Band::sweep`]).
+    fn iterate<R: Rule, const FROZEN: bool, const COUNT: bool>(
+        &mut self,
+        border: Option<&Border>,
+    ) -> usize {
+        self.sweep::<FROZEN, COUNT>(0, R::first, border)
+            + self.sweep::<FROZEN, COUNT>(1, R::second, border)
+    }
+
     /// One sub-iteration over the swept rows: judges the dirty tiles of every row against the
     /// rows as the sub-iteration found them, deletes, and marks the tiles each deletion reaches
-    /// dirty. Returns the number of pixels deleted from the own rows.
-    fn sweep<const FROZEN: bool>(
+    /// dirty. Returns the number of pixels deleted from the own rows; adds the tiles judged to
+    /// the rows' work if `COUNT`.
+    fn sweep<const FROZEN: bool, const COUNT: bool>(
         &mut self,
         sub: usize,
         rule: impl Fn(Neighbours) -> u64,
@@ -983,7 +1007,7 @@ impl Band {
                         groups.tiles(b).for_each(&mut judge);
                     }
                 });
-                if self.faces_any {
+                if COUNT {
                     self.work[r] += todo.count();
                 }
             }
@@ -1178,9 +1202,9 @@ mod tests {
         );
         for _ in 0..ITERATIONS_PER_EXCHANGE {
             scramble(&mut band);
-            band.sweep::<false>(0, R::first, None);
+            band.sweep::<false, false>(0, R::first, None);
             scramble(&mut band);
-            band.sweep::<false>(1, R::second, None);
+            band.sweep::<false, false>(1, R::second, None);
         }
         let (mut alone, mut whole) = (image.clone(), image.clone());
         // SAFETY: one thread writes.
