@@ -78,14 +78,6 @@ FAST_WARMUP_MS = 30.0
 #: machine's speed reaches every count alike (single calls alternating between counts would not
 #: do: the first calls after a switch are the slow ones above).
 PASSES = 5
-#: Seconds of untimed calls at the highest thread count before each pass. The baselines between
-#: the passes are mostly single-threaded (scikit-image) and leave the second vCPU idle for
-#: seconds, and after such a spell this VM runs two-thread calls slower for 1 to 3 s, whatever
-#: the warm-up of each block (session 21: `skeletonize` on the 80 % mask at 2 threads took 3.8
-#: ms per call for 2.5 s after 2 s of `cv2.ximgproc.thinning`, and 3.0 ms for 1 s after 2 s of
-#: `skimage.morphology.thin`, then 2.3 ms, its time in a busy loop; one-thread calls were not
-#: slowed). A frame loop keeps both vCPUs busy and never sees this. None with ``--quick``.
-PASS_SETTLE_S = 3.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,8 +194,6 @@ class Spread:
 
     threads: tuple[int, ...]
     repeats: int
-    #: Untimed seconds before each pass (:data:`PASS_SETTLE_S`).
-    settle_s: float
     #: Per case: its prepared call per thread count, and its pooled timings.
     cases: dict[Any, tuple[Callable[[int], Thunk], dict[int, Timing]]] = field(default_factory=dict)
     #: Per case timed in alternation: the two prepared calls per thread count, their timings.
@@ -230,22 +220,9 @@ class Spread:
         self.pairs[key] = (fast, timings)
         return timings
 
-    def settle(self) -> None:
-        """Calls the first case at the highest thread count, untimed, for :attr:`settle_s`."""
-        count = max(self.threads)
-        if count == 1 or not self.cases or self.settle_s <= 0:
-            return
-        fast, _ = next(iter(self.cases.values()))
-        call = fast(count)
-        end = time.perf_counter() + self.settle_s
-        while time.perf_counter() < end:
-            call()
-
     def run_pass(self, turn: int) -> None:
-        """Pass ``turn``: its share of the calls of every case, in the order they were added,
-        after :meth:`settle`."""
+        """Pass ``turn``: its share of the calls of every case, in the order they were added."""
         calls = share(self.repeats, self.passes, turn)
-        self.settle()
         started = time.perf_counter()
         for fast, timings in self.cases.values():
             for count, part in thread_counts_ms(fast, self.threads, calls, turn).items():
@@ -486,11 +463,6 @@ class Options:
     table5: bool
     scaling: bool
 
-    @property
-    def settle_s(self) -> float:
-        """Untimed seconds before each pass: :data:`PASS_SETTLE_S`, none with ``--quick``."""
-        return 0.0 if self.quick else PASS_SETTLE_S
-
     def as_json(self) -> dict[str, Any]:
         """The options, JSON-ready."""
         return {
@@ -502,19 +474,7 @@ class Options:
             "reported": self.reported,
             "seed": self.seed,
             "quick": self.quick,
-            "pass_settle_s": self.settle_s,
         }
-
-
-def settle_note(options: Options) -> str:
-    """The report's sentence on :data:`PASS_SETTLE_S`, if the passes settled."""
-    if options.settle_s <= 0 or max(options.threads) == 1:
-        return ""
-    return (
-        f" Each pass started after {options.settle_s:.0f} s of untimed calls at"
-        f" {max(options.threads)} threads: the baselines between the passes leave the second vCPU"
-        " idle for seconds, and two-thread calls run slower for 1 to 3 s after."
-    )
 
 
 def table5_scenes(options: Options) -> list[Scene]:
@@ -554,7 +514,7 @@ def run_table5(options: Options) -> list[SceneResult]:
     :data:`PASSES` passes over all masks spread between them."""
     scenes = table5_scenes(options)
     skips = [quick_skips(scene, options) for scene in scenes]
-    spread = Spread(options.threads, options.repeats, options.settle_s)
+    spread = Spread(options.threads, options.repeats)
     fast: list[dict[str, dict[int, Timing]]] = []
     pairs = []
     for index, (scene, skip) in enumerate(zip(scenes, skips, strict=True), 1):
@@ -624,7 +584,7 @@ class ScalingPoint:
 def run_scaling(options: Options) -> list[ScalingPoint]:
     """``filter_mask`` and ``skeletonize`` on growing frames of the same kind of tree."""
     points = []
-    spread = Spread(options.threads, options.repeats, options.settle_s)
+    spread = Spread(options.threads, options.repeats)
     for index, (rows, cols) in enumerate(SCALING_SIZES, 1):
         mask = synthetic.branch_scene(
             rows, cols, SCALING_BRANCHES, SCALING_FOREGROUND, options.seed
@@ -948,9 +908,7 @@ def write_table5_report(
         f" {options.slow_repeats} for the baselines, wall clock around the Python call, garbage"
         f" collector paused. branchfilter's calls were spread over the run in {PASSES} passes"
         " over all masks, between the baselines' calls, so that a slow spell of the machine of"
-        " a few seconds reaches a fifth of a case's calls, not all of them."
-        + settle_note(options)
-        + " In each pass the"
+        " a few seconds reaches a fifth of a case's calls, not all of them. In each pass the"
         " thread counts took turns in a block of calls each (the order reversed every other"
         f" pass), every block after {FAST_WARMUP_MS:.0f} ms of untimed calls (its worker pools"
         " are per thread count, and an idled worker's vCPU can stay slow for a while), so that"
@@ -1023,8 +981,7 @@ def write_scaling_report(
         f" filter and scikit-image at every size first; medians of {options.repeats} calls, in"
         f" {PASSES} passes over all sizes, the thread counts taking turns in a block each per"
         " pass."
-        + settle_note(options)
-        + " An exponent of 1 is linear growth in the pixel count, above 1 worse than linear; below"
+        " An exponent of 1 is linear growth in the pixel count, above 1 worse than linear; below"
         " 1 on small frames is fixed per-call overhead."
     )
     body = f"{tables}\n\n## Growth\n\n{fits}\n\n{note}"

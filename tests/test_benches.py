@@ -63,7 +63,7 @@ def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
     table5 = _table5(monkeypatch)
     monkeypatch.setattr(table5, "FAST_WARMUP_MS", 0.0)
     calls: list[int] = []
-    spread = table5.Spread((1, 2), 7, settle_s=0.0)
+    spread = table5.Spread((1, 2), 7)
     timings = spread.add("case", lambda count: lambda: calls.append(count))
     assert spread.passes == table5.PASSES == 5
     for turn in range(spread.passes):
@@ -73,28 +73,6 @@ def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
     # other pass, so that a pass's first block joins the pass before it.
     runs = [(count, len(list(run))) for count, run in itertools.groupby(calls)]
     assert runs == [(1, 2), (2, 2 + 2), (1, 2 + 1), (2, 1 + 1), (1, 1 + 1), (2, 1)]
-
-
-def test_a_pass_starts_with_untimed_calls_at_the_highest_thread_count(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    table5 = _table5(monkeypatch)
-    monkeypatch.setattr(table5, "FAST_WARMUP_MS", 0.0)
-    calls: list[tuple[int, float]] = []
-    spread = table5.Spread((1, 2), 2, settle_s=0.05)
-    timings = spread.add("case", lambda count: lambda: calls.append((count, time.perf_counter())))
-    spread.run_pass(0)
-    # The settling calls at 2 threads, then the pass's timed block at 1 thread first.
-    first_timed = next(i for i, (count, _) in enumerate(calls) if count == 1)
-    assert first_timed >= 2 and all(count == 2 for count, _ in calls[:first_timed])
-    assert calls[first_timed][1] - calls[0][1] >= 0.05
-    assert [len(timings[count].samples) for count in (1, 2)] == [1, 1]
-    # One thread count alone has no idle vCPU to wake.
-    calls.clear()
-    alone = table5.Spread((1,), 2, settle_s=0.05)
-    alone.add("case", lambda count: lambda: calls.append((count, time.perf_counter())))
-    alone.run_pass(0)
-    assert len(calls) == 1
 
 
 def test_warm_up_lasts_its_milliseconds(monkeypatch: pytest.MonkeyPatch) -> None:
