@@ -288,12 +288,12 @@ impl<'a> RowsOut<'a> {
         }
     }
 
-    /// Writes the pixels of the padded tile rows `own` from `tiles`, a padded tiled image.
+    /// Writes the pixels of the padded tile rows `rows` from `tiles`, a padded tiled image.
     ///
     /// # Safety
     /// No other thread writes the same tile rows meanwhile.
-    unsafe fn write(&self, own: Range<usize>, tiles: &[u64], tile_stride: usize) {
-        for r in own {
+    unsafe fn write(&self, rows: Range<usize>, tiles: &[u64], tile_stride: usize) {
+        for r in rows {
             let row = &tiles[r * tile_stride..(r + 1) * tile_stride];
             for y in 8 * (r - 1)..(8 * r).min(self.rows) {
                 // SAFETY: row `y` lies in the buffer, and only this thread writes it (above).
@@ -668,7 +668,7 @@ fn run<R: Rule, const FROZEN: bool>(
             let mut deleted = [0; ITERATIONS_PER_EXCHANGE];
             for (j, gone) in deleted[..todo].iter_mut().enumerate() {
                 // The balance needs to know where the work lies, and one iteration a period
-                // shows it (counting in every one cost a lone band 1.5 %).
+                // shows it (counting in every sweep made the sweeps 1.5 % slower).
                 *gone = if last > 0 && j + 1 == todo {
                     band.iterate::<R, FROZEN, true>(border.as_ref())
                 } else {
@@ -906,7 +906,7 @@ impl Band {
             // The edge rows fill the gained rows, the halo and the frozen row. The neighbour swept
             // the gained and the halo rows as its own, exact rows, and the rows around them are
             // now the true ones here too, so its marks hold for them.
-            for (j, truth) in edge[..gained + HALO_TILE_ROWS + 1].iter().enumerate() {
+            for (j, truth) in edge[..gained + SHOWN_ROWS].iter().enumerate() {
                 let r = beyond(j);
                 for (tile, true_tile) in self.row_mut(r).iter_mut().zip(&truth.tiles) {
                     *tile = true_tile.load(Relaxed);
@@ -931,7 +931,7 @@ impl Band {
         // still is (the halo rows and the frozen row are the neighbour's rows of the same index).
         let given = gained.unsigned_abs();
         let mut changed = Mask::default();
-        let rows_beyond = (HALO_TILE_ROWS + 1).saturating_sub(given);
+        let rows_beyond = SHOWN_ROWS.saturating_sub(given);
         for (j, truth) in edge[..rows_beyond].iter().enumerate() {
             let r = beyond(j);
             let swept_here = self.stamps[r] + 1 >= self.epoch;
@@ -1297,10 +1297,10 @@ mod tests {
         below.take_edge(Side::Above, reports[0][slot].edges(Side::Below), moves);
         let seam = below.own.start;
         assert_eq!(above.own.end, seam);
-        for r in seam - HALO_TILE_ROWS - 1..seam {
+        for r in seam - SHOWN_ROWS..seam {
             assert_eq!(below.row(r), above.row(r), "period {period}, row {r} below");
         }
-        for r in seam..seam + HALO_TILE_ROWS + 1 {
+        for r in seam..seam + SHOWN_ROWS {
             assert_eq!(above.row(r), below.row(r), "period {period}, row {r} above");
         }
     }
