@@ -29,7 +29,7 @@
 //!   the period's times, if each row took the band's time in proportion to the tiles judged in
 //!   it (a row's work changes little from one period to the next: a contour moves four pixels).
 //!   The giver shows the rows, with their dirty marks, after a second barrier that only periods
-//!   with moves take, so the reports carry just the halo rows otherwise.
+//!   with moves take, so the reports carry just the halo and frozen rows otherwise.
 
 use std::borrow::Cow;
 use std::marker::PhantomData;
@@ -491,7 +491,7 @@ const _: () = assert!(MIN_BAND_TILE_ROWS >= SHOWN_ROWS);
 struct Load<'a> {
     /// Pixels deleted from the band's own rows in each iteration of the period.
     deleted: [usize; ITERATIONS_PER_EXCHANGE],
-    /// Per own row, top first: the tiles judged in the period.
+    /// Per own row, top first: the tiles judged in the period's counted iteration.
     work: &'a [AtomicU32],
     /// Time the band's sweeps took.
     nanos: u64,
@@ -689,12 +689,12 @@ fn run<R: Rule, const FROZEN: bool>(
             }
             // Per seam, the rows the band above gives the band below. Every worker knows them
             // all, so all meet again if any rows change hands, once the givers have shown them.
-            let moves = |seam: usize| row_moves(&loads[seam], &loads[seam + 1], balance);
-            let (above, below) = (
-                if w > 0 { moves(w - 1) } else { 0 },
-                if w < last { moves(w) } else { 0 },
-            );
-            if (0..last).any(|seam| moves(seam) != 0) {
+            let moves: Vec<isize> = (0..last)
+                .map(|seam| row_moves(&loads[seam], &loads[seam + 1], balance))
+                .collect();
+            let above = if w > 0 { moves[w - 1] } else { 0 };
+            let below = if w < last { moves[w] } else { 0 };
+            if moves.iter().any(|&m| m != 0) {
                 band.hand_over(&reports[w][slot], Side::Above, -above);
                 band.hand_over(&reports[w][slot], Side::Below, below);
                 barrier.wait();
@@ -711,8 +711,8 @@ fn run<R: Rule, const FROZEN: bool>(
         // shares, each from the band that owns it, once all are done.
         done[w].get_or_init(|| band);
         barrier.wait();
-        let workers = ranges.len();
-        let share = 1 + tile_rows * w / workers..1 + tile_rows * (w + 1) / workers;
+        let bands = ranges.len();
+        let share = 1 + tile_rows * w / bands..1 + tile_rows * (w + 1) / bands;
         for band in &done {
             let band = band.get().expect("every band is done after the barrier");
             let rows = band.own.start.max(share.start)..band.own.end.min(share.end);
