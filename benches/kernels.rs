@@ -39,7 +39,8 @@ fn at_threads(
 }
 
 fn table5(c: &mut Criterion) {
-    let params = FilterParams::default();
+    // Table 5 times the paper's filter.
+    let params = FilterParams::paper();
     let mut group = group(c, "table5_720x1280", 720 * 1280);
     for (&(density, branches), &reported) in TABLE5.iter().zip(&TABLE5_REPORTED) {
         let mask = branch_scene(720, 1280, branches, density, 0);

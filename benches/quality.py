@@ -64,7 +64,7 @@ FORK_ANGLE = (0.45, 1.0)
 RAGGEDNESS = 0.2
 #: Filter configurations compared: label -> parameters (``clearance`` filled in from --clearance).
 RULES: dict[str, dict[str, Any]] = {
-    "columns (paper)": {},
+    "columns (paper)": {"preset": "paper"},
     "clearance": {"overlap_rule": "clearance", "junction_source": "skeleton"},
     "clearance, pruned junctions": {"overlap_rule": "clearance", "junction_source": "pruned"},
 }

@@ -298,16 +298,16 @@ class Kernel:
     quick_max_share: float = 1.0
 
 
-#: Medial clearance (``shared/spec/clearance-rule.md``) as issue 7's goals measure it.
+#: Medial clearance (``docs/clearance.md``) with the junctions of the pruned skeleton.
 CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
 
 KERNELS = (
     Kernel(
         "filter_mask",
-        "branchfilter.reference.filter_mask",
-        "branchfilter.filter_mask",
-        lambda mask: partial(reference.filter_mask, mask),
-        lambda mask, threads: partial(bf.filter_mask, mask, threads=threads),
+        "branchfilter.reference.filter_mask(preset=\"paper\")",
+        "branchfilter.filter_mask(preset=\"paper\")",
+        lambda mask: partial(reference.filter_mask, mask, preset="paper"),
+        lambda mask, threads: partial(bf.filter_mask, mask, threads=threads, preset="paper"),
         compare_filters,
     ),
     Kernel(
@@ -564,7 +564,7 @@ def run_table5(options: Options) -> list[SceneResult]:
             log(f"  {kernel.key:<19} branchfilter {timings}; baseline {fmt_ms(baseline.ms)} ms")
         costs = ", ".join(f"{added_ms(p):+.2f} ms @{count}" for count, p in pair.items())
         log(f"  clearance, alternating with the default: {costs}")
-        stats = bf.filter_mask(scene.mask, threads=options.threads[0]).stats
+        stats = bf.filter_mask(scene.mask, threads=options.threads[0], preset="paper").stats
         results.append(SceneResult(scene, stats, cases, pair))
     return results
 

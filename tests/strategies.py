@@ -79,9 +79,11 @@ def masks() -> st.SearchStrategy[np.ndarray]:
 
 
 @st.composite
-def filter_params(draw: st.DrawFn) -> dict[str, int]:
-    """Parameters scaled to masks of a few hundred pixels a side, so that no stage is trivial."""
+def filter_params(draw: st.DrawFn) -> dict[str, int | str]:
+    """The paper's rule with parameters scaled to masks of a few hundred pixels a side, so that
+    no stage is trivial."""
     return {
+        "overlap_rule": "columns",
         "min_area": draw(st.one_of(st.integers(0, 20), st.integers(0, 20), st.integers(20, 200))),
         "junction_threshold": draw(st.one_of(st.just(13), st.integers(9, 18))),
         "overlap_min_runs": draw(st.one_of(st.integers(2, 4), st.integers(3, 8))),

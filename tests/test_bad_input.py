@@ -68,12 +68,18 @@ BAD_PARAMS = [
     ({"overlap_radius": -5}, ValueError, ["overlap_radius"]),
     ({"junction_box": 0}, ValueError, ["junction_box", "0"]),
     ({"min_spur_area": np.int64(-2)}, ValueError, ["min_spur_area", "-2"]),
-    # Medial clearance (shared/spec/clearance-rule.md).
+    # Medial clearance (docs/clearance.md).
     ({"overlap_rule": "paper"}, ValueError, ["overlap_rule", "columns", "clearance", "paper"]),
     ({"overlap_rule": 1}, TypeError, ["overlap_rule", "str", "int"]),
     ({"overlap_rule": None}, TypeError, ["overlap_rule"]),
     ({"junction_source": "J_p"}, ValueError, ["junction_source", "skeleton", "pruned"]),
-    ({"junction_source": "pruned"}, ValueError, ["junction_source", "overlap_rule", "clearance"]),
+    (
+        {"junction_source": "pruned", "overlap_rule": "columns"},
+        ValueError,
+        ["junction_source", "overlap_rule", "clearance"],
+    ),
+    ({"preset": "fast"}, ValueError, ["preset", "default", "paper", "fast"]),
+    ({"preset": 1}, TypeError, ["preset", "str", "int"]),
     ({"clearance": -1}, ValueError, ["clearance", "0..65535", "-1"]),
     ({"clearance": 65536}, ValueError, ["clearance", "65536"]),
     ({"clearance": 3.0}, TypeError, ["clearance", "float"]),
@@ -90,7 +96,7 @@ def test_bad_parameters_raise_clear_errors(function, case: tuple) -> None:
     params, error, words = case
     with pytest.raises(error) as info:
         if function is FilterParams:
-            FilterParams(**params)
+            FilterParams.from_preset(**params)
         else:
             function(GOOD, **params)
     for word in words:

@@ -1,4 +1,4 @@
-"""Medial clearance (``overlap_rule="clearance"``, ``shared/spec/clearance-rule.md``).
+"""Medial clearance (``overlap_rule="clearance"``, ``docs/clearance.md``).
 
 The Rust core equals ``branchfilter.reference`` bit for bit (scikit-image 0.26, OpenCV 5) at
 1, 2 and 4 threads, with drawn parameters; the coverage of the interesting cases is counted and
@@ -77,8 +77,10 @@ def test_clearance_matches_reference_at_every_thread_count_with_coverage() -> No
 def test_clearance_options_have_no_effect_with_the_columns_rule(
     mask: np.ndarray, clearance: int, spurs: int
 ) -> None:
-    columns = branchfilter.filter_mask(mask, clearance=clearance, clearance_spur_length=spurs)
-    assert_same_result(columns, branchfilter.filter_mask(mask))
+    columns = branchfilter.filter_mask(
+        mask, preset="paper", clearance=clearance, clearance_spur_length=spurs
+    )
+    assert_same_result(columns, branchfilter.filter_mask(mask, overlap_rule="columns"))
     assert columns.stats["clearance_conflicts"] == columns.stats["pruned_spurs"] == 0
 
 
@@ -133,7 +135,7 @@ def test_parallel_bars_are_kept_exactly_when_they_are_far_enough_apart(gap: int)
         assert r.stats["clearance_conflicts"] == 0
         assert r.stats["safe_ratio"] == 1.0
     # The paper's columns remove both bars at every gap.
-    assert branchfilter.filter_mask(mask).stats["refined_length"] == 0
+    assert branchfilter.filter_mask(mask, preset="paper").stats["refined_length"] == 0
 
 
 def test_a_wavy_vertical_trunk_is_kept() -> None:
@@ -142,7 +144,7 @@ def test_a_wavy_vertical_trunk_is_kept() -> None:
     for y in ys:
         x = int(100 + 40 * math.sin(y / 25))
         mask[y, x - 6 : x + 7] = 1
-    columns = branchfilter.filter_mask(mask)
+    columns = branchfilter.filter_mask(mask, preset="paper")
     clearance = branchfilter.filter_mask(mask, overlap_rule="clearance")
     assert_same_result(clearance, reference.filter_mask(mask, overlap_rule="clearance"))
     assert columns.stats["safe_ratio"] < 0.5
@@ -167,7 +169,7 @@ def test_pruned_junction_source_boxes_the_pruned_junctions() -> None:
     mask[30:37, 10:190] = 1
     mask[22:30, 100:107] = 1
     base = {"overlap_rule": "clearance", "min_spur_area": 5}
-    skeleton_boxes = branchfilter.filter_mask(mask, **base)
+    skeleton_boxes = branchfilter.filter_mask(mask, junction_source="skeleton", **base)
     pruned_boxes = branchfilter.filter_mask(mask, junction_source="pruned", **base)
     for r, source in ((skeleton_boxes, "skeleton"), (pruned_boxes, "pruned")):
         assert_same_result(r, reference.filter_mask(mask, junction_source=source, **base))
@@ -204,7 +206,7 @@ def test_the_core_checks_what_it_is_given() -> None:
     with pytest.raises(ValueError, match="junction_source must be one of"):
         _core.filter_mask(*args, overlap_rule="clearance", junction_source="")
     with pytest.raises(ValueError, match="junction_source"):
-        _core.filter_mask(*args, junction_source="pruned")
+        _core.filter_mask(*args, overlap_rule="columns", junction_source="pruned")
     with pytest.raises(ValueError, match="clearance must be"):
         _core.filter_mask(*args, overlap_rule="clearance", clearance=70000)
 
@@ -228,6 +230,6 @@ def test_cli_takes_the_rule_as_a_choice(tmp_path, capsys: pytest.CaptureFixture[
     assert "invalid choice: 'J'" in capsys.readouterr().err
     # A combination the parameters refuse is one line and exit code 2.
     assert (
-        main(["filter", str(path), "-o", str(tmp_path / "o"), "--junction-source", "pruned"]) == 2
+        main([*argv[:4], "--overlap-rule", "columns", "--junction-source", "pruned"]) == 2
     )
     assert "junction_source" in capsys.readouterr().err

@@ -21,7 +21,7 @@ from skimage.morphology import skeletonize as sk_skeletonize
 from skimage.morphology import thin as sk_thin
 
 import branchfilter
-from branchfilter import LAYER_NAMES, STAT_NAMES, reference
+from branchfilter import LAYER_NAMES, PRESETS, STAT_NAMES, reference
 
 from strategies import filter_params, masks
 
@@ -87,7 +87,7 @@ def test_filter_matches_reference_with_coverage() -> None:
 
     @settings(max_examples=max(600, settings().max_examples))
     @given(mask=masks(), params=filter_params())
-    def check(mask: np.ndarray, params: dict[str, int]) -> None:
+    def check(mask: np.ndarray, params: dict[str, int | str]) -> None:
         fast = branchfilter.filter_mask(mask, **params)
         assert_same_result(fast, reference.filter_mask(mask, **params))
         record_coverage(seen, coverage(fast))
@@ -97,8 +97,17 @@ def test_filter_matches_reference_with_coverage() -> None:
 
 
 @given(mask=masks())
-def test_filter_matches_reference_with_paper_defaults(mask: np.ndarray) -> None:
+def test_filter_matches_reference_with_defaults(mask: np.ndarray) -> None:
     assert_same_result(branchfilter.filter_mask(mask), reference.filter_mask(mask))
+
+
+@given(mask=masks())
+def test_paper_preset_is_the_paper_filter(mask: np.ndarray) -> None:
+    paper = branchfilter.filter_mask(mask, preset="paper")
+    assert paper.params.overlap_rule == "columns" and paper.params.junction_source == "skeleton"
+    assert_same_result(paper, reference.filter_mask(mask, preset="paper"))
+    assert_same_result(paper, branchfilter.filter_mask(mask, **PRESETS["paper"]))
+    assert_same_result(paper, branchfilter.filter_mask(mask, overlap_rule="columns"))
 
 
 @given(mask=masks())

@@ -18,6 +18,7 @@ THIN_METHODS = ("guo-hall", "opencv")
 def filter_mask(
     mask: ArrayLike,
     *,
+    preset: str | None = None,
     layers: Iterable[str] | None = None,
     threads: int | None = None,
     **params: int | str,
@@ -29,6 +30,9 @@ def filter_mask(
     mask : array_like, shape (H, W)
         Binary mask; any non-zero value is foreground. bool, any integer type, float16/32/64
         (finite), any memory layout. Never modified.
+    preset : {"default", "paper"}, optional
+        A named parameter set (:data:`branchfilter.PRESETS`) that ``params`` then override;
+        ``"paper"`` is the paper's filter exactly. Default: the product's defaults.
     layers : iterable of str, optional
         The image layers to return (names from ``LAYER_NAMES``); the others are None in the
         result. Default: all seven. A frame loop that uses only ``mask_filtered`` saves six
@@ -38,9 +42,8 @@ def filter_mask(
         environment variable, else the available cores). The result does not depend on it.
     **params : int or str
         Any of :class:`FilterParams`' fields (``min_area``, ``junction_threshold``,
-        ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``;
-        ``overlap_rule="clearance"`` with ``clearance``, ``clearance_spur_length`` and
-        ``junction_source`` for medial clearance).
+        ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``,
+        ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``).
 
     Returns
     -------
@@ -57,8 +60,8 @@ def filter_mask(
 
     References
     ----------
-    .. [1] Algorithm A1 and section 2.3 of the branch-perception paper in
-       ``shared/paper``; every convention is pinned by ``shared/spec/topology-filter.md``.
+    .. [1] Algorithm A1 and section 2.3 of the branch-perception paper; every convention is
+       pinned by ``docs/filter.md``, medial clearance by ``docs/clearance.md``.
 
     Examples
     --------
@@ -69,20 +72,20 @@ def filter_mask(
     >>> result.stats["junction_count"], result.stats["safe_ratio"]
     (0, 1.0)
 
-    Medial clearance keeps two parallel bars that the paper's columns would remove, as long as
-    they are more than ``clearance`` pixels apart:
+    Medial clearance (the default) keeps two parallel bars that the paper's columns remove, as
+    long as they are more than ``clearance`` pixels apart:
 
     >>> bars = np.zeros((80, 120), bool)
     >>> bars[20:26, 10:110] = bars[60:66, 10:110] = True
-    >>> filter_mask(bars).stats["safe_ratio"]
+    >>> filter_mask(bars, preset="paper").stats["safe_ratio"]
     0.0
-    >>> far = filter_mask(bars, overlap_rule="clearance", clearance=20)
+    >>> far = filter_mask(bars, clearance=20)
     >>> far.stats["safe_ratio"], far.stats["clearance_conflicts"]
     (1.0, 0)
-    >>> filter_mask(bars, overlap_rule="clearance", clearance=40).stats["safe_ratio"]
+    >>> filter_mask(bars, clearance=40).stats["safe_ratio"]
     0.0
     """
-    return Filter(layers=layers, threads=threads, **params)(mask)
+    return Filter(preset=preset, layers=layers, threads=threads, **params)(mask)
 
 
 class Filter:
@@ -109,11 +112,12 @@ class Filter:
     def __init__(
         self,
         *,
+        preset: str | None = None,
         layers: Iterable[str] | None = None,
         threads: int | None = None,
         **params: int | str,
     ) -> None:
-        self.params = FilterParams(**params)  # type: ignore[arg-type]
+        self.params = FilterParams.from_preset(preset, **params)
         self.layers = None if layers is None else _check_layers(layers)
         self.threads = check_threads(threads)
 

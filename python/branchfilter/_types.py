@@ -25,8 +25,24 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
 
 #: Accepted values of every string parameter, the default first.
 PARAM_CHOICES: dict[str, tuple[str, ...]] = {
-    "overlap_rule": ("columns", "clearance"),
-    "junction_source": ("skeleton", "pruned"),
+    "overlap_rule": ("clearance", "columns"),
+    "junction_source": ("auto", "pruned", "skeleton"),
+}
+
+#: Named parameter sets: ``"default"`` is the product's (medial clearance, pruned junctions);
+#: ``"paper"`` is every value of the paper's Algorithm A1, bit for bit.
+PRESETS: dict[str, dict[str, int | str]] = {
+    "default": {},
+    "paper": {
+        "min_area": 150,
+        "junction_threshold": 13,
+        "overlap_min_runs": 2,
+        "overlap_radius": 30,
+        "junction_box": 30,
+        "min_spur_area": 20,
+        "overlap_rule": "columns",
+        "junction_source": "skeleton",
+    },
 }
 
 #: Names of the entries of :attr:`FilterResult.stats`.
@@ -66,7 +82,13 @@ def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
 
 @dataclass(frozen=True, kw_only=True)
 class FilterParams:
-    """Parameters of the topology-guided structural filter; the defaults are the paper's.
+    """Parameters of the topology-guided structural filter.
+
+    The defaults are the paper's values except in stage 5, which uses medial clearance, and in
+    stage 6, which boxes the junctions of the spur-pruned skeleton: on network masks the
+    paper's overlap columns remove nearly every branch of a frame with more than one.
+    ``FilterParams.from_preset("paper")`` (or ``preset="paper"`` wherever parameters are taken)
+    gives the paper's filter exactly.
 
     Parameters
     ----------
@@ -83,19 +105,20 @@ class FilterParams:
         Stage 6: side of the square (OpenCV anchor ``k // 2``) stamped around each junction pixel.
     min_spur_area : int, default 20
         Stage 8: 8-connected skeleton pieces with at most this many pixels are removed.
-    overlap_rule : {"columns", "clearance"}, default "columns"
-        Stage 5: the paper's overlap columns, or medial clearance
-        (``shared/spec/clearance-rule.md``): a skeleton pixel is unsafe when another branch's
-        body comes within ``clearance`` pixels of it, in any direction.
+    overlap_rule : {"clearance", "columns"}, default "clearance"
+        Stage 5: medial clearance (``docs/clearance.md``): a skeleton pixel is unsafe when
+        another branch's body comes within ``clearance`` pixels of it, in any direction; or the
+        paper's overlap columns.
     clearance : int, default 30
         Medial clearance: ``D``, the free distance in pixels, 0..65535. No effect with
         ``overlap_rule="columns"``.
     clearance_spur_length : int, default 20
         Medial clearance: terminal skeleton pieces of at most this many pixels at a junction are
         pruned before segmenting (0: no pruning). No effect with ``overlap_rule="columns"``.
-    junction_source : {"skeleton", "pruned"}, default "skeleton"
-        Stage 6: box the junctions of the skeleton (the paper) or of the spur-pruned skeleton;
-        ``"pruned"`` needs ``overlap_rule="clearance"``.
+    junction_source : {"auto", "pruned", "skeleton"}, default "auto"
+        Stage 6: box the junctions of the spur-pruned skeleton or of the skeleton (the paper);
+        ``"pruned"`` needs ``overlap_rule="clearance"``. ``"auto"`` is ``"pruned"`` with medial
+        clearance and ``"skeleton"`` with the columns, and is resolved on construction.
 
     Raises
     ------
@@ -113,21 +136,36 @@ class FilterParams:
     overlap_radius: int = 30
     junction_box: int = 30
     min_spur_area: int = 20
-    overlap_rule: str = "columns"
+    overlap_rule: str = "clearance"
     clearance: int = 30
     clearance_spur_length: int = 20
-    junction_source: str = "skeleton"
+    junction_source: str = "auto"
 
     def __post_init__(self) -> None:
         for name, (low, high) in PARAM_RANGES.items():
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
         for name, choices in PARAM_CHOICES.items():
             object.__setattr__(self, name, _check_choice(name, getattr(self, name), choices))
+        if self.junction_source == "auto":
+            source = "pruned" if self.overlap_rule == "clearance" else "skeleton"
+            object.__setattr__(self, "junction_source", source)
         if self.overlap_rule == "columns" and self.junction_source != "skeleton":
             raise ValueError(
                 f"junction_source={self.junction_source!r} needs overlap_rule='clearance' "
                 "(the pruned skeleton exists only there); got overlap_rule='columns'"
             )
+
+    @classmethod
+    def from_preset(cls, preset: str | None = None, **params: int | str) -> FilterParams:
+        """The parameters of ``preset`` (a name from :data:`PRESETS`), then ``params`` over them.
+
+        >>> FilterParams.from_preset("paper").overlap_rule
+        'columns'
+        >>> FilterParams.from_preset("paper", junction_box=31).junction_box
+        31
+        """
+        name = "default" if preset is None else _check_choice("preset", preset, tuple(PRESETS))
+        return cls(**{**PRESETS[name], **params})  # type: ignore[arg-type]
 
     def as_dict(self) -> dict[str, int | str]:
         """The parameters as a plain, JSON-ready dict."""

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._api import filter_mask
-from ._types import PARAM_CHOICES, FilterParams, FilterResult
+from ._types import PARAM_CHOICES, PRESETS, FilterParams, FilterResult
 from .data import sample_mask_path
 from .io import (
     IMAGE_SUFFIXES,
@@ -92,8 +92,8 @@ PARAM_HELP = {
         "medial clearance: prune skeleton end pieces of at most N pixels at a junction first"
     ),
     "junction_source": (
-        "stage 6: box the junctions of the 'skeleton' or of the spur-'pruned' skeleton "
-        "('pruned' needs --overlap-rule clearance)"
+        "stage 6: box the junctions of the spur-'pruned' skeleton or of the 'skeleton' "
+        "('pruned' needs --overlap-rule clearance; 'auto': pruned with clearance, else skeleton)"
     ),
 }
 
@@ -137,17 +137,26 @@ def build_parser() -> argparse.ArgumentParser:
     filter_parser.add_argument("mask", type=Path, metavar="MASK", help="the mask image file")
     _add_output_option(filter_parser, "branchfilter-out/<MASK stem>")
     run_parser = _add_run_parser(commands)
+    for command_parser in (filter_parser, run_parser):
+        command_parser.add_argument(
+            "--preset",
+            choices=tuple(PRESETS),
+            default=None,
+            help="named parameter set that the options below override; 'paper' is the paper's "
+            "filter exactly (default: default, medial clearance)",
+        )
     for command_parser, field in product((filter_parser, run_parser), fields(FilterParams)):
         # String parameters (overlap_rule, junction_source) are choices; the rest integers.
+        # None: not given, so the preset's value (or the default) holds.
         choices = PARAM_CHOICES.get(field.name)
         command_parser.add_argument(
             "--" + field.name.replace("_", "-"),
             dest=field.name,
             type=str if choices else int,
             choices=choices,
-            default=field.default,
+            default=None,
             metavar="{" + ",".join(choices) + "}" if choices else "N",
-            help=f"{PARAM_HELP[field.name]} (default: %(default)s)",
+            help=f"{PARAM_HELP[field.name]} (default: {field.default})",
         )
     filter_parser.add_argument(
         "--threads",
@@ -172,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_output_option(demo_parser, "branchfilter-demo")
     # The demo runs with the default parameters: give it the attributes that filter's options set.
-    demo_parser.set_defaults(threads=None, **FilterParams().as_dict())
+    demo_parser.set_defaults(threads=None, preset=None, **dict.fromkeys(PARAM_HELP))
     return parser
 
 
@@ -294,8 +303,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _filter_params(args: argparse.Namespace) -> FilterParams:
-    """The filter parameters of the parsed options (``filter`` and ``run``)."""
-    return FilterParams(**{field.name: getattr(args, field.name) for field in fields(FilterParams)})
+    """The filter parameters of the parsed options (``filter`` and ``run``): the preset's, then
+    the options given."""
+    given = {f.name: getattr(args, f.name) for f in fields(FilterParams)}
+    return FilterParams.from_preset(
+        args.preset, **{k: v for k, v in given.items() if v is not None}
+    )
 
 
 # --- branchfilter run: RGB frames through the network and the filter --------------------------

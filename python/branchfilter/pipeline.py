@@ -476,6 +476,8 @@ class Pipeline:
         GPU for TensorRT and CUDA.
     trt_cache_dir : str or path-like, optional
         TensorRT engine and timing cache (:func:`provider_config`).
+    preset : {"default", "paper"}, optional
+        The filter's parameter set (:data:`branchfilter.PRESETS`), which ``params`` override.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
@@ -525,11 +527,12 @@ class Pipeline:
         layers: Iterable[str] | None = None,
         device_id: int = 0,
         trt_cache_dir: str | os.PathLike[str] | None = None,
+        preset: str | None = None,
         **params: Any,
     ) -> None:
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
-        self._filter = Filter(layers=layers, threads=self.threads, **params)
+        self._filter = Filter(preset=preset, layers=layers, threads=self.threads, **params)
         self.params = self._filter.params
         chosen = provider_config(provider, device_id=device_id, trt_cache_dir=trt_cache_dir)
         for name, options in chosen:

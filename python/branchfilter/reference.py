@@ -119,9 +119,9 @@ def refine_mask(safe_mask: Mask, skeleton_refined: Mask) -> Mask:
     return keep[labels].astype(np.uint8)
 
 
-def filter_mask(mask: ArrayLike, **params: int | str) -> FilterResult:
+def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | str) -> FilterResult:
     """The whole filter, stage by stage; the same signature and result as the fast one."""
-    p = FilterParams(**params)  # type: ignore[arg-type]
+    p = FilterParams.from_preset(preset, **params)
     laps = _Laps()
     m = (as_mask(mask) != 0).astype(np.uint8)
     mask_clean = remove_small_components(open_mask(m), p.min_area)

@@ -1,5 +1,5 @@
 //! The topology-guided structural filter (Algorithm A1 of the paper), stage by stage as
-//! `shared/spec/topology-filter.md` pins it.
+//! `docs/filter.md` pins it.
 
 use std::time::Instant;
 
@@ -16,7 +16,7 @@ use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 
-/// The filter's parameters; the defaults are the paper's.
+/// The filter's parameters; [`FilterParams::paper`] holds the paper's values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FilterParams {
     /// Stage 2: 8-connected components of at most this many pixels are removed.
@@ -42,7 +42,20 @@ pub struct FilterParams {
 }
 
 impl Default for FilterParams {
+    /// The product's defaults: [`FilterParams::paper`] with medial clearance in stage 5 and the
+    /// junctions of the spur-pruned skeleton in stage 6 (`docs/clearance.md`).
     fn default() -> Self {
+        Self {
+            overlap_rule: OverlapRule::Clearance,
+            junction_source: JunctionSource::Pruned,
+            ..Self::paper()
+        }
+    }
+}
+
+impl FilterParams {
+    /// The paper's values: overlap columns in stage 5, the skeleton's junctions in stage 6.
+    pub const fn paper() -> Self {
         Self {
             min_area: 150,
             junction_threshold: 13,
@@ -180,7 +193,7 @@ impl FilterParams {
     }
 }
 
-/// Summary numbers of one filtered mask (the spec's Output section).
+/// Summary numbers of one filtered mask (`docs/filter.md`, "Output").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterStats {
     pub skeleton_length: u64,
@@ -627,7 +640,7 @@ mod tests {
             },
             FilterParams {
                 junction_source: JunctionSource::Pruned,
-                ..Default::default()
+                ..FilterParams::paper()
             },
         ] {
             assert!(matches!(

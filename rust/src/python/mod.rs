@@ -131,8 +131,8 @@ fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArra
 #[pyfunction]
 #[pyo3(signature = (
     mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
-    min_spur_area, *, overlap_rule = "columns", clearance = 30, clearance_spur_length = 20,
-    junction_source = "skeleton", layers = None, threads = None
+    min_spur_area, *, overlap_rule = "clearance", clearance = 30, clearance_spur_length = 20,
+    junction_source = "pruned", layers = None, threads = None
 ))]
 #[allow(clippy::too_many_arguments)]
 fn filter_mask<'py>(
