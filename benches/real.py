@@ -1,0 +1,231 @@
+"""Segmentation recall on real photographs: the cherry-val set, for any ONNX model.
+
+cherry-val holds 160 labelled crops of dormant cherry trees in an orchard (AgriVision-Cherry,
+Kefalas et al., 2025). Only the front tree is labelled, so precision means nothing there; the
+measures are recall of what is labelled, and how much of the frame a model marks:
+
+* **trunk recall**: labelled trunk pixels the model marks as branch (the trunk is a filled
+  outline);
+* **branch / shoot centre-line recall**: pixels of the skeleton of the thick-branch and the
+  shoot labels (drawn as polylines of one fixed width, so only their centre lines are true)
+  with a marked pixel within ``--tolerance`` px (3);
+* **marked**: the share of each frame marked as branch, averaged over the frames (and its
+  largest value).
+
+Counts are pooled over all frames. The set carries no licence, so the contact sheet (photo |
+each model's mask) goes to ``--out`` (default ``bench-results/real``, git-ignored), never into
+the repository's docs.
+
+Run ``python benches/real.py [--model A.onnx --model B.onnx]`` (default: the shipped model);
+the set is found at ``$BRANCHFILTER_CHERRY_VAL`` or next to the repository's parent folder, and
+the script skips (exit 0) when it is absent. The data is for validation only: never train or
+tune a number on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+import branchfilter as bf
+from branchfilter import Pipeline
+from branchfilter.pipeline import default_model_path, read_model_info
+
+#: Label colours of the cherry-val masks (RGB).
+CLASSES: dict[str, tuple[int, int, int]] = {
+    "trunk": (128, 0, 0),
+    "branch": (0, 128, 0),
+    "shoot": (0, 0, 128),
+}
+REPO = Path(__file__).resolve().parents[1]
+
+
+def default_data() -> Path:
+    """``$BRANCHFILTER_CHERRY_VAL``, else the set in the folder beside the repository."""
+    env = os.environ.get("BRANCHFILTER_CHERRY_VAL")
+    if env:
+        return Path(env)
+    return REPO.parent.joinpath("shared", "data", "cherry-val")
+
+
+@dataclass
+class Tally:
+    """Pooled counts of one model over the set."""
+
+    hits: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CLASSES, 0))
+    totals: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CLASSES, 0))
+    marked: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def add(
+        self, pred: NDArray[np.bool_], labels: dict[str, NDArray[np.bool_]], tol: float
+    ) -> None:
+        # Distance from every pixel to the nearest marked pixel (0 on marked pixels).
+        near = cv2.distanceTransform((~pred).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        for name, label in labels.items():
+            if name == "trunk":
+                target, hit = label, pred & label
+            else:
+                target = bf.skeletonize(label)
+                hit = target & (near <= tol)
+            self.hits[name] += int(hit.sum())
+            self.totals[name] += int(target.sum())
+        self.marked.append(float(pred.mean()))
+
+    def summary(self) -> dict[str, float]:
+        out = {
+            f"{name}_recall": self.hits[name] / self.totals[name] if self.totals[name] else 0.0
+            for name in CLASSES
+        }
+        out["mean_recall"] = sum(out.values()) / len(CLASSES)
+        out["marked_mean"] = float(np.mean(self.marked)) if self.marked else 0.0
+        out["marked_max"] = float(np.max(self.marked)) if self.marked else 0.0
+        out["ms_per_frame"] = 1e3 * self.seconds / max(len(self.marked), 1)
+        return out
+
+
+def read_pair(image: Path, mask: Path) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.bool_]]]:
+    """The RGB photo and one boolean label image per class."""
+    bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    lab = cv2.imread(str(mask), cv2.IMREAD_COLOR)
+    if bgr is None or lab is None:
+        raise ValueError(f"cannot read {image} or {mask}")
+    if bgr.shape != lab.shape:
+        raise ValueError(f"{image.name}: photo {bgr.shape} and mask {lab.shape} differ in size")
+    rgb_lab = lab[..., ::-1].astype(np.int16)
+    labels = {
+        # Nearest label colour: tolerant of a stray anti-aliased pixel.
+        name: np.abs(rgb_lab - np.array(colour)).sum(axis=2) < 64
+        for name, colour in CLASSES.items()
+    }
+    return np.ascontiguousarray(bgr[..., ::-1]), labels
+
+
+def tile(rgb: NDArray[np.uint8], pred: NDArray[np.bool_] | None, height: int) -> NDArray[np.uint8]:
+    """The photo, or the photo darkened with the marked pixels in yellow, ``height`` px high."""
+    out = rgb.copy()
+    if pred is not None:
+        out = (out * 0.4).astype(np.uint8)
+        out[pred] = (0.4 * rgb[pred] + np.array([153, 153, 0])).astype(np.uint8)
+    scale = height / rgb.shape[0]
+    return cv2.resize(out, (max(1, round(rgb.shape[1] * scale)), height), cv2.INTER_AREA)
+
+
+def contact_sheet(rows: list[list[NDArray[np.uint8]]], per_line: int) -> NDArray[np.uint8]:
+    """Groups of tiles (photo | model 1 | model 2 ...) laid out ``per_line`` groups a line."""
+    groups = [np.concatenate(r, axis=1) for r in rows]
+    width = max(g.shape[1] for g in groups)
+    groups = [
+        np.pad(g, ((0, 6), (0, width - g.shape[1] + 6), (0, 0)), constant_values=255)
+        for g in groups
+    ]
+    lines = [
+        np.concatenate(
+            groups[i : i + per_line]
+            + [np.full_like(groups[0], 255)] * (per_line - len(groups[i : i + per_line])),
+            axis=1,
+        )
+        for i in range(0, len(groups), per_line)
+    ]
+    return np.concatenate(lines, axis=0)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--model",
+        type=Path,
+        action="append",
+        help="ONNX model (repeatable; default the shipped one)",
+    )
+    p.add_argument("--data", type=Path, default=None, help="cherry-val folder (images/, masks/)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=REPO / "bench-results" / "real",
+        help="where the JSON and the contact sheet go",
+    )
+    p.add_argument("--tolerance", type=float, default=3.0, help="centre-line tolerance in px (3)")
+    p.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads")
+    p.add_argument("--limit", type=int, default=None, help="only the first N photos (a quick look)")
+    p.add_argument(
+        "--sheet", type=int, default=24, help="photos on the contact sheet (24; 0: none)"
+    )
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    data = args.data or default_data()
+    images = sorted((data / "images").glob("*.jpg")) if (data / "images").is_dir() else []
+    if not images:
+        print(
+            f"real.py: no cherry-val photographs at {data}; skipping (set BRANCHFILTER_CHERRY_VAL)"
+        )
+        return 0
+    images = images[: args.limit] if args.limit else images
+    models = args.model or [default_model_path()]
+    pipelines = [Pipeline(m, provider="cpu", threads=args.threads) for m in models]
+    infos = [read_model_info(m) for m in models]
+    tallies = [Tally() for _ in models]
+    step = max(1, len(images) // args.sheet) if args.sheet else 0
+    sheet_rows: list[list[NDArray[np.uint8]]] = []
+    for k, image in enumerate(images):
+        rgb, labels = read_pair(image, data / "masks" / (image.stem + ".png"))
+        preds = []
+        for pipe, tally in zip(pipelines, tallies, strict=True):
+            start = time.perf_counter()
+            pred = pipe.segment(rgb)
+            tally.seconds += time.perf_counter() - start
+            tally.add(pred, labels, args.tolerance)
+            preds.append(pred)
+        if step and k % step == 0 and len(sheet_rows) < args.sheet:
+            sheet_rows.append([tile(rgb, None, 240)] + [tile(rgb, p, 240) for p in preds])
+        print(f"\r{k + 1}/{len(images)} photos", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    results = []
+    print(f"cherry-val: {len(images)} photos, centre-line tolerance {args.tolerance:g} px")
+    print("| model (sha256) | trunk | branch | shoot | mean | marked (mean / max) |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for info, tally in zip(infos, tallies, strict=True):
+        s = tally.summary()
+        results.append({"model": str(info.path), "sha256": info.sha256, **s})
+        recalls = " | ".join(
+            f"{s[k]:.3f}" for k in ("trunk_recall", "branch_recall", "shoot_recall")
+        )
+        print(
+            f"| {info.path.name} ({info.sha256[:12]}) | {recalls} | {s['mean_recall']:.3f} "
+            f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} |"
+        )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "real.json").write_text(
+        json.dumps(
+            {"photos": len(images), "tolerance": args.tolerance, "models": results}, indent=2
+        )
+        + "\n"
+    )
+    if sheet_rows:
+        sheet = contact_sheet(sheet_rows, per_line=2 if len(models) > 1 else 3)
+        cv2.imwrite(
+            str(args.out / "contact_sheet.jpg"),
+            cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR),
+            [cv2.IMWRITE_JPEG_QUALITY, 85],
+        )
+    print(
+        f"wrote {args.out / 'real.json'}"
+        + (f" and {args.out / 'contact_sheet.jpg'}" if sheet_rows else "")
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
