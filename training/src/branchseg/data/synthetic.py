@@ -48,7 +48,7 @@ from branchseg.data.folder import write_sample
 
 __all__ = ["DOMAINS", "SceneConfig", "contact_sheet", "generate", "main"]
 
-DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized", "varied", "camouflage")
+DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized", "varied", "camouflage", "photo")
 # The domains that draw every colour afresh per scene, and those that tone-map their bark.
 _RANDOM_COLOURS = ("randomized", "varied", "camouflage")
 _TONED = ("varied", "camouflage")
@@ -606,6 +606,10 @@ def generate(
         raise ValueError(f"seed and index must be non-negative, got seed={seed}, index={index}")
     cfg = config or SceneConfig()
     rng = np.random.default_rng([seed, _DOMAIN_ID[domain], index])
+    if domain == "photo":
+        from branchseg.data.photo import generate_photo  # it builds on this module's parts
+
+        return generate_photo(rng, cfg)
     h, w = cfg.height, cfg.width
     img = _background(rng, h, w, domain)
     # Far trees: blurred, low-contrast silhouettes that belong to the background.
