@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("branchseg.calibrate", "choose a class's logit offset on a split, fold it in"),
     "average": ("branchseg.average", "average the weights of checkpoints (a model soup)"),
     "lift": ("branchseg.lift", "turn a deploy-form ONNX model into a checkpoint to fine-tune"),
+    "finetune": ("branchseg.finetune", "fine-tune a model on your own images, export it to ONNX"),
 }
 
 

@@ -165,6 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="train in the NHWC memory layout (the same network and arithmetic; 2.2 s against "
         "2.5 s a step at batch 4 and 384-pixel crops on one CPU thread)",
     )
+    o.add_argument(
+        "--freeze-bn",
+        action="store_true",
+        help="keep every BatchNorm in eval mode (its running statistics fixed; its scale and "
+        "shift still learn): for fine-tuning on small data, whose batch statistics are noisy",
+    )
     o.add_argument("--seed", type=int, default=0)
     r = p.add_argument_group("run")
     r.add_argument("--out", type=Path, required=True, help="run folder")
@@ -175,7 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="CHECKPOINT",
         help="fine-tune: start from this checkpoint's weights (training form) with a fresh "
-        "optimizer, schedule and step count",
+        "optimizer, schedule and step count; the start is validated first and stays best.pt "
+        "unless training beats it",
     )
     r.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     r.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -430,6 +437,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         _set_rng_state(ckpt["rng"])
     elif args.init is not None:
         load_state_dict_strict(model, load_checkpoint(args.init)["model"])
+        state["start_mIoU"] = float(_scores(model, val_src, device, info)["mIoU"])
+        state["best_mIoU"] = state["start_mIoU"]
 
     net: nn.Module = model
     if info.world > 1:
@@ -468,6 +477,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             path,
         )
 
+    if info.main and "start_mIoU" in state and not args.resume:
+        checkpoint(out / "best.pt")  # the start, until training beats it on validation
+        print(f"start ({args.init}): val mIoU {100 * state['start_mIoU']:.2f}%", flush=True)
+
     from tqdm import tqdm
 
     quiet = args.quiet or not sys.stderr.isatty() or not info.main
@@ -487,6 +500,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             pin_memory=device.type == "cuda",
         )
         net.train()
+        if args.freeze_bn:
+            for module in model.modules():
+                if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                    module.eval()
         t0 = time.monotonic()
         bar = tqdm(
             loader, total=len(loader), disable=quiet, desc=f"epoch {epoch + 1}/{args.epochs}"
@@ -543,6 +560,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if writer is not None:
         writer.close()
     summary = {
+        "start_mIoU": state.get("start_mIoU"),
         "epochs_run": state["epoch"],
         "steps": state["step"],
         "best_mIoU": state["best_mIoU"],
@@ -583,17 +601,7 @@ def _end_epoch(
         row["loss" if k == "total" else f"loss_{k}"] = v / steps_per_epoch
     last = epoch + 1 == args.epochs
     if (epoch + 1) % args.val_every == 0 or last:
-        model.eval()
-        cm = evaluate_torch(
-            model, val_src, MEAN, STD, model.stride, device, rank=info.rank, world=info.world
-        )
-        if info.world > 1:
-            t = torch.from_numpy(cm).to(device)
-            dist.all_reduce(t)
-            cm = t.cpu().numpy()
-        from branchseg.metrics import scores
-
-        s = scores(cm, CLASS_NAMES)
+        s = _scores(model, val_src, device, info)
         row.update(val_mIoU=s["mIoU"], val_mAcc=s["mAcc"], val_aAcc=s["aAcc"])
         if s["mIoU"] > state["best_mIoU"] + args.min_delta:
             state.update(best_mIoU=s["mIoU"], best_epoch=epoch, bad_epochs=0)
@@ -606,6 +614,21 @@ def _end_epoch(
     state["history"].append({k: v for k, v in row.items() if k != "improved"})
     state.update(epoch=epoch + 1, batch=0, sums={})
     return row
+
+
+def _scores(model: nn.Module, val_src: Any, device: torch.device, info: _Dist) -> dict[str, Any]:
+    """Validation metrics of ``model`` (eval mode; summed over the processes)."""
+    from branchseg.metrics import scores
+
+    model.eval()
+    cm = evaluate_torch(
+        model, val_src, MEAN, STD, model.stride, device, rank=info.rank, world=info.world
+    )
+    if info.world > 1:
+        t = torch.from_numpy(cm).to(device)
+        dist.all_reduce(t)
+        cm = t.cpu().numpy()
+    return scores(cm, CLASS_NAMES)
 
 
 def _log_epoch(
