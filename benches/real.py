@@ -139,6 +139,10 @@ def contact_sheet(rows: list[list[NDArray[np.uint8]]], per_line: int) -> NDArray
     return np.concatenate(lines, axis=0)
 
 
+def write_jpeg(path: Path, rgb: NDArray[np.uint8]) -> None:
+    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
@@ -159,6 +163,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--limit", type=int, default=None, help="only the first N photos (a quick look)")
     p.add_argument(
         "--sheet", type=int, default=24, help="photos on the contact sheet (24; 0: none)"
+    )
+    p.add_argument(
+        "--look",
+        type=Path,
+        nargs="+",
+        default=[],
+        metavar="PHOTO",
+        help="also write look_sheet.jpg: these unlabelled photographs (e.g. forests) with each "
+        "model's mask, to check by eye that trunks are found and paths and rocks are not",
     )
     return p.parse_args(argv)
 
@@ -214,12 +227,22 @@ def main(argv: list[str] | None = None) -> int:
         + "\n"
     )
     if sheet_rows:
-        sheet = contact_sheet(sheet_rows, per_line=2 if len(models) > 1 else 3)
-        cv2.imwrite(
-            str(args.out / "contact_sheet.jpg"),
-            cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR),
-            [cv2.IMWRITE_JPEG_QUALITY, 85],
+        write_jpeg(
+            args.out / "contact_sheet.jpg", contact_sheet(sheet_rows, 2 if len(models) > 1 else 3)
         )
+    if args.look:
+        rows = []
+        for path in args.look:
+            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise SystemExit(f"real.py: cannot read {path}")
+            scale = 640 / bgr.shape[1]
+            rgb = np.ascontiguousarray(cv2.resize(bgr, None, fx=scale, fy=scale)[..., ::-1])
+            rows.append(
+                [tile(rgb, None, 240)] + [tile(rgb, p.segment(rgb), 240) for p in pipelines]
+            )
+        write_jpeg(args.out / "look_sheet.jpg", contact_sheet(rows, per_line=1))
+        print(f"wrote {args.out / 'look_sheet.jpg'}")
     print(
         f"wrote {args.out / 'real.json'}"
         + (f" and {args.out / 'contact_sheet.jpg'}" if sheet_rows else "")
