@@ -49,6 +49,7 @@ def test_bad_masks_raise_clear_errors(function: str, case: tuple) -> None:
     _, value, error, words = case
     with pytest.raises(error) as info:
         FUNCTIONS[function](value)
+    assert isinstance(info.value, branchfilter.BranchfilterError)
     for word in words:
         assert word in str(info.value), f"{word!r} not in {info.value!r}"
 
@@ -99,6 +100,7 @@ def test_bad_parameters_raise_clear_errors(function, case: tuple) -> None:
             FilterParams.from_preset(**params)
         else:
             function(GOOD, **params)
+    assert isinstance(info.value, branchfilter.BranchfilterError)
     for word in words:
         assert word in str(info.value), f"{word!r} not in {info.value!r}"
 
@@ -137,8 +139,20 @@ def test_parameters_are_keyword_only() -> None:
 def test_bad_options_raise_clear_errors(call, error, words) -> None:
     with pytest.raises(error) as info:
         call()
+    assert isinstance(info.value, branchfilter.BranchfilterError)
     for word in words:
         assert word in str(info.value)
+
+
+def test_errors_share_a_base_and_keep_the_builtin_classes() -> None:
+    assert issubclass(branchfilter.BranchfilterValueError, ValueError)
+    assert issubclass(branchfilter.BranchfilterTypeError, TypeError)
+    assert issubclass(branchfilter.ModelError, branchfilter.BranchfilterValueError)
+    # Errors raised inside the Rust core come as the same class.
+    from branchfilter import _core
+
+    with pytest.raises(branchfilter.BranchfilterValueError, match="overlap_rule"):
+        _core.filter_mask(np.zeros((4, 4), np.uint8), 150, 13, 2, 30, 30, 20, overlap_rule="x")
 
 
 def test_huge_iteration_limits_mean_until_done() -> None:

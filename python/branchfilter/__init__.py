@@ -7,15 +7,20 @@ plain numpy + OpenCV + scikit-image implementation in :mod:`branchfilter.referen
 from ._api import Filter, default_threads, filter_mask, skeletonize, thin
 from ._core import __version__
 from ._types import LAYER_NAMES, PRESETS, STAT_NAMES, FilterParams, FilterResult
+from .errors import BranchfilterError, BranchfilterTypeError, BranchfilterValueError, ModelError
 from .pipeline import Pipeline, PipelineResult
 
 __all__ = [
     "LAYER_NAMES",
     "PRESETS",
     "STAT_NAMES",
+    "BranchfilterError",
+    "BranchfilterTypeError",
+    "BranchfilterValueError",
     "Filter",
     "FilterParams",
     "FilterResult",
+    "ModelError",
     "Pipeline",
     "PipelineResult",
     "__version__",

@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from ._types import LAYER_NAMES, FilterParams, FilterResult
 from ._validation import as_mask, check_max_num_iter, check_threads
+from .errors import BranchfilterTypeError, BranchfilterValueError
 
 SKELETONIZE_METHODS = (None, "zhang", "opencv")
 THIN_METHODS = ("guo-hall", "opencv")
@@ -146,11 +147,11 @@ class Filter:
 
 def _check_layers(layers: object) -> list[str]:
     if isinstance(layers, str) or not isinstance(layers, Iterable):
-        raise TypeError(f"layers must be a list of layer names, got {layers!r}")
+        raise BranchfilterTypeError(f"layers must be a list of layer names, got {layers!r}")
     names = list(layers)
     unknown = [n for n in names if n not in LAYER_NAMES]
     if unknown:
-        raise ValueError(f"unknown layers {unknown}; layers are {list(LAYER_NAMES)}")
+        raise BranchfilterValueError(f"unknown layers {unknown}; layers are {list(LAYER_NAMES)}")
     return names
 
 
@@ -181,7 +182,9 @@ def skeletonize(
        patterns", Comm. ACM 27(3), 1984. :DOI:`10.1145/357994.358023`
     """
     if method not in SKELETONIZE_METHODS:
-        raise ValueError(f"skeletonize method must be one of {SKELETONIZE_METHODS}, got {method!r}")
+        raise BranchfilterValueError(
+            f"skeletonize method must be one of {SKELETONIZE_METHODS}, got {method!r}"
+        )
     return _core.skeletonize(
         as_mask(image, "image"), method or "zhang", threads=check_threads(threads)
     )
@@ -220,7 +223,7 @@ def thin(
        Comm. ACM 32(3), 1989. :DOI:`10.1145/62065.62074`
     """
     if method not in THIN_METHODS:
-        raise ValueError(f"thin method must be one of {THIN_METHODS}, got {method!r}")
+        raise BranchfilterValueError(f"thin method must be one of {THIN_METHODS}, got {method!r}")
     return _core.thin(
         as_mask(image, "image"),
         check_max_num_iter(max_num_iter),

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ._validation import INT31_MAX, check_int
+from .errors import BranchfilterTypeError, BranchfilterValueError
 
 #: Allowed ``(low, high)`` of every integer parameter (``shared/spec/topology-filter.md`` and
 #: ``clearance-rule.md``).
@@ -74,9 +75,11 @@ LAYER_NAMES = (
 def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
     """Return ``value`` after checking that it is one of the strings ``choices``."""
     if not isinstance(value, str):
-        raise TypeError(f"{name} must be a string, one of {choices}; got {type(value).__name__}")
+        raise BranchfilterTypeError(
+            f"{name} must be a string, one of {choices}; got {type(value).__name__}"
+        )
     if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+        raise BranchfilterValueError(f"{name} must be one of {choices}, got {value!r}")
     return str(value)
 
 
@@ -150,7 +153,7 @@ class FilterParams:
             source = "pruned" if self.overlap_rule == "clearance" else "skeleton"
             object.__setattr__(self, "junction_source", source)
         if self.overlap_rule == "columns" and self.junction_source != "skeleton":
-            raise ValueError(
+            raise BranchfilterValueError(
                 f"junction_source={self.junction_source!r} needs overlap_rule='clearance' "
                 "(the pruned skeleton exists only there); got overlap_rule='columns'"
             )
@@ -165,6 +168,12 @@ class FilterParams:
         31
         """
         name = "default" if preset is None else _check_choice("preset", preset, tuple(PRESETS))
+        unknown = sorted(set(params) - {f.name for f in fields(cls)})
+        if unknown:
+            known = ", ".join(f.name for f in fields(cls))
+            raise BranchfilterTypeError(
+                f"unknown filter parameter(s) {', '.join(unknown)}; the parameters are {known}"
+            )
         return cls(**{**PRESETS[name], **params})  # type: ignore[arg-type]
 
     def as_dict(self) -> dict[str, int | str]:
@@ -227,7 +236,9 @@ class FilterResult:
         """The layer ``name``; a ValueError if the call that made this result left it out."""
         array: NDArray[np.bool_] | None = getattr(self, name) if name in LAYER_NAMES else None
         if array is None:
-            raise ValueError(f"this result has no layer {name!r}: ask for it with layers=[...]")
+            raise BranchfilterValueError(
+                f"this result has no layer {name!r}: ask for it with layers=[...]"
+            )
         return array
 
     def layers(self) -> dict[str, NDArray[np.bool_]]:

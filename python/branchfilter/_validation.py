@@ -7,6 +7,8 @@ import numbers
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import BranchfilterTypeError, BranchfilterValueError
+
 _DTYPES = "bool, an integer type, float16, float32 or float64"
 INT31_MAX = 2**31 - 1
 
@@ -27,22 +29,24 @@ def as_mask(mask: object, name: str = "mask") -> NDArray[np.uint8]:
         For arrays that are not 2-D, have an empty axis, or hold NaN or infinity.
     """
     if mask is None:
-        raise TypeError(f"{name} must be a 2-D array, got None")
+        raise BranchfilterTypeError(f"{name} must be a 2-D array, got None")
     try:
         array = np.asarray(mask)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} could not be read as a 2-D array: {exc}") from exc
+        raise BranchfilterValueError(f"{name} could not be read as a 2-D array: {exc}") from exc
     dtype = array.dtype
     if dtype.kind not in "biuf" or (dtype.kind == "f" and dtype.itemsize > 8):
-        raise TypeError(f"{name} must have dtype {_DTYPES}; got dtype {dtype}")
+        raise BranchfilterTypeError(f"{name} must have dtype {_DTYPES}; got dtype {dtype}")
     if array.ndim != 2:
-        raise ValueError(f"{name} must be 2-D, got a {array.ndim}-D array of shape {array.shape}")
+        raise BranchfilterValueError(
+            f"{name} must be 2-D, got a {array.ndim}-D array of shape {array.shape}"
+        )
     if 0 in array.shape:
-        raise ValueError(
+        raise BranchfilterValueError(
             f"{name} must have at least one row and one column, got shape {array.shape}"
         )
     if dtype.kind == "f" and not np.isfinite(array).all():
-        raise ValueError(
+        raise BranchfilterValueError(
             f"{name} contains NaN or infinity; threshold probability maps before filtering"
         )
     if dtype.itemsize == 1:
@@ -56,10 +60,12 @@ def check_int(name: str, value: object, low: int, high: int = INT31_MAX) -> int:
     Python and numpy integers are accepted; bool is not an integer here.
     """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+        raise BranchfilterTypeError(
+            f"{name} must be an integer, got {type(value).__name__} {value!r}"
+        )
     value = int(value)
     if not low <= value <= high:
-        raise ValueError(f"{name} must be an integer in {low}..{high}, got {value}")
+        raise BranchfilterValueError(f"{name} must be an integer in {low}..{high}, got {value}")
     return value
 
 

@@ -34,6 +34,7 @@ from . import __version__
 from ._api import filter_mask
 from ._types import PARAM_CHOICES, PRESETS, FilterParams, FilterResult
 from .data import sample_mask_path
+from .errors import BranchfilterValueError
 from .io import (
     IMAGE_SUFFIXES,
     VIDEO_SUFFIXES,
@@ -209,7 +210,8 @@ def run_filter(
         outdir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OSError(f"cannot create the output folder {outdir}: {exc.strerror or exc}") from exc
-    result = filter_mask(mask, layers=None, threads=threads, **params.as_dict())
+    options: dict[str, Any] = params.as_dict()  # Any: checked already, and no preset among them
+    result = filter_mask(mask, layers=None, threads=threads, **options)
     return result, write_outputs(result, mask_path, outdir)
 
 
@@ -425,7 +427,7 @@ def _frame_source(path: Path) -> tuple[_Frames, str]:
         images = image_files(path)
         if not images:
             suffixes = ", ".join(sorted(IMAGE_SUFFIXES))
-            raise ValueError(f"{path} holds no image files ({suffixes})")
+            raise BranchfilterValueError(f"{path} holds no image files ({suffixes})")
         return _Frames(_read_images(images), len(images)), "folder"
     if not path.exists():
         raise FileNotFoundError(f"no such file or folder: {path}")

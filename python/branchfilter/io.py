@@ -18,6 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import BranchfilterValueError
+
 __all__ = [
     "IMAGE_SUFFIXES",
     "VIDEO_SUFFIXES",
@@ -60,7 +62,9 @@ def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     path = Path(path)
     image = _decode(path, cv2.IMREAD_UNCHANGED)
     if image.dtype.kind == "f" and not np.isfinite(image).all():
-        raise ValueError(f"{path} holds NaN or infinity; threshold it into a mask first")
+        raise BranchfilterValueError(
+            f"{path} holds NaN or infinity; threshold it into a mask first"
+        )
     if image.ndim == 2:
         foreground = image != 0
     elif image.shape[2] in (2, 4):
@@ -100,7 +104,7 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     if image.dtype == np.uint16:
         return ((image.astype(np.uint32) + 128) // 257).astype(np.uint8)
     if image.dtype != np.uint8:
-        raise ValueError(
+        raise BranchfilterValueError(
             f"{path} has {image.dtype} pixels; convert it to 8 or 16 bits per channel first"
         )
     return image
@@ -185,7 +189,7 @@ class VideoReader:
             self._capture = cv2.VideoCapture(str(self.path))
         if not self._capture.isOpened():
             self._capture.release()
-            raise ValueError(f"cannot open {self.path} as a video")
+            raise BranchfilterValueError(f"cannot open {self.path} as a video")
         fps = self._capture.get(cv2.CAP_PROP_FPS)
         count = self._capture.get(cv2.CAP_PROP_FRAME_COUNT)
         self.fps: float | None = fps if math.isfinite(fps) and 0 < fps <= 1000 else None
@@ -203,10 +207,10 @@ class VideoReader:
             cv2.cvtColor(frame, cv2.COLOR_BGR2RGB, dst=rgb)
             yield rgb
         if self.frames_read == 0:
-            raise ValueError(f"cannot decode any frame of {self.path}")
+            raise BranchfilterValueError(f"cannot decode any frame of {self.path}")
         # Declared counts of some containers are estimates: one frame short is not an error.
         if self.frame_count is not None and self.frames_read + 1 < self.frame_count:
-            raise ValueError(
+            raise BranchfilterValueError(
                 f"{self.path} ended after {self.frames_read} of its {self.frame_count} frames: "
                 "the file is truncated or damaged"
             )
@@ -244,7 +248,9 @@ def open_video_writer(
     path = Path(path)
     codec = VIDEO_CODECS.get(path.suffix.lower())
     if codec is None:
-        raise ValueError(f"cannot write {path}: videos are written as {', '.join(VIDEO_CODECS)}")
+        raise BranchfilterValueError(
+            f"cannot write {path}: videos are written as {', '.join(VIDEO_CODECS)}"
+        )
     with _opencv_warnings_off():
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*codec), fps, size)
     if not writer.isOpened():
@@ -271,7 +277,7 @@ def _decode(path: Path, flags: int) -> NDArray[Any]:
     with _opencv_warnings_off():
         image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
-        raise ValueError(f"cannot read {path} as an image")
+        raise BranchfilterValueError(f"cannot read {path} as an image")
     return image
 
 

@@ -35,6 +35,7 @@ from ._api import Filter, default_threads
 from ._core import __version__
 from ._types import FilterResult
 from ._validation import check_int, check_threads
+from .errors import BranchfilterTypeError, BranchfilterValueError, ModelError
 from .overlay import BACKGROUND, render_overlay
 
 __all__ = [
@@ -67,10 +68,6 @@ PROVIDERS: dict[str, str] = {
 DEFAULT_MODEL = ("models", "branchseg.onnx")
 _METADATA_KEYS = ("format", "mean", "std", "stride", "classes", "config")
 _INPUT, _OUTPUT = "image", "logits"
-
-
-class ModelError(ValueError):
-    """A file that is not a model in the format of ``docs/model-format.md``."""
 
 
 @dataclass(frozen=True)
@@ -192,7 +189,7 @@ def _varint(data: bytes, pos: int) -> tuple[int, int]:
     value = shift = 0
     while True:
         if pos >= len(data) or shift > 63:
-            raise ValueError("malformed protobuf varint")
+            raise BranchfilterValueError("malformed protobuf varint")
         byte = data[pos]
         pos += 1
         value |= (byte & 0x7F) << shift
@@ -209,7 +206,7 @@ def _fields(data: bytes) -> Iterable[tuple[int, int | bytes]]:
         number, wire = tag >> 3, tag & 7
         value: int | bytes
         if number == 0:
-            raise ValueError("protobuf field number 0")
+            raise BranchfilterValueError("protobuf field number 0")
         if wire == 0:
             value, pos = _varint(data, pos)
         elif wire in (1, 5):
@@ -219,9 +216,9 @@ def _fields(data: bytes) -> Iterable[tuple[int, int | bytes]]:
             length, pos = _varint(data, pos)
             value, pos = data[pos : pos + length], pos + length
         else:
-            raise ValueError(f"unsupported protobuf wire type {wire}")
+            raise BranchfilterValueError(f"unsupported protobuf wire type {wire}")
         if pos > len(data):
-            raise ValueError("truncated protobuf message")
+            raise BranchfilterValueError("truncated protobuf message")
         yield number, value
 
 
@@ -239,20 +236,20 @@ def _scan_model_proto(data: bytes) -> tuple[dict[str, int], dict[str, str]]:
             has_graph = isinstance(value, bytes)
         elif number in (8, 14):
             if not isinstance(value, bytes):
-                raise ValueError("malformed ModelProto")
+                raise BranchfilterValueError("malformed ModelProto")
             entry = {n: v for n, v in _fields(value)}
             if number == 8:
                 domain, version = entry.get(1, b""), entry.get(2, 1)
                 if not isinstance(domain, bytes) or not isinstance(version, int):
-                    raise ValueError("malformed opset_import")
+                    raise BranchfilterValueError("malformed opset_import")
                 opsets[domain.decode("utf-8", "replace")] = version
             else:
                 key, text = entry.get(1, b""), entry.get(2, b"")
                 if not isinstance(key, bytes) or not isinstance(text, bytes):
-                    raise ValueError("malformed metadata_props")
+                    raise BranchfilterValueError("malformed metadata_props")
                 metadata[key.decode("utf-8", "replace")] = text.decode("utf-8", "replace")
     if not has_graph:
-        raise ValueError("no graph found")
+        raise BranchfilterValueError("no graph found")
     return opsets, metadata
 
 
@@ -369,7 +366,9 @@ def provider_config(
     """
     choices = ("auto", *PROVIDERS)
     if provider not in choices:
-        raise ValueError(f"provider must be one of {', '.join(choices)}; got {provider!r}")
+        raise BranchfilterValueError(
+            f"provider must be one of {', '.join(choices)}; got {provider!r}"
+        )
     device_id = check_int("device_id", device_id, 0, 1024)
     if available is None:
         available = _onnxruntime().get_available_providers()
@@ -608,11 +607,13 @@ class Pipeline:
     def _input(self, image: object) -> tuple[NDArray[np.float32], int, int]:
         """Normalize ``image`` into the padded input buffer (reused for frames of one size)."""
         if not isinstance(image, np.ndarray):
-            raise TypeError(f"image must be a numpy array, got {type(image).__name__}")
+            raise BranchfilterTypeError(f"image must be a numpy array, got {type(image).__name__}")
         if image.dtype != np.uint8:
-            raise TypeError(f"image must have dtype uint8 (RGB 0..255), got {image.dtype}")
+            raise BranchfilterTypeError(
+                f"image must have dtype uint8 (RGB 0..255), got {image.dtype}"
+            )
         if image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
-            raise ValueError(
+            raise BranchfilterValueError(
                 f"image must have shape (H, W, 3) with H, W >= 1 (RGB), got {image.shape}"
             )
         height, width = image.shape[:2]
@@ -780,10 +781,12 @@ def overlay_on_image(
         BGR, for OpenCV to write.
     """
     if not 0.0 <= opacity <= 1.0:
-        raise ValueError(f"opacity must be in 0..1, got {opacity}")
+        raise BranchfilterValueError(f"opacity must be in 0..1, got {opacity}")
     drawing = render_overlay(result)
     if image.shape != drawing.shape:
-        raise ValueError(f"image has shape {image.shape}; the result is {drawing.shape[:2]}")
+        raise BranchfilterValueError(
+            f"image has shape {image.shape}; the result is {drawing.shape[:2]}"
+        )
     photo = np.ascontiguousarray(image[..., ::-1])  # BGR
     painted = (drawing != np.array(BACKGROUND, np.uint8)).any(axis=2)
     out = np.empty_like(photo)

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._types import FilterParams, FilterResult
 from ._validation import as_mask, check_max_num_iter
+from .errors import BranchfilterValueError
 
 try:
     from skimage.morphology import skeletonize as _skimage_skeletonize
@@ -388,7 +389,7 @@ class _Laps:
 def skeletonize(image: ArrayLike, *, method: str | None = None) -> NDArray[np.bool_]:
     """``skimage.morphology.skeletonize`` (or ``cv2.ximgproc.thinning``) behind the input rules."""
     if method not in (None, "zhang", "opencv"):
-        raise ValueError(
+        raise BranchfilterValueError(
             f"skeletonize method must be one of (None, 'zhang', 'opencv'), got {method!r}"
         )
     mask = as_mask(image, "image") != 0
@@ -402,12 +403,16 @@ def thin(
 ) -> NDArray[np.bool_]:
     """``skimage.morphology.thin`` (or ``cv2.ximgproc.thinning``) behind the input rules."""
     if method not in ("guo-hall", "opencv"):
-        raise ValueError(f"thin method must be one of ('guo-hall', 'opencv'), got {method!r}")
+        raise BranchfilterValueError(
+            f"thin method must be one of ('guo-hall', 'opencv'), got {method!r}"
+        )
     limit = check_max_num_iter(max_num_iter)
     mask = as_mask(image, "image") != 0
     if method == "opencv":
         if limit is not None:
-            raise ValueError("cv2.ximgproc.thinning has no iteration limit: use max_num_iter=None")
+            raise BranchfilterValueError(
+                "cv2.ximgproc.thinning has no iteration limit: use max_num_iter=None"
+            )
         return _opencv_thinning(mask, cv2.ximgproc.THINNING_GUOHALL)
     return np.asarray(_skimage_thin(mask, max_num_iter=limit), dtype=np.bool_)
 

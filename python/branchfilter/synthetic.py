@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from . import _core
 from ._validation import check_int
+from .errors import BranchfilterValueError
 
 __all__ = [
     "TABLE5",
@@ -51,7 +52,7 @@ def branch_scene(
     rows, cols = _shape(rows, cols)
     branches = check_int("branches", branches, 1, 1000)
     if not 0.0 < float(foreground) < 1.0:
-        raise ValueError(f"foreground must be in (0, 1), got {foreground}")
+        raise BranchfilterValueError(f"foreground must be in (0, 1), got {foreground}")
     seed = check_int("seed", seed, 0, 2**64 - 1)
     return _core.branch_scene(rows, cols, branches, float(foreground), seed).view(np.bool_)
 

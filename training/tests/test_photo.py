@@ -61,13 +61,13 @@ def test_missing_photographs_name_the_install_script(monkeypatch: pytest.MonkeyP
         (backgrounds.Background("/nonexistent/x.jpg", "pkg", "CC0-1.0", "sky"),),
     )
     load_backgrounds.cache_clear()
-    with pytest.raises(BackgroundError, match="install-backgrounds.sh"):
+    with pytest.raises(BackgroundError, match=r"install-backgrounds\.sh"):
         load_backgrounds()
     load_backgrounds.cache_clear()
 
 
 def test_an_empty_override_folder_is_an_error(tmp_path: Path) -> None:
-    with pytest.raises(BackgroundError, match="no .jpg or .png"):
+    with pytest.raises(BackgroundError, match=r"no \.jpg or \.png"):
         load_backgrounds.__wrapped__(str(tmp_path))
 
 

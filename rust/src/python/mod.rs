@@ -7,7 +7,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyType};
 
 use ndarray::Array2;
 
@@ -30,9 +30,24 @@ impl From<Error> for PyErr {
         match err {
             Error::EmptyImage { .. }
             | Error::ImageTooLarge { .. }
-            | Error::InvalidParameter { .. } => PyValueError::new_err(err.to_string()),
+            | Error::InvalidParameter { .. } => value_error(err.to_string()),
         }
     }
+}
+
+/// `branchfilter.errors.BranchfilterValueError(message)` (a `ValueError`), or a plain
+/// `ValueError` where the Python package is not importable (the core on its own).
+fn value_error(message: String) -> PyErr {
+    Python::attach(|py| {
+        let class = py
+            .import("branchfilter.errors")
+            .and_then(|module| module.getattr("BranchfilterValueError"))
+            .and_then(|class| Ok(class.cast_into::<PyType>()?));
+        match class {
+            Ok(class) => PyErr::from_type(class, message),
+            Err(_) => PyValueError::new_err(message),
+        }
+    })
 }
 
 /// Runs a kernel without the GIL on `threads` threads; a panic becomes a `RuntimeError`.
@@ -58,10 +73,10 @@ fn parse_method(name: &str, skeleton: bool) -> PyResult<Method> {
         ("opencv", true) => Ok(Method::OpenCvZhangSuen),
         ("guo-hall", false) => Ok(Method::GuoHall),
         ("opencv", false) => Ok(Method::OpenCvGuoHall),
-        (other, true) => Err(PyValueError::new_err(format!(
+        (other, true) => Err(value_error(format!(
             "skeletonize method must be 'zhang' or 'opencv', got {other:?}"
         ))),
-        (other, false) => Err(PyValueError::new_err(format!(
+        (other, false) => Err(value_error(format!(
             "thin method must be 'guo-hall' or 'opencv', got {other:?}"
         ))),
     }
@@ -105,7 +120,7 @@ fn parse_choice<T: Copy>(
 ) -> PyResult<T> {
     lookup(name).ok_or_else(|| {
         let known: Vec<_> = named.iter().map(|(n, _)| *n).collect();
-        PyValueError::new_err(format!("{option} must be one of {known:?}, got {name:?}"))
+        value_error(format!("{option} must be one of {known:?}, got {name:?}"))
     })
 }
 
@@ -178,7 +193,7 @@ fn filter_mask<'py>(
         Some(names) => names.iter().try_fold(Layers::NONE, |set, name| {
             Layers::named(name).map(|l| set | l).ok_or_else(|| {
                 let known: Vec<_> = Layers::NAMED.iter().map(|(n, _)| *n).collect();
-                PyValueError::new_err(format!("unknown layer {name:?}; layers are {known:?}"))
+                value_error(format!("unknown layer {name:?}; layers are {known:?}"))
             })
         })?,
     };
