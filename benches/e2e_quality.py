@@ -1,0 +1,1114 @@
+"""End-to-end quality: rendered RGB scenes, the shipped network, the filter, against the truth.
+
+``benches/quality.py`` scores the filter on drawn masks; this benchmark scores the whole
+perception pipeline on RGB frames. Every frame is rendered from one of quality.py's scenes (its
+seven scene types, 720x1280, each branch on its own canvas) in a style of its own, unlike the
+training generators': bark shaded from the mask's distance field with a specular highlight and
+streaked, lichen-spotted texture; backgrounds from scikit-image's bundled photographs of grass,
+gravel and brick, or smooth gradients, or a gradient above one of them; lobed, heart-shaped and
+serrated leaves that cast soft shadows; a camera with white balance, a tone curve, lens blur,
+chromatic aberration and signal-dependent noise. Each scene is rendered clean and with
+occluding leaves (the same frame but for the leaves).
+
+The network runs once per frame (``Pipeline.segment``); the filter then runs on its mask once
+per setting (``branchfilter.filter_mask`` with every parameter passed explicitly, see
+``SETTINGS``). The truth comes from the geometry:
+
+* the centre line is the skeleton of the true mask (all branches, leaves ignored); a centre-line
+  pixel is **hazard** or **safe** as quality.py's ``ground_truth`` says (covered by two branches,
+  another branch within ``--clearance`` px, or in the 31 px box of a true junction: a fork or a
+  crossing). Centre line hidden by a leaf is no branch: it counts neither as safe nor as hazard,
+  and a true junction under a leaf is left out;
+* a safe pixel is **kept** when the refined mask (``mask_filtered``) covers a pixel within 2 px
+  of it; a hazard pixel **leaks** when the refined mask covers that very pixel;
+* a detected junction (an 8-connected cluster of the junctions the filter boxes: ``J``, or
+  ``J_p`` for ``junction_source="pruned"``) matches the nearest unmatched true junction within
+  15 px (quality.py's ``junction_detection``).
+
+Measures, per scene type, per version (clean, leaves) and pooled (pixel and junction counts
+summed over frames): safe retention (safe kept / safe), hazard leakage (hazard leaked /
+hazard), junction precision and recall (Table 3's GT / Detected / False / Missed), and, for
+the network alone, segmentation IoU against the visible true mask and its recall of the safe
+centre line (a network pixel within 2 px), which caps safe retention.
+
+The best setting is chosen on the tune seeds (``--tune-seeds``, scene seeds from 1000 on): the
+highest pooled safe retention less ``--leakage-weight`` (1) times pooled hazard leakage. The
+report's tables are on the report seeds (``--seeds``, from 0), but for one table of the tune
+seeds that shows the choice.
+
+Run ``python benches/e2e_quality.py`` (126 frames, about four minutes on two cores); it prints
+progress to stderr, writes ``e2e-quality.md`` and its two figures to ``--figures`` (default
+docs) and ``e2e_quality.json`` to ``--out`` (default bench-results). ``--seeds 1 --tune-seeds 1
+--kinds crossings`` is a quick check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import math
+import shlex
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from skimage import data as skdata
+
+import branchfilter as bf
+import quality
+from branchfilter import Pipeline
+from branchfilter.pipeline import ModelInfo, default_model_path, library_versions, read_model_info
+
+SHAPE = quality.SHAPE
+KINDS = tuple(quality.SCENE_TYPES)
+VERSIONS = ("clean", "leaves")
+#: A safe centre-line pixel is kept (found, for the network) with a mask pixel this close, px.
+KEEP_RADIUS = 2
+#: A detected junction cluster matches a true junction within this distance, px.
+JUNCTION_RADIUS = 15.0
+#: Tune seeds start here, so that they never meet the report seeds (0, 1, ...).
+TUNE_OFFSET = 1000
+#: The paper's values of the parameters every setting shares, passed explicitly.
+PAPER_PARAMS: dict[str, int] = {
+    "min_area": 150,
+    "junction_threshold": 13,
+    "overlap_min_runs": 2,
+    "overlap_radius": 30,
+    "junction_box": 30,
+    "min_spur_area": 20,
+}
+
+
+def setting(rule: str, junctions: str, clearance: int, spur_length: int) -> dict[str, Any]:
+    """Every filter parameter of one setting (``clearance`` and ``spur_length`` do nothing for
+    the paper's columns, but are passed all the same)."""
+    return {
+        **PAPER_PARAMS,
+        "overlap_rule": rule,
+        "junction_source": junctions,
+        "clearance": clearance,
+        "clearance_spur_length": spur_length,
+    }
+
+
+#: The filter settings compared: label -> every parameter of ``branchfilter.filter_mask``.
+SETTINGS: dict[str, dict[str, Any]] = {
+    "columns, skeleton J (paper)": setting("columns", "skeleton", 30, 20),
+    "clearance 30, skeleton J": setting("clearance", "skeleton", 30, 20),
+    "clearance 20, pruned J, spur 20": setting("clearance", "pruned", 20, 20),
+    "clearance 30, pruned J, spur 20": setting("clearance", "pruned", 30, 20),
+    "clearance 40, pruned J, spur 20": setting("clearance", "pruned", 40, 20),
+    "clearance 30, pruned J, spur 10": setting("clearance", "pruned", 30, 10),
+    "clearance 30, pruned J, spur 40": setting("clearance", "pruned", 30, 40),
+}
+PAPER = "columns, skeleton J (paper)"
+#: Disc of radius ``KEEP_RADIUS`` (Euclidean), for "a mask pixel within 2 px".
+DISC = (
+    np.hypot(*np.mgrid[-KEEP_RADIUS : KEEP_RADIUS + 1, -KEEP_RADIUS : KEEP_RADIUS + 1])
+    <= KEEP_RADIUS
+).astype(np.uint8)
+
+#: What becomes of a true centre-line pixel: (name, RGB of the figures).
+OUTCOMES = (
+    ("safe, kept", (60, 200, 60)),
+    ("safe, lost", (255, 170, 0)),
+    ("hazard, leaked", (235, 30, 30)),
+    ("hazard, removed", (50, 90, 255)),
+)
+#: The network's mask against the truth in the figures: (name, RGB).
+AGREEMENT = (
+    ("network and truth", (215, 215, 215)),
+    ("network only", (225, 60, 200)),
+    ("truth only", (0, 200, 235)),
+    ("under a leaf", (40, 95, 40)),
+)
+#: The figures, by version, and the size of their tiles (width, height).
+FIGURES = {"leaves": "e2e_quality_leaves.jpg", "clean": "e2e_quality_clean.jpg"}
+TILE = (384, 216)
+
+Image = NDArray[np.uint8]
+Mask = NDArray[np.bool_]
+Float = NDArray[np.float32]
+Colour = tuple[float, float, float]
+
+# --------------------------------------------------------------------------------------------
+# Rendering (RGB in 0..1, float32)
+
+#: Bark (dark, light) and the colour of its lichen.
+BARK: tuple[tuple[Colour, Colour, Colour], ...] = (
+    ((0.33, 0.32, 0.31), (0.64, 0.62, 0.58), (0.62, 0.68, 0.45)),  # ash grey, green lichen
+    ((0.20, 0.11, 0.07), (0.50, 0.31, 0.20), (0.78, 0.58, 0.25)),  # chestnut, orange lichen
+    ((0.07, 0.07, 0.08), (0.27, 0.26, 0.25), (0.55, 0.60, 0.50)),  # charcoal
+    ((0.52, 0.53, 0.55), (0.86, 0.86, 0.86), (0.70, 0.72, 0.55)),  # silver
+    ((0.28, 0.24, 0.11), (0.58, 0.52, 0.30), (0.75, 0.75, 0.60)),  # olive ochre
+    ((0.19, 0.10, 0.13), (0.46, 0.30, 0.34), (0.60, 0.65, 0.55)),  # plum
+)
+#: Gradient backgrounds: (top colour, bottom colour).
+GRADIENTS: tuple[tuple[Colour, Colour], ...] = (
+    ((0.30, 0.48, 0.78), (0.66, 0.76, 0.90)),  # clear sky
+    ((0.64, 0.66, 0.69), (0.87, 0.87, 0.85)),  # overcast
+    ((0.52, 0.50, 0.70), (0.98, 0.79, 0.60)),  # dawn
+    ((0.40, 0.56, 0.44), (0.78, 0.86, 0.74)),  # green haze of far foliage
+    ((0.10, 0.11, 0.14), (0.32, 0.33, 0.37)),  # dusk
+    ((0.78, 0.74, 0.66), (0.45, 0.40, 0.33)),  # studio backdrop
+)
+#: scikit-image's bundled texture photographs and their (dark, light) tints.
+TEXTURES: dict[str, tuple[tuple[Colour, Colour], ...]] = {
+    "grass": (((0.08, 0.18, 0.04), (0.52, 0.66, 0.26)), ((0.20, 0.21, 0.07), (0.72, 0.68, 0.36))),
+    "gravel": (((0.24, 0.23, 0.21), (0.76, 0.73, 0.69)), ((0.29, 0.21, 0.14), (0.72, 0.59, 0.45))),
+    "brick": (((0.30, 0.11, 0.08), (0.76, 0.46, 0.35)), ((0.34, 0.33, 0.30), (0.82, 0.79, 0.72))),
+}
+#: Leaf colours.
+LEAVES: tuple[Colour, ...] = (
+    (0.20, 0.45, 0.12),
+    (0.35, 0.55, 0.15),
+    (0.12, 0.32, 0.10),
+    (0.75, 0.62, 0.12),
+    (0.70, 0.28, 0.08),
+    (0.45, 0.30, 0.14),
+)
+
+
+def jitter(rng: np.random.Generator, colour: Colour, amount: float = 0.08) -> Float:
+    """``colour`` with its brightness and each channel moved a little."""
+    c = np.asarray(colour, np.float32) * rng.uniform(1 - amount, 1 + amount)
+    return np.clip(c + rng.uniform(-amount / 2, amount / 2, 3), 0, 1).astype(np.float32)
+
+
+def lerp(t: Float, low: Float, high: Float) -> Float:
+    """Colour image from a 0..1 map: ``low + t * (high - low)``."""
+    return (low + t[..., None] * (high - low)).astype(np.float32)
+
+
+def smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cells: int) -> Float:
+    """Noise in 0..1 with about ``cells`` blobs across the longer side (bicubic upsampling)."""
+    height, width = shape
+    side = max(height, width)
+    grid = rng.random((max(2, cells * height // side + 2), max(2, cells * width // side + 2)))
+    up = cv2.resize(grid.astype(np.float32), (width, height), interpolation=cv2.INTER_CUBIC)
+    return np.clip(up, 0, 1)
+
+
+def gradient(rng: np.random.Generator, shape: tuple[int, int]) -> Float:
+    """A smooth two-colour gradient at a random tilt, with faint large blobs."""
+    top, bottom = (jitter(rng, c) for c in GRADIENTS[rng.integers(len(GRADIENTS))])
+    height, width = shape
+    tilt = rng.normal(0, 0.3)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    t = (yy * math.cos(tilt) + (xx - width / 2) * math.sin(tilt)) / height
+    t = np.clip(t - t.min(), 0, None) / max(float(t.max() - t.min()), 1e-6)
+    image = lerp(t ** rng.uniform(0.6, 1.6), top, bottom)
+    return image * (1 + 0.12 * (smooth_noise(rng, shape, 5) - 0.5))[..., None]
+
+
+@functools.cache
+def texture_photo(name: str) -> Float:
+    """One of scikit-image's bundled grey texture photographs, normalized to mean 0, std 1."""
+    grey = getattr(skdata, name)().astype(np.float32)
+    return (grey - grey.mean()) / grey.std()
+
+
+def texture(rng: np.random.Generator, shape: tuple[int, int]) -> Float:
+    """A tinted, scaled, mirror-tiled crop of a bundled texture photograph, maybe defocused."""
+    name = list(TEXTURES)[rng.integers(len(TEXTURES))]
+    low, high = (jitter(rng, c) for c in TEXTURES[name][rng.integers(len(TEXTURES[name]))])
+    photo = texture_photo(name)
+    size = round(photo.shape[0] * rng.uniform(0.8, 2.2))
+    tile = cv2.resize(photo, (size, size), interpolation=cv2.INTER_LINEAR)
+    mirrored = np.block([[tile, tile[:, ::-1]], [tile[::-1], tile[::-1, ::-1]]])
+    height, width = shape
+    reps = (math.ceil(height / mirrored.shape[0]) + 1, math.ceil(width / mirrored.shape[1]) + 1)
+    big = np.tile(mirrored, reps)
+    y, x = (int(rng.integers(0, big.shape[i] - shape[i] + 1)) for i in (0, 1))
+    crop = big[y : y + height, x : x + width]
+    sigma = rng.uniform(0, 2.5)
+    if sigma > 0.3:
+        crop = cv2.GaussianBlur(crop, (0, 0), sigma)
+    t = np.clip(0.5 + rng.uniform(0.12, 0.22) * crop, 0, 1)
+    return lerp(t, low, high)
+
+
+def background(rng: np.random.Generator) -> Float:
+    """A gradient, a texture, or a gradient above a texture (a horizon, softened)."""
+    style = rng.integers(3)
+    if style == 0:
+        return gradient(rng, SHAPE)
+    if style == 1:
+        return texture(rng, SHAPE)
+    horizon = int(rng.uniform(0.35, 0.7) * SHAPE[0])
+    sky, ground = gradient(rng, SHAPE), texture(rng, SHAPE)
+    rows = np.arange(SHAPE[0], dtype=np.float32)
+    ramp = np.clip((rows - horizon) / rng.uniform(3, 25) + 0.5, 0, 1)[:, None, None]
+    return sky * (1 - ramp) + ground * ramp
+
+
+def line_kernel(length: int, angle: float) -> Float:
+    """A normalized line of ``length`` px at ``angle`` (radians), for streaks along a branch."""
+    kernel = np.zeros((length, length), np.float32)
+    centre = (length - 1) / 2
+    dx, dy = math.cos(angle) * centre, math.sin(angle) * centre
+    start, end = (round(centre - dx), round(centre - dy)), (round(centre + dx), round(centre + dy))
+    cv2.line(kernel, start, end, 1.0, 1)
+    return kernel / kernel.sum()
+
+
+def bark_texture(
+    rng: np.random.Generator, shape: tuple[int, int], heading: float
+) -> tuple[Float, Float]:
+    """Streaks along ``heading`` over coarse blotches (0..1), and the lichen cover (0..1)."""
+    streaks = cv2.filter2D(
+        rng.random(shape, dtype=np.float32), -1, line_kernel(int(rng.integers(9, 27)), heading)
+    )
+    streaks = (streaks - streaks.mean()) / max(float(streaks.std()), 1e-6)
+    blotches = smooth_noise(rng, shape, max(2, max(shape) // 14))
+    tone = np.clip(0.5 + 0.2 * streaks + 0.5 * (blotches - 0.5), 0, 1)
+    spots = smooth_noise(rng, shape, max(2, max(shape) // 8))
+    lichen = np.clip((spots - rng.uniform(0.7, 0.95)) * 8, 0, 1)
+    return tone, lichen
+
+
+def paint_branches(
+    rng: np.random.Generator, image: Float, scene: quality.Scene, canvases: Sequence[Image]
+) -> None:
+    """Draw every branch into ``image``, in scene order (later ones in front).
+
+    The shading treats the branch as a tube whose height is read from the distance transform
+    of its own canvas: ``u = 1 - distance / local radius`` (0 on the axis, 1 at the rim), the
+    surface normal leaning outwards by ``u``; diffuse light from a random direction, plus a
+    specular highlight.
+    """
+    dark, light, lichen_colour = BARK[rng.integers(len(BARK))]
+    elevation, azimuth = rng.uniform(0.3, 1.1), rng.uniform(0, 2 * math.pi)
+    sun = np.array(
+        [
+            math.sin(elevation) * math.cos(azimuth),
+            math.sin(elevation) * math.sin(azimuth),
+            math.cos(elevation),
+        ]
+    )
+    halfway = sun + np.array([0.0, 0.0, 1.0])
+    halfway /= np.linalg.norm(halfway)
+    ambient, gloss, shininess = rng.uniform(0.25, 0.45), rng.uniform(0, 0.3), rng.uniform(6, 30)
+    tones = {
+        tree: (jitter(rng, dark), jitter(rng, light))
+        for tree in sorted({b.tree for b in scene.branches})
+    }
+    for branch, canvas in zip(scene.branches, canvases, strict=True):
+        left, top, width, height = cv2.boundingRect(canvas)
+        if width == 0:
+            continue
+        y0, y1 = max(top - 3, 0), min(top + height + 3, SHAPE[0])
+        x0, x1 = max(left - 3, 0), min(left + width + 3, SHAPE[1])
+        part = canvas[y0:y1, x0:x1]
+        distance = cv2.distanceTransform(part, cv2.DIST_L2, 5)
+        reach = 2 * math.ceil(float(branch.widths.max()) / 2) + 3
+        radius = cv2.dilate(distance, np.ones((reach, reach), np.uint8))
+        u = np.clip(1 - distance / np.maximum(radius, 1), 0, 1)
+        gx = cv2.Sobel(distance, cv2.CV_32F, 1, 0)
+        gy = cv2.Sobel(distance, cv2.CV_32F, 0, 1)
+        norm = np.hypot(gx, gy) + 1e-6
+        normal = np.stack([-gx / norm * u, -gy / norm * u, np.sqrt(1 - u * u)], axis=-1)
+        diffuse = np.clip(normal @ sun.astype(np.float32), 0, 1)
+        specular = np.clip(normal @ halfway.astype(np.float32), 0, 1) ** shininess
+        dx, dy = branch.points[-1] - branch.points[0]
+        tone, lichen = bark_texture(rng, part.shape, math.atan2(dy, dx))
+        low, high = tones[branch.tree]
+        colour = lerp(tone, low, high)
+        colour += (np.asarray(lichen_colour, np.float32) - colour) * lichen[..., None]
+        colour = colour * (ambient + (1 - ambient) * diffuse)[..., None]
+        colour += (gloss * specular)[..., None]
+        alpha = cv2.GaussianBlur(part.astype(np.float32), (0, 0), 0.6)[..., None]
+        region = image[y0:y1, x0:x1]
+        region[:] = region * (1 - alpha) + np.clip(colour, 0, 1) * alpha
+
+
+def leaf_outline(
+    rng: np.random.Generator, centre: NDArray[np.float64], size: float
+) -> NDArray[np.float64]:
+    """A leaf's outline (``(n, 2)`` x, y): lobed like a maple, heart-shaped, or a serrated
+    lance, ``size`` px from its centre to its tip, at a random angle."""
+    t = np.linspace(0, 2 * math.pi, 90, endpoint=False)
+    shape = rng.integers(3)
+    if shape == 0:
+        lobes = int(rng.choice([3, 5, 7]))
+        r = 0.5 + 0.5 * np.abs(np.cos(lobes * t / 2)) ** 1.5
+        x, y = r * np.cos(t), r * np.sin(t)
+    elif shape == 1:
+        x = np.sin(t) ** 3
+        y = -(13 * np.cos(t) - 5 * np.cos(2 * t) - 2 * np.cos(3 * t) - np.cos(4 * t)) / 16
+    else:
+        x = np.cos(t)
+        y = rng.uniform(0.25, 0.45) * np.sin(t) * (1 + 0.15 * np.sign(np.sin(22 * t)))
+    angle = rng.uniform(0, 2 * math.pi)
+    c, s = math.cos(angle), math.sin(angle)
+    return centre + size * np.stack([c * x - s * y, s * x + c * y], axis=1)
+
+
+def add_leaves(rng: np.random.Generator, image: Float, union: Image) -> Mask:
+    """Clusters of leaves in front of everything (most of them on a branch), each casting a
+    soft shadow; returns the pixels they hide (those at least half covered)."""
+    ys, xs = np.nonzero(union)
+    outlines = []
+    for _ in range(int(rng.integers(6, 13))):
+        if ys.size and rng.random() < 0.75:
+            pick = rng.integers(ys.size)
+            centre = np.array([xs[pick], ys[pick]], np.float64)
+        else:
+            centre = rng.uniform((0, 0), (SHAPE[1], SHAPE[0]))
+        size = rng.uniform(14, 42)
+        for _ in range(int(rng.integers(2, 7))):
+            spot = centre + rng.normal(0, 1.2 * size, 2)
+            outlines.append(leaf_outline(rng, spot, size * rng.uniform(0.7, 1.3)))
+    offset = rng.normal(0, 5, 2)
+    shadow = np.zeros(SHAPE, np.uint8)
+    for outline in outlines:
+        cv2.fillPoly(
+            shadow, [np.round((outline + offset) * 16).astype(np.int32)], 255, cv2.LINE_AA, 4
+        )
+    blur = cv2.GaussianBlur(shadow.astype(np.float32) / 255, (0, 0), rng.uniform(2, 6))
+    image *= (1 - rng.uniform(0.25, 0.5) * blur)[..., None]
+    hidden = np.zeros(SHAPE, bool)
+    for outline in outlines:
+        x0, y0 = np.floor(outline.min(axis=0)).astype(int) - 2
+        x1, y1 = np.ceil(outline.max(axis=0)).astype(int) + 3
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, SHAPE[1]), min(y1, SHAPE[0])
+        if x1 <= x0 or y1 <= y0:
+            continue
+        local = outline - (x0, y0)
+        cover = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.fillPoly(cover, [np.round(local * 16).astype(np.int32)], 255, cv2.LINE_AA, 4)
+        alpha = (cover.astype(np.float32) / 255)[..., None]
+        # Lighter towards one side, and a midrib from the base to the tip (the farthest point).
+        yy, xx = np.mgrid[0 : y1 - y0, 0 : x1 - x0].astype(np.float32)
+        centre = local.mean(axis=0)
+        lean = rng.normal(0, 1, 2) / 30
+        shade = 1 + 0.25 * np.tanh((xx - centre[0]) * lean[0] + (yy - centre[1]) * lean[1])
+        tip = local[int(np.argmax(np.hypot(*(local - centre).T)))]
+        vein = np.zeros(cover.shape, np.float32)
+        start = np.round(centre - 0.8 * (tip - centre)).astype(int)
+        cv2.line(vein, tuple(start), tuple(np.round(tip).astype(int)), 1.0, 1, cv2.LINE_AA)
+        colour = jitter(rng, LEAVES[rng.integers(len(LEAVES))], 0.15)
+        leaf = np.clip(colour * (shade * (1 + 0.35 * vein))[..., None], 0, 1)
+        region = image[y0:y1, x0:x1]
+        region[:] = region * (1 - alpha) + leaf * alpha
+        hidden[y0:y1, x0:x1] |= cover >= 128
+    return hidden
+
+
+def camera(rng: np.random.Generator, image: Float) -> Image:
+    """White balance and exposure, an S-shaped tone curve, lens blur, lateral chromatic
+    aberration and signal-dependent (shot plus read) noise; RGB uint8 out."""
+    out = np.clip(image * rng.uniform(0.8, 1.2) * (1 + rng.normal(0, 0.05, 3)), 0, 1)
+    contrast = rng.uniform(0, 0.6)
+    out = (1 - contrast) * out + contrast * out * out * (3 - 2 * out)
+    out = cv2.GaussianBlur(out.astype(np.float32), (0, 0), rng.uniform(0.3, 1.1))
+    spread = rng.uniform(0, 0.0025)
+    centre = (SHAPE[1] / 2, SHAPE[0] / 2)
+    for channel, scale in ((0, 1 + spread), (2, 1 - spread)):
+        warp = cv2.getRotationMatrix2D(centre, 0, scale)
+        out[..., channel] = cv2.warpAffine(
+            np.ascontiguousarray(out[..., channel]),
+            warp,
+            (SHAPE[1], SHAPE[0]),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REFLECT,
+        )
+    variance = rng.uniform(0.0005, 0.004) * out + rng.uniform(1e-5, 3e-4)
+    out = out + rng.standard_normal(out.shape, dtype=np.float32) * np.sqrt(variance)
+    return (np.clip(out, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def render(
+    scene: quality.Scene, canvases: Sequence[Image], union: Image
+) -> dict[str, tuple[Image, Mask]]:
+    """Both versions of one scene, the same background, bark and camera, one with leaves.
+
+    Parameters
+    ----------
+    scene : quality.Scene
+        The geometry; its kind and seed seed the rendering.
+    canvases : sequence of ndarray of uint8
+        ``scene.canvases()``: each branch alone, 0/1.
+    union : ndarray of uint8
+        Every canvas together (most leaves are placed on it).
+
+    Returns
+    -------
+    dict
+        ``{"clean": (rgb, hidden), "leaves": (rgb, hidden)}``: the RGB frame (uint8) and the
+        pixels leaves hide (none for "clean").
+    """
+    key = quality.hash_seed(scene.kind, scene.seed)
+    base = background(np.random.default_rng([key, 0]))
+    paint_branches(np.random.default_rng([key, 1]), base, scene, canvases)
+    leafy = base.copy()
+    hidden = add_leaves(np.random.default_rng([key, 2]), leafy, union)
+    return {
+        "clean": (camera(np.random.default_rng([key, 3]), base), np.zeros(SHAPE, bool)),
+        "leaves": (camera(np.random.default_rng([key, 3]), leafy), hidden),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Ground truth and matching
+
+
+@dataclass
+class Truth:
+    """What one frame is scored against.
+
+    Attributes
+    ----------
+    ys, xs : ndarray of intp
+        The visible centre-line pixels: the true mask's skeleton less what leaves hide.
+    hazard : ndarray of bool
+        Per centre-line pixel: a hazard (True) or safe.
+    mask : ndarray of bool
+        The visible true mask, what the network should mark.
+    junctions : ndarray of float64, shape (n, 2)
+        The visible true junctions, x, y (forks and crossings of two centre lines).
+    hidden : int
+        Centre-line pixels left out because a leaf hides them.
+    """
+
+    ys: NDArray[np.intp]
+    xs: NDArray[np.intp]
+    hazard: NDArray[np.bool_]
+    mask: Mask
+    junctions: NDArray[np.float64]
+    hidden: int = 0
+
+    def hide(self, hidden: Mask) -> Truth:
+        """This truth without what ``hidden`` covers (the centre line, mask and junctions)."""
+        seen = ~hidden[self.ys, self.xs]
+        x, y = np.round(self.junctions).astype(np.intp).T
+        inside = (x >= 0) & (x < SHAPE[1]) & (y >= 0) & (y < SHAPE[0])
+        covered = np.zeros(len(self.junctions), bool)
+        covered[inside] = hidden[y[inside], x[inside]]
+        return Truth(
+            self.ys[seen],
+            self.xs[seen],
+            self.hazard[seen],
+            self.mask & ~hidden,
+            self.junctions[~covered],
+            self.hidden + int((~seen).sum()),
+        )
+
+
+def union_of(canvases: Iterable[Image]) -> Image:
+    """The true mask: every branch canvas together (0/1)."""
+    union = np.zeros(SHAPE, np.uint8)
+    for canvas in canvases:
+        union |= canvas
+    return union
+
+
+def scene_truth(
+    scene: quality.Scene, canvases: Sequence[Image], union: Image, clearance: int
+) -> Truth:
+    """The truth of a scene with nothing hidden.
+
+    Parameters
+    ----------
+    scene : quality.Scene
+        The geometry.
+    canvases : sequence of ndarray of uint8
+        Each branch alone (0/1): the instances.
+    union : ndarray of uint8
+        The true mask, every canvas together.
+    clearance : int
+        D: a centre-line pixel with another branch this close (px) is a hazard.
+
+    Returns
+    -------
+    Truth
+        The skeleton of the true mask, each pixel's hazard from quality.py's ``ground_truth``
+        (every branch an instance) and the true junctions.
+    """
+    junctions = scene.junctions()
+    skeleton = bf.skeletonize(union)
+    truth = quality.ground_truth(skeleton, list(canvases), junctions, clearance)
+    return Truth(truth.ys, truth.xs, truth.hazard, union > 0, junctions)
+
+
+def within(mask: Mask) -> Mask:
+    """Pixels with a pixel of ``mask`` within ``KEEP_RADIUS`` px (Euclidean)."""
+    return cv2.dilate(mask.astype(np.uint8), DISC) > 0
+
+
+@dataclass
+class Counts:
+    """Pixel and junction counts, summed over frames."""
+
+    frames: int = 0
+    safe: int = 0
+    #: Safe centre-line pixels with a network pixel within 2 px.
+    safe_found: int = 0
+    #: Safe centre-line pixels with a refined-mask pixel within 2 px.
+    safe_kept: int = 0
+    hazard: int = 0
+    #: Hazard centre-line pixels the refined mask covers.
+    hazard_leaked: int = 0
+    hidden: int = 0
+    #: Network mask and visible true mask: pixels in both, in either.
+    intersection: int = 0
+    union: int = 0
+    junctions: dict[str, int] = field(
+        default_factory=lambda: {"gt": 0, "detected": 0, "false": 0, "missed": 0}
+    )
+
+    def add(self, other: Counts) -> None:
+        """Add ``other``'s counts to these."""
+        for name in (f.name for f in dataclasses.fields(self) if f.name != "junctions"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+        for key in self.junctions:
+            self.junctions[key] += other.junctions[key]
+
+    def metrics(self) -> dict[str, float]:
+        """The measures (NaN where a count they divide by is 0)."""
+        j = self.junctions
+        return {
+            "safe_retention": ratio(self.safe_kept, self.safe),
+            "hazard_leakage": ratio(self.hazard_leaked, self.hazard),
+            "iou": ratio(self.intersection, self.union),
+            "network_recall": ratio(self.safe_found, self.safe),
+            "junction_precision": ratio(j["detected"] - j["false"], j["detected"]),
+            "junction_recall": ratio(j["gt"] - j["missed"], j["gt"]),
+        }
+
+    def as_json(self) -> dict[str, Any]:
+        """Counts and measures, NaN as None."""
+        measures = {k: None if math.isnan(v) else v for k, v in self.metrics().items()}
+        return {**dataclasses.asdict(self), **measures}
+
+
+def ratio(part: int, whole: int) -> float:
+    """``part / whole``, NaN for an empty ``whole``."""
+    return part / whole if whole else math.nan
+
+
+def total(counts: Iterable[Counts]) -> Counts:
+    """The sum of ``counts``."""
+    out = Counts()
+    for c in counts:
+        out.add(c)
+    return out
+
+
+def network_counts(truth: Truth, network: Mask) -> Counts:
+    """One frame's counts that depend on the network alone (the filter's are zero)."""
+    found = within(network)[truth.ys, truth.xs]
+    safe = ~truth.hazard
+    return Counts(
+        frames=1,
+        safe=int(safe.sum()),
+        safe_found=int((safe & found).sum()),
+        hazard=int(truth.hazard.sum()),
+        hidden=truth.hidden,
+        intersection=int((network & truth.mask).sum()),
+        union=int((network | truth.mask).sum()),
+    )
+
+
+def outcomes(truth: Truth, refined: Mask) -> NDArray[np.intp]:
+    """Per visible centre-line pixel, the index into ``OUTCOMES``: a safe pixel is kept with a
+    refined-mask pixel within ``KEEP_RADIUS`` px, a hazard pixel leaks where the refined mask
+    covers it."""
+    kept = within(refined)[truth.ys, truth.xs]
+    leaked = refined[truth.ys, truth.xs]
+    return np.where(truth.hazard, np.where(leaked, 2, 3), np.where(kept, 0, 1))
+
+
+def filter_counts(truth: Truth, network: Counts, refined: Mask, detected: Mask) -> Counts:
+    """``network``'s counts with the filter's: safe pixels kept, hazard pixels leaked by the
+    refined mask, and the detected junction clusters matched against the true junctions."""
+    tally = np.bincount(outcomes(truth, refined), minlength=len(OUTCOMES))
+    return dataclasses.replace(
+        network,
+        safe_kept=int(tally[0]),
+        hazard_leaked=int(tally[2]),
+        junctions=quality.junction_detection(detected, truth.junctions, JUNCTION_RADIUS),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Running
+
+
+#: Counts by (setting, scene type, version).
+Tallies = dict[tuple[str, str, str], Counts]
+
+
+@dataclass
+class Example:
+    """One frame kept for the figures, with the refined masks of some settings."""
+
+    kind: str
+    version: str
+    rgb: Image
+    hidden: Mask
+    truth: Truth
+    network: Mask
+    refined: dict[str, Mask]
+
+
+def evaluate(
+    pipeline: Pipeline,
+    kinds: Sequence[str],
+    seeds: Sequence[int],
+    options: argparse.Namespace,
+    label: str,
+    keep: Sequence[str] = (),
+) -> tuple[Tallies, list[Example]]:
+    """Every scene of ``kinds`` and ``seeds``, in both versions, through the network once and
+    every setting's filter.
+
+    Parameters
+    ----------
+    pipeline : Pipeline
+        Runs the network (``Pipeline.segment``; its own filter is not used).
+    kinds : sequence of str
+        Scene types (keys of quality.py's ``SCENE_TYPES``).
+    seeds : sequence of int
+        Scene seeds of every type.
+    options : argparse.Namespace
+        ``clearance`` (D of the truth) and ``threads`` (the filter's).
+    label : str
+        Names the seeds in the progress lines.
+    keep : sequence of str
+        Settings whose refined masks the examples keep.
+
+    Returns
+    -------
+    tallies : dict
+        Counts by (setting, scene type, version).
+    examples : list of Example
+        Both frames of the first seed of every scene type, with the refined masks of the
+        settings ``keep``.
+    """
+    tallies: Tallies = {}
+    examples = []
+    frames, done, started = len(kinds) * len(seeds) * len(VERSIONS), 0, time.perf_counter()
+    for kind in kinds:
+        for seed in seeds:
+            scene = quality.SCENE_TYPES[kind](
+                np.random.default_rng(quality.hash_seed(kind, seed)), seed
+            )
+            canvases = scene.canvases()
+            union = union_of(canvases)
+            truth = scene_truth(scene, canvases, union, options.clearance)
+            for version, (rgb, hidden) in render(scene, canvases, union).items():
+                seen = truth.hide(hidden)
+                network = pipeline.segment(rgb)
+                base = network_counts(seen, network)
+                refined = {}
+                for name, params in SETTINGS.items():
+                    result = bf.filter_mask(
+                        network,
+                        layers=["skeleton", "junctions", "mask_filtered"],
+                        threads=options.threads,
+                        **params,
+                    )
+                    detected = quality.boxed_junctions(result, params)
+                    counts = filter_counts(seen, base, result.mask_filtered, detected)
+                    tallies.setdefault((name, kind, version), Counts()).add(counts)
+                    refined[name] = result.mask_filtered
+                if seed == seeds[0]:
+                    kept = {name: refined[name] for name in keep}
+                    examples.append(Example(kind, version, rgb, hidden, seen, network, kept))
+                done += 1
+            rate = done / (time.perf_counter() - started)
+            log(f"{label}: {done}/{frames} frames ({kind}, seed {seed}), {rate:.2f} frames/s")
+    return tallies, examples
+
+
+def pooled(
+    tallies: Tallies, name: str, kinds: Iterable[str], versions: Iterable[str] = VERSIONS
+) -> Counts:
+    """One setting's counts summed over scene types and versions."""
+    versions = tuple(versions)
+    return total(tallies[(name, kind, version)] for kind in kinds for version in versions)
+
+
+def score(counts: Counts, leakage_weight: float) -> float:
+    """Safe retention less ``leakage_weight`` times hazard leakage (Youden's J at weight 1;
+    no hazard pixel at all leaks nothing)."""
+    m = counts.metrics()
+    return float(
+        np.nan_to_num(m["safe_retention"]) - leakage_weight * np.nan_to_num(m["hazard_leakage"])
+    )
+
+
+def choose(tallies: Tallies, kinds: Sequence[str], leakage_weight: float) -> str:
+    """The setting of the highest ``score``.
+
+    Parameters
+    ----------
+    tallies : dict
+        Counts by (setting, scene type, version).
+    kinds : sequence of str
+        The scene types pooled (both versions).
+    leakage_weight : float
+        Weight of hazard leakage against safe retention.
+
+    Returns
+    -------
+    str
+        A key of ``SETTINGS``, the first of equals.
+    """
+    return max(SETTINGS, key=lambda name: score(pooled(tallies, name, kinds), leakage_weight))
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Report
+
+
+def fmt(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.3f}"
+
+
+def markdown_table(headers: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def junction_cell(counts: Counts) -> str:
+    j = counts.junctions
+    return f"{j['gt']}/{j['detected']}/{j['false']}/{j['missed']}"
+
+
+def settings_table(tallies: Tallies, kinds: Sequence[str], chosen: str, weight: float) -> str:
+    """A row per setting, pooled over ``kinds``: every measure, all frames and by version, and
+    the score the choice maximizes."""
+    headers = [
+        "setting",
+        "safe retention",
+        "clean / leaves",
+        "hazard leakage",
+        "clean / leaves",
+        f"retention − {weight:g} × leakage",
+        "junction precision",
+        "junction recall",
+        "junctions GT/Det/False/Missed",
+    ]
+    rows = []
+    for name in SETTINGS:
+        counts = pooled(tallies, name, kinds)
+        m = counts.metrics()
+        by = [pooled(tallies, name, kinds, [v]).metrics() for v in VERSIONS]
+        rows.append(
+            [
+                f"**{name}** (chosen)" if name == chosen else name,
+                fmt(m["safe_retention"]),
+                " / ".join(fmt(b["safe_retention"]) for b in by),
+                fmt(m["hazard_leakage"]),
+                " / ".join(fmt(b["hazard_leakage"]) for b in by),
+                fmt(score(counts, weight)),
+                fmt(m["junction_precision"]),
+                fmt(m["junction_recall"]),
+                junction_cell(counts),
+            ]
+        )
+    return markdown_table(headers, rows)
+
+
+def network_table(tallies: Tallies, kinds: Sequence[str]) -> str:
+    """A row per scene type (and pooled): the network's IoU and recall of the safe centre
+    line, clean and with leaves, and the centre line counted."""
+    headers = [
+        "scene type",
+        "IoU clean / leaves",
+        "safe centre-line recall clean / leaves",
+        "centre line px: safe / hazard / hidden",
+        "frames",
+    ]
+    rows = []
+    for kind in [*kinds, "pooled"]:
+        group = list(kinds) if kind == "pooled" else [kind]
+        by = [pooled(tallies, PAPER, group, [v]) for v in VERSIONS]
+        both = pooled(tallies, PAPER, group)
+        rows.append(
+            [
+                f"**{kind}**" if kind == "pooled" else kind,
+                " / ".join(fmt(b.metrics()["iou"]) for b in by),
+                " / ".join(fmt(b.metrics()["network_recall"]) for b in by),
+                f"{both.safe} / {both.hazard} / {both.hidden}",
+                str(both.frames),
+            ]
+        )
+    return markdown_table(headers, rows)
+
+
+def write_report(
+    tune: Tallies,
+    report: Tallies,
+    chosen: str,
+    options: argparse.Namespace,
+    info: ModelInfo,
+    command: str,
+    seconds: float,
+) -> str:
+    """The markdown report, with links to the figures beside it.
+
+    Parameters
+    ----------
+    tune, report : dict
+        Counts by (setting, scene type, version) on the tune and the report seeds.
+    chosen : str
+        The setting chosen on the tune seeds.
+    options : argparse.Namespace
+        The command line's options.
+    info : ModelInfo
+        The network's file and hash.
+    command : str
+        The command line, for the record.
+    seconds : float
+        The run's wall time.
+
+    Returns
+    -------
+    str
+        Markdown.
+    """
+    kinds = options.kinds
+    best = pooled(report, chosen, kinds).metrics()
+    scores = {name: score(pooled(report, name, kinds), options.leakage_weight) for name in SETTINGS}
+    top = max(scores, key=lambda name: scores[name])
+    # The network's measures are the same under every setting.
+    paper = pooled(report, PAPER, kinds).metrics()
+    frames = {
+        name: pooled(t, PAPER, kinds).frames for name, t in (("tune", tune), ("report", report))
+    }
+    settings_rows = [
+        [name, ", ".join(f"`{k}={v!r}`" for k, v in params.items() if k not in PAPER_PARAMS)]
+        for name, params in SETTINGS.items()
+    ]
+    weight = options.leakage_weight
+    sections = [
+        "# End-to-end quality: rendered scenes, the shipped network, the filter",
+        f"Every frame is a 720x1280 RGB rendering of one of `benches/quality.py`'s scenes"
+        f" ({len(kinds)} scene types, each clean and with occluding leaves), segmented once by"
+        f" the network (`Pipeline.segment`), whose mask every filter setting then refines"
+        f" (`branchfilter.filter_mask`). The tables are on report seeds 0-{options.seeds - 1}"
+        f" ({frames['report']} frames) but for the last, which is on tune seeds"
+        f" {TUNE_OFFSET}-{TUNE_OFFSET + options.tune_seeds - 1} ({frames['tune']} frames),"
+        f" where the setting was chosen.",
+        f"- command: `{command}` ({seconds:.0f} s for {frames['tune'] + frames['report']}"
+        f" frames, ONNX Runtime provider {options.provider!r})\n"
+        f"- model: `{info.path.name}`, sha256 `{info.sha256}`\n"
+        f"- truth: a centre-line pixel is a hazard when another branch is within"
+        f" D = {options.clearance} px, when it is in a true junction's 31 px box or when two"
+        f" branches cover it (`quality.ground_truth`); centre line and junctions under leaves"
+        f" are left out\n"
+        f"- matching: a safe pixel is kept with a refined-mask pixel within {KEEP_RADIUS} px;"
+        f" a hazard pixel leaks when the refined mask covers it; a junction cluster matches a"
+        f" true junction within {JUNCTION_RADIUS:g} px",
+        "## Result",
+        f"Chosen on the tune seeds (the highest pooled safe retention − {weight:g} × hazard"
+        f" leakage): **{chosen}**. On the report seeds it keeps {fmt(best['safe_retention'])}"
+        f" of the true safe centre line and leaks {fmt(best['hazard_leakage'])} of the hazard"
+        f" centre line (the paper's columns: {fmt(paper['safe_retention'])} and"
+        f" {fmt(paper['hazard_leakage'])}); junction precision"
+        f" {fmt(best['junction_precision'])}, recall {fmt(best['junction_recall'])}. The"
+        f" network alone finds {fmt(paper['network_recall'])} of the safe centre line (the cap"
+        f" on safe retention) at IoU {fmt(paper['iou'])}. Its score on the report seeds is"
+        f" {fmt(scores[chosen])}; the highest there is {fmt(scores[top])} ({top}).",
+        "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
+        "## The network alone\n\nThe same under every setting.\n\n" + network_table(report, kinds),
+        "## Figures\n\nThe first report seed of every scene type: the RGB frame; the network's"
+        " mask against the truth; the refined mask (light grey; the rest of the network's mask"
+        " dark grey) of the paper's columns and of the chosen setting, with the true centre"
+        " line coloured by outcome.\n\n"
+        f"![Frames with leaves]({FIGURES['leaves']})\n\n![Clean frames]({FIGURES['clean']})",
+        "## Per scene type",
+        *(f"### {kind}\n\n" + settings_table(report, [kind], chosen, weight) for kind in kinds),
+        "## Tune seeds (the choice)\n\n" + settings_table(tune, kinds, chosen, weight),
+        "## Settings\n\nEvery setting also passes the paper's "
+        + ", ".join(f"`{k}={v}`" for k, v in PAPER_PARAMS.items())
+        + ".\n\n"
+        + markdown_table(["setting", "parameters"], settings_rows),
+    ]
+    return "\n\n".join(sections) + "\n"
+
+
+def spots(truth: Truth, pick: NDArray[np.bool_]) -> Mask:
+    """The centre-line pixels ``pick`` selects, thickened to survive the figures' downscaling."""
+    out = np.zeros(SHAPE, np.uint8)
+    out[truth.ys[pick], truth.xs[pick]] = 1
+    return cv2.dilate(out, np.ones((5, 5), np.uint8)) > 0
+
+
+def agreement_image(example: Example) -> Image:
+    """The network's mask against the visible true mask, leaves shown apart."""
+    image = np.full((*SHAPE, 3), 25, np.uint8)
+    network, truth = example.network, example.truth.mask
+    for (_, colour), where in zip(
+        AGREEMENT,
+        (network & truth, network & ~truth, ~network & truth, example.hidden & ~network),
+        strict=True,
+    ):
+        image[where] = colour
+    return image
+
+
+def outcome_image(example: Example, name: str) -> Image:
+    """The network's mask (dark grey), the refined mask of setting ``name`` (light grey) and the
+    true centre line coloured by outcome."""
+    refined = example.refined[name]
+    image = np.full((*SHAPE, 3), 25, np.uint8)
+    image[example.network] = (90, 90, 90)
+    image[refined] = (175, 175, 175)
+    classes = outcomes(example.truth, refined)
+    for index, (_, colour) in enumerate(OUTCOMES):
+        image[spots(example.truth, classes == index)] = colour
+    return image
+
+
+def label(image: Image, words: str) -> None:
+    """White words on a black box in the top left corner."""
+    (width, height), _ = cv2.getTextSize(words, cv2.FONT_HERSHEY_SIMPLEX, 0.55, 1)
+    cv2.rectangle(image, (0, 0), (width + 12, height + 12), (0, 0, 0), -1)
+    cv2.putText(image, words, (6, height + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
+
+
+def legend(width: int) -> Image:
+    """A strip with the colours of the network and outcome tiles."""
+    strip = np.full((64, width, 3), 255, np.uint8)
+    for row, entries in enumerate((AGREEMENT, OUTCOMES)):
+        for i, (name, colour) in enumerate(entries):
+            x, y = 12 + 300 * i, 22 + 30 * row
+            cv2.rectangle(strip, (x, y - 12), (x + 24, y + 4), colour, -1)
+            cv2.rectangle(strip, (x, y - 12), (x + 24, y + 4), (0, 0, 0), 1)
+            cv2.putText(strip, name, (x + 32, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    return strip
+
+
+def figure(examples: Sequence[Example], version: str, chosen: str, path: Path) -> None:
+    """One row per scene type (its first report seed, ``version``): RGB, network against
+    truth, the paper's refined mask, the chosen setting's; column titles and a legend."""
+    titles = (f"RGB ({version})", "network mask vs truth", PAPER, chosen)
+    header = np.full((30, TILE[0] * len(titles), 3), 255, np.uint8)
+    for i, title in enumerate(titles):
+        cv2.putText(
+            header, title, (8 + TILE[0] * i, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1
+        )
+    rows = [header]
+    for example in (e for e in examples if e.version == version):
+        images = (
+            example.rgb,
+            agreement_image(example),
+            outcome_image(example, PAPER),
+            outcome_image(example, chosen),
+        )
+        tiles = [cv2.resize(image, TILE, interpolation=cv2.INTER_AREA) for image in images]
+        label(tiles[0], example.kind)
+        rows.append(np.hstack(tiles))
+    rows.append(legend(header.shape[1]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rgb = np.vstack(rows)
+    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seeds", type=int, default=6, help="report seeds per scene type: 0..N-1 (default 6)"
+    )
+    parser.add_argument(
+        "--tune-seeds",
+        type=int,
+        default=3,
+        help=f"tune seeds per scene type, {TUNE_OFFSET}..{TUNE_OFFSET}+N-1 (default 3)",
+    )
+    parser.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=KINDS,
+        default=list(KINDS),
+        metavar="KIND",
+        help="scene types (default all): " + ", ".join(KINDS),
+    )
+    parser.add_argument(
+        "--clearance", type=int, default=30, help="D of the ground truth, px (default 30)"
+    )
+    parser.add_argument(
+        "--leakage-weight",
+        type=float,
+        default=1.0,
+        help="the chosen setting has the highest safe retention less this times hazard leakage "
+        "on the tune seeds (default 1: Youden's J)",
+    )
+    parser.add_argument("--model", type=Path, default=None, help="default: the shipped model")
+    parser.add_argument("--provider", default="cpu", help="ONNX Runtime provider (default cpu)")
+    parser.add_argument("--threads", type=int, default=None, help="network and filter threads")
+    parser.add_argument("--out", type=Path, default=Path("bench-results"), help="JSON folder")
+    parser.add_argument(
+        "--figures", type=Path, default=Path("docs"), help="report and figures folder"
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    options = parser.parse_args(argv)
+    if options.seeds < 1 or options.tune_seeds < 1:
+        parser.error("--seeds and --tune-seeds must be at least 1")
+    if options.seeds > TUNE_OFFSET:
+        parser.error(f"--seeds must be at most {TUNE_OFFSET}, below the tune seeds")
+    options.kinds = [kind for kind in KINDS if kind in options.kinds]
+    options.model = options.model or default_model_path()
+    command = shlex.join(
+        ["python", "benches/e2e_quality.py", *(sys.argv[1:] if argv is None else argv)]
+    )
+    started = time.perf_counter()
+    info = read_model_info(options.model)
+    pipeline = Pipeline(options.model, provider=options.provider, threads=options.threads)
+    tune_seeds = range(TUNE_OFFSET, TUNE_OFFSET + options.tune_seeds)
+    tune, _ = evaluate(pipeline, options.kinds, tune_seeds, options, "tune")
+    chosen = choose(tune, options.kinds, options.leakage_weight)
+    log(f"chosen on the tune seeds: {chosen}")
+    report, examples = evaluate(
+        pipeline, options.kinds, range(options.seeds), options, "report", keep=(PAPER, chosen)
+    )
+    seconds = time.perf_counter() - started
+    markdown = write_report(tune, report, chosen, options, info, command, seconds)
+    options.figures.mkdir(parents=True, exist_ok=True)
+    (options.figures / "e2e-quality.md").write_text(markdown)
+    for version, name in FIGURES.items():
+        figure(examples, version, chosen, options.figures / name)
+    payload = {
+        "command": command,
+        "seconds": seconds,
+        "options": {k: str(v) if isinstance(v, Path) else v for k, v in vars(options).items()},
+        "model": info.as_dict(),
+        "providers": pipeline.providers,
+        "versions": library_versions(),
+        "settings": SETTINGS,
+        "chosen": chosen,
+        "tallies": [
+            {"seeds": label, "setting": name, "scene_type": kind, "version": version, **c.as_json()}
+            for label, tallies in (("tune", tune), ("report", report))
+            for (name, kind, version), c in tallies.items()
+        ],
+    }
+    options.out.mkdir(parents=True, exist_ok=True)
+    (options.out / "e2e_quality.json").write_text(json.dumps(payload, indent=2) + "\n")
+    print(markdown)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,196 @@
+"""benches/e2e_quality.py: its truth, matching and counting on hand-made cases, and a small run.
+
+The hand-made cases use quality.py's geometry (a ``Scene`` of straight branches) or a few
+pixels placed by hand, so every count is known. The run needs the model shipped in the package
+and takes four frames (about ten seconds on two cores); no timing is checked.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+import branchfilter as bf
+from branchfilter.pipeline import default_model_path, read_model_info
+
+BENCHES = Path(__file__).resolve().parents[1] / "benches"
+
+
+@pytest.fixture(scope="module")
+def eq() -> Iterator[Any]:
+    """The benchmark as a module (it imports ``quality`` from its own folder)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.syspath_prepend(str(BENCHES))
+        yield importlib.import_module("e2e_quality")
+    for name in ("e2e_quality", "quality"):
+        sys.modules.pop(name, None)
+
+
+def bars(eq: Any, xs: list[float], width: float = 16.0) -> Any:
+    """A scene of straight vertical branches through the whole frame, one per x."""
+    height = eq.SHAPE[0]
+    branches = [
+        eq.quality.Branch(
+            np.array([[x, height + 10.0], [x, -10.0]]), np.array([width, width]), tree
+        )
+        for tree, x in enumerate(xs)
+    ]
+    return eq.quality.Scene("bars", 0, branches)
+
+
+def truth_of(eq: Any, scene: Any) -> Any:
+    canvases = scene.canvases()
+    return eq.scene_truth(scene, canvases, eq.union_of(canvases), 30)
+
+
+def counts_for(eq: Any, truth: Any, network: np.ndarray, name: str) -> Any:
+    """One frame's counts for the setting ``name`` (the filter run as the benchmark runs it)."""
+    params = eq.SETTINGS[name]
+    result = bf.filter_mask(network, layers=["skeleton", "junctions", "mask_filtered"], **params)
+    detected = eq.quality.boxed_junctions(result, params)
+    return eq.filter_counts(
+        truth, eq.network_counts(truth, network), result.mask_filtered, detected
+    )
+
+
+def test_the_true_mask_keeps_every_safe_pixel_of_a_scene_without_hazards(eq: Any) -> None:
+    truth = truth_of(eq, bars(eq, [640.0]))
+    assert truth.ys.size > 600 and not truth.hazard.any()
+    for name in eq.SETTINGS:
+        counts = counts_for(eq, truth, truth.mask, name)
+        m = counts.metrics()
+        assert counts.safe == truth.ys.size and counts.hazard == 0 and counts.hazard_leaked == 0
+        assert m["safe_retention"] == 1.0, name
+        assert m["network_recall"] == 1.0 and m["iou"] == 1.0
+        assert math.isnan(m["hazard_leakage"])
+        assert counts.junctions == {"gt": 0, "detected": 0, "false": 0, "missed": 0}
+
+
+def test_leakage_tells_the_clearance_rule_from_the_columns(eq: Any) -> None:
+    # Two upright bars 14 px apart edge to edge: every centre-line pixel has the other bar
+    # within D = 30, but no column crosses both, so the paper's columns keep them.
+    truth = truth_of(eq, bars(eq, [600.0, 630.0]))
+    assert truth.hazard.all()
+    tallies = {
+        (name, "bars", version): counts_for(eq, truth, truth.mask, name)
+        for name in eq.SETTINGS
+        for version in eq.VERSIONS
+    }
+    leakage = {
+        name: tallies[(name, "bars", "clean")].metrics()["hazard_leakage"] for name in eq.SETTINGS
+    }
+    assert leakage[eq.PAPER] > 0.9
+    assert leakage["clearance 30, skeleton J"] < 0.05
+    assert leakage["clearance 40, pruned J, spur 20"] < 0.05
+    # With no safe pixel, the score is minus the leakage: the choice is a clearance setting.
+    assert eq.choose(tallies, ["bars"], 1.0) != eq.PAPER
+    assert eq.pooled(tallies, eq.PAPER, ["bars"]).frames == 2
+
+
+def test_kept_found_and_leaked_count_what_they_should(eq: Any) -> None:
+    ys = np.array([50, 50, 50, 50, 50])
+    xs = np.array([10, 30, 50, 70, 90])
+    hazard = np.array([False, False, False, True, True])
+    mask = np.zeros(eq.SHAPE, bool)
+    mask[48:53, 5:95] = True
+    truth = eq.Truth(ys, xs, hazard, mask, np.zeros((0, 2)))
+    refined = np.zeros(eq.SHAPE, bool)
+    refined[52, 10] = True  # 2 px from the first safe pixel: kept
+    refined[51, 32] = True  # sqrt(5) px from the second: lost
+    refined[50, 71] = True  # next to the first hazard pixel: no leak
+    refined[50, 90] = True  # on the second: a leak
+    network = refined.copy()
+    network[50, 52] = True  # 2 px from the third safe pixel: found by the network only
+    assert eq.outcomes(truth, refined).tolist() == [0, 1, 1, 3, 2]
+    base = eq.network_counts(truth, network)
+    counts = eq.filter_counts(truth, base, refined, np.zeros(eq.SHAPE, bool))
+    assert (counts.safe, counts.safe_found, counts.safe_kept) == (3, 2, 1)
+    assert (counts.hazard, counts.hazard_leaked) == (2, 1)
+    assert (counts.intersection, counts.union) == (5, 5 * 90)
+    assert base.safe_kept == 0, "the network's counts are left alone"
+
+
+def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
+    junctions = np.array([[100.0, 100.0], [300.0, 100.0], [500.0, 100.0]])
+    ys, xs = np.full(20, 100), np.arange(490, 510)
+    truth = eq.Truth(ys, xs, np.zeros(20, bool), np.zeros(eq.SHAPE, bool), junctions)
+    hidden = np.zeros(eq.SHAPE, bool)
+    hidden[95:106, 495:506] = True  # a leaf on the third junction and 11 centre-line pixels
+    seen = truth.hide(hidden)
+    assert seen.junctions.tolist() == [[100.0, 100.0], [300.0, 100.0]]
+    assert (seen.ys.size, seen.hidden) == (9, 11)
+    detected = np.zeros(eq.SHAPE, bool)
+    detected[99:102, 109:112] = True  # 10 px from the first junction: a match
+    detected[119:122, 299:302] = True  # 20 px from the second: false
+    detected[400, 700] = True  # far from everything: false
+    counts = eq.filter_counts(seen, eq.network_counts(seen, detected), detected, detected)
+    assert counts.junctions == {"gt": 2, "detected": 3, "false": 2, "missed": 1}
+    m = counts.metrics()
+    assert m["junction_precision"] == pytest.approx(1 / 3)
+    assert m["junction_recall"] == pytest.approx(1 / 2)
+
+
+def test_the_two_versions_differ_only_around_the_leaves(eq: Any) -> None:
+    kind = "crossings"
+    scene = eq.quality.SCENE_TYPES[kind](np.random.default_rng(eq.quality.hash_seed(kind, 0)), 0)
+    canvases = scene.canvases()
+    union = eq.union_of(canvases)
+    frames = eq.render(scene, canvases, union)
+    (clean, none), (leafy, hidden) = frames["clean"], frames["leaves"]
+    assert clean.shape == (*eq.SHAPE, 3) and clean.dtype == np.uint8
+    assert not none.any() and hidden.any()
+    assert (hidden & (union > 0)).any(), "some leaves hide branches"
+    far = cv2.dilate(hidden.astype(np.uint8), np.ones((101, 101), np.uint8)) == 0
+    assert np.array_equal(clean[far], leafy[far])
+    assert not np.array_equal(clean[hidden], leafy[hidden])
+    again = eq.render(scene, canvases, union)
+    assert np.array_equal(again["leaves"][0], leafy), "a scene renders the same every time"
+
+
+def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any) -> None:
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(BENCHES / "e2e_quality.py"),
+            *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
+            *("--out", str(tmp_path), "--figures", str(tmp_path)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "report: 2/2 frames" in done.stderr
+    report = (tmp_path / "e2e-quality.md").read_text()
+    assert read_model_info(default_model_path()).sha256 in report
+    assert "## Pooled over every scene type" in report and "### crossings" in report
+    assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
+    payload = json.loads((tmp_path / "e2e_quality.json").read_text())
+    assert payload["chosen"] in eq.SETTINGS
+    tallies = payload["tallies"]
+    assert len(tallies) == 2 * len(eq.SETTINGS) * len(eq.VERSIONS)
+    for t in tallies:
+        assert t["frames"] == 1
+        assert t["safe_kept"] <= t["safe_found"] <= t["safe"], t
+        assert t["hazard_leaked"] <= t["hazard"] and t["intersection"] <= t["union"], t
+    # The network runs once per frame: what it alone decides is the same under every setting.
+    for key in ("safe_found", "iou", "hidden"):
+        for seeds in ("tune", "report"):
+            for version in eq.VERSIONS:
+                values = {
+                    t[key] for t in tallies if t["seeds"] == seeds and t["version"] == version
+                }
+                assert len(values) == 1, (key, seeds, version)
+    for name in eq.FIGURES.values():
+        image = cv2.imread(str(tmp_path / name))
+        assert image is not None and image.shape[1] == 4 * eq.TILE[0]
