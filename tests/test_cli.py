@@ -329,3 +329,39 @@ def test_sample_mask_matches_its_generator(sample: NDArray[np.uint8]) -> None:
     drawn = module.make_sample_mask()
     assert drawn.dtype == np.uint8 and set(np.unique(drawn)) <= {0, 255}
     np.testing.assert_array_equal(drawn != 0, sample != 0)
+
+
+def test_filter_refuses_a_photograph_and_points_to_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rng = np.random.default_rng(0)
+    photo = tmp_path / "photo.jpg"
+    sky = np.zeros((60, 80, 3), np.uint8)
+    sky[...] = (200, 150, 90)  # BGR: a blue sky with noise, as a camera takes it
+    assert cv2.imwrite(
+        str(photo), np.clip(sky + rng.normal(0, 12, sky.shape), 0, 255).astype(np.uint8)
+    )
+    assert main(["filter", str(photo), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "looks like a photograph" in err and f"branchfilter run {photo}" in err
+    assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize("quality", [None, 75])
+def test_grey_and_class_coloured_masks_still_pass(
+    quality: int | None, tmp_path: Path, sample: NDArray[np.uint8]
+) -> None:
+    # Three equal channels (JPEG noise included), and a lossless mask with a colour per class.
+    grey = np.repeat((sample * np.uint8(255))[..., None], 3, axis=2)
+    classes = np.zeros_like(grey)
+    classes[sample != 0] = (0, 0, 128)
+    classes[: sample.shape[0] // 2][sample[: sample.shape[0] // 2] != 0] = (0, 128, 0)
+    cases = [("grey", grey)] if quality else [("grey", grey), ("classes", classes)]
+    for name, image in cases:
+        path = tmp_path / (f"{name}.jpg" if quality else f"{name}.png")
+        params = [cv2.IMWRITE_JPEG_QUALITY, quality] if quality else []
+        assert cv2.imwrite(str(path), image, params)
+        mask = read_mask(path)
+        assert mask.shape == sample.shape
+        if not quality:
+            np.testing.assert_array_equal(mask, sample)

@@ -56,8 +56,11 @@ def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     OSError
         If the file cannot be opened (permissions, for instance).
     ValueError
-        If OpenCV cannot decode the file (not an image, or truncated), or a float image holds
-        NaN or infinity.
+        If OpenCV cannot decode the file (not an image, or truncated), a float image holds NaN
+        or infinity, or a colour image looks like a photograph: more than
+        :data:`MAX_MASK_COLOURS` distinct colours among its pixels whose channels differ by more
+        than a few levels. Grey masks pass, JPEG-compressed ones included; masks with a colour
+        per class pass when saved losslessly.
     """
     path = Path(path)
     image = _decode(path, cv2.IMREAD_UNCHANGED)
@@ -65,6 +68,8 @@ def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
         raise BranchfilterValueError(
             f"{path} holds NaN or infinity; threshold it into a mask first"
         )
+    if image.ndim == 3 and image.shape[2] >= 3:
+        _refuse_photographs(path, image[..., :3])
     if image.ndim == 2:
         foreground = image != 0
     elif image.shape[2] in (2, 4):
@@ -74,6 +79,32 @@ def read_mask(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     else:
         foreground = (image != 0).any(axis=2)
     return foreground.astype(np.uint8)
+
+
+#: A colour image with more distinct colours than this (among its clearly coloured pixels, at
+#: 32 levels a channel) is a photograph, not a mask.
+MAX_MASK_COLOURS = 16
+
+
+def _refuse_photographs(path: Path, colour: NDArray[Any]) -> None:
+    """Raise if a 3-channel image looks like a photograph rather than a mask.
+
+    A mask has one colour per class; JPEG noise on a grey mask moves its channels apart by a
+    few levels only, so only pixels whose channels differ by more than 8 levels (of 255) count.
+    """
+    full = float(np.iinfo(colour.dtype).max) if colour.dtype.kind in "ui" else 1.0
+    levels = colour.astype(np.float64) * (32.0 / full)  # 32 levels a channel
+    spread = levels.max(axis=2) - levels.min(axis=2)
+    coloured = levels[spread > 1.0].astype(np.int64)
+    if coloured.size == 0:
+        return
+    distinct = np.unique(coloured[:, 0] * 1024 + coloured[:, 1] * 32 + coloured[:, 2]).size
+    if distinct > MAX_MASK_COLOURS:
+        raise BranchfilterValueError(
+            f"{path} looks like a photograph ({distinct} distinct colours), not a mask; to find "
+            f"the branches in a photograph, run 'branchfilter run {path}'. A mask is grey, or "
+            f"has at most {MAX_MASK_COLOURS} colours and is saved losslessly (PNG)."
+        )
 
 
 def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
