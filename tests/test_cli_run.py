@@ -444,14 +444,30 @@ def test_progress_shows_frames_per_second_on_a_terminal(total: int | None, fragm
         assert "[########################]" in text and "ETA" in text
 
 
-def test_progress_is_silent_when_not_a_terminal() -> None:
+def test_progress_logs_plain_lines_when_not_a_terminal() -> None:
     stream = io.StringIO()
-    progress = _Progress(3, stream, interval=0.0)
+    progress = _Progress(3, stream, log_interval=0.0)
     for done in range(1, 4):
         progress.update(done)
     progress.message("an error")
     progress.close()
-    assert stream.getvalue() == "an error\n"
+    lines = stream.getvalue().splitlines()
+    assert "\r" not in stream.getvalue() and "\x1b" not in stream.getvalue()
+    assert [line.split(" frames")[0] for line in lines[:3]] == [
+        "branchfilter: [########................] 1/3",
+        "branchfilter: [################........] 2/3",
+        "branchfilter: [########################] 3/3",
+    ]
+    assert all(" fps ETA " in line for line in lines[:3]) and lines[3:] == ["an error"]
+
+
+def test_progress_lines_off_a_terminal_come_at_most_every_interval() -> None:
+    stream = io.StringIO()
+    progress = _Progress(100, stream, log_interval=3600.0)
+    for done in range(1, 101):
+        progress.update(done)
+    progress.close()
+    assert stream.getvalue() == ""
 
 
 # --- the README's command: the shipped model on the shipped sample -----------------------------

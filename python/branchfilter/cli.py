@@ -671,11 +671,20 @@ def _run_summary(outputs: _RunOutputs, failed: list[dict[str, str]], elapsed: fl
 
 
 class _Progress:
-    """A one-line progress report with frames per second on stderr; silent unless a terminal."""
+    """Progress with frames per second and ETA on stderr: a line redrawn in place on a
+    terminal, else (a log, a pipe) a plain line every ``log_interval`` seconds."""
 
-    def __init__(self, total: int | None, stream: TextIO, *, interval: float = 0.2) -> None:
-        self.total, self.stream, self.interval = total, stream, interval
-        self.enabled = stream.isatty()
+    def __init__(
+        self,
+        total: int | None,
+        stream: TextIO,
+        *,
+        interval: float = 0.2,
+        log_interval: float = 5.0,
+    ) -> None:
+        self.total, self.stream = total, stream
+        self.tty = stream.isatty()
+        self.interval = interval if self.tty else log_interval
         self._start = self._shown = time.perf_counter()
         self._drawn = False
         self._done = 0
@@ -684,7 +693,7 @@ class _Progress:
         """``done`` frames are finished; redraw at most every ``interval`` seconds."""
         self._done = done
         now = time.perf_counter()
-        if self.enabled and (now - self._shown >= self.interval or done == self.total):
+        if now - self._shown >= self.interval or (self.tty and done == self.total):
             self._shown = now
             self._draw(now)
 
@@ -702,9 +711,9 @@ class _Progress:
             )
         else:
             text = f"{self._done} frames {rate:.2f} fps"
-        self.stream.write(f"\r\x1b[K{text}")
+        self.stream.write(f"\r\x1b[K{text}" if self.tty else f"{PROG}: {text}\n")
         self.stream.flush()
-        self._drawn = True
+        self._drawn = self.tty
 
     def message(self, line: str) -> None:
         """Print ``line`` on its own line (above the progress line, which is redrawn)."""
