@@ -66,14 +66,14 @@ QUICK_REPEATS = 3
 QUICK_SLOW_REPEATS = 1
 #: Untimed calls before each block of branchfilter timings, for at least this many
 #: milliseconds: its worker pools are per thread count, and after a pool's second worker has
-#: idled, its vCPU can stay slow for a while (session 15: 8 two-thread calls of 2.6 ms instead
-#: of 0.6 at 10 %, 21 ms in all, after 20 ms of one-thread calls).
+#: idled, its vCPU can stay slow for a while (on the 2-core VM, 8 two-thread calls of 2.6 ms
+#: instead of 0.6 at 10 %, 21 ms in all, after 20 ms of one-thread calls).
 FAST_WARMUP_MS = 30.0
 #: branchfilter's timed calls of a run are spread over it in this many passes over all its
 #: masks (between the baselines' calls, which take most of the run). This VM has slow spells of
 #: seconds in which every two-thread call waits for a vCPU that the host has taken away; a case
 #: timed all at once (a tenth of a second) can fall inside one entirely, as every two-thread
-#: `skeletonize` call on one mask did in session 14's run. In each pass the thread counts take
+#: `skeletonize` call on one mask once did. In each pass the thread counts take
 #: turns in a block of calls each, the order reversed every other pass, so that a drift of the
 #: machine's speed reaches every count alike (single calls alternating between counts would not
 #: do: the first calls after a switch are the slow ones above).
@@ -304,8 +304,8 @@ CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
 KERNELS = (
     Kernel(
         "filter_mask",
-        "branchfilter.reference.filter_mask(preset=\"paper\")",
-        "branchfilter.filter_mask(preset=\"paper\")",
+        'branchfilter.reference.filter_mask(preset="paper")',
+        'branchfilter.filter_mask(preset="paper")',
         lambda mask: partial(reference.filter_mask, mask, preset="paper"),
         lambda mask, threads: partial(bf.filter_mask, mask, threads=threads, preset="paper"),
         compare_filters,

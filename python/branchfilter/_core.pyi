@@ -39,10 +39,10 @@ def filter_mask(
     junction_box: int,
     min_spur_area: int,
     *,
-    overlap_rule: str = "columns",
+    overlap_rule: str = "clearance",
     clearance: int = 30,
     clearance_spur_length: int = 20,
-    junction_source: str = "skeleton",
+    junction_source: str = "pruned",
     layers: list[str] | None = None,
     threads: int | None = None,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...

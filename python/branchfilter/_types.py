@@ -11,8 +11,8 @@ from numpy.typing import NDArray
 from ._validation import INT31_MAX, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
 
-#: Allowed ``(low, high)`` of every integer parameter (``shared/spec/topology-filter.md`` and
-#: ``clearance-rule.md``).
+#: Allowed ``(low, high)`` of every integer parameter (``docs/filter.md`` and
+#: ``docs/clearance.md``).
 PARAM_RANGES: dict[str, tuple[int, int]] = {
     "min_area": (0, INT31_MAX),
     "junction_threshold": (9, 18),

@@ -1,4 +1,4 @@
-"""Input checks shared by the Rust-backed API and the reference (the spec's Input section)."""
+"""Input checks shared by the Rust-backed API and the reference (``docs/filter.md``, "Input")."""
 
 from __future__ import annotations
 

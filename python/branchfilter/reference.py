@@ -1,7 +1,7 @@
 """The topology-guided structural filter in plain numpy, OpenCV and scikit-image.
 
-This is the executable form of ``shared/spec/topology-filter.md`` and of its medial-clearance
-extension ``shared/spec/clearance-rule.md``: one function per stage, serial, obviously right,
+This is the executable form of the filter's contract, ``docs/filter.md``, and of its
+medial-clearance extension, ``docs/clearance.md``: one function per stage, serial, obviously right,
 and never calling the Rust core. The fast implementation (:func:`branchfilter.filter_mask`)
 must equal it bit for bit; the tests prove that. Medial clearance needs exact integers where
 scipy's distance transform gives floats, so its distances and its pair test are written out
@@ -195,7 +195,7 @@ def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | s
 
 
 # --------------------------------------------------------------------------------------------
-# Medial clearance (shared/spec/clearance-rule.md)
+# Medial clearance (docs/clearance.md)
 
 
 def prune_spurs(skeleton: Mask, junctions: Mask, max_length: int) -> tuple[Mask, int]:
