@@ -1,9 +1,11 @@
-"""Hypothesis profiles: "ci" (derandomized, hundreds of examples) and "dev" (quick)."""
+"""Hypothesis profiles ("ci": derandomized, hundreds of examples; "dev": quick) and timeouts."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
@@ -21,3 +23,39 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+HERE = Path(__file__).parent
+#: The docstring examples of the package.
+PACKAGE = HERE.parent / "python" / "branchfilter"
+#: Per-test limits in seconds, below pyproject.toml's default of 300, for the modules of this
+#: folder whose tests are quick: about ten times the slowest test's time on a busy 2-core
+#: machine (hypothesis's "ci" profile), so that a hang fails soon and a slow machine does not.
+#: A test's own ``@pytest.mark.timeout`` wins.
+TIMEOUTS = {
+    "test_bad_input.py": 60,
+    "test_benches.py": 120,
+    "test_clearance.py": 120,
+    "test_cli.py": 60,
+    "test_cli_run.py": 120,
+    "test_frame_loop.py": 120,
+    "test_model_card.py": 60,
+    "test_parity.py": 240,
+    "test_pipeline.py": 120,
+    "test_properties.py": 120,
+    "test_synthetic.py": 60,
+    "test_typing.py": 120,
+}
+#: The docstring examples (each well under a second).
+DOCTEST_TIMEOUT = 60
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Give the tests of the modules in :data:`TIMEOUTS`, and the doctests, their limits."""
+    for item in items:
+        if item.get_closest_marker("timeout") is not None:
+            continue
+        path = Path(item.path)
+        if path.parent == HERE and path.name in TIMEOUTS:
+            item.add_marker(pytest.mark.timeout(TIMEOUTS[path.name]))
+        elif PACKAGE in path.parents or path.parent == PACKAGE:
+            item.add_marker(pytest.mark.timeout(DOCTEST_TIMEOUT))

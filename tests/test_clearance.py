@@ -229,7 +229,5 @@ def test_cli_takes_the_rule_as_a_choice(tmp_path, capsys: pytest.CaptureFixture[
     assert exit_info.value.code == 2
     assert "invalid choice: 'J'" in capsys.readouterr().err
     # A combination the parameters refuse is one line and exit code 2.
-    assert (
-        main([*argv[:4], "--overlap-rule", "columns", "--junction-source", "pruned"]) == 2
-    )
+    assert main([*argv[:4], "--overlap-rule", "columns", "--junction-source", "pruned"]) == 2
     assert "junction_source" in capsys.readouterr().err

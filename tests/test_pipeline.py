@@ -560,10 +560,16 @@ def test_tensorrt_cache_folder_is_created(
 
 
 def _gpu_test(provider: str) -> Callable[[Callable[..., None]], Callable[..., None]]:
-    return pytest.mark.skipif(
+    """Marks a test ``gpu`` (docs/development.md lists them) and skips it without ``provider``."""
+    skip = pytest.mark.skipif(
         PROVIDERS[provider] not in ort.get_available_providers(),
         reason=f"no {PROVIDERS[provider]} in this ONNX Runtime (GPU test)",
     )
+
+    def mark(test: Callable[..., None]) -> Callable[..., None]:
+        return pytest.mark.gpu(skip(test))
+
+    return mark
 
 
 @_gpu_test("cuda")

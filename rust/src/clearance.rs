@@ -1,8 +1,8 @@
 //! Medial clearance, the orientation-invariant alternative to the paper's overlap columns
-//! (`shared/spec/clearance-rule.md`): a skeleton pixel is safe when no other branch's body comes
+//! (`docs/clearance.md`): a skeleton pixel is safe when no other branch's body comes
 //! within `D` pixels of it, in any direction.
 //!
-//! Steps, as the spec numbers them:
+//! Steps, as `docs/clearance.md` numbers them:
 //! 1. terminal skeleton pieces of at most `clearance_spur_length` pixels that touch a junction
 //!    are pruned and the rest re-thinned once ([`prune_spurs`]);
 //! 2. the pruned skeleton without its junctions falls into segments (8-connected components);
@@ -379,8 +379,9 @@ impl ColumnDistances {
 // ---------------------------------------------------------------------------------------------
 // Step 4: the conflict test
 
-/// The spec's conflict inequality, literally: is a pixel at squared distance `d2` from `q` within
-/// `D + sqrt(k(q))` of it? `k = None` is `+inf` (always a conflict). Exact in 128-bit integers.
+/// The conflict inequality of `docs/clearance.md`, literally: is a pixel at squared distance `d2`
+/// from `q` within `D + sqrt(k(q))` of it? `k = None` is `+inf` (always a conflict). Exact in
+/// 128-bit integers.
 #[cfg(test)]
 pub(crate) fn in_conflict(d2: u64, clearance: u32, k: Option<u64>) -> bool {
     let Some(k) = k else { return true };
@@ -766,17 +767,20 @@ mod tests {
 
     #[test]
     fn squared_distance_is_the_same_at_every_thread_count() {
-        let mask = random_mask(90, 300, 5, 995);
-        let serial = Stripes::<u16>::new(&mask);
-        let parallel = parallel::run(3, || Stripes::<u16>::new(&mask));
-        assert_eq!(serial.data, parallel.data);
-        // The 32-bit variant (images of 65535 rows or more) gives the same distances.
-        let long = Stripes::<u32>::new(&mask);
-        assert!(serial
-            .data
-            .iter()
-            .zip(&long.data)
-            .all(|(&a, &b)| { (a == u16::MAX && b == u32::MAX) || u32::from(a) == b }));
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            let mask = random_mask(90, 300, 5, 995);
+            let serial = Stripes::<u16>::new(&mask);
+            let parallel = parallel::run(3, || Stripes::<u16>::new(&mask));
+            assert_eq!(serial.data, parallel.data);
+            // The 32-bit variant (images of 65535 rows or more) gives the same distances.
+            let long = Stripes::<u32>::new(&mask);
+            assert!(serial
+                .data
+                .iter()
+                .zip(&long.data)
+                .all(|(&a, &b)| { (a == u16::MAX && b == u32::MAX) || u32::from(a) == b }));
+        });
     }
 
     #[test]
@@ -884,32 +888,35 @@ mod tests {
 
     #[test]
     fn grid_search_equals_all_pairs() {
-        let mut next = test_rng(7);
-        for _ in 0..20 {
-            let (rows, cols) = (1 + next(150) as usize, 1 + next(150) as usize);
-            let clearance = next(40) as u32;
-            let points: Vec<Point> = (0..next(200))
-                .map(|_| {
-                    let (y, x) = (next(rows as u64) as u32, next(cols as u64) as u32);
-                    point(y, x, next(5) as u32, clearance, next(300))
-                })
-                .collect();
-            let expected: Vec<bool> = points
-                .iter()
-                .map(|p| {
-                    points.iter().any(|q| {
-                        let d2 =
-                            square_gap(p.y.into(), q.y.into()) + square_gap(p.x.into(), q.x.into());
-                        q.segment != p.segment && d2 <= q.reach
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            let mut next = test_rng(7);
+            for _ in 0..20 {
+                let (rows, cols) = (1 + next(150) as usize, 1 + next(150) as usize);
+                let clearance = next(40) as u32;
+                let points: Vec<Point> = (0..next(200))
+                    .map(|_| {
+                        let (y, x) = (next(rows as u64) as u32, next(cols as u64) as u32);
+                        point(y, x, next(5) as u32, clearance, next(300))
                     })
-                })
-                .collect();
-            assert_eq!(conflicts(&points, rows, cols), expected);
-            assert_eq!(
-                parallel::run(2, || conflicts(&points, rows, cols)),
-                expected
-            );
-        }
+                    .collect();
+                let expected: Vec<bool> = points
+                    .iter()
+                    .map(|p| {
+                        points.iter().any(|q| {
+                            let d2 = square_gap(p.y.into(), q.y.into())
+                                + square_gap(p.x.into(), q.x.into());
+                            q.segment != p.segment && d2 <= q.reach
+                        })
+                    })
+                    .collect();
+                assert_eq!(conflicts(&points, rows, cols), expected);
+                assert_eq!(
+                    parallel::run(2, || conflicts(&points, rows, cols)),
+                    expected
+                );
+            }
+        });
     }
 
     #[test]
@@ -1039,23 +1046,26 @@ mod tests {
 
     #[test]
     fn two_close_bars_conflict_and_a_lone_bar_does_not() {
-        let mut art = vec![".".repeat(60); 30];
-        for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
-            art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
-        }
-        let mask = parse(&art.join("\n"));
-        let mut skeleton = mask.clone();
-        thin_in_place(&mut skeleton, Method::Zhang, None);
-        let junction = junctions(&skeleton, 13);
-        let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 10, 20);
-        assert_eq!(near.conflicts, skeleton.count());
-        assert_eq!(near_disks.count(), mask.count_and(&near_disks));
-        let (far, far_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 3, 20);
-        assert_eq!(far.conflicts, 0);
-        assert_eq!(far_disks.count(), 0);
-        let threaded = parallel::run(4, || {
-            medial_clearance(&mask, &skeleton, &junction, 13, 10, 20).1
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            let mut art = vec![".".repeat(60); 30];
+            for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
+                art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
+            }
+            let mask = parse(&art.join("\n"));
+            let mut skeleton = mask.clone();
+            thin_in_place(&mut skeleton, Method::Zhang, None);
+            let junction = junctions(&skeleton, 13);
+            let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 10, 20);
+            assert_eq!(near.conflicts, skeleton.count());
+            assert_eq!(near_disks.count(), mask.count_and(&near_disks));
+            let (far, far_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 3, 20);
+            assert_eq!(far.conflicts, 0);
+            assert_eq!(far_disks.count(), 0);
+            let threaded = parallel::run(4, || {
+                medial_clearance(&mask, &skeleton, &junction, 13, 10, 20).1
+            });
+            assert_eq!(render(&threaded), render(&near_disks));
         });
-        assert_eq!(render(&threaded), render(&near_disks));
     }
 }

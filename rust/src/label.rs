@@ -304,24 +304,27 @@ mod tests {
 
     #[test]
     fn painting_in_bands_matches_painting_run_by_run() {
-        let mut next = crate::image::test_rng(12);
-        for threads in [1, 2, 3] {
-            let (rows, cols) = (100 + next(200) as usize, 1 + next(60) as usize);
-            let img = crate::image::random_image(&mut next, rows, cols, 4);
-            let c = label8(&img);
-            let keep = |l: usize| l % 3 != 1;
-            let mut expected = img.zeros_like();
-            for (run, &label) in c.runs.iter().zip(&c.labels) {
-                if keep(label as usize) {
-                    expected.row_mut(run.row as usize)[run.start as usize..run.end as usize]
-                        .fill(1);
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            let mut next = crate::image::test_rng(12);
+            for threads in [1, 2, 3] {
+                let (rows, cols) = (100 + next(200) as usize, 1 + next(60) as usize);
+                let img = crate::image::random_image(&mut next, rows, cols, 4);
+                let c = label8(&img);
+                let keep = |l: usize| l % 3 != 1;
+                let mut expected = img.zeros_like();
+                for (run, &label) in c.runs.iter().zip(&c.labels) {
+                    if keep(label as usize) {
+                        expected.row_mut(run.row as usize)[run.start as usize..run.end as usize]
+                            .fill(1);
+                    }
                 }
+                let painted = crate::parallel::run(threads, || c.paint(&img, keep));
+                assert_eq!(painted.data, expected.data, "{threads} threads");
+                let all = crate::parallel::run(threads, || c.paint(&img, |_| true));
+                assert_eq!(all.data, img.data, "{threads} threads");
             }
-            let painted = crate::parallel::run(threads, || c.paint(&img, keep));
-            assert_eq!(painted.data, expected.data, "{threads} threads");
-            let all = crate::parallel::run(threads, || c.paint(&img, |_| true));
-            assert_eq!(all.data, img.data, "{threads} threads");
-        }
+        });
     }
 
     #[test]

@@ -244,43 +244,46 @@ mod tests {
 
     #[test]
     fn opening_in_bands_equals_the_definition() {
-        let mut next = crate::image::test_rng(21);
-        for case in 0..12 {
-            let (rows, cols) = (1 + next(120) as usize, 1 + next(40) as usize);
-            let img = crate::image::random_image(&mut next, rows, cols, 7);
-            // `all` (erosion) or any (dilation) of the cross around each pixel, with pixels
-            // outside the image counted as `outside`.
-            let cross_op = |im: &BinaryImage, outside: u8, all: bool| {
-                let at = |y: isize, x: isize| {
-                    if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
-                        outside
-                    } else {
-                        im.row(y as usize)[x as usize]
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            let mut next = crate::image::test_rng(21);
+            for case in 0..12 {
+                let (rows, cols) = (1 + next(120) as usize, 1 + next(40) as usize);
+                let img = crate::image::random_image(&mut next, rows, cols, 7);
+                // `all` (erosion) or any (dilation) of the cross around each pixel, with pixels
+                // outside the image counted as `outside`.
+                let cross_op = |im: &BinaryImage, outside: u8, all: bool| {
+                    let at = |y: isize, x: isize| {
+                        if y < 0 || x < 0 || y >= rows as isize || x >= cols as isize {
+                            outside
+                        } else {
+                            im.row(y as usize)[x as usize]
+                        }
+                    };
+                    let mut out = im.zeros_like();
+                    for y in 0..rows {
+                        for x in 0..cols {
+                            let (yi, xi) = (y as isize, x as isize);
+                            let mut set = [(0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)]
+                                .iter()
+                                .map(|&(dy, dx)| at(yi + dy, xi + dx) == 1);
+                            out.row_mut(y)[x] =
+                                u8::from(if all { set.all(|v| v) } else { set.any(|v| v) });
+                        }
                     }
+                    out
                 };
-                let mut out = im.zeros_like();
-                for y in 0..rows {
-                    for x in 0..cols {
-                        let (yi, xi) = (y as isize, x as isize);
-                        let mut set = [(0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)]
-                            .iter()
-                            .map(|&(dy, dx)| at(yi + dy, xi + dx) == 1);
-                        out.row_mut(y)[x] =
-                            u8::from(if all { set.all(|v| v) } else { set.any(|v| v) });
-                    }
+                // Outside the image: foreground for the erosion, background for the dilation.
+                let expected = cross_op(&cross_op(&img, 1, true), 0, false);
+                for threads in [1, 2, 3] {
+                    let got = parallel::run(threads, || open_cross(&img));
+                    assert_eq!(
+                        got.data, expected.data,
+                        "case {case} ({rows}x{cols}), {threads} threads"
+                    );
                 }
-                out
-            };
-            // Outside the image: foreground for the erosion, background for the dilation.
-            let expected = cross_op(&cross_op(&img, 1, true), 0, false);
-            for threads in [1, 2, 3] {
-                let got = parallel::run(threads, || open_cross(&img));
-                assert_eq!(
-                    got.data, expected.data,
-                    "case {case} ({rows}x{cols}), {threads} threads"
-                );
             }
-        }
+        });
     }
 
     #[test]
@@ -310,56 +313,63 @@ mod tests {
 
     #[test]
     fn box_dilation_in_bands_equals_the_definition() {
-        // Scattered pixels, dilated serially and in 2 and 3 bands, against marking each box.
-        let (rows, cols) = (45, 23);
-        let mut img = BinaryImage::zeros(rows, cols).unwrap();
-        for (y, x) in [
-            (0, 0),
-            (7, 11),
-            (8, 12),
-            (20, 3),
-            (31, 22),
-            (44, 9),
-            (44, 0),
-        ] {
-            let i = img.index(y, x);
-            img.data[i] = 1;
-        }
-        for k in [1, 2, 5, 8, 31] {
-            let (before, after) = box_reach(k);
-            let mut expected = img.zeros_like();
-            for y in 0..rows {
-                for x in 0..cols {
-                    if img.row(y)[x] == 1 {
-                        for yy in y.saturating_sub(before)..(y + after + 1).min(rows) {
-                            let (lo, hi) = (x.saturating_sub(before), (x + after + 1).min(cols));
-                            expected.row_mut(yy)[lo..hi].fill(1);
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            // Scattered pixels, dilated serially and in 2 and 3 bands, against marking each box.
+            let (rows, cols) = (45, 23);
+            let mut img = BinaryImage::zeros(rows, cols).unwrap();
+            for (y, x) in [
+                (0, 0),
+                (7, 11),
+                (8, 12),
+                (20, 3),
+                (31, 22),
+                (44, 9),
+                (44, 0),
+            ] {
+                let i = img.index(y, x);
+                img.data[i] = 1;
+            }
+            for k in [1, 2, 5, 8, 31] {
+                let (before, after) = box_reach(k);
+                let mut expected = img.zeros_like();
+                for y in 0..rows {
+                    for x in 0..cols {
+                        if img.row(y)[x] == 1 {
+                            for yy in y.saturating_sub(before)..(y + after + 1).min(rows) {
+                                let (lo, hi) =
+                                    (x.saturating_sub(before), (x + after + 1).min(cols));
+                                expected.row_mut(yy)[lo..hi].fill(1);
+                            }
                         }
                     }
                 }
+                for threads in [1, 2, 3] {
+                    let got = parallel::run(threads, || dilate_box(&img, k));
+                    assert_eq!(render(&got), render(&expected), "k {k}, {threads} threads");
+                }
             }
-            for threads in [1, 2, 3] {
-                let got = parallel::run(threads, || dilate_box(&img, k));
-                assert_eq!(render(&got), render(&expected), "k {k}, {threads} threads");
-            }
-        }
+        });
     }
 
     #[test]
     fn tall_windows_count_past_a_byte() {
-        // 256 occupied rows inside one window: a byte count would wrap to 0.
-        let (rows, cols) = (256, 3);
-        let mut img = BinaryImage::zeros(rows, cols).unwrap();
-        for y in 0..rows {
-            img.row_mut(y)[0] = 1;
-        }
-        for threads in [1, 2] {
-            let got = parallel::run(threads, || dilate_box(&img, 1001));
-            assert_eq!(got.count(), (rows * cols) as u64, "{threads} threads");
-            // A 3 x 3 box counts in bytes and reaches column 1.
-            let near = parallel::run(threads, || dilate_box(&img, 3));
-            assert_eq!(near.count(), (rows * 2) as u64, "{threads} threads");
-        }
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            // 256 occupied rows inside one window: a byte count would wrap to 0.
+            let (rows, cols) = (256, 3);
+            let mut img = BinaryImage::zeros(rows, cols).unwrap();
+            for y in 0..rows {
+                img.row_mut(y)[0] = 1;
+            }
+            for threads in [1, 2] {
+                let got = parallel::run(threads, || dilate_box(&img, 1001));
+                assert_eq!(got.count(), (rows * cols) as u64, "{threads} threads");
+                // A 3 x 3 box counts in bytes and reaches column 1.
+                let near = parallel::run(threads, || dilate_box(&img, 3));
+                assert_eq!(near.count(), (rows * 2) as u64, "{threads} threads");
+            }
+        });
     }
 
     #[test]

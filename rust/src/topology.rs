@@ -172,30 +172,34 @@ mod tests {
 
     #[test]
     fn column_runs_across_bands_match_a_walk_down_each_column() {
-        let mut next = crate::image::test_rng(5);
-        for threads in [1, 2, 3] {
-            let (rows, cols) = (150 + next(100) as usize, 1 + next(40) as usize);
-            let mut mask = BinaryImage::zeros(rows, cols).unwrap();
-            for y in 0..rows {
-                for x in 0..cols {
-                    // Long vertical runs, so that many cross the bands' edges.
-                    let above = y > 0 && mask.row(y - 1)[x] == 1;
-                    mask.row_mut(y)[x] = u8::from(if above { next(10) < 9 } else { next(10) < 2 });
+        // Threads meet in a pool: a deadlock fails the test instead of hanging it.
+        crate::parallel::finishes_within(60, || {
+            let mut next = crate::image::test_rng(5);
+            for threads in [1, 2, 3] {
+                let (rows, cols) = (150 + next(100) as usize, 1 + next(40) as usize);
+                let mut mask = BinaryImage::zeros(rows, cols).unwrap();
+                for y in 0..rows {
+                    for x in 0..cols {
+                        // Long vertical runs, so that many cross the bands' edges.
+                        let above = y > 0 && mask.row(y - 1)[x] == 1;
+                        mask.row_mut(y)[x] =
+                            u8::from(if above { next(10) < 9 } else { next(10) < 2 });
+                    }
                 }
+                let walked: Vec<i32> = (0..cols)
+                    .map(|x| {
+                        (0..rows)
+                            .filter(|&y| mask.row(y)[x] == 1 && (y == 0 || mask.row(y - 1)[x] == 0))
+                            .count() as i32
+                    })
+                    .collect();
+                assert_eq!(
+                    parallel::run(threads, || column_runs(&mask)),
+                    walked,
+                    "{threads} threads"
+                );
             }
-            let walked: Vec<i32> = (0..cols)
-                .map(|x| {
-                    (0..rows)
-                        .filter(|&y| mask.row(y)[x] == 1 && (y == 0 || mask.row(y - 1)[x] == 0))
-                        .count() as i32
-                })
-                .collect();
-            assert_eq!(
-                parallel::run(threads, || column_runs(&mask)),
-                walked,
-                "{threads} threads"
-            );
-        }
+        });
     }
 
     #[test]

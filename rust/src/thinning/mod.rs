@@ -246,8 +246,11 @@ mod tests {
             .collect();
         let art = rows.join("\n");
         let serial = skeleton_art(&art, 1);
-        for threads in [2, 3, 4] {
-            assert_eq!(skeleton_art(&art, threads), serial, "{threads} threads");
+        let threaded = parallel::finishes_within(60, move || {
+            [2, 3, 4].map(|threads| (threads, skeleton_art(&art, threads)))
+        });
+        for (threads, skeleton) in threaded {
+            assert_eq!(skeleton, serial, "{threads} threads");
         }
     }
 
@@ -284,58 +287,65 @@ mod tests {
     /// Every method, on rectangles and on branches: the packed kernel against the definition.
     #[test]
     fn packed_thinning_equals_thinning_by_the_tables() {
-        let mut next = crate::image::test_rng(7);
-        let mut images = Vec::new();
-        // 4100 columns take two words per dirty bit; 70 and 130 cross word boundaries.
-        for (rows, cols) in [(40, 70), (64, 130), (24, 4100)] {
-            let mut image = BinaryImage::zeros(rows, cols).unwrap();
-            for _ in 0..rows * cols / 300 {
-                let (y, x) = (next(rows as u64) as usize, next(cols as u64) as usize);
-                let (h, w) = (1 + next(12) as usize, 1 + next(12) as usize);
-                for yy in y..(y + h).min(rows) {
-                    image.row_mut(yy)[x..(x + w).min(cols)].fill(1);
+        // Many thread counts and bands: a deadlock fails the test instead of hanging it.
+        let checked = parallel::finishes_within(300, || {
+            let mut checked = 0;
+            let mut next = crate::image::test_rng(7);
+            let mut images = Vec::new();
+            // 4100 columns take two words per dirty bit; 70 and 130 cross word boundaries.
+            for (rows, cols) in [(40, 70), (64, 130), (24, 4100)] {
+                let mut image = BinaryImage::zeros(rows, cols).unwrap();
+                for _ in 0..rows * cols / 300 {
+                    let (y, x) = (next(rows as u64) as usize, next(cols as u64) as usize);
+                    let (h, w) = (1 + next(12) as usize, 1 + next(12) as usize);
+                    for yy in y..(y + h).min(rows) {
+                        image.row_mut(yy)[x..(x + w).min(cols)].fill(1);
+                    }
                 }
+                images.push(image);
             }
-            images.push(image);
-        }
-        // Tall enough for several bands, whose edges the branches cross (seeds where dropping
-        // any one of the marks that cross band edges fails).
-        for seed in [9, 19, 39] {
-            let scene = crate::synth::branch_scene(
-                400,
-                150,
-                1 + seed as usize % 5,
-                0.1 + 0.1 * (seed % 5) as f64,
-                seed,
-            );
-            images.push(BinaryImage::from_view(scene.view()).unwrap());
-        }
-        for image in images {
-            let (rows, cols) = (image.rows, image.cols);
-            for method in [
-                Method::Zhang,
-                Method::GuoHall,
-                Method::OpenCvZhangSuen,
-                Method::OpenCvGuoHall,
-            ] {
-                let mut expected = BinaryImage {
-                    data: image.data.clone(),
-                    ..image
-                };
-                thin_by_definition(&mut expected, method);
-                for threads in [1, 2, 3, 4] {
-                    let mut got = BinaryImage {
+            // Tall enough for several bands, whose edges the branches cross (seeds where dropping
+            // any one of the marks that cross band edges fails).
+            for seed in [9, 19, 39] {
+                let scene = crate::synth::branch_scene(
+                    400,
+                    150,
+                    1 + seed as usize % 5,
+                    0.1 + 0.1 * (seed % 5) as f64,
+                    seed,
+                );
+                images.push(BinaryImage::from_view(scene.view()).unwrap());
+            }
+            for image in images {
+                let (rows, cols) = (image.rows, image.cols);
+                for method in [
+                    Method::Zhang,
+                    Method::GuoHall,
+                    Method::OpenCvZhangSuen,
+                    Method::OpenCvGuoHall,
+                ] {
+                    let mut expected = BinaryImage {
                         data: image.data.clone(),
                         ..image
                     };
-                    parallel::run(threads, || thin_in_place(&mut got, method, None));
-                    assert!(
-                        got == expected,
-                        "{method:?}, {rows}x{cols}, {threads} threads"
-                    );
+                    thin_by_definition(&mut expected, method);
+                    for threads in [1, 2, 3, 4] {
+                        let mut got = BinaryImage {
+                            data: image.data.clone(),
+                            ..image
+                        };
+                        parallel::run(threads, || thin_in_place(&mut got, method, None));
+                        assert!(
+                            got == expected,
+                            "{method:?}, {rows}x{cols}, {threads} threads"
+                        );
+                        checked += 1;
+                    }
                 }
             }
-        }
+            checked
+        });
+        assert_eq!(checked, 6 * 4 * 4, "6 images, 4 methods, 4 thread counts");
     }
 
     #[test]

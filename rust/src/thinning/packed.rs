@@ -467,7 +467,7 @@ impl Border {
 /// the second, so it needs `8 * HALO_TILE_ROWS + 1` sub-iterations to reach the halo's pixel row
 /// next to the band, one more than a period holds. Two rows would halve the exchanges for the
 /// price of sweeping one more row each side: no faster on the Table 5 masks
-/// (`docs/performance-history.md`).
+/// (`benches/table5.py`).
 const HALO_TILE_ROWS: usize = 1;
 
 /// Iterations a band runs between exchanges with its neighbours: as many as keep the band's own
@@ -475,8 +475,8 @@ const HALO_TILE_ROWS: usize = 1;
 const ITERATIONS_PER_EXCHANGE: usize = 4 * HALO_TILE_ROWS;
 
 /// Most rows that change hands at one seam in one exchange. The work of a thick mask swings
-/// between two bands by a few rows' worth in a period; one row per exchange followed too slowly
-/// (`docs/performance-history.md`, session 20).
+/// between two bands by a few rows' worth in a period; one row per exchange followed too
+/// slowly.
 const MAX_ROW_MOVE: usize = 8;
 
 /// Own rows a band shows each neighbour at every exchange: the neighbour's halo and frozen row.
@@ -1358,68 +1358,80 @@ mod tests {
     /// for many periods, they equal one band.
     #[test]
     fn bands_equal_one_band_after_every_iteration() {
-        let mut images = Vec::new();
-        for seed in [2, 5] {
-            let scene = crate::synth::branch_scene(300, 90, 2, 0.6, seed);
-            images.push(BinaryImage::from_view(scene.view()).unwrap());
-        }
-        let mut next = test_rng(11);
-        let mut blobs = BinaryImage::zeros(260, 70).unwrap();
-        for _ in 0..6 {
-            let (cy, cx, r) = (next(260) as i64, next(70) as i64, 8 + next(30) as i64);
-            for y in 0..260i64 {
-                for x in 0..70i64 {
-                    if (y - cy).pow(2) + (x - cx).pow(2) <= r * r {
-                        blobs.row_mut(y as usize)[x as usize] = 1;
-                    }
-                }
+        // Bands meet at barriers: a deadlock fails the test instead of hanging it.
+        let checked = parallel::finishes_within(300, || {
+            let mut checked = 0;
+            let mut images = Vec::new();
+            for seed in [2, 5] {
+                let scene = crate::synth::branch_scene(300, 90, 2, 0.6, seed);
+                images.push(BinaryImage::from_view(scene.view()).unwrap());
             }
-        }
-        images.push(blobs);
-        // Nearly all foreground in the first tile row: bands of equal weight would leave it alone.
-        let mut top_heavy = BinaryImage::zeros(64, 24).unwrap();
-        for y in 0..64 {
-            let row = top_heavy.row_mut(y);
-            if y < 10 {
-                row.fill(1);
-            } else {
-                row[5..7].fill(1);
-            }
-        }
-        images.push(top_heavy);
-        let methods = [
-            Method::Zhang,
-            Method::GuoHall,
-            Method::OpenCvZhangSuen,
-            Method::OpenCvGuoHall,
-        ];
-        for (i, image) in images.iter().enumerate() {
-            for method in methods {
-                for max_iter in (1..=19).map(Some).chain([None]) {
-                    let thinned = |threads, balance| {
-                        let packed = Packed::from_image(image);
-                        let mut got = image.clone();
-                        let out = RowsOut::of_image(&mut got);
-                        parallel::run(threads, || {
-                            thin_balanced(&packed, method, max_iter, balance, &out)
-                        });
-                        got
-                    };
-                    let serial = thinned(1, even_times);
-                    for threads in [2, 3, 4] {
-                        for (name, balance) in [
-                            ("even times", even_times as Balance),
-                            ("shuffled", shuffled),
-                        ] {
-                            assert!(
-                                thinned(threads, balance) == serial,
-                                "image {i}, {method:?}, {max_iter:?} iterations, {threads} threads, {name}"
-                            );
+            let mut next = test_rng(11);
+            let mut blobs = BinaryImage::zeros(260, 70).unwrap();
+            for _ in 0..6 {
+                let (cy, cx, r) = (next(260) as i64, next(70) as i64, 8 + next(30) as i64);
+                for y in 0..260i64 {
+                    for x in 0..70i64 {
+                        if (y - cy).pow(2) + (x - cx).pow(2) <= r * r {
+                            blobs.row_mut(y as usize)[x as usize] = 1;
                         }
                     }
                 }
             }
-        }
+            images.push(blobs);
+            // Nearly all foreground in the first tile row: bands of equal weight would leave it
+            // alone.
+            let mut top_heavy = BinaryImage::zeros(64, 24).unwrap();
+            for y in 0..64 {
+                let row = top_heavy.row_mut(y);
+                if y < 10 {
+                    row.fill(1);
+                } else {
+                    row[5..7].fill(1);
+                }
+            }
+            images.push(top_heavy);
+            let methods = [
+                Method::Zhang,
+                Method::GuoHall,
+                Method::OpenCvZhangSuen,
+                Method::OpenCvGuoHall,
+            ];
+            for (i, image) in images.iter().enumerate() {
+                for method in methods {
+                    for max_iter in (1..=19).map(Some).chain([None]) {
+                        let thinned = |threads, balance| {
+                            let packed = Packed::from_image(image);
+                            let mut got = image.clone();
+                            let out = RowsOut::of_image(&mut got);
+                            parallel::run(threads, || {
+                                thin_balanced(&packed, method, max_iter, balance, &out)
+                            });
+                            got
+                        };
+                        let serial = thinned(1, even_times);
+                        for threads in [2, 3, 4] {
+                            for (name, balance) in [
+                                ("even times", even_times as Balance),
+                                ("shuffled", shuffled),
+                            ] {
+                                assert!(
+                                    thinned(threads, balance) == serial,
+                                    "image {i}, {method:?}, {max_iter:?} iterations, {threads} threads, {name}"
+                                );
+                                checked += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            checked
+        });
+        assert_eq!(
+            checked,
+            4 * 4 * 20 * 3 * 2,
+            "images, methods, limits, threads, balances"
+        );
     }
 
     #[test]
