@@ -6,6 +6,7 @@ import multiprocessing
 import os
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -107,3 +108,21 @@ def test_thread_count_comes_from_the_environment(value: str, expected: int | Non
     # Unusable values fall back to the cores available to the process.
     assert threads == (expected if expected is not None else len(os.sched_getaffinity(0)))
     assert cores >= 1
+
+
+def test_concurrent_callers_get_the_serial_answer_without_waiting() -> None:
+    # Two threads share the 2-thread pool: whoever finds it busy works serially.
+    frames = [table5_scene(row) for row in (0, 2, 4)]
+    expected = [branchfilter.filter_mask(f, threads=1).stats for f in frames]
+    results: dict[int, list[dict[str, object]]] = {}
+
+    def caller(k: int) -> None:
+        results[k] = [branchfilter.filter_mask(f, threads=2).stats for f in frames * 3]
+
+    threads = [threading.Thread(target=caller, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not any(t.is_alive() for t in threads), "a caller is still waiting"
+    assert results[0] == results[1] == expected * 3

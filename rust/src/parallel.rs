@@ -6,7 +6,8 @@
 //! The kernels are synchronous (each pass reads a snapshot), so their results do not depend on the
 //! thread count; only the speed does.
 //!
-//! A `run` call works on the calling thread, holds a pool of helpers exclusively and keeps them
+//! A `run` call works on the calling thread, holds a pool of helpers exclusively (a call that
+//! finds the pool held by another caller runs serially instead of waiting) and keeps them
 //! spinning, ready, for its whole duration (a [`Crew`]): the filter is a chain of parallel steps
 //! of tens to hundreds of microseconds with serial work between them, and a rayon worker that
 //! has gone to sleep takes tens of microseconds to wake on the project's 2-core VM (`cargo bench
@@ -24,7 +25,7 @@ use std::cell::Cell;
 use std::collections::HashMap;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, Once, OnceLock};
+use std::sync::{Arc, Mutex, MutexGuard, Once, OnceLock, TryLockError};
 
 use rayon::prelude::*;
 use rayon::{ThreadPool, ThreadPoolBuilder};
@@ -70,7 +71,16 @@ pub fn run<R>(threads: usize, f: impl FnOnce() -> R) -> R {
     }
     let helpers = pool(threads - 1);
     let (pool, exclusive) = &*helpers;
-    let _exclusive_use = lock(exclusive);
+    // A pool serves one call at a time. Another caller's call works serially rather than wait
+    // for it: the result is the same, and two callers then keep both cores busy.
+    let _exclusive_use = match exclusive.try_lock() {
+        Ok(guard) => guard,
+        Err(TryLockError::Poisoned(poisoned)) => poisoned.into_inner(),
+        Err(TryLockError::WouldBlock) => {
+            let _serial = Flag::set(&SERIAL);
+            return f();
+        }
+    };
     let crew = Arc::new(Crew::new(threads));
     for member in 1..threads {
         let crew = Arc::clone(&crew);
@@ -510,6 +520,36 @@ pub(crate) fn balanced_bands(
 }
 
 #[cfg(test)]
+/// For tests that start threads: runs `body` on a thread of its own and returns its result, or
+/// fails the calling test once `seconds` have passed without one, so that a deadlocked pool or
+/// barrier fails the run instead of hanging it. A panic in `body` reaches the caller unchanged.
+pub(crate) fn finishes_within<T: Send + 'static>(
+    seconds: u64,
+    body: impl FnOnce() -> T + Send + 'static,
+) -> T {
+    use std::sync::mpsc::{channel, RecvTimeoutError};
+    let (send, receive) = channel();
+    let worker = std::thread::spawn(move || {
+        // A send fails only once the test has given up waiting; there is nothing left to do.
+        let _ = send.send(body());
+    });
+    match receive.recv_timeout(std::time::Duration::from_secs(seconds)) {
+        Ok(out) => {
+            worker.join().expect("the body returned");
+            out
+        }
+        // The sender went away without a result: `body` panicked.
+        Err(RecvTimeoutError::Disconnected) => match worker.join() {
+            Err(panic) => resume_unwind(panic),
+            Ok(()) => unreachable!("the body neither returned nor panicked"),
+        },
+        Err(RecvTimeoutError::Timeout) => {
+            panic!("did not finish within {seconds} s: a deadlock, or a far too slow machine")
+        }
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
 
@@ -539,66 +579,77 @@ mod tests {
 
     #[test]
     fn serial_run_reports_one_thread() {
-        assert_eq!(run(1, current_threads), 1);
-        assert_eq!(run(3, current_threads), 3);
-        assert_eq!(run(3, spmd_threads), 3);
-        assert_eq!(spmd_threads(), 1, "outside run, spmd regions are serial");
+        finishes_within(30, || {
+            assert_eq!(run(1, current_threads), 1);
+            assert_eq!(run(3, current_threads), 3);
+            assert_eq!(run(3, spmd_threads), 3);
+            assert_eq!(spmd_threads(), 1, "outside run, spmd regions are serial");
+        });
     }
 
     #[test]
     fn spmd_workers_meet_at_every_barrier() {
-        let counter = AtomicUsize::new(0);
-        run(3, || {
-            spmd(3, |_, barrier| {
-                for round in 0..200 {
-                    counter.fetch_add(1, Ordering::Relaxed);
-                    barrier.wait();
-                    assert_eq!(counter.load(Ordering::Relaxed), 3 * (round + 1));
-                    barrier.wait();
-                }
-            })
+        let rounds = finishes_within(30, || {
+            let counter = AtomicUsize::new(0);
+            run(3, || {
+                spmd(3, |_, barrier| {
+                    for round in 0..200 {
+                        counter.fetch_add(1, Ordering::Relaxed);
+                        barrier.wait();
+                        assert_eq!(counter.load(Ordering::Relaxed), 3 * (round + 1));
+                        barrier.wait();
+                    }
+                })
+            });
+            counter.into_inner()
         });
+        assert_eq!(rounds, 3 * 200);
     }
 
     #[test]
     fn crew_helpers_keep_order_and_use_every_member() {
-        let threads = Mutex::new(std::collections::HashSet::new());
-        let out = run(2, || {
-            map((0..32).collect(), |i: u64| {
-                threads.lock().unwrap().insert(std::thread::current().id());
-                // Sleeping frees the core, and 32 x 2 ms gives the other member time to be
-                // scheduled even when other tests keep the machine busy.
-                std::thread::sleep(std::time::Duration::from_millis(2));
-                i * i
-            })
+        finishes_within(30, || {
+            let threads = Mutex::new(std::collections::HashSet::new());
+            let out = run(2, || {
+                map((0..32).collect(), |i: u64| {
+                    threads.lock().unwrap().insert(std::thread::current().id());
+                    // Sleeping frees the core, and 32 x 2 ms gives the other member time to be
+                    // scheduled even when other tests keep the machine busy.
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                    i * i
+                })
+            });
+            assert_eq!(out, (0..32).map(|i| i * i).collect::<Vec<_>>());
+            assert_eq!(threads.into_inner().unwrap().len(), 2);
+            let (rows, stride) = (37, 7);
+            let mut data = vec![0u8; (rows + 2) * stride];
+            run(3, || {
+                for_each_row(&mut data, stride, rows, |y, row| row.fill(y as u8 + 1))
+            });
+            for y in 0..rows {
+                let row = &data[(y + 1) * stride..(y + 2) * stride];
+                assert_eq!(row[0], 0);
+                assert!(
+                    row[1..stride - 1].iter().all(|&v| v == y as u8 + 1),
+                    "row {y}"
+                );
+            }
         });
-        assert_eq!(out, (0..32).map(|i| i * i).collect::<Vec<_>>());
-        assert_eq!(threads.into_inner().unwrap().len(), 2);
-        let (rows, stride) = (37, 7);
-        let mut data = vec![0u8; (rows + 2) * stride];
-        run(3, || {
-            for_each_row(&mut data, stride, rows, |y, row| row.fill(y as u8 + 1))
-        });
-        for y in 0..rows {
-            let row = &data[(y + 1) * stride..(y + 2) * stride];
-            assert_eq!(row[0], 0);
-            assert!(
-                row[1..stride - 1].iter().all(|&v| v == y as u8 + 1),
-                "row {y}"
-            );
-        }
     }
 
     #[test]
     fn helpers_called_inside_a_task_run_serially() {
         // On the caller's thread too, which belongs to no pool: a nested parallel map there
         // must not start rayon's global pool beside the crew.
-        let inner = run(2, || {
-            map((0..64).collect(), |i: usize| {
-                let nested = map(vec![i, i + 1], |j| (j, std::thread::current().id()));
-                (current_threads(), spmd_threads(), nested)
+        let inner = finishes_within(30, || {
+            run(2, || {
+                map((0..64).collect(), |i: usize| {
+                    let nested = map(vec![i, i + 1], |j| (j, std::thread::current().id()));
+                    (current_threads(), spmd_threads(), nested)
+                })
             })
         });
+        assert_eq!(inner.len(), 64);
         for (threads, spmd, nested) in inner {
             assert_eq!((threads, spmd), (1, 1));
             assert!(nested.iter().all(|&(_, id)| id == nested[0].1));
@@ -607,24 +658,41 @@ mod tests {
 
     #[test]
     fn a_panic_in_a_crew_task_reaches_the_caller_and_the_pool_recovers() {
-        let outcome = std::panic::catch_unwind(|| {
-            run(2, || {
-                map(
-                    (0..8).collect(),
-                    |i: u32| if i == 5 { panic!("item 5") } else { i },
-                )
-            })
+        let after = finishes_within(30, || {
+            let outcome = std::panic::catch_unwind(|| {
+                run(2, || {
+                    map(
+                        (0..8).collect(),
+                        |i: u32| if i == 5 { panic!("item 5") } else { i },
+                    )
+                })
+            });
+            assert!(outcome.is_err());
+            run(2, || map(vec![1, 2, 3], |i: u32| i + 1))
         });
-        assert!(outcome.is_err());
-        assert_eq!(run(2, || map(vec![1, 2, 3], |i: u32| i + 1)), vec![2, 3, 4]);
+        assert_eq!(after, vec![2, 3, 4]);
     }
 
     #[test]
     fn concurrent_calls_on_one_pool_do_not_deadlock() {
-        std::thread::scope(|s| {
-            for _ in 0..4 {
-                s.spawn(|| run(2, || spmd(2, |_, b| (0..100).for_each(|_| b.wait()))));
-            }
+        // Four callers share the one pool of 2-thread crews; each crew's two workers pass a
+        // barrier 100 times. Every worker of every call must get through.
+        let finished = finishes_within(60, || {
+            let finished = AtomicUsize::new(0);
+            std::thread::scope(|s| {
+                for _ in 0..4 {
+                    s.spawn(|| {
+                        run(2, || {
+                            spmd(2, |_, b| {
+                                (0..100).for_each(|_| b.wait());
+                                finished.fetch_add(1, Ordering::Relaxed);
+                            })
+                        })
+                    });
+                }
+            });
+            finished.into_inner()
         });
+        assert_eq!(finished, 4 * 2);
     }
 }
