@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from branchseg.data import DatasetError, FolderDataset
+from branchseg.data.check import open_checked
 from branchseg.data.folder import write_sample
 from branchseg.data.sources import open_split
 from branchseg.data.voc import VOID_COLOUR, VOCDataset, voc_colormap
@@ -167,3 +169,100 @@ def test_voc_colormap_is_pascal() -> None:
     cmap = voc_colormap(21)
     assert cmap[15].tolist() == [192, 128, 128]  # "person" in Pascal VOC
     assert cmap[20].tolist() == [0, 64, 128]  # "tvmonitor"
+
+
+# ------------------------------------------------------------------ checking a whole data set
+
+
+def _pair(root: Path, split: str, stem: str, mask: np.ndarray) -> None:
+    h, w = mask.shape[:2]
+    _write_png(root / split / "images" / f"{stem}.png", _image(h, w))
+    _write_png(root / split / "masks" / f"{stem}.png", mask)
+
+
+def _branchy(value: int = 1) -> np.ndarray:
+    mask = np.zeros((12, 16), np.uint8)
+    mask[3:7, 2:12] = value
+    return mask
+
+
+def test_masks_saved_as_0_255_are_read_as_branch(tmp_path: Path) -> None:
+    for split in ("train", "val"):
+        _pair(tmp_path, split, "a", _branchy(255))
+    checked = open_checked(tmp_path, "folder", ["train", "val"], progress=False)
+    assert checked.mask_values == "0-255"
+    assert "masks 0-255 (auto: no mask holds 1" in checked.summary
+    assert np.array_equal(checked.splits["train"].load(0)[1], _branchy(1))
+    # Read as 0-1 masks they hold nothing but background and ignore: refused, with the way out.
+    with pytest.raises(DatasetError) as err:
+        open_checked(tmp_path, "folder", ["train", "val"], "0-1", progress=False)
+    text = str(err.value)
+    assert "split 'train' has no labelled branch pixel" in text and "--mask-values 0-255" in text
+    assert "split 'val' has no labelled branch pixel" in text
+
+
+def test_auto_takes_0_1_when_a_mask_holds_1_and_refuses_all_255(tmp_path: Path) -> None:
+    ignore = _branchy(1)
+    ignore[0] = 255
+    _pair(tmp_path, "train", "a", ignore)
+    checked = open_checked(tmp_path, "folder", ["train"], progress=False)
+    assert checked.mask_values == "0-1"
+    assert np.array_equal(checked.splits["train"].load(0)[1], ignore)
+    _pair(tmp_path, "all255", "a", np.full((12, 16), 255, np.uint8))
+    with pytest.raises(DatasetError, match="every mask pixel is 255"):
+        open_checked(tmp_path, "folder", ["all255"], progress=False)
+    _pair(tmp_path, "empty", "a", np.zeros((12, 16), np.uint8))
+    with pytest.raises(DatasetError, match="'empty' has no labelled branch pixel"):
+        open_checked(tmp_path, "folder", ["empty"], progress=False)
+    assert open_checked(tmp_path, "folder", ["empty"], need_branch=False, progress=False)
+
+
+def test_every_problem_is_reported_at_once(tmp_path: Path) -> None:
+    _pair(tmp_path, "train", "good", _branchy())
+    _pair(tmp_path, "train", "small", _branchy())
+    _write_png(tmp_path / "train" / "masks" / "small.png", np.zeros((10, 16), np.uint8))
+    _pair(tmp_path, "train", "rgb", np.zeros((12, 16, 3), np.uint8))
+    _pair(tmp_path, "train", "deep", np.zeros((12, 16), np.uint16))
+    _pair(tmp_path, "train", "odd", np.full((12, 16), 7, np.uint8))
+    _write_png(tmp_path / "train" / "masks" / "lonely.png", _branchy())
+    _write_png(tmp_path / "train" / "images" / "jpegmask.png", _image())
+    _write_png(tmp_path / "train" / "masks" / "jpegmask.jpg", _branchy())
+    (tmp_path / "train" / "images" / "broken.png").write_bytes(b"not a png")
+    _write_png(tmp_path / "train" / "masks" / "broken.png", _branchy())
+    with pytest.raises(DatasetError) as err:
+        open_checked(tmp_path, "folder", ["train", "val"], progress=False)
+    problems = err.value.problems
+    text = str(err.value)
+    for part in (
+        r"size mismatch for .*small\.png: image is 16x12, mask is 16x10",
+        r"mask .*rgb\.png is RGB 8-bit; masks must be single-channel 8-bit",
+        r"mask .*deep\.png is single-channel 16-bit",
+        r"mask .*odd\.png has values \[7\]; 0-1 masks allow only 0, 1 and 255",
+        r"orphan mask .*lonely\.png",
+        r"missing mask for image .*jpegmask\.png.*found jpegmask\.jpg: masks must be PNG",
+        r"cannot decode image .*broken\.png",
+        r"no split 'val'",
+    ):
+        assert sum(re.search(part, p) is not None for p in problems) == 1, (part, problems)
+    assert text.startswith(f"data set {tmp_path}: 8 problems\n")
+    # A long list is cut: the first 3, then how many more.
+    with pytest.raises(DatasetError, match=r"\n  \.\.\. and 5 more$"):
+        open_checked(tmp_path, "folder", ["train", "val"], progress=False, limit=3)
+
+
+def test_list_files_name_each_image_once(tmp_path: Path) -> None:
+    _write_png(tmp_path / "images" / "a.png", _image())
+    _write_png(tmp_path / "masks" / "a.png", _branchy())
+    (tmp_path / "train.txt").write_text("a\na\nb\n")
+    with pytest.raises(DatasetError) as err:
+        FolderDataset(tmp_path, "train")
+    assert len(err.value.problems) == 2
+    assert "'a' appears 2 times" in str(err.value) and "image 'b' listed" in str(err.value)
+
+
+def test_voc_masks_are_colours_whatever_mask_values_says(tmp_path: Path) -> None:
+    _voc_fixture(tmp_path)
+    checked = open_checked(tmp_path, "voc", ["train", "val"], progress=False)
+    assert checked.mask_values == "0-1"
+    with pytest.raises(DatasetError, match="--mask-values is for the folder format"):
+        open_checked(tmp_path, "voc", ["train"], "0-255", progress=False)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -19,12 +21,14 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+import branchseg.checkpoint
 import branchseg.models
 from branchseg import evaluate, train
 from branchseg.checkpoint import (
@@ -120,13 +124,17 @@ def test_two_epochs_write_everything_and_improve_loss(data: Path, tmp_path: Path
     assert {"model", "optimizer", "scheduler", "scaler", "rng"} <= set(ckpt)
     # The poly schedule has run out at the last step.
     assert ckpt["scheduler"]["last_epoch"] == 8 and float(rows[-1]["lr"]) == 0.0
+    # best.pt holds the weights and what reading them needs, not the optimizer.
+    best = load_checkpoint(out / "best.pt")
+    assert set(best) == {"model", "config", "mean", "std", "class_names", "best"}
+    assert (out / "best.pt").stat().st_size < (out / "last.pt").stat().st_size / 1.5
 
 
 def test_init_fine_tunes_from_weights_with_a_fresh_schedule(data: Path, tmp_path: Path) -> None:
     first, tuned = tmp_path / "first", tmp_path / "tuned"
     assert train.main(_args(data, first, "--epochs", "1")) == 0
-    start = load_checkpoint(first / "last.pt")["model"]
-    assert train.main(_args(data, tuned, "--epochs", "1", "--init", str(first / "last.pt"))) == 0
+    start = load_checkpoint(first / "best.pt")["model"]  # weights only
+    assert train.main(_args(data, tuned, "--epochs", "1", "--init", str(first / "best.pt"))) == 0
     ckpt = load_checkpoint(tuned / "last.pt")
     # A new run (its own step count and schedule) that began where the first one ended.
     assert ckpt["train_state"]["step"] == 4 and ckpt["scheduler"]["last_epoch"] == 4
@@ -180,19 +188,19 @@ def test_killed_run_resumes_bit_for_bit(
     full, cut = tmp_path / "full", tmp_path / "cut"
     assert train.main(_args(data, full, "--checkpoint-minutes", "0")) == 0
 
-    real_save = train.save_checkpoint
+    real_save = branchseg.checkpoint.save_checkpoint
 
     def dying_save(state: dict[str, Any], path: Path) -> Path:
         # Die in the middle of epoch 2 (step 6 of 8), before step 6's checkpoint: the
         # optimizer has moved past what is on disk, as in a real kill.
-        if state["train_state"]["step"] == 6:
+        if state.get("train_state", {}).get("step") == 6:
             raise _Killed
         return real_save(state, path)
 
-    monkeypatch.setattr(train, "save_checkpoint", dying_save)
+    monkeypatch.setattr(branchseg.checkpoint, "save_checkpoint", dying_save)
     with pytest.raises(_Killed):
         train.main(_args(data, cut, "--checkpoint-minutes", "0"))
-    monkeypatch.setattr(train, "save_checkpoint", real_save)
+    monkeypatch.setattr(branchseg.checkpoint, "save_checkpoint", real_save)
     on_disk = load_checkpoint(cut / "last.pt")["train_state"]
     assert (on_disk["epoch"], on_disk["batch"], on_disk["step"]) == (1, 1, 5)
 
@@ -225,9 +233,16 @@ sys.exit(train.main(sys.argv[1:]))
 """
 
 
-def _child(argv: list[str]) -> subprocess.Popen[bytes]:
+def _child(argv: list[str], **popen: Any) -> subprocess.Popen[str]:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}
-    return subprocess.Popen([sys.executable, "-c", _CHILD, *argv], env=env, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, "-c", _CHILD, *argv],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **popen,
+    )
 
 
 def test_sigkilled_process_resumes_bit_for_bit(data: Path, tmp_path: Path) -> None:
@@ -242,14 +257,180 @@ def test_sigkilled_process_resumes_bit_for_bit(data: Path, tmp_path: Path) -> No
             break
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
-    assert proc.wait(30) == -signal.SIGKILL
+    proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
     killed_at = load_checkpoint(cut / "last.pt")["train_state"]["step"]
     assert 5 <= killed_at < 8
     proc = _child(_args(data, cut, "--checkpoint-minutes", "0", "--resume"))
-    assert proc.wait(120) == 0, proc.stderr.read() if proc.stderr else ""
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
     a, b = load_checkpoint(full / "last.pt"), load_checkpoint(cut / "last.pt")
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
     assert _rows(full / "metrics.csv") == _rows(cut / "metrics.csv")
+
+
+@pytest.fixture(scope="module")
+def full_run(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted run, to compare interrupted and resumed ones with."""
+    out = tmp_path_factory.mktemp("full") / "run"
+    torch.set_num_threads(1)
+    import branchseg.models as models
+
+    real, models.build_model = models.build_model, _tiny_build
+    try:
+        assert train.main(_args(data, out)) == 0
+    finally:
+        models.build_model = real
+    return out
+
+
+@pytest.mark.parametrize(("sig", "workers"), [(signal.SIGINT, "1"), (signal.SIGTERM, "0")])
+def test_a_signal_saves_says_how_to_resume_and_the_resume_continues(
+    data: Path, tmp_path: Path, full_run: Path, sig: int, workers: str
+) -> None:
+    out = tmp_path / "run"
+    proc = _child(
+        _args(data, out, "--log-every", "1", "--workers", workers), start_new_session=True
+    )
+    assert proc.stdout is not None
+    for line in proc.stdout:  # let two steps run
+        if " step 2/" in line:
+            break
+    os.killpg(proc.pid, sig)  # as Ctrl-C does: the whole group, loader workers too
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + sig, err
+    assert "Traceback" not in err
+    name = signal.Signals(sig).name
+    assert f"{name}: interrupted in epoch 1 (step " in err and f"saved {out / 'last.pt'}" in err
+    on_disk = load_checkpoint(out / "last.pt")["train_state"]
+    assert on_disk["epoch"] == 0 and 2 <= on_disk["step"] <= 3  # saved then, mid-epoch
+    command = shlex.split(err.split("Continue with:\n")[1].strip())
+    assert command[:4] == ["python", "-m", "branchseg", "train"] and command[-1] == "--resume"
+    proc = _child(command[4:])
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    a, b = load_checkpoint(full_run / "last.pt"), load_checkpoint(out / "last.pt")
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert _rows(full_run / "metrics.csv") == _rows(out / "metrics.csv")
+
+
+def test_an_existing_run_is_kept_and_leftover_temporaries_go(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert train.main(_args(data, out, "--epochs", "1")) == 0
+    first = (out / "last.pt").read_bytes()
+    assert train.main(_args(data, out, "--epochs", "1", "--seed", "4")) == 2
+    err = capsys.readouterr().err
+    assert f"{out} already holds a run (last.pt, best.pt)" in err and "--overwrite" in err
+    assert (out / "last.pt").read_bytes() == first
+    # What a save killed halfway leaves is removed when the run resumes, or starts afresh.
+    (out / ".last.pt.k1ll3d.tmp").write_bytes(b"half a checkpoint")
+    assert train.main(_args(data, out, "--epochs", "2", "--resume")) == 0
+    assert not (out / ".last.pt.k1ll3d.tmp").exists()
+    assert "removed 1 temporary file(s)" in capsys.readouterr().out
+    (out / ".best.pt.x.tmp").write_bytes(b"")
+    assert train.main(_args(data, out, "--epochs", "1", "--overwrite")) == 0
+    assert not list(out.glob(".*.tmp")) and len(_rows(out / "metrics.csv")) == 1
+    assert len(list((out / "tb").glob("events.out.tfevents.*"))) == 1  # the old logs are gone
+
+
+def test_bad_data_is_reported_at_once_before_the_first_step(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = tmp_path / "data"
+    shutil.copytree(data, root)
+    write_sample(root, "val", "01", np.zeros((40, 48, 3), np.uint8), np.full((40, 48), 3, np.uint8))
+    rgb = np.zeros((40, 48, 3), np.uint8)
+    cv2.imencode(".png", rgb)[1].tofile(str(root / "train" / "masks" / "00.png"))
+    (root / "train" / "images" / "03.png").unlink()
+    out = tmp_path / "run"
+    assert train.main(_args(root, out)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"branchseg train: error: data set {root}: 3 problems\n")
+    assert "01.png has values [3]" in err and "00.png is RGB 8-bit" in err
+    assert "orphan mask" in err and "Traceback" not in err
+    assert not out.exists()  # nothing ran, nothing written
+
+
+def test_masks_saved_as_0_255_train_like_0_1(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = tmp_path / "data"
+    shutil.copytree(data, root)
+    for path in root.glob("*/masks/*.png"):
+        mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        cv2.imwrite(str(path), mask * 255)
+    assert train.main(_args(data, tmp_path / "ref", "--epochs", "1")) == 0
+    assert train.main(_args(root, tmp_path / "run", "--epochs", "1")) == 0
+    assert "masks 0-255 (auto: no mask holds 1, so 255 is branch)" in capsys.readouterr().out
+    assert _rows(tmp_path / "ref" / "metrics.csv") == _rows(tmp_path / "run" / "metrics.csv")
+    args = _args(root, tmp_path / "as01", "--mask-values", "0-1")
+    assert train.main(args) == 2
+    err = capsys.readouterr().err
+    assert "split 'train' has no labelled branch pixel" in err and "--mask-values 0-255" in err
+
+
+def test_an_error_in_a_loader_worker_is_one_line(
+    data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import branchseg.data.check
+
+    root = tmp_path / "data"
+    shutil.copytree(data, root)
+    real = branchseg.data.check.open_checked
+
+    def check_then_break(*args: Any, **kwargs: Any) -> Any:
+        checked = real(*args, **kwargs)
+        (root / "train" / "masks" / "05.png").write_bytes(b"changed since")  # after the check
+        return checked
+
+    monkeypatch.setattr(branchseg.data.check, "open_checked", check_then_break)
+    assert train.main(_args(root, tmp_path / "run", "--workers", "1")) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith("branchseg train: error: cannot decode mask ") and "05.png" in err
+
+
+def test_start_and_closing_lines(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert train.main(_args(data, out, "--epochs", "1")) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"data {data}: train 8 images, val 2 images; masks 0-1")
+    assert lines[1].startswith("training gcblock+ssppm+bom (0.00 M parameters) on cpu, 1 thread:")
+    assert "8 training and 2 validation images, 4 steps per epoch" in lines[1]
+    assert lines[-1].startswith("done (1 epochs): best val mIoU")
+    for name in ("best.pt", "last.pt", "training_curves.png", "metrics.csv", "tb"):
+        assert str(out / name) in lines[-1]
+
+
+def test_device_cuda_without_a_gpu_is_one_line(
+    data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    for device in ("cuda", "cuda:0"):
+        assert train.main(_args(data, tmp_path / "run", "--device", device)) == 2
+        err = capsys.readouterr().err
+        expected = f"--device {device}: no CUDA GPU is available here; use --device cpu"
+        assert err == f"branchseg train: error: {expected}\n"
+    from branchseg import finetune
+
+    config = ModelConfig()
+    weights = {"model": TinyNet(config).state_dict(), "config": config.to_dict()}
+    weights["class_names"] = ["background", "branch"]
+    model = str(save_checkpoint(weights, tmp_path / "m.pt"))
+    common = ["--data", str(data), "--device", "cuda"]
+    assert evaluate.main([model, *common, "--latency-runs", "0"]) == 2
+    assert finetune.main([model, *common, "--out", str(tmp_path / "ft")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("evaluating split 'val'")  # (the data check's line)
+    assert err[1:] == [
+        "branchseg eval: error: --device cuda: no CUDA GPU is available here; use --device cpu",
+        "branchseg finetune: error: --device cuda: no CUDA GPU is available here; use --device cpu",
+    ]
 
 
 def test_early_stopping(data: Path, tmp_path: Path) -> None:
@@ -316,13 +497,44 @@ def test_eval_checkpoint_and_onnx_agree(
     assert sum(v["pixels"] for v in res["recall_by_width"].values()) == cm[1].sum()
     assert "| branch width (px) |" in table
 
-    from branchseg.export import export_onnx
+    from branchseg import average, export
 
-    model = TinyNet(ModelConfig())
-    load_state_dict_strict(model, load_checkpoint(out / "best.pt")["model"])
-    onnx_path = export_onnx(model, tmp_path / "tiny.onnx", config=ModelConfig())
+    onnx_path = tmp_path / "tiny.onnx"
+    assert export.main([str(out / "best.pt"), "-o", str(onnx_path)]) == 0
     assert evaluate.main([str(onnx_path), *common, "--latency-runs", "0"]) == 0
     assert json.loads(res_json.read_text())["confusion_matrix"] == cm.tolist()
+    soup = tmp_path / "soup.pt"
+    assert average.main([str(out / "best.pt"), str(out / "last.pt"), "-o", str(soup)]) == 0
+
+
+def test_eval_takes_val_without_a_test_split_and_writes_strict_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mask = np.zeros((64, 64), np.uint8)
+    mask[20:30, :] = 1  # a branch 10 pixels wide: the other width classes are empty (NaN)
+    write_sample(tmp_path, "val", "a", np.full((64, 64, 3), 90, np.uint8), mask)
+    config = ModelConfig()
+    model = save_checkpoint(
+        {
+            "model": TinyNet(config).state_dict(),
+            "config": config.to_dict(),
+            "mean": [0.5] * 3,
+            "std": [0.25] * 3,
+            "class_names": ["background", "branch"],
+        },
+        tmp_path / "m.pt",
+    )
+    out = tmp_path / "r.json"
+    argv = [str(model), "--data", str(tmp_path), "--latency-runs", "0", "--json", str(out)]
+    assert evaluate.main(argv) == 0
+    assert capsys.readouterr().err.startswith("evaluating split 'val' (the default); data ")
+    text = out.read_text()
+    result = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the JSON"))
+    assert result["split"] == f"{tmp_path}:val"
+    assert result["recall_by_width"]["<3"]["recall"] is None
+    write_sample(tmp_path, "test", "a", np.full((64, 64, 3), 90, np.uint8), mask)
+    assert evaluate.main(argv) == 0
+    assert capsys.readouterr().err.startswith("evaluating split 'test' (the default)")
 
 
 def test_calibration_folds_the_chosen_offset_into_the_head(

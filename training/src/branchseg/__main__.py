@@ -1,9 +1,15 @@
-"""``python -m branchseg COMMAND ...``: each command lives in its own module with ``main(argv)``."""
+"""``branchseg COMMAND ...``: each command lives in its own module with ``main(argv)``.
+
+Installed, the console script ``branchseg`` runs this; ``python -m branchseg`` does the same.
+"""
 
 from __future__ import annotations
 
 import importlib
 import sys
+
+from branchseg import __version__
+from branchseg.cli import program
 
 #: command name -> (module implementing ``main(argv) -> int``, one-line summary)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -20,23 +26,32 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _usage() -> str:
-    lines = ["usage: python -m branchseg COMMAND [options]", "", "commands:"]
+    prog = program()
+    lines = [f"usage: {prog} COMMAND [options]", f"       {prog} --version", "", "commands:"]
     lines += [f"  {name:<10} {summary}" for name, (_, summary) in COMMANDS.items()]
-    lines.append("\nRun 'python -m branchseg COMMAND --help' for a command's options.")
+    lines.append(f"\nRun '{prog} COMMAND --help' for a command's options and their defaults.")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``branchseg COMMAND ...``; returns the exit code."""
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in {"-h", "--help"}:
         print(_usage())
+        return 0
+    if args[0] == "--version":
+        print(f"branchseg {__version__}")
         return 0
     name, rest = args[0], args[1:]
     if name not in COMMANDS:
         print(f"branchseg: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    try:
+        module = importlib.import_module(COMMANDS[name][0])
+        return int(module.main(rest) or 0)
+    except KeyboardInterrupt:  # Ctrl-C outside a training loop, which handles its own
+        print(f"\nbranchseg {name}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""``python -m branchseg average``: the uniform average of checkpoints' weights.
+"""``branchseg average``: the uniform average of checkpoints' weights.
 
 Checkpoints along one fine-tuning run (consecutive stages from the same start) sit in one basin
 of the loss, and their average often generalizes better than any of them ("model soup",
@@ -17,7 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["AverageError", "average", "main"]
+from branchseg.cli import make_parser
+
+__all__ = ["AverageError", "average", "build_parser", "main"]
 
 #: What the average keeps of the last checkpoint besides its weights.
 KEPT = ("config", "mean", "std", "class_names")
@@ -60,14 +62,17 @@ def average(checkpoints: Sequence[dict[str, Any]], names: Sequence[str]) -> dict
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code."""
-    p = argparse.ArgumentParser(
-        prog="python -m branchseg average", description=__doc__.splitlines()[0]
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg average``."""
+    p = make_parser("average", __doc__.splitlines()[0].split(": ", 1)[1])
     p.add_argument("checkpoints", type=Path, nargs="+", help="branchseg checkpoints (.pt)")
     p.add_argument("-o", "--output", type=Path, required=True, help="averaged checkpoint")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
     from branchseg.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
     try:

@@ -1,4 +1,4 @@
-"""``python -m branchseg calibrate``: a constant offset on one class's logit, chosen on a split.
+"""``branchseg calibrate``: a constant offset on one class's logit, chosen on a split.
 
 Training ends wherever cross-entropy, BOM's boundary loss and the auxiliary head leave the
 logits, and the plain argmax need not be the mIoU-best decision: the stage 13 model misses 2.3
@@ -20,7 +20,6 @@ Choose the offset on the validation split, never on the split whose metrics you 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,13 +27,16 @@ from typing import Any
 
 import numpy as np
 
+from branchseg.cli import add_mask_values, error, make_parser, to_json
 from branchseg.data.folder import DatasetError
-from branchseg.data.torch_data import PairSource
+from branchseg.data.frames import PairSource
+from branchseg.devices import DEVICE_HELP
 from branchseg.evaluate import Predictor, frame_logits, torch_predictor
 from branchseg.metrics import scores
 
 __all__ = [
     "CalibrationError",
+    "build_parser",
     "calibrate",
     "choose",
     "classifier_bias_key",
@@ -205,37 +207,49 @@ def calibrate(
     return record
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code."""
-    p = argparse.ArgumentParser(
-        prog="python -m branchseg calibrate", description=__doc__.splitlines()[0]
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg calibrate``."""
+    p = make_parser("calibrate", __doc__.splitlines()[0].split(": ", 1)[1])
     p.add_argument("checkpoint", type=Path, help="a branchseg train checkpoint (.pt)")
     p.add_argument("-o", "--output", type=Path, required=True, help="calibrated checkpoint")
     p.add_argument("--data", type=Path, required=True, help="data set root")
-    p.add_argument("--format", choices=("folder", "voc"), default="folder")
-    p.add_argument("--split", default="val", help="split to choose the offset on (val)")
-    p.add_argument("--class", dest="class_name", default="branch", help="class to shift (branch)")
+    p.add_argument("--format", choices=("folder", "voc"), default="folder", help="data set layout")
+    add_mask_values(p)
+    p.add_argument("--split", default="val", help="split to choose the offset on")
+    p.add_argument("--class", dest="class_name", default="branch", help="class to shift")
     p.add_argument(
         "--offsets",
         type=_parse_offsets,
-        default=_parse_offsets(DEFAULT_OFFSETS),
-        help=f"grid START:STOP:STEP, 0 always included ({DEFAULT_OFFSETS})",
+        default=DEFAULT_OFFSETS,
+        help="grid START:STOP:STEP, 0 always included",
     )
-    p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--json", type=Path, default=None, help="write the record and curve here")
-    args = p.parse_args(argv)
+    p.add_argument("--device", default="auto", help=DEVICE_HELP)
+    p.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
+    )
+    p.add_argument(
+        "--json", type=Path, default=None, help="write the record and curve here (default: none)"
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
     from branchseg.checkpoint import CheckpointError
-    from branchseg.data.sources import open_split
+    from branchseg.data.check import open_checked
+    from branchseg.devices import DeviceError
 
     try:
         if args.output.resolve() == args.checkpoint.resolve():
             raise CalibrationError("--output must not overwrite the checkpoint")
-        source = open_split(args.data, args.format, args.split)
+        checked = open_checked(
+            args.data, args.format, [args.split], args.mask_values, progress=sys.stderr.isatty()
+        )
+        print(checked.summary, file=sys.stderr)
         record = calibrate(
             args.checkpoint,
-            source,
+            checked.splits[args.split],
             args.class_name,
             args.offsets,
             args.output,
@@ -244,9 +258,8 @@ def main(argv: list[str] | None = None) -> int:
             args.threads,
             progress=sys.stderr.isatty(),
         )
-    except (CalibrationError, DatasetError, CheckpointError) as exc:
-        print(f"branchseg calibrate: error: {exc}", file=sys.stderr)
-        return 2
+    except (CalibrationError, DatasetError, CheckpointError, DeviceError) as exc:
+        return error("calibrate", exc)
     print(f"| {args.class_name} logit offset | mIoU on {args.split} |")
     print("| ---: | ---: |")
     for point in record["curve"]:
@@ -257,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         f" {100 * record['mIoU']:.2f} % on {args.split}; wrote {args.output}"
     )
     if args.json:
-        args.json.write_text(json.dumps(record, indent=2))
+        args.json.write_text(to_json(record))
     return 0
 
 

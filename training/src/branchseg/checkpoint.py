@@ -1,22 +1,30 @@
 """Checkpoints: atomic writes and strict loading that names every mismatch.
 
-A checkpoint is a ``torch.save`` dict. Writing goes to a temporary file in the same folder,
-flushed and fsynced, then ``os.replace``-d over the target, so a run killed mid-write leaves the
-previous checkpoint intact (``os.replace`` is atomic on POSIX and Windows).
+A checkpoint is a ``torch.save`` dict. Writing goes to a temporary file ``.NAME.*.tmp`` in the
+same folder, flushed and fsynced, then ``os.replace``-d over the target, so a run killed
+mid-write leaves the previous checkpoint intact (``os.replace`` is atomic on POSIX and Windows);
+:func:`remove_temporaries` deletes what such a kill leaves behind.
 """
 
 from __future__ import annotations
 
+import glob
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
-__all__ = ["CheckpointError", "load_checkpoint", "load_state_dict_strict", "save_checkpoint"]
+__all__ = [
+    "CheckpointError",
+    "load_checkpoint",
+    "load_state_dict_strict",
+    "remove_temporaries",
+    "save_checkpoint",
+]
 
 
 class CheckpointError(ValueError):
@@ -38,6 +46,20 @@ def save_checkpoint(state: Mapping[str, Any], path: str | Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def remove_temporaries(folder: str | Path, names: Iterable[str]) -> list[Path]:
+    """Delete the temporary files that writes of ``names`` killed halfway left in ``folder``.
+
+    They are ``.NAME.*.tmp`` (what :func:`save_checkpoint` writes, and the other files of a
+    training run); returns the paths removed.
+    """
+    stale = sorted(
+        p for name in names for p in Path(folder).glob(f".{glob.escape(name)}*.tmp") if p.is_file()
+    )
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

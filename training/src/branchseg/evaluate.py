@@ -1,4 +1,4 @@
-"""``python -m branchseg eval``: aAcc, mAcc, mIoU and per-class IoU (eqs. 8 and 9), params, speed.
+"""``branchseg eval``: aAcc, mAcc, mIoU and per-class IoU (eqs. 8 and 9), params, speed.
 
 The model sees whole frames at their own resolution (the deployed setting, not training
 crops), normalized and zero-padded at the bottom and right to a multiple of the model's stride
@@ -25,12 +25,15 @@ from typing import Any
 
 import numpy as np
 
+from branchseg.cli import add_mask_values, error, make_parser, to_json
 from branchseg.data.folder import DatasetError
-from branchseg.data.torch_data import PairSource, normalize, pad_to_stride
+from branchseg.data.frames import PairSource, normalize, pad_to_stride
+from branchseg.devices import DEVICE_HELP
 from branchseg.metrics import ConfusionMatrix, WidthRecall, scores
 
 __all__ = [
     "Predictor",
+    "build_parser",
     "evaluate_torch",
     "frame_logits",
     "load_predictor",
@@ -175,6 +178,7 @@ def torch_predictor(ckpt: dict[str, Any], device_arg: str, threads: int | None) 
 
     from branchseg.checkpoint import load_state_dict_strict
     from branchseg.config import ModelConfig
+    from branchseg.devices import device_for
     from branchseg.models import build_model, count_parameters, reparameterize
 
     if threads:
@@ -185,11 +189,7 @@ def torch_predictor(ckpt: dict[str, Any], device_arg: str, threads: int | None) 
     params_train = count_parameters(model)
     model.eval()
     reparameterize(model)
-    device = torch.device(
-        "cuda"
-        if device_arg == "auto" and torch.cuda.is_available()
-        else ("cpu" if device_arg == "auto" else device_arg)
-    )
+    device = device_for(device_arg)
     model.to(device)
 
     def forward(x: np.ndarray) -> np.ndarray:
@@ -301,8 +301,9 @@ def markdown_table(result: dict[str, Any]) -> str:
         f"{100 * result['mIoU']:.2f} | {100 * result['mAcc']:.2f} | "
         f"{100 * result['aAcc']:.2f} | {ious} |"
     )
+    split = f" of {result['split']}" if "split" in result else ""
     note = (
-        f"\n\n{result['images']} images, {result['pixels']} labelled pixels; "
+        f"\n\n{result['images']} images{split}, {result['pixels']} labelled pixels; "
         f"speed on {result['device']}"
         + (f" at {result['latency_size']}, batch 1." if "latency_size" in result else ".")
     )
@@ -331,44 +332,76 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code."""
-    p = argparse.ArgumentParser(
-        prog="python -m branchseg eval", description=__doc__.splitlines()[0]
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg eval``."""
+    p = make_parser("eval", __doc__.splitlines()[0].split(": ", 1)[1])
     p.add_argument("model", type=Path, help="checkpoint (.pt) or ONNX model (.onnx)")
     p.add_argument("--data", type=Path, required=True, help="data set root")
-    p.add_argument("--format", choices=("folder", "voc"), default="folder")
-    p.add_argument("--split", default="test")
-    p.add_argument("--device", default="auto", help="checkpoints: auto, cpu, cuda, cuda:N")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads (torch / onnxruntime)")
+    p.add_argument("--format", choices=("folder", "voc"), default="folder", help="data set layout")
+    add_mask_values(p)
     p.add_argument(
-        "--latency-size", type=_parse_size, default=None, help="WxH (default: first frame)"
+        "--split", default=None, help="split to evaluate (default: test, or val without a test)"
     )
-    p.add_argument("--latency-runs", type=int, default=10, help="timed runs; 0 skips timing (10)")
-    p.add_argument("--json", type=Path, default=None, help="write all results here")
-    p.add_argument("--markdown", type=Path, default=None, help="write the table here")
-    args = p.parse_args(argv)
+    p.add_argument("--device", default="auto", help=f"checkpoints: {DEVICE_HELP}")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="CPU threads of torch or onnxruntime (default: their choice)",
+    )
+    p.add_argument(
+        "--latency-size",
+        type=_parse_size,
+        default=None,
+        help="frame size WxH of the speed measurement (default: the first frame's)",
+    )
+    p.add_argument("--latency-runs", type=int, default=10, help="timed runs; 0 skips timing")
+    p.add_argument(
+        "--json", type=Path, default=None, help="write every result here (default: none)"
+    )
+    p.add_argument(
+        "--markdown", type=Path, default=None, help="write the table here (default: none)"
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
     from branchseg.checkpoint import CheckpointError
-    from branchseg.data.sources import open_split
+    from branchseg.data.check import open_checked
+    from branchseg.data.sources import has_split
+    from branchseg.devices import DeviceError
 
     try:
         if args.latency_runs < 0:
             raise DatasetError("--latency-runs must be >= 0")
-        source = open_split(args.data, args.format, args.split)
+        if not args.model.is_file():
+            raise DatasetError(f"no model file at {args.model}")
+        split = args.split
+        if split is None:
+            split = "test" if has_split(args.data, args.format, "test") else "val"
+        checked = open_checked(
+            args.data, args.format, [split], args.mask_values, progress=sys.stderr.isatty()
+        )
+        default = " (the default)" if args.split is None else ""
+        print(f"evaluating split {split!r}{default}; {checked.summary}", file=sys.stderr)
         pred = load_predictor(args.model, args.device, args.threads)
         result = run_eval(
-            pred, source, args.latency_size, args.latency_runs, progress=sys.stderr.isatty()
+            pred,
+            checked.splits[split],
+            args.latency_size,
+            args.latency_runs,
+            progress=sys.stderr.isatty(),
         )
-    except (DatasetError, CheckpointError) as exc:
-        print(f"branchseg eval: error: {exc}", file=sys.stderr)
-        return 2
+    except (DatasetError, CheckpointError, DeviceError) as exc:
+        return error("eval", exc)
     result["model"] = str(args.model)
-    result["split"] = f"{args.data}:{args.split}"
+    result["split"] = f"{args.data}:{split}"
     table = markdown_table(result)
     print(table)
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
+        args.json.write_text(to_json(result))
     if args.markdown:
         args.markdown.write_text(table + "\n")
     return 0

@@ -16,14 +16,16 @@ import json
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import nn
 
+from .cli import error, make_parser
 from .config import ModelConfig
 from .constants import CLASS_NAMES, MEAN, STD
+
+if TYPE_CHECKING:
+    from torch import nn
 
 FORMAT_VERSION = 1
 #: the lowest opset docs/model-format.md allows is 17; 18 is what torch's exporter targets
@@ -120,6 +122,7 @@ def export_onnx(
     ``params_deploy``) and ``extra_config``.
     """
     import onnx
+    import torch
     from torch.export import Dim
 
     from .models import count_parameters
@@ -205,6 +208,7 @@ def check_onnx(
     ``scale`` (max absolute PyTorch output) and ``rel`` (their ratio).
     """
     import onnxruntime as ort
+    import torch
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     deployed = deploy_copy(model)
@@ -251,26 +255,38 @@ def load_for_export(checkpoint: str | Path) -> tuple[nn.Module, ModelConfig, dic
     return model, config, ckpt
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m branchseg export",
-        description="Export a checkpoint's deploy form to ONNX (docs/model-format.md) and check "
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg export``."""
+    p = make_parser(
+        "export",
+        "Export a checkpoint's deploy form to ONNX (docs/model-format.md) and check "
         "it in ONNX Runtime against PyTorch.",
     )
-    p.add_argument("checkpoint", nargs="?", type=Path, help="a branchseg train checkpoint (.pt)")
+    p.add_argument(
+        "checkpoint",
+        nargs="?",
+        type=Path,
+        help="a branchseg checkpoint (.pt: best.pt, last.pt, calibrate's or average's output)",
+    )
     p.add_argument("-o", "--output", type=Path, required=True, help="ONNX file to write")
     p.add_argument(
         "--model",
         help="export a randomly initialized model of this name instead (e.g. gcblock+ssppm+bom), "
         "its BatchNorm statistics set from random inputs",
     )
-    p.add_argument("--opset", type=int, default=OPSET, help=f"ONNX opset (>= 17; {OPSET})")
+    p.add_argument("--opset", type=int, default=OPSET, help="ONNX opset (at least 17)")
     p.add_argument(
         "--fp16",
         action="store_true",
         help="store the weights as float16 (half the file; the graph still computes in float32)",
     )
     p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime comparison")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    p = build_parser()
     args = p.parse_args(argv)
     if (args.checkpoint is None) == (args.model is None):
         p.error("give either CHECKPOINT or --model NAME")
@@ -299,8 +315,7 @@ def main(argv: list[str] | None = None) -> int:
             fp16=args.fp16,
         )
     except (CheckpointError, ExportError, ValueError) as exc:
-        print(f"branchseg export: error: {exc}", file=sys.stderr)
-        return 2
+        return error("export", exc)
     meta = read_metadata(path)
     print(f"wrote {path} ({config.name}, stride {meta['branchfilter.stride']})")
     if not args.no_check:

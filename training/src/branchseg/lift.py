@@ -28,20 +28,22 @@ import json
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import nn
 
-from branchseg.checkpoint import save_checkpoint
+from branchseg.cli import add_mask_values, error, make_parser
 from branchseg.config import ModelConfig
 from branchseg.constants import CLASS_NAMES, MEAN, STD
-from branchseg.data.sources import FORMATS, open_split
-from branchseg.data.torch_data import normalize, pad_to_stride
-from branchseg.models import GCBlock, build_model
+from branchseg.data.frames import normalize, pad_to_stride
 
-__all__ = ["LiftError", "deviation", "lift_onnx", "main"]
+if TYPE_CHECKING:
+    import torch
+    from torch import nn
+
+    from branchseg.models import GCBlock
+
+__all__ = ["LiftError", "build_parser", "deviation", "lift_onnx", "main"]
 
 #: The largest deviation from ONNX Runtime, relative to the largest logit, that ``main`` accepts.
 TOLERANCE = 1e-4
@@ -87,6 +89,9 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, np.ndarray], list[Any]]:
 
 def _execution_order(model: nn.Module, stride: int) -> list[tuple[str, nn.Module]]:
     """The convs and BatchNorms in the order an eval forward pass calls them."""
+    import torch
+    from torch import nn
+
     order: list[tuple[str, nn.Module]] = []
     hooks = [
         m.register_forward_hook(lambda m, *_, n=name: order.append((n, m)))
@@ -110,6 +115,9 @@ def _load_in_order(
     equal tensors. A conv that has a bias in the file but none in the model had the BatchNorm
     after it folded in. Returns the folded BatchNorms' names with the folded biases.
     """
+    import torch
+    from torch import nn
+
     ops = [n for n in nodes if n.op_type in ("Conv", "BatchNormalization")]
     order = _execution_order(model, stride)
     folded: dict[str, torch.Tensor] = {}
@@ -176,7 +184,7 @@ def _set_bn(bn: nn.BatchNorm2d, mean: torch.Tensor, var: torch.Tensor, bias: tor
     assert bn.running_mean is not None and bn.running_var is not None
     bn.running_mean.copy_(mean)
     bn.running_var.copy_(var)
-    bn.weight.copy_(torch.sqrt(var + bn.eps))
+    bn.weight.copy_((var + bn.eps).sqrt())
     bn.bias.copy_(bias + mean)
 
 
@@ -185,7 +193,6 @@ def _zero_bn(bn: nn.BatchNorm2d) -> None:
     bn.bias.zero_()
 
 
-@torch.no_grad()
 def lift_onnx(path: str | Path, images: Iterable[np.ndarray]) -> tuple[nn.Module, ModelConfig, int]:
     """The training-form model equal in eval mode to the deploy-form ONNX file at ``path``.
 
@@ -206,7 +213,18 @@ def lift_onnx(path: str | Path, images: Iterable[np.ndarray]) -> tuple[nn.Module
     count : int
         How many images the statistics were measured on.
     """
-    path = Path(path)
+    import torch
+
+    with torch.no_grad():
+        return _lift(Path(path), images)
+
+
+def _lift(path: Path, images: Iterable[np.ndarray]) -> tuple[nn.Module, ModelConfig, int]:
+    import torch
+    from torch import nn
+
+    from branchseg.models import GCBlock, build_model
+
     config, arrays, nodes = _read(path)
     if config.arch != "ddrnet":
         raise LiftError(f"only DDRNet models can be lifted, not {config.arch!r}")
@@ -255,6 +273,10 @@ def lift_onnx(path: str | Path, images: Iterable[np.ndarray]) -> tuple[nn.Module
 
 def _lift_block(block: nn.Module, deployed: GCBlock, mean: torch.Tensor, var: torch.Tensor) -> None:
     """Put a deployed GCBlock's conv into ``block``'s first path; silence the others."""
+    import torch
+
+    from branchseg.models import GCBlock
+
     assert isinstance(block, GCBlock) and not block.deploy
     conv = deployed.conv
     assert conv.bias is not None
@@ -281,6 +303,8 @@ def _onnx_logits(path: Path, x: np.ndarray) -> np.ndarray:
 
 def deviation(model: nn.Module, path: Path, image: np.ndarray, stride: int) -> float:
     """Largest |lifted - ONNX Runtime| logit on ``image``, relative to the largest logit."""
+    import torch
+
     x = pad_to_stride(normalize(image, MEAN, STD), stride)[None]
     with torch.no_grad():
         got = model.eval()(torch.from_numpy(x)).numpy()
@@ -288,41 +312,59 @@ def deviation(model: nn.Module, path: Path, image: np.ndarray, stride: int) -> f
     return float(np.abs(got - ref).max() / max(np.abs(ref).max(), 1e-30))
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg lift``."""
+    p = make_parser(
+        "lift",
+        "Turn a deploy-form ONNX model (e.g. the shipped one) into a training-form checkpoint "
+        "for `train --init`.",
+    )
+    p.add_argument("model", type=Path, help="deploy-form ONNX file")
+    p.add_argument("-o", "--out", type=Path, required=True, help="checkpoint to write")
+    p.add_argument("--data", type=Path, required=True, help="data set root (images to measure on)")
+    p.add_argument("--format", choices=("folder", "voc"), default="folder", help="data set layout")
+    add_mask_values(p)
+    p.add_argument("--split", default="train", help="split whose images to measure on")
+    p.add_argument("--images", type=int, default=32, help="images to measure on")
+    p.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
+    )
+    return p
+
+
+def lift_split(model: Path, split: Any, count: int) -> tuple[nn.Module, ModelConfig, float]:
+    """Lift ``model`` on ``count`` images of ``split``: the model, its config, its deviation."""
+    n = min(count, len(split))
+    # Evenly spread over the split, which may list its sources one after another.
+    picks = np.linspace(0, len(split) - 1, n).round().astype(int)
+    lifted, config, _ = lift_onnx(model, (split.load(int(i))[0] for i in picks))
+    return lifted, config, deviation(lifted, model, split.load(int(picks[0]))[0], config.stride)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m branchseg lift",
-        description="Turn a deploy-form ONNX model (e.g. the shipped one) into a training-form "
-        "checkpoint for `train --init`.",
-    )
-    parser.add_argument("model", type=Path, help="deploy-form ONNX file")
-    parser.add_argument("-o", "--out", type=Path, required=True, help="checkpoint to write")
-    parser.add_argument(
-        "--data", type=Path, required=True, help="data set root (images to measure on)"
-    )
-    parser.add_argument("--format", choices=FORMATS, default="folder")
-    parser.add_argument("--split", default="train")
-    parser.add_argument("--images", type=int, default=32, help="images to measure on (default 32)")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    """Command-line entry point; returns the exit code."""
+    parser = build_parser()
     a = parser.parse_args(argv)
     if a.images < 1:
         parser.error(f"--images must be at least 1, got {a.images}")
+    import torch
+
+    from branchseg.checkpoint import save_checkpoint
+    from branchseg.data.check import open_checked
+
     if a.threads:
         torch.set_num_threads(a.threads)
     try:
-        split = open_split(a.data, a.format, a.split)
-        n = min(a.images, len(split))
-        # Evenly spread over the split, which may list its sources one after another.
-        picks = np.linspace(0, len(split) - 1, n).round().astype(int)
-        model, config, count = lift_onnx(a.model, (split.load(int(i))[0] for i in picks))
-        worst = deviation(model, a.model, split.load(int(picks[0]))[0], config.stride)
+        checked = open_checked(a.data, a.format, [a.split], a.mask_values, need_branch=False)
+        model, config, worst = lift_split(a.model, checked.splits[a.split], a.images)
     except (LiftError, ValueError, OSError) as exc:
-        print(f"branchseg lift: error: {exc}", file=sys.stderr)
-        return 2
+        return error("lift", exc)
     if worst > TOLERANCE:
         msg = f"the lifted model deviates from ONNX Runtime by {worst:.2e}"
         print(f"branchseg lift: error: {msg}", file=sys.stderr)
         return 1
     save_checkpoint(_record(model, config, a), a.out)
+    count = min(a.images, len(checked.splits[a.split]))
     print(
         f"lifted {a.model} ({config.name}), folded BatchNorms measured on {count} images; "
         f"largest deviation from ONNX Runtime {worst:.1e} of the largest logit; wrote {a.out}"

@@ -1,4 +1,4 @@
-"""``python -m branchseg params``: parameter counts of the 8 configurations beside Table 2's.
+"""``branchseg params``: parameter counts of the 8 configurations beside Table 2's.
 
 Counted as the paper evidently does: every parameter of the model as built, auxiliary head
 included, BatchNorm outside GCBlocks not folded into convs (DDRNet-23-slim with its auxiliary head
@@ -15,6 +15,7 @@ import json
 import sys
 from typing import Any
 
+from .cli import make_parser
 from .config import COMPARISON_ARCHS, ModelConfig, ablation_configs
 
 #: Table 2's "Params (T/D)/M", keyed by (gcblock, ssppm); BOM adds nothing
@@ -63,18 +64,24 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m branchseg params",
-        description="Training and deploy parameter counts of the 8 GCBlock/SSPPM/BOM "
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg params``."""
+    p = make_parser(
+        "params",
+        "Training and deploy parameter counts of the 8 GCBlock/SSPPM/BOM "
         "configurations (Table 2's rows, then a+c), measured from the built models.",
     )
     p.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
     p.add_argument(
         "--comparison", action="store_true", help="add the comparison models (Table 4 / Fig. 6)"
     )
-    p.add_argument("--num-classes", type=int, default=2, help="classes of the heads (2)")
-    args = p.parse_args(argv)
+    p.add_argument("--num-classes", type=int, default=2, help="classes of the heads")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
     configs = ablation_configs(args.num_classes)
     if args.comparison:
         configs += [

@@ -1,4 +1,4 @@
-"""Procedural branch scenes with exact masks (``python -m branchseg synth``).
+"""Procedural branch scenes with exact masks (``branchseg synth``).
 
 Each scene is a background (sky, foliage, ground or a mix, plus a far-away tree layer), one to a
 few trees drawn as recursive tapering, curving, bifurcating tubes with bark texture and
@@ -46,7 +46,7 @@ import numpy as np
 
 from branchseg.data.folder import write_sample
 
-__all__ = ["DOMAINS", "SceneConfig", "contact_sheet", "generate", "main"]
+__all__ = ["DOMAINS", "SceneConfig", "build_parser", "contact_sheet", "generate", "main"]
 
 DOMAINS: tuple[str, ...] = ("train", "heldout", "randomized", "varied", "camouflage", "photo")
 # The domains that draw every colour afresh per scene, and those that tone-map their bark.
@@ -708,22 +708,31 @@ def _write_one(job: tuple[Path, str, int, str, SceneConfig, int]) -> None:
     write_sample(out, split, f"{domain}_{seed}_{index:05d}", img, mask)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m branchseg synth``: write N scenes in the folder format."""
-    p = argparse.ArgumentParser(
-        prog="python -m branchseg synth", description=__doc__.splitlines()[0]
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``branchseg synth``."""
+    from branchseg.cli import make_parser
+
+    p = make_parser("synth", "Write procedural branch scenes with exact masks (folder format).")
     p.add_argument("-n", "--count", type=int, required=True, help="number of images")
     p.add_argument("-o", "--out", type=Path, required=True, help="data set root (folder format)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    p.add_argument("--split", default="train", help="split folder to write (default train)")
-    p.add_argument("--domain", choices=DOMAINS, default="train", help="style set (default train)")
-    p.add_argument("--size", type=_parse_size, default=(512, 384), help="WxH (default 512x384)")
-    p.add_argument("--start", type=int, default=0, help="first scene index (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="base seed")
+    p.add_argument("--split", default="train", help="split folder to write")
+    p.add_argument("--domain", choices=DOMAINS, default="train", help="style set")
+    p.add_argument("--size", type=_parse_size, default="512x384", help="image size WxH")
+    p.add_argument("--start", type=int, default=0, help="first scene index")
+    p.add_argument("--workers", type=int, default=1, help="processes")
     p.add_argument(
-        "--contact-sheet", type=Path, default=None, help="also write a PNG grid of the first 16"
+        "--contact-sheet",
+        type=Path,
+        default=None,
+        help="also write a PNG grid of the first 16 (default: none)",
     )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``branchseg synth``: write N scenes in the folder format."""
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         if args.count < 1:
@@ -744,7 +753,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         with ProcessPoolExecutor(args.workers) as pool:
             list(pool.map(_write_one, jobs, chunksize=8))
-    print(f"wrote {args.count} {args.domain} scenes to {args.out / args.split}")
+    print(
+        f"wrote {args.count} scenes of the {args.domain} domain to split {args.split!r} "
+        f"({args.out / args.split})"
+    )
     if args.contact_sheet is not None:
         first = [generate(args.seed, j[-1], args.domain, cfg) for j in jobs[:16]]
         sheet = contact_sheet(first, columns=2)

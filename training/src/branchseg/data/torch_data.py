@@ -1,4 +1,4 @@
-"""Torch-side data plumbing: normalization, padding, the training data set and its sampler.
+"""Torch-side data plumbing: the training data set and its sampler (frames: :mod:`.frames`).
 
 Randomness is a pure function of ``(seed, epoch, index)`` (augmentation) and ``(seed, epoch)``
 (sample order), never of worker processes or wall time, so a run resumed in the middle of an
@@ -8,43 +8,15 @@ epoch continues exactly as the uninterrupted one would.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Protocol
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
 from branchseg.data.augment import Augment
+from branchseg.data.frames import PairSource, normalize, pad_to_stride
 
 __all__ = ["AugmentedDataset", "EpochSampler", "PairSource", "normalize", "pad_to_stride"]
-
-
-class PairSource(Protocol):
-    """Anything with ``len()`` and ``load(i) -> (RGB uint8 image, uint8 mask)``."""
-
-    def __len__(self) -> int: ...
-
-    def load(self, index: int) -> tuple[np.ndarray, np.ndarray]: ...
-
-
-def normalize(image: np.ndarray, mean: tuple[float, ...], std: tuple[float, ...]) -> np.ndarray:
-    """``(H, W, 3)`` ``uint8`` RGB to ``(3, H, W)`` ``float32``: ``(pixel / 255 - mean) / std``."""
-    img = image.astype(np.float32) / 255.0
-    img = (img - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
-    return np.ascontiguousarray(img.transpose(2, 0, 1))
-
-
-def pad_to_stride(x: np.ndarray, stride: int) -> np.ndarray:
-    """Zero-pad the last two axes at the bottom and right up to multiples of ``stride``.
-
-    Zeros *after* normalization, as docs/model-format.md prescribes for the consumer.
-    """
-    h, w = x.shape[-2:]
-    ph, pw = -h % stride, -w % stride
-    if not (ph or pw):
-        return x
-    pad = [(0, 0)] * (x.ndim - 2) + [(0, ph), (0, pw)]
-    return np.pad(x, pad)
 
 
 class AugmentedDataset(Dataset[tuple[torch.Tensor, torch.Tensor]]):

@@ -72,9 +72,12 @@ class VOCDataset(PairDataset):
         Folder holding ``VOCdevkit`` (or the ``VOC2012`` folder).
     split
         ``train``, ``val`` or ``test`` (a file in ``ImageSets/Segmentation``).
+    strict
+        Raise if files are missing; else keep the pairs found and list the rest in
+        ``problems``.
     """
 
-    def __init__(self, root: str | Path, split: str) -> None:
+    def __init__(self, root: str | Path, split: str, strict: bool = True) -> None:
         self.root = Path(root)
         self.voc = _voc_dir(self.root)
         self.class_names = _class_names(self.root, self.voc)
@@ -83,11 +86,12 @@ class VOCDataset(PairDataset):
             raise DatasetError(f"no split {split!r}: {list_file} does not exist")
         # Line breaks only: a stem may end in a space.
         stems = [s.rstrip("\r\n") for s in list_file.read_text(encoding="utf-8").splitlines()]
-        self.samples = self._collect(
+        self._collect(
             [s for s in stems if s.strip()],
             lambda s: self.voc / "JPEGImages" / f"{s}.jpg",
             lambda s: self.voc / "SegmentationClass" / f"{s}.png",
             list_file,
+            strict=strict,
         )
         cmap = voc_colormap(len(self.class_names)).astype(np.int64)
         # Colour code r*65536 + g*256 + b -> label.
@@ -96,8 +100,8 @@ class VOCDataset(PairDataset):
         }
         self._codes[VOID_COLOUR[0] << 16 | VOID_COLOUR[1] << 8 | VOID_COLOUR[2]] = IGNORE_INDEX
 
-    def read_labels(self, path: Path) -> np.ndarray:
-        """Labels 0/1/255 of the RGB class-colour mask at ``path``."""
+    def read_stored(self, path: Path) -> np.ndarray:
+        """Labels 0/1/255 of the RGB class-colour mask at ``path`` (the ``0-1`` convention)."""
         return self.mask_to_labels(read_image(path), path)
 
     def mask_to_labels(self, rgb: np.ndarray, where: Path) -> np.ndarray:
