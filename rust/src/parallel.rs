@@ -609,18 +609,24 @@ mod tests {
     #[test]
     fn crew_helpers_keep_order_and_use_every_member() {
         finishes_within(30, || {
-            let threads = Mutex::new(std::collections::HashSet::new());
-            let out = run(2, || {
-                map((0..32).collect(), |i: u64| {
-                    threads.lock().unwrap().insert(std::thread::current().id());
-                    // Sleeping frees the core, and 32 x 2 ms gives the other member time to be
-                    // scheduled even when other tests keep the machine busy.
-                    std::thread::sleep(std::time::Duration::from_millis(2));
-                    i * i
-                })
+            // A test running beside this one may hold the 2-thread pool, and a call that finds
+            // it busy runs serially: such a call is tried again.
+            let members = (0..100).find_map(|_| {
+                let threads = Mutex::new(std::collections::HashSet::new());
+                let out = run(2, || {
+                    map((0..32).collect(), |i: u64| {
+                        threads.lock().unwrap().insert(std::thread::current().id());
+                        // Sleeping frees the core, and 32 x 2 ms gives the other member time to
+                        // be scheduled even when other tests keep the machine busy.
+                        std::thread::sleep(std::time::Duration::from_millis(2));
+                        i * i
+                    })
+                });
+                assert_eq!(out, (0..32).map(|i| i * i).collect::<Vec<_>>());
+                let members = threads.into_inner().unwrap().len();
+                (members == 2).then_some(members)
             });
-            assert_eq!(out, (0..32).map(|i| i * i).collect::<Vec<_>>());
-            assert_eq!(threads.into_inner().unwrap().len(), 2);
+            assert_eq!(members, Some(2));
             let (rows, stride) = (37, 7);
             let mut data = vec![0u8; (rows + 2) * stride];
             run(3, || {
@@ -675,15 +681,18 @@ mod tests {
 
     #[test]
     fn concurrent_calls_on_one_pool_do_not_deadlock() {
-        // Four callers share the one pool of 2-thread crews; each crew's two workers pass a
-        // barrier 100 times. Every worker of every call must get through.
-        let finished = finishes_within(60, || {
-            let finished = AtomicUsize::new(0);
+        // Four callers share the one pool of 2-thread crews: a call that finds the pool busy
+        // runs serially (a crew of one). Each call's workers pass a barrier 100 times, and every
+        // worker of every call must get through.
+        let (finished, started) = finishes_within(60, || {
+            let (finished, started) = (AtomicUsize::new(0), AtomicUsize::new(0));
             std::thread::scope(|s| {
                 for _ in 0..4 {
                     s.spawn(|| {
                         run(2, || {
-                            spmd(2, |_, b| {
+                            let workers = spmd_threads();
+                            started.fetch_add(workers, Ordering::Relaxed);
+                            spmd(workers, |_, b| {
                                 (0..100).for_each(|_| b.wait());
                                 finished.fetch_add(1, Ordering::Relaxed);
                             })
@@ -691,8 +700,9 @@ mod tests {
                     });
                 }
             });
-            finished.into_inner()
+            (finished.into_inner(), started.into_inner())
         });
-        assert_eq!(finished, 4 * 2);
+        assert!((4..=4 * 2).contains(&started));
+        assert_eq!(finished, started);
     }
 }
