@@ -280,12 +280,7 @@ def _camera(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
     if blur < 0.25:
         img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 2.0))
     elif blur < 0.35:
-        k = int(rng.integers(3, 11))
-        kernel = np.zeros((k, k), np.float32)
-        kernel[k // 2, :] = 1.0 / k
-        rot = cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1.0)
-        kernel = cv2.warpAffine(kernel, rot, (k, k))
-        img = cv2.filter2D(img, -1, kernel / max(kernel.sum(), 1e-6))
+        img = syn.motion_blur(rng, img, 11)
     if rng.random() < 0.3:  # a lower-resolution sensor, scaled up
         f = rng.uniform(0.45, 0.85)
         small = cv2.resize(

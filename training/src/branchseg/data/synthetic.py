@@ -548,6 +548,16 @@ def _distractors(rng: np.random.Generator, img: np.ndarray, domain: str) -> None
                 cv2.line(img, (int(x1), h), top, col, int(rng.integers(1, 3)), cv2.LINE_AA)
 
 
+def motion_blur(rng: np.random.Generator, img: np.ndarray, longest: int) -> np.ndarray:
+    """``img`` smeared along a random direction over 3 to ``longest - 1`` pixels."""
+    k = int(rng.integers(3, longest))
+    kernel = np.zeros((k, k), np.float32)
+    kernel[k // 2, :] = 1.0 / k
+    rot = cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1.0)
+    kernel = cv2.warpAffine(kernel, rot, (k, k))
+    return cv2.filter2D(img, -1, kernel / max(kernel.sum(), 1e-6))
+
+
 def _camera(rng: np.random.Generator, img: np.ndarray, domain: str) -> np.ndarray:
     """Global light colour, vignetting, blur and noise."""
     h, w = img.shape[:2]
@@ -560,12 +570,7 @@ def _camera(rng: np.random.Generator, img: np.ndarray, domain: str) -> np.ndarra
     if blur < 0.3:
         img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.5))
     elif blur < 0.45:
-        k = int(rng.integers(3, 9))
-        kernel = np.zeros((k, k), np.float32)
-        kernel[k // 2, :] = 1.0 / k
-        rot = cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1.0)
-        kernel = cv2.warpAffine(kernel, rot, (k, k))
-        img = cv2.filter2D(img, -1, kernel / max(kernel.sum(), 1e-6))
+        img = motion_blur(rng, img, 9)
     img = img + rng.normal(0, rng.uniform(0.0, 0.035), img.shape).astype(np.float32)
     gamma = rng.uniform(0.8, 1.25)
     return np.clip(img, 0, 1) ** gamma
