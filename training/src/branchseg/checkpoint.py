@@ -18,13 +18,29 @@ from typing import Any
 import torch
 from torch import nn
 
+from branchseg.constants import CLASS_NAMES, MEAN, STD
+
 __all__ = [
     "CheckpointError",
     "load_checkpoint",
     "load_state_dict_strict",
     "remove_temporaries",
     "save_checkpoint",
+    "weights_record",
 ]
+
+
+def weights_record(model: nn.Module, config: Any, **extra: Any) -> dict[str, Any]:
+    """A weights-only checkpoint (what eval, export, calibrate, average and ``--init`` read):
+    the state dict, the ``ModelConfig``, the normalization and the class names, plus ``extra``."""
+    return {
+        "model": model.state_dict(),
+        "config": config.to_dict(),
+        "mean": list(MEAN),
+        "std": list(STD),
+        "class_names": list(CLASS_NAMES),
+        **extra,
+    }
 
 
 class CheckpointError(ValueError):

@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -349,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--images must be at least 1, got {a.images}")
     import torch
 
-    from branchseg.checkpoint import save_checkpoint
+    from branchseg.checkpoint import save_checkpoint, weights_record
     from branchseg.data.check import open_checked
 
     if a.threads:
@@ -363,21 +363,10 @@ def main(argv: list[str] | None = None) -> int:
         msg = f"the lifted model deviates from ONNX Runtime by {worst:.2e}"
         print(f"branchseg lift: error: {msg}", file=sys.stderr)
         return 1
-    save_checkpoint(_record(model, config, a), a.out)
+    save_checkpoint(weights_record(model, config, lifted_from=str(a.model)), a.out)
     count = min(a.images, len(checked.splits[a.split]))
     print(
         f"lifted {a.model} ({config.name}), folded BatchNorms measured on {count} images; "
         f"largest deviation from ONNX Runtime {worst:.1e} of the largest logit; wrote {a.out}"
     )
     return 0
-
-
-def _record(model: nn.Module, config: ModelConfig, args: argparse.Namespace) -> Mapping[str, Any]:
-    return {
-        "model": model.state_dict(),
-        "config": config.to_dict(),
-        "mean": list(MEAN),
-        "std": list(STD),
-        "class_names": list(CLASS_NAMES),
-        "lifted_from": str(args.model),
-    }

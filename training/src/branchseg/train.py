@@ -557,7 +557,12 @@ def _run(
     from torch import nn
     from torch.utils.data import DataLoader
 
-    from branchseg.checkpoint import load_checkpoint, load_state_dict_strict, save_checkpoint
+    from branchseg.checkpoint import (
+        load_checkpoint,
+        load_state_dict_strict,
+        save_checkpoint,
+        weights_record,
+    )
     from branchseg.config import ModelConfig
     from branchseg.constants import CLASS_NAMES, IGNORE_INDEX, MEAN, STD
     from branchseg.data.augment import Augment
@@ -645,15 +650,9 @@ def _run(
         )
 
     def weights() -> dict[str, Any]:
-        """What best.pt holds: what eval, export, calibrate and --init read."""
-        return {
-            "model": model.state_dict(),
-            "config": config.to_dict(),
-            "mean": list(MEAN),
-            "std": list(STD),
-            "class_names": list(CLASS_NAMES),
-            "best": {"epoch": state["best_epoch"] + 1, "val_mIoU": state["best_mIoU"]},
-        }
+        """What best.pt holds."""
+        best = {"epoch": state["best_epoch"] + 1, "val_mIoU": state["best_mIoU"]}
+        return weights_record(model, config, best=best)
 
     def save_last() -> None:
         """last.pt: the weights and everything else resuming needs."""
