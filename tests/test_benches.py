@@ -90,3 +90,68 @@ def test_warm_up_lasts_its_milliseconds(monkeypatch: pytest.MonkeyPatch) -> None
     calls.clear()
     table5.median_ms(call, 2)
     assert len(calls) == 2, "no warm-up unless asked"
+
+
+def _real_photo_set(root: Path) -> None:
+    """Two labelled 'photographs' in cherry-val's layout: a vertical trunk and a shoot."""
+    import cv2
+    import numpy as np
+
+    (root / "images").mkdir(parents=True)
+    (root / "masks").mkdir()
+    for k in range(2):
+        photo = np.full((192, 128, 3), (200, 160, 120), np.uint8)  # BGR sky
+        photo[40:, 56:72] = (40, 60, 80)  # a dark trunk
+        labels = np.zeros_like(photo)
+        labels[40:, 56:72] = (0, 0, 128)  # BGR of RGB (128, 0, 0): trunk
+        cv2.line(labels, (64, 40), (110, 5), (0, 128, 0), 3)  # a branch, RGB (0, 128, 0)
+        cv2.line(labels, (64, 60), (20, 20), (128, 0, 0), 2)  # a shoot, RGB (0, 0, 128)
+        cv2.imwrite(str(root / "images" / f"cherry_{k:03d}.jpg"), photo)
+        cv2.imwrite(str(root / "masks" / f"cherry_{k:03d}.png"), labels)
+
+
+def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path) -> None:
+    data = tmp_path / "cherry"
+    _real_photo_set(data)
+    out = tmp_path / "out"
+    _run("real.py", "--data", str(data), "--out", str(out), "--threads", "1", "--sheet", "2")
+    report = json.loads((out / "real.json").read_text())
+    assert report["photos"] == 2 and len(report["models"]) == 1
+    model = report["models"][0]
+    for key in ("trunk_recall", "branch_recall", "shoot_recall", "marked_mean", "marked_max"):
+        assert 0.0 <= model[key] <= 1.0, key
+    assert model["mean_recall"] == pytest.approx(
+        (model["trunk_recall"] + model["branch_recall"] + model["shoot_recall"]) / 3
+    )
+    assert (out / "contact_sheet.jpg").is_file()
+    done = subprocess.run(
+        [sys.executable, str(BENCHES / "real.py"), "--data", str(tmp_path / "none")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0 and "skipping" in done.stdout
+    assert not (tmp_path / "none").exists()
+
+
+def test_real_photo_tally_counts_recall_with_the_tolerance(monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("real", BENCHES / "real.py")
+    assert spec is not None and spec.loader is not None
+    real = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "real", real)  # its dataclasses look their module up
+    spec.loader.exec_module(real)
+    label = np.zeros((40, 40), bool)
+    label[20, 5:35] = True  # a branch's centre line, 30 px
+    trunk = np.zeros((40, 40), bool)
+    trunk[:, :4] = True
+    pred = np.zeros((40, 40), bool)
+    pred[23, 5:20] = True  # 3 px off for the first half: found; nothing near the rest
+    pred[:, :2] = True  # half the trunk
+    tally = real.Tally()
+    tally.add(pred, {"trunk": trunk, "branch": label, "shoot": np.zeros_like(label)}, 3.0)
+    s = tally.summary()
+    assert s["trunk_recall"] == 0.5
+    assert 0.4 < s["branch_recall"] < 0.6 and s["shoot_recall"] == 0.0
+    assert s["marked_mean"] == pred.mean()
