@@ -67,16 +67,12 @@ class Tally:
     seconds: float = 0.0
 
     def add(
-        self, pred: NDArray[np.bool_], labels: dict[str, NDArray[np.bool_]], tol: float
+        self, pred: NDArray[np.bool_], targets: dict[str, NDArray[np.bool_]], tol: float
     ) -> None:
         # Distance from every pixel to the nearest marked pixel (0 on marked pixels).
         near = cv2.distanceTransform((~pred).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        for name, label in labels.items():
-            if name == "trunk":
-                target, hit = label, pred & label
-            else:
-                target = bf.skeletonize(label)
-                hit = target & (near <= tol)
+        for name, target in targets.items():
+            hit = pred & target if name == "trunk" else target & (near <= tol)
             self.hits[name] += int(hit.sum())
             self.totals[name] += int(target.sum())
         self.marked.append(float(pred.mean()))
@@ -94,7 +90,8 @@ class Tally:
 
 
 def read_pair(image: Path, mask: Path) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.bool_]]]:
-    """The RGB photo and one boolean label image per class."""
+    """The RGB photo and, per class, what recall counts: the trunk's pixels, the centre lines of
+    the branch and shoot labels."""
     bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
     lab = cv2.imread(str(mask), cv2.IMREAD_COLOR)
     if bgr is None or lab is None:
@@ -107,7 +104,9 @@ def read_pair(image: Path, mask: Path) -> tuple[NDArray[np.uint8], dict[str, NDA
         name: np.abs(rgb_lab - np.array(colour)).sum(axis=2) < 64
         for name, colour in CLASSES.items()
     }
-    return np.ascontiguousarray(bgr[..., ::-1]), labels
+    # Branches and shoots are polylines of one width: only their centre lines are true.
+    targets = {name: m if name == "trunk" else bf.skeletonize(m) for name, m in labels.items()}
+    return np.ascontiguousarray(bgr[..., ::-1]), targets
 
 
 def tile(rgb: NDArray[np.uint8], pred: NDArray[np.bool_] | None, height: int) -> NDArray[np.uint8]:
@@ -193,13 +192,13 @@ def main(argv: list[str] | None = None) -> int:
     step = max(1, len(images) // args.sheet) if args.sheet else 0
     sheet_rows: list[list[NDArray[np.uint8]]] = []
     for k, image in enumerate(images):
-        rgb, labels = read_pair(image, data / "masks" / (image.stem + ".png"))
+        rgb, targets = read_pair(image, data / "masks" / (image.stem + ".png"))
         preds = []
         for pipe, tally in zip(pipelines, tallies, strict=True):
             start = time.perf_counter()
             pred = pipe.segment(rgb)
             tally.seconds += time.perf_counter() - start
-            tally.add(pred, labels, args.tolerance)
+            tally.add(pred, targets, args.tolerance)
             preds.append(pred)
         if step and k % step == 0 and len(sheet_rows) < args.sheet:
             sheet_rows.append([tile(rgb, None, 240)] + [tile(rgb, p, 240) for p in preds])

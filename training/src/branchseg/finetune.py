@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 from branchseg.cli import add_mask_values, error, make_parser, to_json
-from branchseg.constants import CLASS_NAMES, MEAN, STD
 from branchseg.devices import DEVICE_HELP
 
 __all__ = ["RECIPE", "build_parser", "main"]
@@ -44,23 +43,13 @@ def _start_checkpoint(model: Path, split: Any, out: Path) -> Path:
     if model.suffix != ".onnx":
         return model
     from branchseg import lift
-    from branchseg.checkpoint import save_checkpoint
+    from branchseg.checkpoint import save_checkpoint, weights_record
 
     lifted, config, worst = lift.lift_split(model, split, 32)
     if worst > lift.TOLERANCE:
         raise ValueError(f"the model lifted from {model} deviates from it by {worst:.2e}")
     start = out / "start.pt"
-    save_checkpoint(
-        {
-            "model": lifted.state_dict(),
-            "config": config.to_dict(),
-            "mean": list(MEAN),
-            "std": list(STD),
-            "class_names": list(CLASS_NAMES),
-            "lifted_from": str(model),
-        },
-        start,
-    )
+    save_checkpoint(weights_record(lifted, config, lifted_from=str(model)), start)
     print(f"lifted {model} ({config.name}) to {start}", flush=True)
     return start
 
