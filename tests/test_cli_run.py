@@ -346,6 +346,7 @@ def _error_cases(tmp_path: Path, model: Path) -> dict[str, tuple[list[str], str]
             "no branchfilter.stride metadata",
         ),
         "bad parameter": ([*run, image, "--junction-threshold", "99"], "9..18"),
+        "no int8 model": ([*run, image, "--precision", "int8"], "branchseg quantize"),
         "outdir": (
             ["run", image, "--model", str(model), "-o", str(tmp_path / "ok.png" / "sub")],
             "output folder",
@@ -364,6 +365,7 @@ def _error_cases(tmp_path: Path, model: Path) -> dict[str, tuple[list[str], str]
         "not a model",
         "no metadata",
         "bad parameter",
+        "no int8 model",
         "outdir",
     ],
 )
@@ -406,7 +408,8 @@ def test_run_help_lists_every_option(capsys: pytest.CaptureFixture[str]) -> None
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for option in ("INPUT", "--outdir", "--model", "--provider", "--threads", "--trt-cache"):
+    options = ("INPUT", "--outdir", "--model", "--provider", "--threads", "--trt-cache")
+    for option in (*options, "--precision"):
         assert option in text
     for name in FilterParams().as_dict():
         assert f"--{name.replace('_', '-')}" in text, name

@@ -33,6 +33,7 @@ from branchfilter.pipeline import (
     PROVIDERS,
     ModelError,
     default_model_path,
+    int8_model_path,
     library_versions,
     overlay_on_image,
     provider_config,
@@ -303,6 +304,26 @@ def test_model_info_reads_the_metadata(model_path: Path) -> None:
     assert info.config == {"name": "red-minus-blue"}
     assert json.loads(json.dumps(info.as_dict()))["sha256"] == info.sha256
     assert Pipeline(model_path).model == info
+
+
+def test_precision_int8_runs_the_int8_file_beside_the_model(tmp_path: Path) -> None:
+    fp32 = build_model(tmp_path / "net.onnx")
+    with pytest.raises(branchfilter.ModelError, match=r"net\.int8\.onnx.*branchseg quantize"):
+        Pipeline(fp32, precision="int8")
+    record = {"format": "QDQ", "frames": 3}
+    int8 = build_model(
+        tmp_path / "net.int8.onnx",
+        metadata={"branchfilter.quantization": json.dumps(record)},
+    )
+    assert int8_model_path(fp32) == int8
+    pipeline = Pipeline(fp32, precision="int8", threads=1)
+    assert pipeline.model.path == int8 and pipeline.model.quantization == record
+    assert Pipeline(fp32).model.quantization is None
+    with pytest.raises(branchfilter.BranchfilterValueError, match="precision must be one of"):
+        Pipeline(fp32, precision="fp16")
+    bad = build_model(tmp_path / "bad.onnx", metadata={"branchfilter.quantization": "[1]"})
+    with pytest.raises(branchfilter.ModelError, match=r"branchfilter\.quantization must be"):
+        Pipeline(bad)
 
 
 def test_metadata_read_by_hand_equals_onnx(tmp_path: Path) -> None:

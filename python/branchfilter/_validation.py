@@ -80,3 +80,14 @@ def check_max_num_iter(max_num_iter: object) -> int | None:
         return None
     value = check_int("max_num_iter", max_num_iter, 1, high=2**63 - 1)
     return None if value > 2**32 - 1 else value
+
+
+def check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
+    """Return ``value`` after checking that it is one of the strings ``choices``."""
+    if not isinstance(value, str):
+        raise BranchfilterTypeError(
+            f"{name} must be a string, one of {choices}; got {type(value).__name__}"
+        )
+    if value not in choices:
+        raise BranchfilterValueError(f"{name} must be one of {choices}, got {value!r}")
+    return str(value)

@@ -46,7 +46,14 @@ from .io import (
     write_png,
 )
 from .overlay import render_overlay
-from .pipeline import PROVIDERS, Pipeline, PipelineResult, library_versions, overlay_on_image
+from .pipeline import (
+    PRECISIONS,
+    PROVIDERS,
+    Pipeline,
+    PipelineResult,
+    library_versions,
+    overlay_on_image,
+)
 
 __all__ = [
     "OUTPUT_FILES",
@@ -369,6 +376,13 @@ def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
         help="folder for TensorRT engines, built on the first run at each input size "
         "(default: $XDG_CACHE_HOME/branchfilter/tensorrt)",
     )
+    run_parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
+        help="int8 runs the model's INT8 form beside it (<stem>.int8.onnx, from branchseg "
+        "quantize), for CPU throughput (default: %(default)s)",
+    )
     return run_parser
 
 
@@ -389,6 +403,7 @@ def run_command(args: argparse.Namespace) -> int:
                 threads=args.threads,
                 layers=RUN_LAYERS,
                 trt_cache_dir=args.trt_cache,
+                precision=args.precision,
                 **filter_options,
             )
         for warning in caught:

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from ._api import Filter, default_threads
 from ._core import __version__
 from ._types import FilterResult
-from ._validation import check_int, check_threads
+from ._validation import check_choice, check_int, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError, ModelError
 from .overlay import BACKGROUND, render_overlay
 
@@ -67,6 +67,9 @@ PROVIDERS: dict[str, str] = {
 #: The default model, shipped in the package (``branchfilter/models/``).
 DEFAULT_MODEL = ("models", "branchseg.onnx")
 _METADATA_KEYS = ("format", "mean", "std", "stride", "classes", "config")
+#: ``precision=`` choices: the model file as given, or its INT8 form beside it (``branchseg
+#: quantize`` writes ``<stem>.int8.onnx``).
+PRECISIONS = ("fp32", "int8")
 _INPUT, _OUTPUT = "image", "logits"
 
 
@@ -92,6 +95,8 @@ class ModelInfo:
         ``classes.index("branch")``: the mask is ``argmax(logits) == branch_index``.
     config : dict
         The exporter's description of the model (free form).
+    quantization : dict or None
+        How an INT8 model was made (``branchseg quantize``); None for a float model.
     """
 
     path: Path
@@ -103,6 +108,7 @@ class ModelInfo:
     classes: tuple[str, ...]
     branch_index: int
     config: dict[str, Any] = field(default_factory=dict)
+    quantization: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -115,6 +121,7 @@ class ModelInfo:
             "stride": self.stride,
             "classes": list(self.classes),
             "config": self.config,
+            "quantization": self.quantization,
         }
 
 
@@ -133,6 +140,24 @@ def default_model_path() -> Path:
             "pass the path of an exported model instead (branchseg export)"
         )
     return resource
+
+
+def int8_model_path(model: str | os.PathLike[str] | None = None) -> Path:
+    """The INT8 form of ``model`` (default the shipped one): ``<stem>.int8.onnx`` beside it.
+
+    Raises
+    ------
+    ModelError
+        If there is no such file: ``branchseg quantize`` writes one.
+    """
+    path = default_model_path() if model is None else Path(model)
+    int8 = path.with_name(f"{path.stem}.int8.onnx")
+    if not int8.is_file():
+        raise ModelError(
+            f"precision='int8' needs {int8.name} beside {path} and there is none; make it with "
+            f"'python -m branchseg quantize {path} --data DATA' (training package)"
+        )
+    return int8
 
 
 def read_model_info(path: str | os.PathLike[str]) -> ModelInfo:
@@ -308,6 +333,11 @@ def _check_metadata(path: Path, metadata: dict[str, str]) -> dict[str, Any]:
     config = parse("config", "a JSON object")
     if not isinstance(config, dict):
         raise bad("config", "a JSON object")
+    quantization = None
+    if "branchfilter.quantization" in metadata:
+        quantization = parse("quantization", "a JSON object")
+        if not isinstance(quantization, dict):
+            raise bad("quantization", "a JSON object")
     return {
         "mean": triples["mean"],
         "std": triples["std"],
@@ -315,6 +345,7 @@ def _check_metadata(path: Path, metadata: dict[str, str]) -> dict[str, Any]:
         "classes": tuple(classes),
         "branch_index": classes.index("branch"),
         "config": config,
+        "quantization": quantization,
     }
 
 
@@ -475,6 +506,9 @@ class Pipeline:
         GPU for TensorRT and CUDA.
     trt_cache_dir : str or path-like, optional
         TensorRT engine and timing cache (:func:`provider_config`).
+    precision : {"fp32", "int8"}
+        ``"int8"`` runs the INT8 form of ``model`` (:func:`int8_model_path`), for CPU
+        throughput; ``"fp32"`` runs ``model`` itself.
     preset : {"default", "paper"}, optional
         The filter's parameter set (:data:`branchfilter.PRESETS`), which ``params`` override.
     **params
@@ -526,6 +560,7 @@ class Pipeline:
         layers: Iterable[str] | None = None,
         device_id: int = 0,
         trt_cache_dir: str | os.PathLike[str] | None = None,
+        precision: str = "fp32",
         preset: str | None = None,
         **params: Any,
     ) -> None:
@@ -538,6 +573,8 @@ class Pipeline:
             if name == PROVIDERS["tensorrt"]:
                 _make_folder(Path(options["trt_engine_cache_path"]), "the TensorRT cache")
         path = default_model_path() if model is None else Path(model)
+        if check_choice("precision", precision, PRECISIONS) == "int8":
+            path = int8_model_path(path)
         self.model, data = _load_model(path)
         self._session = self._start_session(data, chosen)
         self.providers: list[str] = list(self._session.get_providers())

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "average": ("branchseg.average", "average the weights of checkpoints (a model soup)"),
     "lift": ("branchseg.lift", "turn a deploy-form ONNX model into a checkpoint to fine-tune"),
     "finetune": ("branchseg.finetune", "fine-tune a model on your own images, export it to ONNX"),
+    "quantize": ("branchseg.quantize", "quantize an exported model to INT8 for CPU throughput"),
 }
 
 
