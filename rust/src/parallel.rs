@@ -8,7 +8,10 @@
 //!
 //! A `run` call works on the calling thread, holds a pool of helpers exclusively (a call that
 //! finds the pool held by another caller runs serially instead of waiting) and keeps them
-//! spinning, ready, for its whole duration (a [`Crew`]): the filter is a chain of parallel steps
+//! spinning, ready, for its whole duration (a [`Crew`]). While the calls in flight claim more
+//! threads than there are cores, a crew's steps run serially and its idle helpers nap instead
+//! of spinning: two callers then each keep one core busy rather than three threads fighting over
+//! two. the filter is a chain of parallel steps
 //! of tens to hundreds of microseconds with serial work between them, and a rayon worker that
 //! has gone to sleep takes tens of microseconds to wake on the project's 2-core VM (`cargo bench
 //! --bench cores`: a 12-way map of 10 us items takes 62 us right after another, 133 us after 2 ms
@@ -34,6 +37,8 @@ use rayon::{ThreadPool, ThreadPoolBuilder};
 pub const THREADS_ENV: &str = "BRANCHFILTER_NUM_THREADS";
 
 static FORKED: AtomicBool = AtomicBool::new(false);
+/// Threads claimed by the `run` calls in flight in this process (a serial call claims one).
+static CLAIMED: AtomicUsize = AtomicUsize::new(0);
 static REGISTER_FORK_HANDLER: Once = Once::new();
 
 thread_local! {
@@ -66,6 +71,7 @@ pub fn forked() -> bool {
 /// share of the first parallel step.
 pub fn run<R>(threads: usize, f: impl FnOnce() -> R) -> R {
     if threads <= 1 || forked() {
+        let _claim = Claim::new(1);
         let _serial = Flag::set(&SERIAL);
         return f();
     }
@@ -77,10 +83,12 @@ pub fn run<R>(threads: usize, f: impl FnOnce() -> R) -> R {
         Ok(guard) => guard,
         Err(TryLockError::Poisoned(poisoned)) => poisoned.into_inner(),
         Err(TryLockError::WouldBlock) => {
+            let _claim = Claim::new(1);
             let _serial = Flag::set(&SERIAL);
             return f();
         }
     };
+    let _claim = Claim::new(threads);
     let crew = Arc::new(Crew::new(threads));
     for member in 1..threads {
         let crew = Arc::clone(&crew);
@@ -94,6 +102,34 @@ pub fn run<R>(threads: usize, f: impl FnOnce() -> R) -> R {
     let crew: &'static Crew = unsafe { &*Arc::as_ptr(&crew) };
     let _on_crew = Restore(CREW.with(|c| c.replace(Some(crew))));
     f()
+}
+
+/// Threads claimed in [`CLAIMED`] for the life of the guard.
+struct Claim(usize);
+
+impl Claim {
+    fn new(threads: usize) -> Self {
+        CLAIMED.fetch_add(threads, Ordering::AcqRel);
+        Self(threads)
+    }
+}
+
+impl Drop for Claim {
+    fn drop(&mut self) {
+        CLAIMED.fetch_sub(self.0, Ordering::AcqRel);
+    }
+}
+
+/// The cores this process may use.
+fn cores() -> usize {
+    static CORES: OnceLock<usize> = OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, usize::from))
+}
+
+/// Whether the calls in flight claim more threads than the cores and than a crew of `members`
+/// asked for itself: another caller is competing for the cores.
+fn crowded(members: usize) -> bool {
+    CLAIMED.load(Ordering::Acquire) > members.max(cores())
 }
 
 /// Sets a thread-local flag for the life of the guard, restoring its previous value after.
@@ -189,6 +225,11 @@ impl Crew {
                     }
                     seen = generation;
                 }
+                if spins >= 1 << 14 && crowded(self.members) {
+                    // Another caller needs the core more than an idle helper does.
+                    std::thread::sleep(NAP);
+                    continue;
+                }
                 pause(&mut spins);
             };
             if self
@@ -249,6 +290,10 @@ impl Crew {
     }
 }
 
+/// How long an idle helper sleeps between looks for work while the cores are crowded: short
+/// beside a step of the filter, long beside the core time a spinning helper takes.
+const NAP: std::time::Duration = std::time::Duration::from_micros(50);
+
 /// One step of a wait: spin a while, then give the core away each time.
 fn pause(spins: &mut u32) {
     if *spins < 1 << 14 {
@@ -276,15 +321,19 @@ pub(crate) fn current_threads() -> usize {
     if SERIAL.with(Cell::get) || forked() {
         1
     } else {
-        CREW.with(Cell::get)
-            .map_or_else(rayon::current_num_threads, |c| c.members)
+        match CREW.with(Cell::get) {
+            None => rayon::current_num_threads(),
+            Some(crew) if crowded(crew.members) => 1,
+            Some(crew) => crew.members,
+        }
     }
 }
 
-/// Threads a `spmd` region may use here: the crew's size inside `run`, else 1.
+/// Threads a `spmd` region may use here: the crew's size inside `run` (1 while the cores are
+/// crowded), else 1.
 pub(crate) fn spmd_threads() -> usize {
     match CREW.with(Cell::get) {
-        Some(crew) if !forked() => crew.members,
+        Some(crew) if !forked() && !crowded(crew.members) => crew.members,
         _ => 1,
     }
 }
@@ -301,12 +350,13 @@ pub(crate) fn spmd(workers: usize, f: impl Fn(usize, &SpinBarrier) + Sync) {
     if workers <= 1 {
         work(0);
     } else {
-        assert!(
-            workers <= spmd_threads(),
-            "spmd needs a crew of {workers} threads"
-        );
         with_crew(|crew| {
             let crew = crew.expect("spmd_threads > 1 means a crew");
+            // (Not `spmd_threads()`, which may have dropped to 1 since the caller asked.)
+            assert!(
+                workers <= crew.members,
+                "spmd needs a crew of {workers} threads"
+            );
             crew.run(
                 &|member| {
                     if member < workers {
@@ -577,13 +627,37 @@ mod tests {
         }
     }
 
+    /// Runs `f` until it returns true, up to 10 s: tests running beside this one claim threads
+    /// too, and a crew's steps run serially while they crowd the cores.
+    fn eventually(f: impl Fn() -> bool) -> bool {
+        (0..1000).any(|_| {
+            f() || {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+                false
+            }
+        })
+    }
+
     #[test]
     fn serial_run_reports_one_thread() {
         finishes_within(30, || {
             assert_eq!(run(1, current_threads), 1);
-            assert_eq!(run(3, current_threads), 3);
-            assert_eq!(run(3, spmd_threads), 3);
+            assert!(eventually(|| run(3, current_threads) == 3));
+            assert!(eventually(|| run(3, spmd_threads) == 3));
             assert_eq!(spmd_threads(), 1, "outside run, spmd regions are serial");
+        });
+    }
+
+    #[test]
+    fn crowded_cores_make_a_crew_serial() {
+        finishes_within(30, || {
+            // Another caller's claim, as large as the machine.
+            let other = Claim::new(cores());
+            assert_eq!(run(2, || (current_threads(), spmd_threads())), (1, 1));
+            let squares = run(2, || map((0..16).collect(), |i: u64| i * i));
+            assert_eq!(squares, (0..16).map(|i| i * i).collect::<Vec<_>>());
+            drop(other);
+            assert!(eventually(|| run(2, current_threads) == 2));
         });
     }
 
