@@ -22,7 +22,7 @@ import warnings
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, fields
-from itertools import count, product
+from itertools import count
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -41,8 +41,10 @@ from .io import (
     VideoReader,
     image_files,
     open_video_writer,
+    partial_path,
     read_image,
     read_mask,
+    write_bytes_atomically,
     write_png,
 )
 from .overlay import render_overlay
@@ -139,26 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_output_option(filter_parser, "branchfilter-out/<MASK stem>")
     run_parser = _add_run_parser(commands)
     for command_parser in (filter_parser, run_parser):
-        command_parser.add_argument(
-            "--preset",
-            choices=tuple(PRESETS),
-            default=None,
-            help="named parameter set that the options below override; 'paper' is the paper's "
-            "filter exactly (default: default, medial clearance)",
-        )
-    for command_parser, field in product((filter_parser, run_parser), fields(FilterParams)):
-        # String parameters (overlap_rule, junction_source) are choices; the rest integers.
-        # None: not given, so the preset's value (or the default) holds.
-        choices = PARAM_CHOICES.get(field.name)
-        command_parser.add_argument(
-            "--" + field.name.replace("_", "-"),
-            dest=field.name,
-            type=str if choices else int,
-            choices=choices,
-            default=None,
-            metavar="{" + ",".join(choices) + "}" if choices else "N",
-            help=f"{PARAM_HELP[field.name]} (default: {field.default})",
-        )
+        add_filter_options(command_parser)
     filter_parser.add_argument(
         "--threads",
         type=_threads,
@@ -183,7 +166,34 @@ def build_parser() -> argparse.ArgumentParser:
     _add_output_option(demo_parser, "branchfilter-demo")
     # The demo runs with the default parameters: give it the attributes that filter's options set.
     demo_parser.set_defaults(threads=None, preset=None, **dict.fromkeys(PARAM_HELP))
+    from .batch import add_batch_parser  # batch builds on this module
+
+    add_batch_parser(commands)
     return parser
+
+
+def add_filter_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--preset`` and one option per filter parameter (``filter``, ``run``, ``batch``)."""
+    parser.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="named parameter set that the options below override; 'paper' is the paper's "
+        "filter exactly (default: default, medial clearance)",
+    )
+    for field in fields(FilterParams):
+        # String parameters (overlap_rule, junction_source) are choices; the rest integers.
+        # None: not given, so the preset's value (or the default) holds.
+        choices = PARAM_CHOICES.get(field.name)
+        parser.add_argument(
+            "--" + field.name.replace("_", "-"),
+            dest=field.name,
+            type=str if choices else int,
+            choices=choices,
+            default=None,
+            metavar="{" + ",".join(choices) + "}" if choices else "N",
+            help=f"{PARAM_HELP[field.name]} (default: {field.default})",
+        )
 
 
 def run_filter(
@@ -284,6 +294,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "run":
         return run_command(args)
+    if args.command == "batch":
+        from .batch import batch_command
+
+        return batch_command(args)
     demo = args.command == "demo"
     try:
         params = _filter_params(args)
@@ -348,28 +362,33 @@ def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
         f"({', '.join(sorted(VIDEO_SUFFIXES))})",
     )
     _add_output_option(run_parser, "branchfilter-run/<INPUT stem>")
-    run_parser.add_argument(
+    add_model_options(run_parser)
+    return run_parser
+
+
+def add_model_options(parser: argparse.ArgumentParser) -> None:
+    """Add the options that choose the model and how it runs (``run``, ``batch``)."""
+    parser.add_argument(
         "--model",
         type=Path,
         metavar="PATH",
         help="ONNX model in the format of docs/model-format.md (branchseg export); default: "
         "the model shipped with branchfilter",
     )
-    run_parser.add_argument(
+    parser.add_argument(
         "--provider",
         choices=("auto", *PROVIDERS),
         default="auto",
         help="ONNX Runtime execution provider: auto takes TensorRT (FP16), then CUDA, then "
         "the CPU, as far as this ONNX Runtime offers them (default: %(default)s)",
     )
-    run_parser.add_argument(
+    parser.add_argument(
         "--trt-cache",
         type=Path,
         metavar="DIR",
         help="folder for TensorRT engines, built on the first run at each input size "
         "(default: $XDG_CACHE_HOME/branchfilter/tensorrt)",
     )
-    return run_parser
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -507,8 +526,10 @@ class _RunOutputs:
         out: PipelineResult,
         timings: dict[str, float],
         fps: float | None,
-    ) -> None:
-        """Write the frame's files (and append it to the video); ``timings`` gets ``write``."""
+    ) -> dict[str, Any]:
+        """Write the frame's files (and append it to the video); ``timings`` gets ``write``.
+
+        Returns the frame's record, what ``NAME.json`` holds."""
         if self.frames == 0:
             self._start()
         start = time.perf_counter()
@@ -537,6 +558,7 @@ class _RunOutputs:
         self.frames += 1
         self.last_overlay = files[2]
         self._totals.update(timings)
+        return record
 
     def _append_video(self, overlay: NDArray[np.uint8], fps: float | None) -> None:
         # MPEG-4 frames have even sides: pad odd ones by a black row or column, losing nothing.
@@ -547,14 +569,16 @@ class _RunOutputs:
             self.video_fps = fps or FALLBACK_FPS
             self.video_path = self.outdir / f"{self.source.stem}_overlay.mp4"
             size = (overlay.shape[1], overlay.shape[0])
-            self._video = open_video_writer(self.video_path, self.video_fps, size)
+            # Written beside its name and renamed when finished, as every output.
+            self._video = open_video_writer(partial_path(self.video_path), self.video_fps, size)
         self._video.write(overlay)
 
     def close(self, failed: list[dict[str, str]], interrupted: bool, elapsed: float) -> None:
         """Finish the video and write run.json (when a frame was written)."""
-        if self._video is not None:
+        if self._video is not None and self.video_path is not None:
             self._video.release()
             self._video = None
+            os.replace(partial_path(self.video_path), self.video_path)
         if self.frames == 0:
             return
         summary = {
@@ -577,10 +601,7 @@ class _RunOutputs:
 
 
 def _write_json(path: Path, record: dict[str, Any]) -> None:
-    try:
-        path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise OSError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    write_bytes_atomically(path, (json.dumps(record, indent=2) + "\n").encode())
 
 
 def _run_frames(

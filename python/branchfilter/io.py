@@ -26,8 +26,10 @@ __all__ = [
     "VideoReader",
     "image_files",
     "open_video_writer",
+    "partial_path",
     "read_image",
     "read_mask",
+    "write_bytes_atomically",
     "write_png",
 ]
 
@@ -334,6 +336,7 @@ def write_png(path: str | os.PathLike[str], image: NDArray[np.uint8] | NDArray[n
     ----------
     path : str or path-like
         Destination; its folder must exist. The ``.png`` format is used whatever the suffix.
+        The file is written atomically (:func:`write_bytes_atomically`).
     image : ndarray of uint8 or uint16
         Pixels in OpenCV's channel order.
 
@@ -349,7 +352,41 @@ def write_png(path: str | os.PathLike[str], image: NDArray[np.uint8] | NDArray[n
         raise OSError(f"cannot encode {image.dtype} image of shape {image.shape} as PNG") from exc
     if not ok:
         raise OSError(f"cannot encode {image.dtype} image of shape {image.shape} as PNG")
+    write_bytes_atomically(path, encoded.tobytes())
+
+
+def partial_path(path: str | os.PathLike[str]) -> Path:
+    """The hidden file beside ``path`` that an atomic write fills before renaming it to ``path``.
+
+    It keeps ``path``'s suffix, for writers that choose the format by it (OpenCV's videos), and
+    holds this process's id, so that two processes never share one.
+
+    >>> partial_path("out/a_mask.png").name  # doctest: +ELLIPSIS
+    '.a_mask.....partial.png'
+    """
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
+
+
+def write_bytes_atomically(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` through :func:`partial_path` and a rename.
+
+    Whoever reads ``path``, even after the writer was killed, finds the old file or the whole
+    new one, never a part.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be written (nothing is left behind then).
+    """
+    path = Path(path)
+    partial = partial_path(path)
     try:
-        encoded.tofile(path)
+        partial.write_bytes(data)
+        os.replace(partial, path)
     except OSError as exc:
+        partial.unlink(missing_ok=True)
         raise OSError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    except BaseException:  # Ctrl-C between the write and the rename
+        partial.unlink(missing_ok=True)
+        raise
