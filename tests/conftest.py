@@ -33,6 +33,7 @@ PACKAGE = HERE.parent / "python" / "branchfilter"
 #: A test's own ``@pytest.mark.timeout`` wins.
 TIMEOUTS = {
     "test_bad_input.py": 60,
+    "test_batch.py": 120,
     "test_benches.py": 120,
     "test_clearance.py": 120,
     "test_cli.py": 60,

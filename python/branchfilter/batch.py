@@ -248,7 +248,7 @@ def collect_items(inputs: Iterable[str | os.PathLike[str]], out: Path | None = N
         if Path(given).exists():
             matches = [Path(given)]
         elif any(char in given for char in "*?["):
-            matches = [Path(m) for m in sorted(glob(given, recursive=True))]
+            matches = sorted((Path(m) for m in glob(given, recursive=True)), key=_path_order)
             if not matches:
                 raise FileNotFoundError(f"no file matches {given}")
         else:
@@ -284,9 +284,12 @@ def _media_files(folder: Path) -> list[Path]:
             for name in names
             if not name.startswith(".") and Path(name).suffix.lower() in suffixes
         )
-    return sorted(
-        files, key=lambda p: [_natural_key(Path(part)) for part in p.relative_to(folder).parts]
-    )
+    return sorted(files, key=_path_order)
+
+
+def _path_order(path: Path) -> list[list[tuple[int, int | str]]]:
+    """Natural order, folder by folder (``frame_2`` before ``frame_10``)."""
+    return [_natural_key(Path(part)) for part in path.parts]
 
 
 def _marker_path(out: Path, rel: str) -> Path:
@@ -453,6 +456,9 @@ class BatchSummary:
         Pipelines that ran and the threads of each.
     interrupted : bool
         Ctrl-C stopped the batch; the rows are those of the items finished before.
+    stopped : str
+        Why the engine stopped before the end (a Ray worker died, say), else empty; the rows
+        are those of the items finished before.
     files : list of Path
         The summary files written.
     """
@@ -468,6 +474,7 @@ class BatchSummary:
     workers: int
     threads_per_worker: int
     interrupted: bool = False
+    stopped: str = ""
     files: list[Path] = field(default_factory=list)
 
     @property
@@ -477,8 +484,9 @@ class BatchSummary:
 
     @property
     def exit_code(self) -> int:
-        """The command's exit code: 130 when interrupted, 2 when an item failed, else 0."""
-        return 130 if self.interrupted else 2 if self.failed else 0
+        """The command's exit code: 130 when interrupted, 2 when an item failed or the engine
+        stopped, else 0."""
+        return 130 if self.interrupted else 2 if self.failed or self.stopped else 0
 
 
 def run(
@@ -620,6 +628,7 @@ def run(
         workers=workers,
         threads_per_worker=threads,
         interrupted=tracker.interrupted,
+        stopped=tracker.stopped,
     )
     summary.files = _write_summary(out, rows)
     return summary
@@ -632,6 +641,7 @@ class _Tracker:
         self.rows: dict[str, list[dict[str, Any]]] = {}
         self.frames = 0
         self.interrupted = False
+        self.stopped = ""
         self._progress = _Progress(_frame_total(todo), sys.stderr) if show else None
 
     def frame(self) -> None:
@@ -791,10 +801,14 @@ def _run_ray(
             num_cpus=threads,
             max_restarts=0,
         )
-    for batch in dataset.iter_batches(batch_size=None, batch_format="numpy"):
-        for text in batch["row"]:
-            row = json.loads(text)
-            tracker.finished(row["item"], [row], count_frames=True)
+    try:
+        for batch in dataset.iter_batches(batch_size=None, batch_format="numpy"):
+            for text in batch["row"]:
+                row = json.loads(text)
+                tracker.finished(row["item"], [row], count_frames=True)
+    except ray.exceptions.RayError as exc:
+        # Items fail one by one inside the workers; this is Ray itself (a worker died).
+        tracker.stopped = f"Ray stopped: {str(exc).strip().splitlines()[0]}"
 
 
 def _write_summary(out: Path, rows: list[dict[str, Any]]) -> list[Path]:
@@ -907,21 +921,22 @@ def batch_command(args: argparse.Namespace) -> int:
     except (OSError, ValueError, ImportError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    print(_report(summary, out))
+    print(_report(summary))
+    if summary.interrupted or summary.stopped:
+        why = "interrupted" if summary.interrupted else f"error: {summary.stopped}"
+        print(f"{PROG}: {why}; run again with --resume to go on", file=sys.stderr)
     return summary.exit_code
 
 
-def _report(summary: BatchSummary, out: Path) -> str:
+def _report(summary: BatchSummary) -> str:
     frames = f"{summary.frames} frame{'s' * (summary.frames != 1)}"
     lines = [
-        f"{summary.items} items: {summary.items - summary.resumed} run ({frames}, "
-        f"{summary.frames_per_second:.2f} frames/s on {summary.workers} x "
-        f"{summary.threads_per_worker} threads, {summary.engine}), {summary.resumed} resumed, "
-        f"{summary.failed} failed",
-        f"outputs in {out}/REL/; summary: {', '.join(str(p) for p in summary.files)}",
+        f"{summary.items} items: {summary.items - summary.resumed} run ({frames}), "
+        f"{summary.resumed} resumed, {summary.failed} failed",
+        f"{summary.frames_per_second:.2f} frames/s with {summary.workers} x "
+        f"{summary.threads_per_worker} threads ({summary.engine} engine, models loading "
+        "included" + (f"; Ray started in {summary.startup_s:.1f} s)" if summary.startup_s else ")"),
+        f"summary: {', '.join(str(p) for p in summary.files)}; each item's outputs in "
+        f"{summary.files[0].parent}/<its path>/",
     ]
-    if summary.startup_s:
-        lines.insert(1, f"Ray start-up: {summary.startup_s:.1f} s")
-    if summary.interrupted:
-        lines.append(f"{PROG}: interrupted; run again with --resume to go on")
     return "\n".join(lines)
