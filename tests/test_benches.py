@@ -47,6 +47,23 @@ def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) ->
     assert "Medial clearance" in report
 
 
+@pytest.mark.timeout(300)
+def test_batch_benchmark_runs_the_three_configurations(tmp_path: Path) -> None:
+    # Too few frames for the throughput to mean anything: what runs and what it reports.
+    _run("batch.py", "--frames", "6", "--size", "128x64", "--rounds", "1", "--out", str(tmp_path))
+    record = json.loads((tmp_path / "batch.json").read_text())
+    assert [c["label"] for c in record["configs"]] == [
+        "1 process x 1 thread",
+        "local x 2 threads",
+        "Ray 2 workers x 1 thread",
+    ]
+    assert record["configs"][2]["identical_masks"] and record["ray_startup_s"] > 0
+    assert all(len(c["throughput"]) == len(c["startup_s"]) == 1 for c in record["configs"])
+    report = (tmp_path / "batch.md").read_text()
+    assert "Ray start-up (ray.init, local, 2 CPUs)" in report
+    assert "goal identical outputs (1 process x 1 thread = Ray 2 x 1 thread): met" in report
+
+
 def _table5(monkeypatch: pytest.MonkeyPatch) -> Any:
     spec = importlib.util.spec_from_file_location("table5", BENCHES / "table5.py")
     assert spec is not None and spec.loader is not None
