@@ -252,8 +252,13 @@ def test_each_item_starts_with_a_reset_pipeline(
     folder = make_inputs(tmp_path)
     events: list[str] = []
     call = Pipeline.__call__
+
+    def counted(self: Pipeline, image: Any) -> Any:
+        events.append("frame")
+        return call(self, image)
+
     monkeypatch.setattr(Pipeline, "reset", lambda self: events.append("reset"), raising=False)
-    monkeypatch.setattr(Pipeline, "__call__", lambda self, im: events.append("frame") or call(self, im))
+    monkeypatch.setattr(Pipeline, "__call__", counted)
     batch.run([folder / "a"], tmp_path / "out", model=model)
     assert events == ["reset", *["frame"] * 4, "reset", "frame"]
 
@@ -279,6 +284,10 @@ def test_bad_options_are_errors_before_any_work(
         batch.run([folder], out, options=PipelineOptions(), min_area=5)
     with pytest.raises(ValueError, match="engine must be one of local, ray"):
         batch.run([folder], out, engine="dask")
+    with pytest.raises(ValueError, match="provider must be one of auto, tensorrt, cuda, cpu"):
+        batch.run([folder], out, engine="ray", provider="gpu")
+    with pytest.raises(TypeError, match="unknown"):
+        batch.run([folder], out, min_aera=5)
 
 
 def test_without_ray_the_error_names_the_extra(

@@ -72,7 +72,7 @@ from .io import (
     _natural_key,
     write_bytes_atomically,
 )
-from .pipeline import Pipeline, default_model_path, read_model_info
+from .pipeline import PROVIDERS, Pipeline, default_model_path, read_model_info
 
 __all__ = [
     "COLUMNS",
@@ -135,6 +135,14 @@ class PipelineOptions:
     provider: str = "auto"
     trt_cache_dir: Path | None = None
     params: FilterParams = field(default_factory=FilterParams)
+
+    def __post_init__(self) -> None:
+        # Checked here, before any worker starts: a Ray actor's error would stop the run.
+        choices = ("auto", *PROVIDERS)
+        if self.provider not in choices:
+            raise BranchfilterValueError(
+                f"provider must be one of {', '.join(choices)}; got {self.provider!r}"
+            )
 
     @classmethod
     def create(cls, *, preset: str | None = None, **keywords: Any) -> PipelineOptions:
@@ -556,8 +564,10 @@ def run(
 
     Examples
     --------
-    >>> summary = run(["flights/"], "out", engine="ray", workers=2)   # doctest: +SKIP
-    >>> summary.failed, summary.frames_per_second                     # doctest: +SKIP
+    ::
+
+        summary = run(["flights/"], "out", engine="ray", workers=2, clearance=20)
+        summary.failed, summary.frames_per_second
     """
     if engine not in ENGINES:
         raise BranchfilterValueError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")

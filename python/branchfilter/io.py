@@ -361,8 +361,8 @@ def partial_path(path: str | os.PathLike[str]) -> Path:
     It keeps ``path``'s suffix, for writers that choose the format by it (OpenCV's videos), and
     holds this process's id, so that two processes never share one.
 
-    >>> partial_path("out/a_mask.png").name  # doctest: +ELLIPSIS
-    '.a_mask.....partial.png'
+    >>> partial_path("out/a_mask.png") == Path(f"out/.a_mask.{os.getpid()}.partial.png")
+    True
     """
     path = Path(path)
     return path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
