@@ -616,7 +616,7 @@ def run(
         tracker = _Tracker(todo, progress)
         start = time.perf_counter()
         try:
-            _run_ray(ray, todo, options, out, workers, threads, batch_size, tracker)
+            workers = _run_ray(ray, todo, options, out, workers, threads, batch_size, tracker)
         except KeyboardInterrupt:
             tracker.interrupted = True
         finally:
@@ -785,17 +785,19 @@ def _run_ray(
     threads: int,
     batch_size: int | None,
     tracker: _Tracker,
-) -> None:
+) -> int:
+    """Run ``todo`` on Ray Data; returns the number of workers (no more than batches)."""
     if not todo:
-        return
+        return workers
     if batch_size is None:
         batch_size = max(1, min(16, len(todo) // (4 * workers)))
+    blocks = math.ceil(len(todo) / batch_size)
+    workers = min(workers, blocks)  # each loads a model: none idle
     context = ray.data.DataContext.get_current()
     context.enable_progress_bars = False
     # One block per batch: Ray Data hands blocks to actors, so this is the unit of balance.
     dataset = ray.data.from_items(
-        [{"item": item.to_json()} for item in todo],
-        override_num_blocks=math.ceil(len(todo) / batch_size),
+        [{"item": item.to_json()} for item in todo], override_num_blocks=blocks
     )
     with warnings.catch_warnings():
         # Ray 2.60 deprecates passing actor options such as max_restarts, and has no other way
@@ -819,6 +821,7 @@ def _run_ray(
     except ray.exceptions.RayError as exc:
         # Items fail one by one inside the workers; this is Ray itself (a worker died).
         tracker.stopped = f"Ray stopped: {str(exc).strip().splitlines()[0]}"
+    return workers
 
 
 def _write_summary(out: Path, rows: list[dict[str, Any]]) -> list[Path]:
