@@ -4,8 +4,10 @@
 (0/255), ``overlay.png`` (:func:`branchfilter.overlay.render_overlay`) and ``stats.json``;
 ``branchfilter demo`` does the same on the shipped sample mask. ``branchfilter run INPUT`` runs
 the whole pipeline (:class:`branchfilter.Pipeline`: the network, then the filter) on RGB images
-or a video. User errors (a missing or unreadable file, a parameter out of range, an unwritable
-folder, a model that is not in the format) print one line and exit with 2.
+or a video; ``branchfilter batch INPUT...`` (:mod:`branchfilter.batch`) runs it over many files,
+resumably, in this process or on Ray. User errors (a missing or unreadable file, a parameter out
+of range, an unwritable folder, a model that is not in the format) print one line and exit
+with 2.
 """
 
 from __future__ import annotations
