@@ -713,7 +713,7 @@ def evaluate(
                 for name, params in SETTINGS.items():
                     result = bf.filter_mask(
                         network,
-                        layers=["skeleton", "junctions", "mask_filtered"],
+                        layers=["mask_clean", "skeleton", "junctions", "mask_filtered"],
                         threads=options.threads,
                         **params,
                     )

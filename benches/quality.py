@@ -460,15 +460,20 @@ def score(result: bf.FilterResult, truth: Truth) -> tuple[Tally, NDArray[np.uint
 
 
 def boxed_junctions(result: bf.FilterResult, params: dict[str, Any]) -> NDArray[np.bool_]:
-    """The junctions stage 6 boxes: ``J``, or ``J_p`` of the pruned skeleton."""
+    """The junctions stage 6 boxes: ``J``, or ``J_p`` of the pruned skeleton (the result needs
+    the layers ``mask_clean``, ``skeleton`` and ``junctions``)."""
     if params.get("junction_source") != "pruned":
         return result.junctions
-    skeleton = result.skeleton.astype(np.uint8)
-    threshold = result.params.junction_threshold
-    pruned, _ = reference.prune_spurs(
-        skeleton, result.junctions.astype(np.uint8), result.params.clearance_spur_length
+    p = result.params
+    _, _, pruned_junctions, _ = reference.spur_pruning(
+        result.mask_clean.astype(np.uint8),
+        result.skeleton.astype(np.uint8),
+        result.junctions.astype(np.uint8),
+        junction_threshold=p.junction_threshold,
+        spur_length=p.clearance_spur_length,
+        spur_width=p.spur_width_percent,
     )
-    return reference.junction_map(pruned, threshold).astype(bool)
+    return pruned_junctions.astype(bool)
 
 
 @dataclass

@@ -108,3 +108,44 @@ def clearance_params(draw: st.DrawFn) -> dict[str, int | str]:
     )
     params["junction_source"] = draw(st.sampled_from(["skeleton", "pruned"]))
     return params
+
+
+@st.composite
+def thick_and_thin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
+    """A uint8 0/1 mask of thick limbs (12 to 36 px) with thin twigs (3 to 6 px) forking off
+    them, the boundary often made ragged the way a network's is: smoothed noise added to a
+    blurred copy and thresholded again near the edge, which grows spurs on the skeleton."""
+    h, w = draw(st.integers(40, max_side)), draw(st.integers(40, max_side))
+    canvas = np.zeros((h, w), np.uint8)
+    px, py = st.integers(-w // 6, w + w // 6), st.integers(-h // 6, h + h // 6)
+    tips: list[tuple[int, int]] = []
+    for _ in range(draw(st.integers(1, 3))):
+        points = [(draw(px), draw(py)) for _ in range(draw(st.integers(2, 3)))]
+        cv2.polylines(canvas, [np.array(points, np.int32)], False, 1, draw(st.integers(12, 36)))
+        tips.extend(points)
+    for _ in range(draw(st.integers(0, 4))):
+        start = draw(st.sampled_from(tips))
+        twig = [start, (draw(px), draw(py))]
+        cv2.polylines(canvas, [np.array(twig, np.int32)], False, 1, draw(st.integers(3, 6)))
+    if draw(st.integers(0, 3)):
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 1.5)
+        noise /= max(float(noise.std()), 1e-6)
+        soft = cv2.GaussianBlur(canvas.astype(np.float32), (0, 0), 1.5)
+        amplitude = draw(st.sampled_from([0.1, 0.2, 0.3]))
+        rough = (soft + amplitude * noise > 0.5).astype(np.uint8)
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+        band = cv2.dilate(canvas, disc) & (1 - cv2.erode(canvas, disc))
+        canvas = np.where(band > 0, rough, canvas).astype(np.uint8)
+    return canvas
+
+
+@st.composite
+def width_params(draw: st.DrawFn) -> dict[str, int | str]:
+    """:func:`clearance_params` with the width-adaptive percentages, each often 0."""
+    params: dict[str, int | str] = dict(draw(clearance_params()))
+    for name in ("clearance_width_percent", "junction_width_percent", "spur_width_percent"):
+        params[name] = draw(
+            st.one_of(st.just(0), st.integers(1, 60), st.integers(0, 300), st.just(1000))
+        )
+    return params

@@ -44,7 +44,8 @@ def filter_mask(
     **params : int or str
         Any of :class:`FilterParams`' fields (``min_area``, ``junction_threshold``,
         ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``,
-        ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``).
+        ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``,
+        ``clearance_width_percent``, ``junction_width_percent``, ``spur_width_percent``).
 
     Returns
     -------
@@ -136,6 +137,9 @@ class Filter:
             clearance=p.clearance,
             clearance_spur_length=p.clearance_spur_length,
             junction_source=p.junction_source,
+            clearance_width_percent=p.clearance_width_percent,
+            junction_width_percent=p.junction_width_percent,
+            spur_width_percent=p.spur_width_percent,
             layers=self.layers,
             threads=self.threads,
         )

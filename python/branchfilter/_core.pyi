@@ -43,6 +43,9 @@ def filter_mask(
     clearance: int = 30,
     clearance_spur_length: int = 20,
     junction_source: str = "pruned",
+    clearance_width_percent: int = 0,
+    junction_width_percent: int = 0,
+    spur_width_percent: int = 0,
     layers: list[str] | None = None,
     threads: int | None = None,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...

@@ -22,6 +22,9 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
     "min_spur_area": (0, INT31_MAX),
     "clearance": (0, 65535),
     "clearance_spur_length": (0, INT31_MAX),
+    "clearance_width_percent": (0, 1000),
+    "junction_width_percent": (0, 1000),
+    "spur_width_percent": (0, 1000),
 }
 
 #: Accepted values of every string parameter, the default first.
@@ -43,6 +46,9 @@ PRESETS: dict[str, dict[str, int | str]] = {
         "min_spur_area": 20,
         "overlap_rule": "columns",
         "junction_source": "skeleton",
+        "clearance_width_percent": 0,
+        "junction_width_percent": 0,
+        "spur_width_percent": 0,
     },
 }
 
@@ -122,6 +128,15 @@ class FilterParams:
         Stage 6: box the junctions of the spur-pruned skeleton or of the skeleton (the paper);
         ``"pruned"`` needs ``overlap_rule="clearance"``. ``"auto"`` is ``"pruned"`` with medial
         clearance and ``"skeleton"`` with the columns, and is resolved on construction.
+    clearance_width_percent : int, default 0
+        Medial clearance, width-adaptive: in the conflict test the other branch's radius grows
+        by this percentage of its local width (``docs/clearance.md``), 0..1000 (0: fixed ``D``).
+    junction_width_percent : int, default 0
+        Medial clearance, width-adaptive: each junction box grows on every side by this
+        percentage of the branch width at its junction pixel, 0..1000 (0: fixed box).
+    spur_width_percent : int, default 0
+        Medial clearance, width-adaptive: terminal pieces up to ``clearance_spur_length`` plus
+        this percentage of the branch width at their junction are spurs, 0..1000 (0: fixed).
 
     Raises
     ------
@@ -143,6 +158,9 @@ class FilterParams:
     clearance: int = 30
     clearance_spur_length: int = 20
     junction_source: str = "auto"
+    clearance_width_percent: int = 0
+    junction_width_percent: int = 0
+    spur_width_percent: int = 0
 
     def __post_init__(self) -> None:
         for name, (low, high) in PARAM_RANGES.items():

@@ -96,6 +96,17 @@ PARAM_HELP = {
         "stage 6: box the junctions of the spur-'pruned' skeleton or of the 'skeleton' "
         "('pruned' needs --overlap-rule clearance; 'auto': pruned with clearance, else skeleton)"
     ),
+    "clearance_width_percent": (
+        "medial clearance: grow the other branch's radius by N %% of its local width (0: fixed)"
+    ),
+    "junction_width_percent": (
+        "medial clearance: grow each junction box on every side by N %% of the branch width at "
+        "its junction (0: fixed)"
+    ),
+    "spur_width_percent": (
+        "medial clearance: the spur limit is --clearance-spur-length plus N %% of the branch "
+        "width at the spur's junction (0: fixed)"
+    ),
 }
 
 

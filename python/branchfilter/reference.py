@@ -48,8 +48,12 @@ __all__ = [
     "refine_mask",
     "remove_small_components",
     "skeletonize",
+    "spur_pruning",
     "squared_distance_to_background",
     "thin",
+    "widened",
+    "widening",
+    "width_boxes",
 ]
 
 #: A 2-D uint8 array of 0 and 1 (OpenCV's return types are too loose to say more).
@@ -144,11 +148,16 @@ def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | s
             junction_threshold=p.junction_threshold,
             clearance=p.clearance,
             spur_length=p.clearance_spur_length,
+            clearance_width=p.clearance_width_percent,
+            spur_width=p.spur_width_percent,
         )
         b_overlap, b_skeleton = clearance.disks, clearance.buffer
     laps.lap("overlap")
     boxed = clearance.junctions if clearance and p.junction_source == "pruned" else junctions
-    b_junction = junction_buffer(boxed, p.junction_box)
+    if clearance and p.junction_width_percent:
+        b_junction = width_boxes(boxed, p.junction_box, clearance.k, p.junction_width_percent)
+    else:
+        b_junction = junction_buffer(boxed, p.junction_box)
 
     # The paper's columns leave both the skeleton and the mask; medial clearance takes
     # B_clear off the skeleton and its inscribed disks off the mask.
@@ -198,15 +207,25 @@ def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | s
 # Medial clearance (docs/clearance.md)
 
 
-def prune_spurs(skeleton: Mask, junctions: Mask, max_length: int) -> tuple[Mask, int]:
+def prune_spurs(
+    skeleton: Mask,
+    junctions: Mask,
+    max_length: int,
+    width_percent: int = 0,
+    k: NDArray[np.int64] | None = None,
+) -> tuple[Mask, int]:
     """Step 1: ``S_p`` and the number of spurs pruned.
 
-    A spur is an 8-connected component of ``S and not J`` with at most ``max_length`` pixels
-    that holds an end point (``R == 11``: exactly one skeleton neighbour) and has a pixel
-    8-adjacent to ``J``. Without spurs ``S_p = S``; otherwise the skeleton without its spurs is
-    thinned once more with scikit-image's skeletonize.
+    A spur is an 8-connected component of ``S and not J`` that holds an end point (``R == 11``:
+    exactly one skeleton neighbour), has a pixel 8-adjacent to ``J`` and has at most
+    ``max_length + widening(K, width_percent)`` pixels, ``K`` the largest ``k`` of the junction
+    pixels adjacent to it. Without spurs ``S_p = S``; otherwise the skeleton without its spurs
+    is thinned once more with scikit-image's skeletonize.
+
+    ``k`` is an ``(H, W)`` map of ``k`` that holds it at least at the junction pixels (None:
+    ``+inf``); it is read only when ``width_percent > 0``.
     """
-    if max_length == 0:
+    if max_length == 0 and width_percent == 0:
         return skeleton, 0
     pieces = (skeleton & ~junctions).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(pieces, connectivity=8)
@@ -216,12 +235,70 @@ def prune_spurs(skeleton: Mask, junctions: Mask, max_length: int) -> tuple[Mask,
     has_end[labels[ends & (pieces == 1)]] = True
     touches = np.zeros(count, np.bool_)
     touches[labels[beside_junction & (pieces == 1)]] = True
-    spur = (stats[:, cv2.CC_STAT_AREA] <= max_length) & has_end & touches
+    limit = [max_length] * count
+    if width_percent:
+        # K per piece: the largest k of the junction pixels 8-adjacent to it (-1: none).
+        widest = np.full(count, -1, np.int64)
+        padded_j = np.pad(junctions, 1)
+        padded_k = np.pad(np.zeros(skeleton.shape, np.int64) if k is None else k, 1)
+        ys, xs = np.nonzero(pieces)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                at = padded_j[ys + 1 + dy, xs + 1 + dx] == 1
+                np.maximum.at(
+                    widest, labels[ys[at], xs[at]], padded_k[ys[at] + 1 + dy, xs[at] + 1 + dx]
+                )
+        for label in np.flatnonzero(widest >= 0):
+            extra = widening(None if k is None else int(widest[label]), width_percent)
+            limit[label] = math.inf if extra is None else max_length + extra
+    spur = (stats[:, cv2.CC_STAT_AREA] <= np.array(limit, dtype=object)) & has_end & touches
+    spur = spur.astype(np.bool_)
     spur[0] = False
     if not spur.any():
         return skeleton, 0
     kept = skeleton.astype(bool) & ~spur[labels]
     return _skimage_skeletonize(kept).astype(np.uint8), int(spur.sum())
+
+
+def widening(k: int | None, percent: int) -> int | None:
+    """``percent`` % of the width ``2 sqrt(k)``, rounded down: ``isqrt(percent^2 k // 2500)``.
+
+    None (unbounded) for ``k = +inf`` (None), except that ``percent = 0`` is always 0.
+    """
+    if percent == 0:
+        return 0
+    return None if k is None else math.isqrt(percent * percent * k // 2500)
+
+
+def widened(k: NDArray[np.int64] | None, percent: int) -> NDArray[Any] | None:
+    """``K* = (100 + 2 percent)^2 k // 10000``, the squared radius grown by ``percent`` % of the
+    width, elementwise (None stays None; Python integers where int64 could overflow)."""
+    if k is None or percent == 0:
+        return k
+    factor = (100 + 2 * percent) ** 2
+    big = k.size and int(k.max()) * factor >= 2**62
+    return (k.astype(object) if big else k) * factor // 10000
+
+
+def width_boxes(junctions: Mask, box: int, k: NDArray[np.int64] | None, percent: int) -> Mask:
+    """Stage 6, width-adaptive: each junction pixel ``(y, x)`` marks rows
+    ``y - (box - 1 - box // 2) - e .. y + box // 2 + e`` and the same columns, clipped, with
+    ``e = widening(k(y, x), percent)``; an unbounded ``e`` marks the whole image.
+
+    ``k`` is an ``(H, W)`` map of ``k`` that holds it at least at the junction pixels (None:
+    ``+inf``).
+    """
+    out = np.zeros_like(junctions)
+    before, after = box - 1 - box // 2, box // 2
+    for y, x in zip(*np.nonzero(junctions), strict=True):
+        e = widening(None if k is None else int(k[y, x]), percent)
+        if e is None:
+            out[:] = 1
+            return out
+        out[
+            max(0, y - before - e) : y + after + e + 1, max(0, x - before - e) : x + after + e + 1
+        ] = 1
+    return out
 
 
 def squared_distance_to_background(
@@ -272,8 +349,9 @@ def clearance_conflicts(
 ) -> NDArray[np.bool_]:
     """Step 4: the segment pixels in conflict, ``(H, W)`` bool.
 
-    ``segments`` labels each segment pixel (0: none); ``k`` is an ``(H, W)`` map of ``k`` that
-    holds it at least at the segment pixels (None: ``+inf``). ``p`` conflicts when a pixel ``q``
+    ``segments`` labels each segment pixel (0: none); ``k`` is an ``(H, W)`` map of ``k`` (or
+    of ``K*``, :func:`widened`) that holds it at least at the segment pixels (None: ``+inf``).
+    ``p`` conflicts when a pixel ``q``
     of another segment has, with ``m = |p - q|^2 - D^2 - k(q)``, ``m <= 0`` or
     ``m^2 <= 4 D^2 k(q)``. Every pair is tested.
     """
@@ -286,9 +364,10 @@ def clearance_conflicts(
             out[ys, xs] = True
         return out
     rows, cols = segments.shape
-    # |m|, D^2 and k are below rows^2 + cols^2 + D^2; under 2^30, m^2 and 4 D^2 k fit in 64
-    # bits. Beyond that, Python's integers.
-    small = (rows**2 + cols**2 + clearance**2) < 2**30
+    # |m| is below d2 + D^2 + k and 4 D^2 k below (D^2 + k)^2; with rows^2 + cols^2 + D^2 + k
+    # under 2^30, m^2 and 4 D^2 k fit in 64 bits. Beyond that, Python's integers.
+    largest = int(k[ys, xs].max()) if ys.size else 0
+    small = (rows**2 + cols**2 + clearance**2 + largest) < 2**30
     dtype: Any = np.int64 if small else object
     qy, qx, qk = ys.astype(dtype), xs.astype(dtype), k[ys, xs].astype(dtype)
     dd = clearance * clearance
@@ -324,7 +403,7 @@ def inscribed_disks(shape: tuple[int, int], centres: Mask, k: NDArray[np.int64] 
 
 @dataclass(frozen=True)
 class Clearance:
-    """The layers and counts of medial clearance (``clearance-rule.md`` steps 1 to 6)."""
+    """The layers and counts of medial clearance (``docs/clearance.md`` steps 1 to 6)."""
 
     #: ``S_p``, the spur-pruned skeleton.
     pruned: Mask
@@ -338,6 +417,30 @@ class Clearance:
     conflicts: int
     #: Number of spurs pruned.
     spurs: int
+    #: ``k`` at every skeleton pixel (-1 elsewhere); None for ``+inf``.
+    k: NDArray[np.int64] | None
+
+
+def spur_pruning(
+    mask_clean: Mask,
+    skeleton: Mask,
+    junctions: Mask,
+    *,
+    junction_threshold: int,
+    spur_length: int,
+    spur_width: int = 0,
+) -> tuple[NDArray[np.int64] | None, Mask, Mask, int]:
+    """Steps 1 to 3 but the segments: ``k`` at the skeleton pixels (an ``(H, W)`` map, -1
+    elsewhere; None for ``+inf``), ``S_p``, ``J_p`` and the number of spurs pruned."""
+    # Every pixel that needs k (junctions, segments and B_clear) is a skeleton pixel.
+    at = np.nonzero(skeleton)
+    k_at = squared_distance_to_background(mask_clean, at)
+    k = None
+    if k_at is not None:
+        k = np.full(mask_clean.shape, -1, np.int64)
+        k[at] = k_at
+    pruned, spurs = prune_spurs(skeleton, junctions, spur_length, spur_width, k)
+    return k, pruned, junction_map(pruned, junction_threshold), spurs
 
 
 def medial_clearance(
@@ -348,20 +451,21 @@ def medial_clearance(
     junction_threshold: int,
     clearance: int,
     spur_length: int,
+    clearance_width: int = 0,
+    spur_width: int = 0,
 ) -> Clearance:
     """Stage 5 by medial clearance, on ``M_clean``, ``S`` and ``J`` (0/1 ``uint8`` images)."""
-    pruned, spurs = prune_spurs(skeleton, junctions, spur_length)
-    pruned_junctions = junction_map(pruned, junction_threshold)
+    k, pruned, pruned_junctions, spurs = spur_pruning(
+        mask_clean,
+        skeleton,
+        junctions,
+        junction_threshold=junction_threshold,
+        spur_length=spur_length,
+        spur_width=spur_width,
+    )
     segment_pixels = (pruned & ~pruned_junctions).astype(np.uint8)
     _, segments = cv2.connectedComponents(segment_pixels, connectivity=8)
-    # Every pixel that needs k (segments and B_clear) is a skeleton pixel.
-    at = np.nonzero(skeleton)
-    k_at = squared_distance_to_background(mask_clean, at)
-    k = None
-    if k_at is not None:
-        k = np.full(mask_clean.shape, -1, np.int64)
-        k[at] = k_at
-    conflicted = clearance_conflicts(segments, k, clearance)
+    conflicted = clearance_conflicts(segments, widened(k, clearance_width), clearance)
     buffer = (skeleton & ~pruned) | pruned_junctions | conflicted.astype(np.uint8)
     return Clearance(
         pruned=pruned,
@@ -370,6 +474,7 @@ def medial_clearance(
         disks=inscribed_disks(mask_clean.shape, buffer, k),
         conflicts=int(conflicted.sum()),
         spurs=spurs,
+        k=k,
     )
 
 

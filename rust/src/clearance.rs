@@ -17,17 +17,36 @@
 //! 5. the buffer is the pruned pixels, the pruned skeleton's junctions and the conflicted
 //!    pixels; the mask loses the inscribed disk of every buffer pixel ([`inscribed_disks`]).
 //!
+//! The width-adaptive options (`docs/clearance.md`, "Width-adaptive buffers") scale the spur
+//! limit, the other branch's radius in the conflict test and the junction boxes
+//! ([`width_boxes`]) with the local branch width `2 sqrt(k)`, in exact integers ([`widened`]).
+//!
 //! Every step is a pure function of its input, so the result does not depend on the thread count.
 //!
 //! References: A. Meijster, J. B. T. M. Roerdink and W. H. Hesselink, "A general algorithm for
 //! computing distance transforms in linear time", Mathematical Morphology and its Applications to
 //! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
 
-use crate::image::{for_each_run, neighbourhood, BinaryImage};
+use crate::image::{for_each_run, neighbourhood, neighbours, BinaryImage};
 use crate::label::{label8_excluding, Components, Run};
 use crate::parallel;
 use crate::thinning::{rethin, Method};
 use crate::topology::junctions_after_removal;
+
+/// The parameters of medial clearance (`docs/clearance.md`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Rule {
+    /// Stage 4's junction threshold `t`.
+    pub threshold: u32,
+    /// `D`, the free distance.
+    pub clearance: u32,
+    /// `L`, the fixed part of the spur limit.
+    pub spur_length: u32,
+    /// `c`: the other branch's radius grows by `c` % of its width in the conflict test.
+    pub clearance_width: u32,
+    /// `s`: the spur limit grows by `s` % of the width at the spur's junction.
+    pub spur_width: u32,
+}
 
 /// What the medial-clearance stage hands to stages 6 to 9.
 pub(crate) struct Clearance {
@@ -39,26 +58,33 @@ pub(crate) struct Clearance {
     pub conflicts: u64,
     /// Number of spur pieces pruned.
     pub pruned_spurs: u64,
+    /// The vertical distances of `M_clean`, from which `k` of any pixel follows (for the
+    /// width-adaptive junction boxes).
+    pub distances: ColumnDistances,
 }
 
 /// The medial-clearance stage on `mask` (`M_clean`), its `skeleton` (`S`) and the skeleton's
-/// `junction` pixels (`J`, stage 4 with `threshold`); also returns the union of the inscribed
-/// disks of the `B_clear` pixels (the `overlap_buffer` layer).
+/// `junction` pixels (`J`, stage 4 with `rule.threshold`); also returns the union of the
+/// inscribed disks of the `B_clear` pixels (the `overlap_buffer` layer).
 pub(crate) fn medial_clearance(
     mask: &BinaryImage,
     skeleton: &BinaryImage,
     junction: &BinaryImage,
-    threshold: u32,
-    clearance: u32,
-    spur_length: u32,
+    rule: &Rule,
 ) -> (Clearance, BinaryImage) {
+    let threshold = rule.threshold;
     // The steps run one after the other, each parallel inside: run side by side, the distances
     // and the segmentation slowed each other more than they overlapped (3.3 against 2.5 ms at
     // 10 % foreground on the project's 2-core machine), and with one thread each they gained
     // nothing.
     let distances = ColumnDistances::new(mask);
     let pieces = label8_excluding(skeleton, junction);
-    let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, &pieces, spur_length);
+    let limit = SpurLimit {
+        length: rule.spur_length,
+        width: rule.spur_width,
+        distances: &distances,
+    };
+    let (pruned, pruned_spurs) = prune_spurs(skeleton, junction, &pieces, &limit);
     // Without spurs S_p = S and J_p = J, so the segments are the pieces.
     let (pruned_junctions, segments) = match &pruned {
         Some(pruned) => {
@@ -84,7 +110,7 @@ pub(crate) fn medial_clearance(
     }
     let radii = chunked_map(&points, |p| distances.squared(p.y as usize, p.x as usize));
     for (p, &k) in points.iter_mut().zip(&radii) {
-        p.reach = reach(clearance, k);
+        p.reach = reach(rule.clearance, widened(k, rule.clearance_width));
     }
     let conflicted = conflicts(&points, mask.rows, mask.cols);
 
@@ -129,6 +155,7 @@ pub(crate) fn medial_clearance(
         buffer,
         conflicts: conflict_count,
         pruned_spurs,
+        distances,
     };
     (clearance, disks)
 }
@@ -154,37 +181,69 @@ pub(crate) struct Pruned {
     pub removed: Vec<u32>,
 }
 
+/// The spur limit of step 1: a piece is short enough with at most `length` pixels plus
+/// `width` % of the branch width at the junction pixels it touches.
+pub(crate) struct SpurLimit<'a> {
+    pub length: u32,
+    pub width: u32,
+    /// The vertical distances of `M_clean` (for `k` at the junction pixels).
+    pub distances: &'a ColumnDistances,
+}
+
 /// `S_p` (None when no spur was found, meaning `S_p = S`) and the number of spurs pruned.
 ///
-/// A spur is a component of `S and not J` (the `pieces`) with at most `max_len` pixels, holding
-/// an end point (a skeleton pixel with exactly one skeleton neighbour) and 8-adjacent to a
-/// junction pixel.
+/// A spur is a component of `S and not J` (the `pieces`) holding an end point (a skeleton pixel
+/// with exactly one skeleton neighbour), 8-adjacent to a junction pixel, and of at most
+/// `limit.length + widening(K, limit.width)` pixels, where `K` is the largest `k` of the junction
+/// pixels it is adjacent to ([`widening`]).
 pub(crate) fn prune_spurs(
     skeleton: &BinaryImage,
     junction: &BinaryImage,
     pieces: &Components,
-    max_len: u32,
+    limit: &SpurLimit<'_>,
 ) -> (Option<Pruned>, u64) {
-    if max_len == 0 {
+    if limit.length == 0 && limit.width == 0 {
         return (None, 0);
     }
-    let short = |label: usize| pieces.sizes[label] <= u64::from(max_len);
+    let max_len = u64::from(limit.length);
+    // Without widening, only pieces of at most `length` pixels can be spurs: the others are
+    // skipped unread.
+    let candidate = |label: usize| limit.width > 0 || pieces.sizes[label] <= max_len;
     let (mut has_end, mut touches_junction) =
         (vec![false; pieces.count()], vec![false; pieces.count()]);
+    // K of each piece: the largest k of the junction pixels it touches (None: +inf).
+    let mut widest = vec![Some(0u64); pieces.count()];
     let stride = skeleton.stride;
     let pixels =
         |run: Run| (run.start..run.end).map(move |x| skeleton.index(run.row as usize, x as usize));
     for (run, &label) in pieces.runs.iter().zip(&pieces.labels) {
         let label = label as usize;
-        if !short(label) {
+        if !candidate(label) {
             continue;
         }
         for p in pixels(*run) {
             has_end[label] |= neighbourhood(&skeleton.data, p, stride).count_ones() == 1;
-            touches_junction[label] |= neighbourhood(&junction.data, p, stride) != 0;
+            let near = neighbourhood(&junction.data, p, stride);
+            touches_junction[label] |= near != 0;
+            if limit.width > 0 && near != 0 {
+                for q in neighbours(p, stride)
+                    .into_iter()
+                    .filter(|&q| junction.data[q] != 0)
+                {
+                    let (y, x) = (q / stride - 1, q % stride - 1);
+                    let k = limit.distances.squared(y, x);
+                    widest[label] = widest[label].zip(k).map(|(a, b)| a.max(b));
+                }
+            }
         }
     }
-    let spur = |label: usize| short(label) && has_end[label] && touches_junction[label];
+    let short = |label: usize| match widening(widest[label], limit.width) {
+        Some(extra) => pieces.sizes[label] <= max_len.saturating_add(extra),
+        None => true,
+    };
+    let spur = |label: usize| {
+        candidate(label) && has_end[label] && touches_junction[label] && short(label)
+    };
     let count = (0..pieces.count()).filter(|&l| spur(l)).count() as u64;
     if count == 0 {
         return (None, 0);
@@ -402,6 +461,67 @@ pub(crate) fn reach(clearance: u32, k: Option<u64>) -> u64 {
     // 4 D^2 k < 2^34 * 2^62: no overflow in 128 bits; the root is below 2^48.
     let root = isqrt(4 * u128::from(dd) * u128::from(k));
     dd.saturating_add(k).saturating_add(root)
+}
+
+/// `K*`, the squared radius `k` of a pixel widened by `percent` % of its width `2 sqrt(k)`:
+/// `floor((100 + 2 percent)^2 k / 10000)`, so that `sqrt(K*)` is `(1 + 2 percent / 100) sqrt(k)`
+/// rounded down to the next root of an integer. `percent = 0` is `k` itself; None (`+inf`)
+/// stays None; beyond `u64::MAX` it saturates, where every squared distance is within reach.
+pub(crate) fn widened(k: Option<u64>, percent: u32) -> Option<u64> {
+    if percent == 0 {
+        return k;
+    }
+    let factor = u128::from(100 + 2 * percent).pow(2);
+    k.map(|k| u64::try_from(factor * u128::from(k) / 10_000).unwrap_or(u64::MAX))
+}
+
+/// `floor(percent / 100 * 2 sqrt(K))`, `percent` % of the width of a pixel whose squared radius
+/// is `K`, as `isqrt(floor(percent^2 K / 2500))`; None (unbounded) for `K = +inf`, except that
+/// `percent = 0` is always 0.
+pub(crate) fn widening(k: Option<u64>, percent: u32) -> Option<u64> {
+    if percent == 0 {
+        return Some(0);
+    }
+    k.map(|k| isqrt(u128::from(percent).pow(2) * u128::from(k) / 2500))
+}
+
+/// Stage 6 with width-adaptive boxes: each pixel `(y, x)` of `junction` marks rows
+/// `y - (b - 1 - b/2) - e ..= y + b/2 + e` and the same offsets in columns (clipped), where
+/// `b = junction_box` and `e = widening(k(y, x), percent)`; an unbounded `e` marks the image.
+/// With `e = 0` everywhere this is [`crate::morphology::dilate_box`].
+pub(crate) fn width_boxes(
+    junction: &BinaryImage,
+    distances: &ColumnDistances,
+    junction_box: u32,
+    percent: u32,
+) -> BinaryImage {
+    let mut out = junction.zeros_like();
+    let b = junction_box as u64;
+    let (before, after) = (b - 1 - b / 2, b / 2);
+    let (rows, cols) = (junction.rows as u64, junction.cols as u64);
+    for y in 0..junction.rows {
+        let mut xs = Vec::new();
+        for_each_run(junction.row(y), |start, end| xs.extend(start..end));
+        for x in xs {
+            let Some(e) = widening(distances.squared(y, x), percent) else {
+                for r in 0..junction.rows {
+                    out.row_mut(r).fill(1);
+                }
+                return out;
+            };
+            let (y, x) = (y as u64, x as u64);
+            let span = |at: u64, size: u64| {
+                let lo = at.saturating_sub(before.saturating_add(e));
+                let hi = at.saturating_add(after).saturating_add(e).min(size - 1);
+                (lo as usize, hi as usize)
+            };
+            let ((y0, y1), (x0, x1)) = (span(y, rows), span(x, cols));
+            for r in y0..=y1 {
+                out.row_mut(r)[x0..=x1].fill(1);
+            }
+        }
+    }
+    out
 }
 
 /// A segment pixel: position, segment label and [`reach`] of its radius.
@@ -938,11 +1058,28 @@ mod tests {
         junction: &BinaryImage,
         max_len: u32,
     ) -> (Option<Pruned>, u64) {
+        prune_in(skeleton, skeleton, junction, max_len, 0)
+    }
+
+    /// [`prune_spurs`] with `k` from `mask`, checking that `removed` is `S and not S_p`.
+    fn prune_in(
+        mask: &BinaryImage,
+        skeleton: &BinaryImage,
+        junction: &BinaryImage,
+        length: u32,
+        width: u32,
+    ) -> (Option<Pruned>, u64) {
+        let distances = ColumnDistances::new(mask);
+        let limit = SpurLimit {
+            length,
+            width,
+            distances: &distances,
+        };
         let (pruned, count) = prune_spurs(
             skeleton,
             junction,
             &label8_excluding(skeleton, junction),
-            max_len,
+            &limit,
         );
         if let Some(p) = &pruned {
             let mut removed = p.removed.clone();
@@ -988,6 +1125,96 @@ mod tests {
         assert_eq!(prune(&skeleton, &no_junction, 50).1, 0);
         let ring = parse(".###.\n#...#\n#...#\n.###.");
         assert_eq!(prune(&ring, &junctions(&ring, 13), 50).1, 0);
+    }
+
+    #[test]
+    fn the_spur_limit_grows_with_the_width_at_the_junction() {
+        let skeleton = parse(
+            "
+            .............
+            .....#.......
+            .....#.......
+            #############
+            .............",
+        );
+        let junction = junctions(&skeleton, 13);
+        // The spur is the one pixel (1, 5); its junction (2, 5) is 2 px above the background
+        // row, k = 4 and width 4: 25 % of it is 1 px, 24 % rounds down to 0.
+        let mask = parse(&("#############\n".repeat(4) + "............."));
+        assert_eq!(prune_in(&mask, &skeleton, &junction, 0, 25).1, 1);
+        assert_eq!(prune_in(&mask, &skeleton, &junction, 0, 24).1, 0);
+        // The line's ends (4 and 6 px) touch junctions with k = 1: 100 % adds 2 px only.
+        assert_eq!(prune_in(&mask, &skeleton, &junction, 0, 100).1, 1);
+        assert_eq!(prune_in(&mask, &skeleton, &junction, 2, 100).1, 2);
+        // No background: k = +inf, every end piece at a junction is a spur.
+        let full = parse(&"#############\n".repeat(5));
+        assert_eq!(prune_in(&full, &skeleton, &junction, 0, 1).1, 3);
+        assert_eq!(prune_in(&full, &skeleton, &junction, 0, 0).1, 0);
+    }
+
+    #[test]
+    fn widened_radii_and_widths_round_down_exactly() {
+        for percent in [0u32, 1, 7, 25, 50, 99, 100, 333, 1000] {
+            let factor = u128::from(100 + 2 * percent).pow(2);
+            for k in (0u64..3000).chain([1 << 40, (1 << 62) + 7]) {
+                let wide = u128::from(widened(Some(k), percent).unwrap());
+                // K* = floor(factor k / 10000), or saturated.
+                if wide < u128::from(u64::MAX) {
+                    assert!(wide * 10_000 <= factor * u128::from(k));
+                    assert!(factor * u128::from(k) < (wide + 1) * 10_000);
+                } else {
+                    assert!(factor * u128::from(k) / 10_000 >= wide);
+                }
+                // e = floor(percent sqrt(k) / 50): (50 e)^2 <= percent^2 k < (50 (e + 1))^2.
+                let e = u128::from(widening(Some(k), percent).unwrap());
+                let target = u128::from(percent).pow(2) * u128::from(k);
+                assert!((50 * e).pow(2) <= target && target < (50 * (e + 1)).pow(2));
+            }
+            assert_eq!(widened(None, percent), None);
+        }
+        assert_eq!(widened(Some(u64::MAX), 1000), Some(u64::MAX));
+        assert_eq!(widening(None, 0), Some(0));
+        assert_eq!(widening(None, 1), None);
+        // 100 % of the width 2 sqrt(9) = 6.
+        assert_eq!(widening(Some(9), 100), Some(6));
+    }
+
+    #[test]
+    fn width_boxes_are_the_fixed_boxes_grown_by_the_width() {
+        let mut next = test_rng(11);
+        for _ in 0..30 {
+            let (rows, cols) = (1 + next(40) as usize, 1 + next(40) as usize);
+            let mask = random_mask(rows, cols, next(1000), 900);
+            let junction = random_mask(rows, cols, next(1000), 30).and_not(&mask.zeros_like());
+            let distances = ColumnDistances::new(&mask);
+            let b = 1 + next(12) as u32;
+            // Without widening: the fixed box of stage 6.
+            assert_eq!(
+                render(&width_boxes(&junction, &distances, b, 0)),
+                render(&crate::morphology::dilate_box(&junction, b))
+            );
+            let percent = next(200) as u32;
+            let boxes = width_boxes(&junction, &distances, b, percent);
+            let b = b as i64;
+            for y in 0..rows {
+                for x in 0..cols {
+                    let inside = (0..rows).any(|jy| {
+                        (0..cols).any(|jx| {
+                            if junction.data[junction.index(jy, jx)] == 0 {
+                                return false;
+                            }
+                            let Some(e) = widening(distances.squared(jy, jx), percent) else {
+                                return true;
+                            };
+                            let e = e as i64;
+                            let reach = |d: i64| -(b - 1 - b / 2) - e <= d && d <= b / 2 + e;
+                            reach(y as i64 - jy as i64) && reach(x as i64 - jx as i64)
+                        })
+                    });
+                    assert_eq!(boxes.data[boxes.index(y, x)] != 0, inside, "({y}, {x})");
+                }
+            }
+        }
     }
 
     #[test]
@@ -1056,14 +1283,36 @@ mod tests {
             let mut skeleton = mask.clone();
             thin_in_place(&mut skeleton, Method::Zhang, None);
             let junction = junctions(&skeleton, 13);
-            let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 10, 20);
+            let rule = |clearance| Rule {
+                threshold: 13,
+                clearance,
+                spur_length: 20,
+                clearance_width: 0,
+                spur_width: 0,
+            };
+            let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, &rule(10));
             assert_eq!(near.conflicts, skeleton.count());
             assert_eq!(near_disks.count(), mask.count_and(&near_disks));
-            let (far, far_disks) = medial_clearance(&mask, &skeleton, &junction, 13, 3, 20);
+            let (far, far_disks) = medial_clearance(&mask, &skeleton, &junction, &rule(3));
             assert_eq!(far.conflicts, 0);
             assert_eq!(far_disks.count(), 0);
+            // The bars' centre lines are 10 apart and their radius is 3 (k = 9): at D = 3 the
+            // centre lines conflict once the radius reaches 7, K* = floor(234^2 * 9 / 10000) = 49
+            // at c = 67; c = 66 gives K* = 48 (reach 9 + 48 + isqrt(4 * 9 * 48) = 98 < 100).
+            let widened = |c| Rule {
+                clearance_width: c,
+                ..rule(3)
+            };
+            let centre_conflicts = |c| {
+                let (out, _) = medial_clearance(&mask, &skeleton, &junction, &widened(c));
+                let row = |y: usize| skeleton.row(y).iter().filter(|&&v| v != 0).count() as u64;
+                (out.conflicts, row(7) + row(17))
+            };
+            let (wide, centre) = centre_conflicts(67);
+            assert!(wide >= centre && centre > 60);
+            assert!(centre_conflicts(66).0 < centre);
             let threaded = parallel::run(4, || {
-                medial_clearance(&mask, &skeleton, &junction, 13, 10, 20).1
+                medial_clearance(&mask, &skeleton, &junction, &rule(10)).1
             });
             assert_eq!(render(&threaded), render(&near_disks));
         });

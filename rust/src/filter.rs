@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::medial_clearance;
+use crate::clearance::{medial_clearance, width_boxes, Rule};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{
@@ -39,6 +39,14 @@ pub struct FilterParams {
     pub clearance_spur_length: u32,
     /// Stage 6: junctions of the skeleton (the paper) or of the pruned skeleton.
     pub junction_source: JunctionSource,
+    /// Medial clearance: the other branch's radius grows by this % of its width, 0..=1000.
+    pub clearance_width_percent: u32,
+    /// Medial clearance: each junction box grows on every side by this % of the branch width at
+    /// its junction pixel, 0..=1000.
+    pub junction_width_percent: u32,
+    /// Medial clearance: the spur limit grows by this % of the branch width at the spur's
+    /// junction, 0..=1000.
+    pub spur_width_percent: u32,
 }
 
 impl Default for FilterParams {
@@ -67,6 +75,9 @@ impl FilterParams {
             clearance: 30,
             clearance_spur_length: 20,
             junction_source: JunctionSource::Skeleton,
+            clearance_width_percent: 0,
+            junction_width_percent: 0,
+            spur_width_percent: 0,
         }
     }
 }
@@ -112,7 +123,7 @@ impl FilterParams {
     /// Checks every value against the range the specification allows.
     pub fn validate(&self) -> Result<()> {
         const MAX: u32 = i32::MAX as u32;
-        let checks: [(&'static str, u32, u32, u32, &'static str); 8] = [
+        let checks: [(&'static str, u32, u32, u32, &'static str); 11] = [
             (
                 "min_area",
                 self.min_area,
@@ -168,6 +179,27 @@ impl FilterParams {
                 0,
                 MAX,
                 "an integer in 0..=2147483647",
+            ),
+            (
+                "clearance_width_percent",
+                self.clearance_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
+            ),
+            (
+                "junction_width_percent",
+                self.junction_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
+            ),
+            (
+                "spur_width_percent",
+                self.spur_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
             ),
         ];
         for (name, value, lo, hi, allowed) in checks {
@@ -374,14 +406,14 @@ pub fn filter_mask_layers(
     let (overlap_buffer, clearance) = match params.overlap_rule {
         OverlapRule::Columns => (fill_columns(&mask_clean, &columns), None),
         OverlapRule::Clearance => {
-            let (c, disks) = medial_clearance(
-                &mask_clean,
-                &skeleton,
-                &junction,
-                params.junction_threshold,
-                params.clearance,
-                params.clearance_spur_length,
-            );
+            let rule = Rule {
+                threshold: params.junction_threshold,
+                clearance: params.clearance,
+                spur_length: params.clearance_spur_length,
+                clearance_width: params.clearance_width_percent,
+                spur_width: params.spur_width_percent,
+            };
+            let (c, disks) = medial_clearance(&mask_clean, &skeleton, &junction, &rule);
             (disks, Some(c))
         }
     };
@@ -390,7 +422,15 @@ pub fn filter_mask_layers(
         (Some(c), JunctionSource::Pruned) => c.junctions.as_ref().unwrap_or(&junction),
         _ => &junction,
     };
-    let junction_buffer = dilate_box(boxed, params.junction_box);
+    let junction_buffer = match &clearance {
+        Some(c) if params.junction_width_percent > 0 => width_boxes(
+            boxed,
+            &c.distances,
+            params.junction_box,
+            params.junction_width_percent,
+        ),
+        _ => dilate_box(boxed, params.junction_box),
+    };
 
     let mask_unsafe = overlap_buffer.or(&junction_buffer);
     let clearance_unsafe = clearance.as_ref().map(|c| {
@@ -498,6 +538,9 @@ mod tests {
         clearance: 30,
         clearance_spur_length: 20,
         junction_source: JunctionSource::Skeleton,
+        clearance_width_percent: 0,
+        junction_width_percent: 0,
+        spur_width_percent: 0,
     };
 
     #[test]
@@ -636,6 +679,18 @@ mod tests {
             },
             FilterParams {
                 clearance_spur_length: u32::MAX,
+                ..Default::default()
+            },
+            FilterParams {
+                clearance_width_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_width_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                spur_width_percent: 1001,
                 ..Default::default()
             },
             FilterParams {

@@ -147,7 +147,8 @@ fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArra
 #[pyo3(signature = (
     mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
     min_spur_area, *, overlap_rule = "clearance", clearance = 30, clearance_spur_length = 20,
-    junction_source = "pruned", layers = None, threads = None
+    junction_source = "pruned", clearance_width_percent = 0, junction_width_percent = 0,
+    spur_width_percent = 0, layers = None, threads = None
 ))]
 #[allow(clippy::too_many_arguments)]
 fn filter_mask<'py>(
@@ -163,6 +164,9 @@ fn filter_mask<'py>(
     clearance: u32,
     clearance_spur_length: u32,
     junction_source: &str,
+    clearance_width_percent: u32,
+    junction_width_percent: u32,
+    spur_width_percent: u32,
     layers: Option<Vec<String>>,
     threads: Option<usize>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
@@ -187,6 +191,9 @@ fn filter_mask<'py>(
             JunctionSource::NAMED,
             JunctionSource::named,
         )?,
+        clearance_width_percent,
+        junction_width_percent,
+        spur_width_percent,
     };
     let wanted = match layers {
         None => Layers::ALL,
