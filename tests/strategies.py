@@ -113,8 +113,9 @@ def clearance_params(draw: st.DrawFn) -> dict[str, int | str]:
 @st.composite
 def thick_and_thin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
     """A uint8 0/1 mask of thick limbs (12 to 36 px) with thin twigs (3 to 6 px) forking off
-    them, the boundary often made ragged the way a network's is: smoothed noise added to a
-    blurred copy and thresholded again near the edge, which grows spurs on the skeleton."""
+    them and small holes in them, the boundary often made ragged the way a network's is:
+    smoothed noise added to a blurred copy and thresholded again near the edge, which grows
+    spurs on the skeleton."""
     h, w = draw(st.integers(40, max_side)), draw(st.integers(40, max_side))
     canvas = np.zeros((h, w), np.uint8)
     px, py = st.integers(-w // 6, w + w // 6), st.integers(-h // 6, h + h // 6)
@@ -127,6 +128,10 @@ def thick_and_thin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarra
         start = draw(st.sampled_from(tips))
         twig = [start, (draw(px), draw(py))]
         cv2.polylines(canvas, [np.array(twig, np.int32)], False, 1, draw(st.integers(3, 6)))
+    ys, xs = np.nonzero(canvas)
+    for _ in range(draw(st.integers(0, 3)) if ys.size else 0):  # holes, as networks leave
+        at = draw(st.integers(0, ys.size - 1))
+        cv2.circle(canvas, (int(xs[at]), int(ys[at])), draw(st.integers(1, 4)), 0, -1)
     if draw(st.integers(0, 3)):
         rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
         noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 1.5)
@@ -140,10 +145,17 @@ def thick_and_thin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarra
     return canvas
 
 
+def hole_areas() -> st.SearchStrategy[int]:
+    """``max_hole_area``: often 0, mostly small, sometimes more than any hole."""
+    return st.one_of(st.just(0), st.integers(1, 40), st.integers(0, 400), st.just(10**6))
+
+
 @st.composite
 def width_params(draw: st.DrawFn) -> dict[str, int | str]:
-    """:func:`clearance_params` with the width-adaptive percentages, each often 0."""
+    """:func:`clearance_params` with the width-adaptive percentages and hole filling, each often
+    0."""
     params: dict[str, int | str] = dict(draw(clearance_params()))
+    params["max_hole_area"] = draw(hole_areas())
     for name in ("clearance_width_percent", "junction_width_percent", "spur_width_percent"):
         params[name] = draw(
             st.one_of(st.just(0), st.integers(1, 60), st.integers(0, 300), st.just(1000))

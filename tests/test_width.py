@@ -1,4 +1,5 @@
-"""Width-adaptive buffers of medial clearance (``docs/clearance.md``, "Width-adaptive buffers").
+"""Width-adaptive buffers of medial clearance (``docs/clearance.md``, "Width-adaptive buffers")
+and stage 2's hole filling (``docs/filter.md``).
 
 The Rust core equals ``branchfilter.reference`` bit for bit at 1, 2 and 4 threads with drawn
 percentages on thick-and-thin, ragged masks, and the drawn cases must often change the result;
@@ -19,7 +20,14 @@ import branchfilter
 from branchfilter import FilterParams, _core, reference
 from branchfilter.cli import main
 
-from strategies import branch_masks, thick_and_thin_masks, width_params
+from strategies import (
+    branch_masks,
+    filter_params,
+    hole_areas,
+    masks,
+    thick_and_thin_masks,
+    width_params,
+)
 from test_parity import assert_coverage, assert_same_result, record_coverage
 
 WIDTHS = ("clearance_width_percent", "junction_width_percent", "spur_width_percent")
@@ -29,6 +37,7 @@ COVERAGE = {
     "more spurs pruned": 0.04,
     "more conflicts": 0.04,
     "larger junction boxes": 0.04,
+    "holes filled": 0.04,
 }
 
 
@@ -44,7 +53,8 @@ def test_width_rule_matches_reference_at_every_thread_count_with_coverage() -> N
     def check(mask: np.ndarray, params: dict[str, int | str], threads: int) -> None:
         fast = branchfilter.filter_mask(mask, threads=threads, **params)
         assert_same_result(fast, reference.filter_mask(mask, **params))
-        fixed = branchfilter.filter_mask(mask, **{**params, **dict.fromkeys(WIDTHS, 0)})
+        off = dict.fromkeys((*WIDTHS, "max_hole_area"), 0)
+        fixed = branchfilter.filter_mask(mask, **{**params, **off})
         record_coverage(
             seen,
             {
@@ -54,6 +64,7 @@ def test_width_rule_matches_reference_at_every_thread_count_with_coverage() -> N
                 "larger junction boxes": bool(
                     (fast.junction_buffer & ~fixed.junction_buffer).any()
                 ),
+                "holes filled": bool((fast.mask_clean & ~fixed.mask_clean).any()),
             },
         )
 
@@ -87,6 +98,36 @@ def test_the_percentages_have_no_effect_with_the_columns_rule(
         branchfilter.filter_mask(mask, preset="paper", **dict(zip(WIDTHS, percents, strict=True))),
         paper,
     )
+
+
+@settings(max_examples=80)
+@given(mask=masks(), params=filter_params(), holes=hole_areas(), threads=st.sampled_from([1, 2]))
+def test_holes_are_filled_the_same_under_the_paper_rule(
+    mask: np.ndarray, params: dict[str, int | str], holes: int, threads: int
+) -> None:
+    fast = branchfilter.filter_mask(mask, threads=threads, max_hole_area=holes, **params)
+    assert_same_result(fast, reference.filter_mask(mask, max_hole_area=holes, **params))
+    # Filling only adds pixels, never any on the image's edge that the opening removed.
+    plain = branchfilter.filter_mask(mask, **params)
+    assert not (plain.mask_clean & ~fast.mask_clean).any()
+    edge = np.ones(mask.shape, bool)
+    edge[1:-1, 1:-1] = False
+    assert np.array_equal(plain.mask_clean & edge, fast.mask_clean & edge)
+
+
+def test_a_hole_is_filled_and_its_loop_junctions_are_gone() -> None:
+    # A 15 px bar with a 3 x 3 hole: the skeleton loops round the hole, with two junctions.
+    mask = np.zeros((40, 200), np.uint8)
+    mask[12:27, 10:190] = 1
+    mask[18:21, 99:102] = 0
+    base = {"overlap_rule": "clearance", "junction_source": "pruned", "clearance_spur_length": 0}
+    holed = branchfilter.filter_mask(mask, **base)
+    filled = branchfilter.filter_mask(mask, max_hole_area=9, **base)
+    for r, holes in ((holed, 0), (filled, 9)):
+        assert_same_result(r, reference.filter_mask(mask, max_hole_area=holes, **base))
+    assert holed.stats["junction_count"] >= 2 and filled.stats["junction_count"] == 0
+    assert branchfilter.filter_mask(mask, max_hole_area=8, **base).stats["junction_count"] >= 2
+    assert filled.stats["safe_ratio"] == 1.0 and holed.stats["safe_ratio"] < 0.8
 
 
 def thick_bar_with_bump(bump: int) -> np.ndarray:
@@ -144,10 +185,11 @@ def test_widening_rounds_down_exactly() -> None:
     assert huge is not None and int(huge[0]) == 441 * 2**61
 
 
-@pytest.mark.parametrize("name", WIDTHS)
+@pytest.mark.parametrize("name", (*WIDTHS, "max_hole_area"))
 def test_the_percentages_are_checked_on_both_sides(name: str) -> None:
+    too_big = 2**31 if name == "max_hole_area" else 1001
     with pytest.raises(ValueError, match=name):
-        FilterParams(**{name: 1001})
+        FilterParams(**{name: too_big})
     with pytest.raises(ValueError, match=name):
         FilterParams(**{name: -1})
     with pytest.raises(TypeError, match=name):
@@ -155,8 +197,11 @@ def test_the_percentages_are_checked_on_both_sides(name: str) -> None:
     with pytest.raises(TypeError, match=name):
         FilterParams(**{name: 1.5})
     args = (np.zeros((8, 8), np.uint8), 150, 13, 2, 30, 30, 20)
-    with pytest.raises(ValueError, match=name):
-        _core.filter_mask(*args, **{name: 1001})
+    with pytest.raises((ValueError, OverflowError)):
+        _core.filter_mask(*args, **{name: too_big})
+    if name != "max_hole_area":
+        with pytest.raises(ValueError, match=name):
+            _core.filter_mask(*args, **{name: 1001})
     assert FilterParams(**{name: 1000}).as_dict()[name] == 1000
     assert branchfilter.PRESETS["paper"][name] == 0
 

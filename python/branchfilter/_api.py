@@ -42,7 +42,8 @@ def filter_mask(
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.
     **params : int or str
-        Any of :class:`FilterParams`' fields (``min_area``, ``junction_threshold``,
+        Any of :class:`FilterParams`' fields (``min_area``, ``max_hole_area``,
+        ``junction_threshold``,
         ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``,
         ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``,
         ``clearance_width_percent``, ``junction_width_percent``, ``spur_width_percent``).
@@ -137,6 +138,7 @@ class Filter:
             clearance=p.clearance,
             clearance_spur_length=p.clearance_spur_length,
             junction_source=p.junction_source,
+            max_hole_area=p.max_hole_area,
             clearance_width_percent=p.clearance_width_percent,
             junction_width_percent=p.junction_width_percent,
             spur_width_percent=p.spur_width_percent,

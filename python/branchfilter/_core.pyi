@@ -43,6 +43,7 @@ def filter_mask(
     clearance: int = 30,
     clearance_spur_length: int = 20,
     junction_source: str = "pruned",
+    max_hole_area: int = 0,
     clearance_width_percent: int = 0,
     junction_width_percent: int = 0,
     spur_width_percent: int = 0,

@@ -15,6 +15,7 @@ from .errors import BranchfilterTypeError, BranchfilterValueError
 #: ``docs/clearance.md``).
 PARAM_RANGES: dict[str, tuple[int, int]] = {
     "min_area": (0, INT31_MAX),
+    "max_hole_area": (0, INT31_MAX),
     "junction_threshold": (9, 18),
     "overlap_min_runs": (1, INT31_MAX),
     "overlap_radius": (0, INT31_MAX),
@@ -39,6 +40,7 @@ PRESETS: dict[str, dict[str, int | str]] = {
     "default": {},
     "paper": {
         "min_area": 150,
+        "max_hole_area": 0,
         "junction_threshold": 13,
         "overlap_min_runs": 2,
         "overlap_radius": 30,
@@ -103,6 +105,10 @@ class FilterParams:
     ----------
     min_area : int, default 150
         Stage 2: 8-connected components with at most this many pixels are removed.
+    max_hole_area : int, default 0
+        Stage 2: holes (8-connected components of the background that do not reach the image's
+        edge) of at most this many pixels are filled (0: none). A hole becomes a loop of the
+        skeleton, and so two false junctions.
     junction_threshold : int, default 13
         Stage 4: response of ``[[1,1,1],[1,10,1],[1,1,1]]`` that marks a junction, 9..18
         (13: a skeleton pixel with at least three skeleton neighbours).
@@ -149,6 +155,7 @@ class FilterParams:
     """
 
     min_area: int = 150
+    max_hole_area: int = 0
     junction_threshold: int = 13
     overlap_min_runs: int = 2
     overlap_radius: int = 30

@@ -73,6 +73,7 @@ SUMMARY_STATS = (
 #: Help of each filter option: the meanings of FilterParams' docstring, in command-line words.
 PARAM_HELP = {
     "min_area": "stage 2: after the opening, remove 8-connected components of at most N pixels",
+    "max_hole_area": "stage 2: then fill holes in the mask of at most N pixels (0: none)",
     "junction_threshold": (
         "stage 4: a skeleton pixel is a junction when 10 + its number of skeleton neighbours "
         "reaches N, 9..18 (13: at least three neighbours)"

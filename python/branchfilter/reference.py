@@ -37,6 +37,7 @@ __all__ = [
     "Clearance",
     "clearance_conflicts",
     "column_runs",
+    "fill_small_holes",
     "filter_mask",
     "inscribed_disks",
     "junction_buffer",
@@ -76,6 +77,18 @@ def remove_small_components(mask: Mask, max_area: int) -> Mask:
     keep = stats[:, cv2.CC_STAT_AREA] > max_area
     keep[0] = False
     return keep[labels].astype(np.uint8)
+
+
+def fill_small_holes(mask: Mask, max_area: int) -> Mask:
+    """Stage 2: fill the 8-connected background components of at most ``max_area`` pixels that
+    have no pixel on the image's edge."""
+    if max_area == 0:
+        return mask
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(1 - mask, connectivity=8)
+    fill = stats[:, cv2.CC_STAT_AREA] <= max_area
+    fill[np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])] = False
+    fill[0] = False  # the foreground
+    return (mask | fill[labels]).astype(np.uint8)
 
 
 def junction_response(skeleton: Mask) -> Mask:
@@ -129,7 +142,9 @@ def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | s
     p = FilterParams.from_preset(preset, **params)
     laps = _Laps()
     m = (as_mask(mask) != 0).astype(np.uint8)
-    mask_clean = remove_small_components(open_mask(m), p.min_area)
+    mask_clean = fill_small_holes(
+        remove_small_components(open_mask(m), p.min_area), p.max_hole_area
+    )
     laps.lap("preprocess")
     skeleton = _skimage_skeletonize(mask_clean.astype(bool)).astype(np.uint8)
     laps.lap("skeletonize")

@@ -9,7 +9,8 @@ use crate::clearance::{medial_clearance, width_boxes, Rule};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{
-    components_touching, keep_large, label8, label8_excluding, remove_small_components,
+    components_touching, fill_small_holes, keep_large, label8, label8_excluding,
+    remove_small_components,
 };
 use crate::morphology::{dilate_box, open_cross};
 use crate::parallel;
@@ -21,6 +22,9 @@ use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 pub struct FilterParams {
     /// Stage 2: 8-connected components of at most this many pixels are removed.
     pub min_area: u32,
+    /// Stage 2: holes (closed 8-connected background components) of at most this many pixels
+    /// are filled.
+    pub max_hole_area: u32,
     /// Stage 4: junction response threshold, 9..=18.
     pub junction_threshold: u32,
     /// Stage 5: a column with at least this many vertical runs is an overlap column (>= 1).
@@ -66,6 +70,7 @@ impl FilterParams {
     pub const fn paper() -> Self {
         Self {
             min_area: 150,
+            max_hole_area: 0,
             junction_threshold: 13,
             overlap_min_runs: 2,
             overlap_radius: 30,
@@ -123,10 +128,17 @@ impl FilterParams {
     /// Checks every value against the range the specification allows.
     pub fn validate(&self) -> Result<()> {
         const MAX: u32 = i32::MAX as u32;
-        let checks: [(&'static str, u32, u32, u32, &'static str); 11] = [
+        let checks: [(&'static str, u32, u32, u32, &'static str); 12] = [
             (
                 "min_area",
                 self.min_area,
+                0,
+                MAX,
+                "an integer in 0..=2147483647",
+            ),
+            (
+                "max_hole_area",
+                self.max_hole_area,
                 0,
                 MAX,
                 "an integer in 0..=2147483647",
@@ -390,7 +402,10 @@ pub fn filter_mask_layers(
         clock = now;
     };
     let mask = BinaryImage::from_view(mask)?;
-    let mask_clean = remove_small_components(open_cross(&mask), params.min_area);
+    let mask_clean = fill_small_holes(
+        remove_small_components(open_cross(&mask), params.min_area),
+        params.max_hole_area,
+    );
     lap(&mut timings.preprocess);
     let mut skeleton = mask_clean.clone();
     thin_in_place(&mut skeleton, Method::Zhang, None);
@@ -529,6 +544,7 @@ mod tests {
 
     const SMALL: FilterParams = FilterParams {
         min_area: 3,
+        max_hole_area: 0,
         junction_threshold: 13,
         overlap_min_runs: 2,
         overlap_radius: 1,
@@ -671,6 +687,10 @@ mod tests {
             },
             FilterParams {
                 min_area: u32::MAX,
+                ..Default::default()
+            },
+            FilterParams {
+                max_hole_area: u32::MAX,
                 ..Default::default()
             },
             FilterParams {

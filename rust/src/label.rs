@@ -201,6 +201,37 @@ pub(crate) fn remove_small_components(mut image: BinaryImage, max_removed: u32) 
     image
 }
 
+/// `image` with its holes of at most `max_filled` pixels filled in place: a hole is an
+/// 8-connected component of the background with no pixel on the image's edge (pixels outside
+/// the image are background, so a component on the edge is open).
+pub(crate) fn fill_small_holes(mut image: BinaryImage, max_filled: u32) -> BinaryImage {
+    if max_filled == 0 {
+        return image;
+    }
+    let (rows, cols) = (image.rows, image.cols);
+    let mut background = image.scratch_like();
+    for y in 0..rows {
+        for (b, &v) in background.row_mut(y).iter_mut().zip(image.row(y)) {
+            *b = u8::from(v == 0);
+        }
+    }
+    let holes = label8(&background);
+    let mut open = vec![false; holes.count()];
+    for (run, &label) in holes.runs.iter().zip(&holes.labels) {
+        let edge = run.row == 0 || run.row as usize == rows - 1;
+        if edge || run.start == 0 || run.end as usize == cols {
+            open[label as usize] = true;
+        }
+    }
+    for (run, &label) in holes.runs.iter().zip(&holes.labels) {
+        let label = label as usize;
+        if !open[label] && holes.sizes[label] <= u64::from(max_filled) {
+            image.row_mut(run.row as usize)[run.start as usize..run.end as usize].fill(1);
+        }
+    }
+    image
+}
+
 /// The components of `components` (of an image like `like`) with more than `max_removed` pixels.
 pub(crate) fn keep_large(
     components: Components,
@@ -231,6 +262,36 @@ pub(crate) fn components_touching(
 mod tests {
     use super::*;
     use crate::image::{parse, render};
+
+    #[test]
+    fn small_closed_holes_are_filled() {
+        // A 1-pixel hole, a 4-pixel hole, a hole joined to another diagonally (one background
+        // component of 2), and a notch open to the edge.
+        let img = parse(
+            "
+            ##########
+            #.####..##
+            ######..##
+            ##.#######
+            ###.######
+            #########.",
+        );
+        assert_eq!(
+            render(&fill_small_holes(img.clone(), 2)),
+            "##########\n######..##\n######..##\n##########\n##########\n#########."
+        );
+        assert_eq!(
+            render(&fill_small_holes(img.clone(), 4)),
+            "##########\n".repeat(5) + "#########."
+        );
+        assert_eq!(fill_small_holes(img.clone(), 0), img);
+        assert_eq!(
+            render(&fill_small_holes(img.clone(), 1))
+                .matches('.')
+                .count(),
+            7
+        );
+    }
 
     #[test]
     fn diagonal_neighbours_are_connected() {

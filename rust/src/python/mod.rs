@@ -147,7 +147,7 @@ fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArra
 #[pyo3(signature = (
     mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
     min_spur_area, *, overlap_rule = "clearance", clearance = 30, clearance_spur_length = 20,
-    junction_source = "pruned", clearance_width_percent = 0, junction_width_percent = 0,
+    junction_source = "pruned", max_hole_area = 0, clearance_width_percent = 0, junction_width_percent = 0,
     spur_width_percent = 0, layers = None, threads = None
 ))]
 #[allow(clippy::too_many_arguments)]
@@ -164,6 +164,7 @@ fn filter_mask<'py>(
     clearance: u32,
     clearance_spur_length: u32,
     junction_source: &str,
+    max_hole_area: u32,
     clearance_width_percent: u32,
     junction_width_percent: u32,
     spur_width_percent: u32,
@@ -172,6 +173,7 @@ fn filter_mask<'py>(
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let params = FilterParams {
         min_area,
+        max_hole_area,
         junction_threshold,
         overlap_min_runs,
         overlap_radius,
