@@ -36,7 +36,10 @@ highest pooled safe retention less ``--leakage-weight`` (1) times pooled hazard 
 report's tables are on the report seeds (``--seeds``, from 0), but for one table of the tune
 seeds that shows the choice.
 
-Run ``python benches/e2e_quality.py`` (126 frames, about four minutes on two cores); it prints
+The visible true mask also goes through the paper's filter, the product's default and two of
+the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
+
+Run ``python benches/e2e_quality.py`` (126 frames, about ten minutes on two cores); it prints
 progress to stderr, writes ``e2e-quality.md`` and its two figures to ``--figures`` (default
 docs) and ``e2e_quality.json`` to ``--out`` (default bench-results). ``--seeds 1 --tune-seeds 1
 --kinds crossings`` is a quick check.
@@ -87,29 +90,60 @@ PAPER_PARAMS: dict[str, int] = {
 }
 
 
-def setting(rule: str, junctions: str, clearance: int, spur_length: int) -> dict[str, Any]:
-    """Every filter parameter of one setting (``clearance`` and ``spur_length`` do nothing for
-    the paper's columns, but are passed all the same)."""
+def setting(
+    rule: str, junctions: str, clearance: int, spur_length: int, **extra: int
+) -> dict[str, Any]:
+    """Every filter parameter of one setting (``clearance``, ``spur_length`` and the ``extra``
+    width-adaptive percentages do nothing for the paper's columns, but are passed all the
+    same); ``extra`` also sets ``max_hole_area``, and what it leaves out is 0."""
+    widths = dict.fromkeys(
+        (
+            "max_hole_area",
+            "clearance_width_percent",
+            "junction_width_percent",
+            "spur_width_percent",
+        ),
+        0,
+    )
     return {
         **PAPER_PARAMS,
         "overlap_rule": rule,
         "junction_source": junctions,
         "clearance": clearance,
         "clearance_spur_length": spur_length,
+        **widths,
+        **extra,
     }
 
 
+#: The product's default filter (fixed sizes), also run on the true masks.
+DEFAULT = "clearance 30, pruned J, spur 20"
+#: The options added to it, one at a time or together: label -> their values.
+OPTIONS: dict[str, dict[str, int]] = {
+    "holes 50": {"max_hole_area": 50},
+    "holes 200": {"max_hole_area": 200},
+    "spur +50 % w": {"spur_width_percent": 50},
+    "spur +50 % w, holes 200": {"spur_width_percent": 50, "max_hole_area": 200},
+    "D +25 % w": {"clearance_width_percent": 25},
+    "boxes +50 % w": {"junction_width_percent": 50},
+}
 #: The filter settings compared: label -> every parameter of ``branchfilter.filter_mask``.
 SETTINGS: dict[str, dict[str, Any]] = {
     "columns, skeleton J (paper)": setting("columns", "skeleton", 30, 20),
     "clearance 30, skeleton J": setting("clearance", "skeleton", 30, 20),
     "clearance 20, pruned J, spur 20": setting("clearance", "pruned", 20, 20),
-    "clearance 30, pruned J, spur 20": setting("clearance", "pruned", 30, 20),
+    DEFAULT: setting("clearance", "pruned", 30, 20),
     "clearance 40, pruned J, spur 20": setting("clearance", "pruned", 40, 20),
     "clearance 30, pruned J, spur 10": setting("clearance", "pruned", 30, 10),
     "clearance 30, pruned J, spur 40": setting("clearance", "pruned", 30, 40),
+    **{
+        f"{DEFAULT}, {label}": setting("clearance", "pruned", 30, 20, **extra)
+        for label, extra in OPTIONS.items()
+    },
 }
 PAPER = "columns, skeleton J (paper)"
+#: Settings also run on the true masks.
+CAPPED = (PAPER, DEFAULT, f"{DEFAULT}, holes 50", f"{DEFAULT}, spur +50 % w, holes 200")
 #: Disc of radius ``KEEP_RADIUS`` (Euclidean), for "a mask pixel within 2 px".
 DISC = (
     np.hypot(*np.mgrid[-KEEP_RADIUS : KEEP_RADIUS + 1, -KEEP_RADIUS : KEEP_RADIUS + 1])
@@ -667,9 +701,9 @@ def evaluate(
     options: argparse.Namespace,
     label: str,
     keep: Sequence[str] = (),
-) -> tuple[Tallies, list[Example]]:
+) -> tuple[Tallies, Tallies, list[Example]]:
     """Every scene of ``kinds`` and ``seeds``, in both versions, through the network once and
-    every setting's filter.
+    every setting's filter; and the visible true mask through the filters of ``CAPPED``.
 
     Parameters
     ----------
@@ -690,11 +724,15 @@ def evaluate(
     -------
     tallies : dict
         Counts by (setting, scene type, version).
+    caps : dict
+        The same for the settings ``CAPPED`` run on the visible true mask: what the matching
+        allows a perfect network.
     examples : list of Example
         Both frames of the first seed of every scene type, with the refined masks of the
         settings ``keep``.
     """
     tallies: Tallies = {}
+    caps: Tallies = {}
     examples = []
     frames, done, started = len(kinds) * len(seeds) * len(VERSIONS), 0, time.perf_counter()
     for kind in kinds:
@@ -711,23 +749,33 @@ def evaluate(
                 base = network_counts(seen, network)
                 refined = {}
                 for name, params in SETTINGS.items():
-                    result = bf.filter_mask(
-                        network,
-                        layers=["mask_clean", "skeleton", "junctions", "mask_filtered"],
-                        threads=options.threads,
-                        **params,
-                    )
-                    detected = quality.boxed_junctions(result, params)
-                    counts = filter_counts(seen, base, result.mask_filtered, detected)
+                    counts, refined[name] = filter_frame(seen, base, network, params, options)
                     tallies.setdefault((name, kind, version), Counts()).add(counts)
-                    refined[name] = result.mask_filtered
+                perfect = network_counts(seen, seen.mask)
+                for name in CAPPED:
+                    counts, _ = filter_frame(seen, perfect, seen.mask, SETTINGS[name], options)
+                    caps.setdefault((name, kind, version), Counts()).add(counts)
                 if seed == seeds[0]:
                     kept = {name: refined[name] for name in keep}
                     examples.append(Example(kind, version, rgb, hidden, seen, network, kept))
                 done += 1
             rate = done / (time.perf_counter() - started)
             log(f"{label}: {done}/{frames} frames ({kind}, seed {seed}), {rate:.2f} frames/s")
-    return tallies, examples
+    return tallies, caps, examples
+
+
+def filter_frame(
+    seen: Truth, base: Counts, mask: Mask, params: dict[str, Any], options: argparse.Namespace
+) -> tuple[Counts, Mask]:
+    """One frame's counts (``base``'s with the filter's) and refined mask for one setting."""
+    result = bf.filter_mask(
+        mask,
+        layers=["mask_clean", "skeleton", "junctions", "mask_filtered"],
+        threads=options.threads,
+        **params,
+    )
+    detected = quality.boxed_junctions(result, params)
+    return filter_counts(seen, base, result.mask_filtered, detected), result.mask_filtered
 
 
 def pooled(
@@ -790,9 +838,15 @@ def junction_cell(counts: Counts) -> str:
     return f"{j['gt']}/{j['detected']}/{j['false']}/{j['missed']}"
 
 
-def settings_table(tallies: Tallies, kinds: Sequence[str], chosen: str, weight: float) -> str:
-    """A row per setting, pooled over ``kinds``: every measure, all frames and by version, and
-    the score the choice maximizes."""
+def settings_table(
+    tallies: Tallies,
+    kinds: Sequence[str],
+    chosen: str,
+    weight: float,
+    names: Iterable[str] = SETTINGS,
+) -> str:
+    """A row per setting of ``names``, pooled over ``kinds``: every measure, all frames and by
+    version, and the score the choice maximizes."""
     headers = [
         "setting",
         "safe retention",
@@ -805,7 +859,7 @@ def settings_table(tallies: Tallies, kinds: Sequence[str], chosen: str, weight: 
         "junctions GT/Det/False/Missed",
     ]
     rows = []
-    for name in SETTINGS:
+    for name in names:
         counts = pooled(tallies, name, kinds)
         m = counts.metrics()
         by = [pooled(tallies, name, kinds, [v]).metrics() for v in VERSIONS]
@@ -855,6 +909,7 @@ def network_table(tallies: Tallies, kinds: Sequence[str]) -> str:
 def write_report(
     tune: Tallies,
     report: Tallies,
+    caps: Tallies,
     chosen: str,
     options: argparse.Namespace,
     info: ModelInfo,
@@ -867,6 +922,8 @@ def write_report(
     ----------
     tune, report : dict
         Counts by (setting, scene type, version) on the tune and the report seeds.
+    caps : dict
+        The same for the settings ``CAPPED`` on the report seeds' true masks.
     chosen : str
         The setting chosen on the tune seeds.
     options : argparse.Namespace
@@ -908,7 +965,7 @@ def write_report(
         f" where the setting was chosen.",
         f"- command: `{command}` ({seconds:.0f} s for {frames['tune'] + frames['report']}"
         f" frames, ONNX Runtime provider {options.provider!r})\n"
-        f"- model: `{info.path.name}`, sha256 `{info.sha256}`\n"
+        f"- model: `{info.path.name}` ({info.sha256[:12]}), sha256 `{info.sha256}`\n"
         f"- truth: a centre-line pixel is a hazard when another branch is within"
         f" D = {options.clearance} px, when it is in a true junction's 31 px box or when two"
         f" branches cover it (`quality.ground_truth`); centre line and junctions under leaves"
@@ -927,7 +984,19 @@ def write_report(
         f" on safe retention) at IoU {fmt(paper['iou'])}. Its score on the report seeds is"
         f" {fmt(scores[chosen])}; the highest there is {fmt(scores[top])} ({top}).",
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
+        "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
+        " filling) and the same with stage 2's hole filling (`max_hole_area`) and medial"
+        " clearance's width-adaptive buffers (`spur_width_percent`, `clearance_width_percent`,"
+        " `junction_width_percent`; `docs/clearance.md`), on the report seeds.\n\n"
+        + settings_table(
+            report, kinds, chosen, weight, [DEFAULT, *(f"{DEFAULT}, {o}" for o in OPTIONS)]
+        ),
         "## The network alone\n\nThe same under every setting.\n\n" + network_table(report, kinds),
+        "## The filter on the true masks\n\nThe visible true mask in place of the network's, on"
+        " the report seeds: the junction matching's own cap (a fork's skeleton junction lies"
+        " where the branches' medial axes meet, often more than"
+        f" {JUNCTION_RADIUS:g} px from the fork point; a crossing's skeleton has two).\n\n"
+        + settings_table(caps, kinds, "", weight, CAPPED),
         "## Figures\n\nThe first report seed of every scene type: the RGB frame; the network's"
         " mask against the truth; the refined mask (light grey; the rest of the network's mask"
         " dark grey) of the paper's columns and of the chosen setting, with the true centre"
@@ -1077,14 +1146,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     info = read_model_info(options.model)
     pipeline = Pipeline(options.model, provider=options.provider, threads=options.threads)
     tune_seeds = range(TUNE_OFFSET, TUNE_OFFSET + options.tune_seeds)
-    tune, _ = evaluate(pipeline, options.kinds, tune_seeds, options, "tune")
+    tune, _, _ = evaluate(pipeline, options.kinds, tune_seeds, options, "tune")
     chosen = choose(tune, options.kinds, options.leakage_weight)
     log(f"chosen on the tune seeds: {chosen}")
-    report, examples = evaluate(
+    report, caps, examples = evaluate(
         pipeline, options.kinds, range(options.seeds), options, "report", keep=(PAPER, chosen)
     )
     seconds = time.perf_counter() - started
-    markdown = write_report(tune, report, chosen, options, info, command, seconds)
+    markdown = write_report(tune, report, caps, chosen, options, info, command, seconds)
     options.figures.mkdir(parents=True, exist_ok=True)
     (options.figures / "e2e-quality.md").write_text(markdown)
     for version, name in FIGURES.items():
@@ -1102,6 +1171,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             {"seeds": label, "setting": name, "scene_type": kind, "version": version, **c.as_json()}
             for label, tallies in (("tune", tune), ("report", report))
             for (name, kind, version), c in tallies.items()
+        ],
+        "true_masks": [
+            {"setting": name, "scene_type": kind, "version": version, **c.as_json()}
+            for (name, kind, version), c in caps.items()
         ],
     }
     options.out.mkdir(parents=True, exist_ok=True)

@@ -56,7 +56,8 @@ def truth_of(eq: Any, scene: Any) -> Any:
 def counts_for(eq: Any, truth: Any, network: np.ndarray, name: str) -> Any:
     """One frame's counts for the setting ``name`` (the filter run as the benchmark runs it)."""
     params = eq.SETTINGS[name]
-    result = bf.filter_mask(network, layers=["skeleton", "junctions", "mask_filtered"], **params)
+    layers = ["mask_clean", "skeleton", "junctions", "mask_filtered"]
+    result = bf.filter_mask(network, layers=layers, **params)
     detected = eq.quality.boxed_junctions(result, params)
     return eq.filter_counts(
         truth, eq.network_counts(truth, network), result.mask_filtered, detected
