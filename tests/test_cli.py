@@ -153,6 +153,10 @@ def test_filter_passes_every_option_on(tmp_path: Path, sample: NDArray[np.uint8]
         "clearance": 12,
         "clearance_spur_length": 5,
         "junction_source": "pruned",
+        "max_hole_area": 30,
+        "clearance_width_percent": 10,
+        "junction_width_percent": 20,
+        "spur_width_percent": 30,
     }
     assert set(chosen) == {field.name for field in fields(FilterParams)}, "test every option"
     options = [f"--{name.replace('_', '-')}={value}" for name, value in chosen.items()]

@@ -250,7 +250,8 @@ def prune_spurs(
     has_end[labels[ends & (pieces == 1)]] = True
     touches = np.zeros(count, np.bool_)
     touches[labels[beside_junction & (pieces == 1)]] = True
-    limit = [max_length] * count
+    # Exact in float64: every limit is below 2^53 (or +inf).
+    limit = np.full(count, float(max_length))
     if width_percent:
         # K per piece: the largest k of the junction pixels 8-adjacent to it (-1: none).
         widest = np.full(count, -1, np.int64)
@@ -266,8 +267,7 @@ def prune_spurs(
         for label in np.flatnonzero(widest >= 0):
             extra = widening(None if k is None else int(widest[label]), width_percent)
             limit[label] = math.inf if extra is None else max_length + extra
-    spur = (stats[:, cv2.CC_STAT_AREA] <= np.array(limit, dtype=object)) & has_end & touches
-    spur = spur.astype(np.bool_)
+    spur = (stats[:, cv2.CC_STAT_AREA] <= limit) & has_end & touches
     spur[0] = False
     if not spur.any():
         return skeleton, 0
