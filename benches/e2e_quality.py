@@ -946,6 +946,8 @@ def write_report(
     top = max(scores, key=lambda name: scores[name])
     # The network's measures are the same under every setting.
     paper = pooled(report, PAPER, kinds).metrics()
+    default = pooled(report, DEFAULT, kinds).metrics()
+    cap = pooled(caps, DEFAULT, kinds).metrics()
     frames = {
         name: pooled(t, PAPER, kinds).frames for name, t in (("tune", tune), ("report", report))
     }
@@ -983,6 +985,12 @@ def write_report(
         f" network alone finds {fmt(paper['network_recall'])} of the safe centre line (the cap"
         f" on safe retention) at IoU {fmt(paper['iou'])}. Its score on the report seeds is"
         f" {fmt(scores[chosen])}; the highest there is {fmt(scores[top])} ({top}).",
+        f"The product's default filter ({DEFAULT}) keeps {fmt(default['safe_retention'])} and"
+        f" leaks {fmt(default['hazard_leakage'])} on the report seeds (score"
+        f" {fmt(scores[DEFAULT])}); junction precision {fmt(default['junction_precision'])},"
+        f" recall {fmt(default['junction_recall'])}. On the true masks themselves it reaches"
+        f" junction precision {fmt(cap['junction_precision'])} and recall"
+        f" {fmt(cap['junction_recall'])}: the cap the junction matching sets on any network.",
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
         " filling) and the same with stage 2's hole filling (`max_hole_area`) and medial"
