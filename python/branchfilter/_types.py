@@ -15,6 +15,7 @@ from .errors import BranchfilterTypeError, BranchfilterValueError
 #: ``docs/clearance.md``).
 PARAM_RANGES: dict[str, tuple[int, int]] = {
     "min_area": (0, INT31_MAX),
+    "max_hole_area": (0, INT31_MAX),
     "junction_threshold": (9, 18),
     "overlap_min_runs": (1, INT31_MAX),
     "overlap_radius": (0, INT31_MAX),
@@ -22,6 +23,9 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
     "min_spur_area": (0, INT31_MAX),
     "clearance": (0, 65535),
     "clearance_spur_length": (0, INT31_MAX),
+    "clearance_width_percent": (0, 1000),
+    "junction_width_percent": (0, 1000),
+    "spur_width_percent": (0, 1000),
 }
 
 #: Accepted values of every string parameter, the default first.
@@ -36,6 +40,7 @@ PRESETS: dict[str, dict[str, int | str]] = {
     "default": {},
     "paper": {
         "min_area": 150,
+        "max_hole_area": 0,
         "junction_threshold": 13,
         "overlap_min_runs": 2,
         "overlap_radius": 30,
@@ -43,6 +48,9 @@ PRESETS: dict[str, dict[str, int | str]] = {
         "min_spur_area": 20,
         "overlap_rule": "columns",
         "junction_source": "skeleton",
+        "clearance_width_percent": 0,
+        "junction_width_percent": 0,
+        "spur_width_percent": 0,
     },
 }
 
@@ -97,6 +105,10 @@ class FilterParams:
     ----------
     min_area : int, default 150
         Stage 2: 8-connected components with at most this many pixels are removed.
+    max_hole_area : int, default 0
+        Stage 2: holes (8-connected components of the background that do not reach the image's
+        edge) of at most this many pixels are filled (0: none). A hole becomes a loop of the
+        skeleton, and so two false junctions.
     junction_threshold : int, default 13
         Stage 4: response of ``[[1,1,1],[1,10,1],[1,1,1]]`` that marks a junction, 9..18
         (13: a skeleton pixel with at least three skeleton neighbours).
@@ -122,6 +134,15 @@ class FilterParams:
         Stage 6: box the junctions of the spur-pruned skeleton or of the skeleton (the paper);
         ``"pruned"`` needs ``overlap_rule="clearance"``. ``"auto"`` is ``"pruned"`` with medial
         clearance and ``"skeleton"`` with the columns, and is resolved on construction.
+    clearance_width_percent : int, default 0
+        Medial clearance, width-adaptive: in the conflict test the other branch's radius grows
+        by this percentage of its local width (``docs/clearance.md``), 0..1000 (0: fixed ``D``).
+    junction_width_percent : int, default 0
+        Medial clearance, width-adaptive: each junction box grows on every side by this
+        percentage of the branch width at its junction pixel, 0..1000 (0: fixed box).
+    spur_width_percent : int, default 0
+        Medial clearance, width-adaptive: terminal pieces up to ``clearance_spur_length`` plus
+        this percentage of the branch width at their junction are spurs, 0..1000 (0: fixed).
 
     Raises
     ------
@@ -134,6 +155,7 @@ class FilterParams:
     """
 
     min_area: int = 150
+    max_hole_area: int = 0
     junction_threshold: int = 13
     overlap_min_runs: int = 2
     overlap_radius: int = 30
@@ -143,6 +165,9 @@ class FilterParams:
     clearance: int = 30
     clearance_spur_length: int = 20
     junction_source: str = "auto"
+    clearance_width_percent: int = 0
+    junction_width_percent: int = 0
+    spur_width_percent: int = 0
 
     def __post_init__(self) -> None:
         for name, (low, high) in PARAM_RANGES.items():

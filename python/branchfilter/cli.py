@@ -84,6 +84,7 @@ SUMMARY_STATS = (
 #: Help of each filter option: the meanings of FilterParams' docstring, in command-line words.
 PARAM_HELP = {
     "min_area": "stage 2: after the opening, remove 8-connected components of at most N pixels",
+    "max_hole_area": "stage 2: then fill holes in the mask of at most N pixels (0: none)",
     "junction_threshold": (
         "stage 4: a skeleton pixel is a junction when 10 + its number of skeleton neighbours "
         "reaches N, 9..18 (13: at least three neighbours)"
@@ -106,6 +107,17 @@ PARAM_HELP = {
     "junction_source": (
         "stage 6: box the junctions of the spur-'pruned' skeleton or of the 'skeleton' "
         "('pruned' needs --overlap-rule clearance; 'auto': pruned with clearance, else skeleton)"
+    ),
+    "clearance_width_percent": (
+        "medial clearance: grow the other branch's radius by N %% of its local width (0: fixed)"
+    ),
+    "junction_width_percent": (
+        "medial clearance: grow each junction box on every side by N %% of the branch width at "
+        "its junction (0: fixed)"
+    ),
+    "spur_width_percent": (
+        "medial clearance: the spur limit is --clearance-spur-length plus N %% of the branch "
+        "width at the spur's junction (0: fixed)"
     ),
 }
 

@@ -5,11 +5,12 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::medial_clearance;
+use crate::clearance::{medial_clearance, width_boxes, Rule};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{
-    components_touching, keep_large, label8, label8_excluding, remove_small_components,
+    components_touching, fill_small_holes, keep_large, label8, label8_excluding,
+    remove_small_components,
 };
 use crate::morphology::{dilate_box, open_cross};
 use crate::parallel;
@@ -21,6 +22,9 @@ use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 pub struct FilterParams {
     /// Stage 2: 8-connected components of at most this many pixels are removed.
     pub min_area: u32,
+    /// Stage 2: holes (closed 8-connected background components) of at most this many pixels
+    /// are filled.
+    pub max_hole_area: u32,
     /// Stage 4: junction response threshold, 9..=18.
     pub junction_threshold: u32,
     /// Stage 5: a column with at least this many vertical runs is an overlap column (>= 1).
@@ -39,6 +43,14 @@ pub struct FilterParams {
     pub clearance_spur_length: u32,
     /// Stage 6: junctions of the skeleton (the paper) or of the pruned skeleton.
     pub junction_source: JunctionSource,
+    /// Medial clearance: the other branch's radius grows by this % of its width, 0..=1000.
+    pub clearance_width_percent: u32,
+    /// Medial clearance: each junction box grows on every side by this % of the branch width at
+    /// its junction pixel, 0..=1000.
+    pub junction_width_percent: u32,
+    /// Medial clearance: the spur limit grows by this % of the branch width at the spur's
+    /// junction, 0..=1000.
+    pub spur_width_percent: u32,
 }
 
 impl Default for FilterParams {
@@ -58,6 +70,7 @@ impl FilterParams {
     pub const fn paper() -> Self {
         Self {
             min_area: 150,
+            max_hole_area: 0,
             junction_threshold: 13,
             overlap_min_runs: 2,
             overlap_radius: 30,
@@ -67,6 +80,9 @@ impl FilterParams {
             clearance: 30,
             clearance_spur_length: 20,
             junction_source: JunctionSource::Skeleton,
+            clearance_width_percent: 0,
+            junction_width_percent: 0,
+            spur_width_percent: 0,
         }
     }
 }
@@ -112,10 +128,17 @@ impl FilterParams {
     /// Checks every value against the range the specification allows.
     pub fn validate(&self) -> Result<()> {
         const MAX: u32 = i32::MAX as u32;
-        let checks: [(&'static str, u32, u32, u32, &'static str); 8] = [
+        let checks: [(&'static str, u32, u32, u32, &'static str); 12] = [
             (
                 "min_area",
                 self.min_area,
+                0,
+                MAX,
+                "an integer in 0..=2147483647",
+            ),
+            (
+                "max_hole_area",
+                self.max_hole_area,
                 0,
                 MAX,
                 "an integer in 0..=2147483647",
@@ -168,6 +191,27 @@ impl FilterParams {
                 0,
                 MAX,
                 "an integer in 0..=2147483647",
+            ),
+            (
+                "clearance_width_percent",
+                self.clearance_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
+            ),
+            (
+                "junction_width_percent",
+                self.junction_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
+            ),
+            (
+                "spur_width_percent",
+                self.spur_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
             ),
         ];
         for (name, value, lo, hi, allowed) in checks {
@@ -358,7 +402,10 @@ pub fn filter_mask_layers(
         clock = now;
     };
     let mask = BinaryImage::from_view(mask)?;
-    let mask_clean = remove_small_components(open_cross(&mask), params.min_area);
+    let mask_clean = fill_small_holes(
+        remove_small_components(open_cross(&mask), params.min_area),
+        params.max_hole_area,
+    );
     lap(&mut timings.preprocess);
     let mut skeleton = mask_clean.clone();
     thin_in_place(&mut skeleton, Method::Zhang, None);
@@ -374,14 +421,14 @@ pub fn filter_mask_layers(
     let (overlap_buffer, clearance) = match params.overlap_rule {
         OverlapRule::Columns => (fill_columns(&mask_clean, &columns), None),
         OverlapRule::Clearance => {
-            let (c, disks) = medial_clearance(
-                &mask_clean,
-                &skeleton,
-                &junction,
-                params.junction_threshold,
-                params.clearance,
-                params.clearance_spur_length,
-            );
+            let rule = Rule {
+                threshold: params.junction_threshold,
+                clearance: params.clearance,
+                spur_length: params.clearance_spur_length,
+                clearance_width: params.clearance_width_percent,
+                spur_width: params.spur_width_percent,
+            };
+            let (c, disks) = medial_clearance(&mask_clean, &skeleton, &junction, &rule);
             (disks, Some(c))
         }
     };
@@ -390,7 +437,15 @@ pub fn filter_mask_layers(
         (Some(c), JunctionSource::Pruned) => c.junctions.as_ref().unwrap_or(&junction),
         _ => &junction,
     };
-    let junction_buffer = dilate_box(boxed, params.junction_box);
+    let junction_buffer = match &clearance {
+        Some(c) if params.junction_width_percent > 0 => width_boxes(
+            boxed,
+            &c.distances,
+            params.junction_box,
+            params.junction_width_percent,
+        ),
+        _ => dilate_box(boxed, params.junction_box),
+    };
 
     let mask_unsafe = overlap_buffer.or(&junction_buffer);
     let clearance_unsafe = clearance.as_ref().map(|c| {
@@ -489,6 +544,7 @@ mod tests {
 
     const SMALL: FilterParams = FilterParams {
         min_area: 3,
+        max_hole_area: 0,
         junction_threshold: 13,
         overlap_min_runs: 2,
         overlap_radius: 1,
@@ -498,6 +554,9 @@ mod tests {
         clearance: 30,
         clearance_spur_length: 20,
         junction_source: JunctionSource::Skeleton,
+        clearance_width_percent: 0,
+        junction_width_percent: 0,
+        spur_width_percent: 0,
     };
 
     #[test]
@@ -631,11 +690,27 @@ mod tests {
                 ..Default::default()
             },
             FilterParams {
+                max_hole_area: u32::MAX,
+                ..Default::default()
+            },
+            FilterParams {
                 clearance: 65536,
                 ..Default::default()
             },
             FilterParams {
                 clearance_spur_length: u32::MAX,
+                ..Default::default()
+            },
+            FilterParams {
+                clearance_width_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_width_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                spur_width_percent: 1001,
                 ..Default::default()
             },
             FilterParams {
