@@ -37,6 +37,7 @@ from ._types import FilterResult
 from ._validation import check_int, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError, ModelError
 from .overlay import BACKGROUND, render_overlay
+from .temporal import REQUIRED_LAYERS, FrameHealth, TemporalFilter, TemporalParams, TemporalResult
 
 __all__ = [
     "FORMAT_VERSION",
@@ -438,17 +439,35 @@ class PipelineResult:
         The filter's layers and statistics for ``mask``; ``filtered.timings`` has its stages.
     timings : dict
         Milliseconds: ``preprocess`` (normalization, padding), ``inference`` (ONNX Runtime),
-        ``postprocess`` (argmax, crop), ``segment`` (the three), ``filter`` and ``total``.
+        ``postprocess`` (argmax, crop), ``segment`` (the three), ``filter``, ``temporal``
+        (with ``temporal=True``) and ``total``.
+    temporal : TemporalResult or None
+        With ``Pipeline(temporal=True)``: the stable mask of the sequence and the frame's
+        health record (:mod:`branchfilter.temporal`); None otherwise.
     """
 
     mask: NDArray[np.bool_]
     filtered: FilterResult
     timings: dict[str, float]
+    temporal: TemporalResult | None = None
 
     @property
     def mask_filtered(self) -> NDArray[np.bool_]:
-        """The refined mask: branch regions the filter keeps as stable."""
+        """The refined mask: branch regions kept as stable. With ``temporal=True`` the
+        temporally consistent one; the frame's own decision is :attr:`mask_filtered_frame`."""
+        if self.temporal is not None:
+            return self.temporal.mask_stable
         return self.filtered.layer("mask_filtered")
+
+    @property
+    def mask_filtered_frame(self) -> NDArray[np.bool_]:
+        """The per-frame refined mask: the filter's decision on this frame alone."""
+        return self.filtered.layer("mask_filtered")
+
+    @property
+    def health(self) -> FrameHealth | None:
+        """The frame's health record (``temporal=True``), else None."""
+        return None if self.temporal is None else self.temporal.health
 
 
 class Pipeline:
@@ -477,6 +496,11 @@ class Pipeline:
         TensorRT engine and timing cache (:func:`provider_config`).
     preset : {"default", "paper"}, optional
         The filter's parameter set (:data:`branchfilter.PRESETS`), which ``params`` override.
+    temporal : bool or TemporalParams
+        True (or the parameters to use): the frames are one video, in order, and
+        :attr:`PipelineResult.mask_filtered` is decided from the current frame and the recent
+        past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame.
+        Call :meth:`reset` before another video. Default False: every frame on its own.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
@@ -490,6 +514,8 @@ class Pipeline:
         Cores used by ONNX Runtime and by the filter.
     params : FilterParams
         The filter's parameters.
+    temporal : TemporalFilter or None
+        The temporal state with ``temporal=True``.
 
     Raises
     ------
@@ -527,10 +553,24 @@ class Pipeline:
         device_id: int = 0,
         trt_cache_dir: str | os.PathLike[str] | None = None,
         preset: str | None = None,
+        temporal: bool | TemporalParams = False,
         **params: Any,
     ) -> None:
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
+        self.temporal: TemporalFilter | None = None
+        if isinstance(temporal, TemporalParams):
+            self.temporal = TemporalFilter(temporal)
+        elif not isinstance(temporal, (bool, np.bool_)):
+            raise BranchfilterTypeError(
+                f"temporal must be a bool or a TemporalParams, got {type(temporal).__name__}"
+            )
+        elif temporal:
+            self.temporal = TemporalFilter()
+        if self.temporal is not None and layers is not None and not isinstance(layers, str):
+            # The temporal step reads these layers; the others stay as asked.
+            asked = list(layers)
+            layers = [*asked, *(n for n in REQUIRED_LAYERS if n not in asked)]
         self._filter = Filter(preset=preset, layers=layers, threads=self.threads, **params)
         self.params = self._filter.params
         chosen = provider_config(provider, device_id=device_id, trt_cache_dir=trt_cache_dir)
@@ -738,8 +778,18 @@ class Pipeline:
         filtered = self._filter(mask)
         end = time.perf_counter()
         timings["filter"] = (end - filter_start) * 1e3
+        temporal = None
+        if self.temporal is not None:
+            temporal = self.temporal.update(image, filtered)
+            end = time.perf_counter()
+            timings["temporal"] = temporal.time_ms
         timings["total"] = (end - start) * 1e3
-        return PipelineResult(mask=mask, filtered=filtered, timings=timings)
+        return PipelineResult(mask=mask, filtered=filtered, timings=timings, temporal=temporal)
+
+    def reset(self) -> None:
+        """Start a new video: the temporal state forgets the past (nothing without it)."""
+        if self.temporal is not None:
+            self.temporal.reset()
 
     def __repr__(self) -> str:
         return (

@@ -1,0 +1,510 @@
+"""Temporal consistency for video: a stable mask from the current frame and the recent past,
+and a health record for every frame (``docs/temporal.md``).
+
+:class:`TemporalFilter` follows one ordered sequence of frames. For each it takes the frame's
+image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean``,
+``junction_buffer``, ``overlap_buffer`` and ``mask_filtered``) and returns the stable mask and a
+:class:`FrameHealth`:
+
+* the global motion since the previous frame is estimated by phase correlation on a grey image
+  downscaled by ``motion_scale``, and the previous decisions are moved by it (whole pixels,
+  nearest neighbour: only boolean masks are moved);
+* **safety:** no pixel of the current frame's junction or overlap buffers is ever stable;
+* **hysteresis:** a stable pixel stays stable while the current clean mask is within
+  ``keep_radius`` px of it and no buffer is, even when the per-frame rule drops its piece (a
+  spur near its length limit, a piece left without refined skeleton); a pixel the per-frame
+  filter newly calls stable needs support from the previous frame, a stable or per-frame
+  stable pixel within ``confirm_radius`` px, so a piece that flickers into stable for one
+  frame waits one frame;
+* **health:** brightness, sharpness, the branch area against the previous sound frame and the
+  motion's confidence raise the ``degraded`` flag with its reasons; a degraded frame falls back
+  to the per-frame decision and restarts the history.
+
+A :class:`branchfilter.Pipeline` made with ``temporal=True`` runs one for its frames.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ._types import FilterResult
+from ._validation import check_int
+from .errors import BranchfilterTypeError, BranchfilterValueError
+
+__all__ = [
+    "REASONS",
+    "REQUIRED_LAYERS",
+    "FrameHealth",
+    "TemporalFilter",
+    "TemporalParams",
+    "TemporalResult",
+]
+
+#: The filter layers :meth:`TemporalFilter.update` reads.
+REQUIRED_LAYERS = ("mask_clean", "junction_buffer", "overlap_buffer", "mask_filtered")
+#: The reasons a frame can be degraded, in the order :attr:`FrameHealth.reasons` lists them.
+REASONS = ("too_dark", "too_blurred", "branch_area_loss", "motion_failed")
+
+Mask = NDArray[np.bool_]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TemporalParams:
+    """Parameters of :class:`TemporalFilter` (``docs/temporal.md`` says how they were set).
+
+    Parameters
+    ----------
+    motion_scale : int, default 4
+        The motion is estimated on the green channel downscaled by this factor (1..16).
+    keep_radius : int, default 1
+        A stable pixel stays stable while a pixel of the current clean mask is this close (px,
+        square) and no pixel of the current buffers is (0..15).
+    confirm_radius : int, default 3
+        A newly stable pixel needs a stable or per-frame stable pixel of the previous frame
+        this close, after the motion (px, square; 0..15).
+    release_frames : int, default 1
+        A pixel of a junction or overlap buffer becomes stable again only after this many
+        frames in a row outside the buffers, the current one included (1: at once; 1..255).
+    min_confidence : float, default 0.06
+        A motion estimate whose phase-correlation response is below this failed (0..1).
+    dark_level : float, default 16
+        A frame whose mean green level (0..255) is below this is too dark.
+    blur_ratio : float, default 0.25
+        A frame whose sharpness (variance of the Laplacian of the green channel downscaled by
+        ``2 * motion_scale``) is below this share of the previous sound frame's is too blurred
+        (0..1).
+    area_loss : float, default 0.5
+        A frame whose clean branch area is below this share of the previous sound frame's has
+        lost branch area (0..1) ...
+    min_area_share : float, default 0.002
+        ... when that area was at least this share of the frame (0..1).
+    rebase_after : int, default 10
+        After this many degraded frames in a row, the references (area, sharpness) are taken
+        from the current frame, so that a lasting change of scene stops being a failure (>= 1).
+
+    Raises
+    ------
+    TypeError
+        A value of the wrong type.
+    ValueError
+        A value out of its range.
+    """
+
+    motion_scale: int = 4
+    keep_radius: int = 1
+    confirm_radius: int = 3
+    release_frames: int = 1
+    min_confidence: float = 0.06
+    dark_level: float = 16.0
+    blur_ratio: float = 0.25
+    area_loss: float = 0.5
+    min_area_share: float = 0.002
+    rebase_after: int = 10
+
+    def __post_init__(self) -> None:
+        for name, low, high in (
+            ("motion_scale", 1, 16),
+            ("keep_radius", 0, 15),
+            ("confirm_radius", 0, 15),
+            ("release_frames", 1, 255),
+            ("rebase_after", 1, 1 << 30),
+        ):
+            object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
+        for name, high in (
+            ("min_confidence", 1.0),
+            ("dark_level", 255.0),
+            ("blur_ratio", 1.0),
+            ("area_loss", 1.0),
+            ("min_area_share", 1.0),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                raise BranchfilterTypeError(
+                    f"{name} must be a number, got {type(value).__name__} {value!r}"
+                )
+            if not 0.0 <= float(value) <= high:
+                raise BranchfilterValueError(f"{name} must be in 0..{high:g}, got {value}")
+            object.__setattr__(self, name, float(value))
+
+    def as_dict(self) -> dict[str, int | float]:
+        """The parameters as a plain, JSON-ready dict."""
+        return asdict(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrameHealth:
+    """What :class:`TemporalFilter` saw of one frame.
+
+    Attributes
+    ----------
+    frame : int
+        Frames since the last reset, from 0.
+    motion : tuple of float or None
+        ``(dx, dy)``, px: where the content of the previous frame moved to in this one. None
+        on the first frame, after a reset, or after a frame that was too dark, too blurred or
+        lost its branch area (nothing sound to compare with).
+    motion_confidence : float or None
+        The phase-correlation response, 0..1 (None with ``motion``).
+    brightness : float
+        Mean green level, 0..255.
+    sharpness : float
+        Variance of the Laplacian of the green channel downscaled by ``2 * motion_scale``.
+    sharpness_ratio : float or None
+        ``sharpness`` over the previous sound frame's.
+    branch_area : int
+        Pixels of the clean branch mask (``mask_clean``).
+    branch_continuity : float or None
+        ``branch_area`` over the previous sound frame's.
+    stable_area : int
+        Pixels of the stable mask.
+    stable_continuity : float or None
+        ``stable_area`` over the previous frame's.
+    stable_changed : float or None
+        The share of the stable mask that changed: ``|S ^ S'| / |S | S'|`` with ``S'`` the
+        previous stable mask moved by ``motion`` (0 when both are empty; None without motion).
+    degraded : bool
+        True when any reason holds; the stable mask is then the per-frame one.
+    reasons : tuple of str
+        Those of :data:`REASONS` that hold.
+    """
+
+    frame: int
+    motion: tuple[float, float] | None
+    motion_confidence: float | None
+    brightness: float
+    sharpness: float
+    sharpness_ratio: float | None
+    branch_area: int
+    branch_continuity: float | None
+    stable_area: int
+    stable_continuity: float | None
+    stable_changed: float | None
+    degraded: bool
+    reasons: tuple[str, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready fields (lists for tuples)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["motion"] = None if self.motion is None else list(self.motion)
+        out["reasons"] = list(self.reasons)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class TemporalResult:
+    """The output of :meth:`TemporalFilter.update` for one frame.
+
+    Attributes
+    ----------
+    mask_stable : ndarray of bool, shape (H, W)
+        The stable mask.
+    health : FrameHealth
+        The frame's health record.
+    time_ms : float
+        Milliseconds the update took.
+    """
+
+    mask_stable: Mask
+    health: FrameHealth
+    time_ms: float
+
+
+def _sharpness(grey: NDArray[np.float32]) -> float:
+    """Variance of the Laplacian of ``grey`` halved again (sensor noise averages out there)."""
+    height, width = grey.shape
+    if min(height, width) >= 4:
+        grey = cv2.resize(grey, (width // 2, height // 2), interpolation=cv2.INTER_AREA)
+    return float(cv2.Laplacian(grey, cv2.CV_32F).var())
+
+
+def _ratio(part: float, whole: float | None) -> float | None:
+    return None if whole is None or whole <= 0 else part / whole
+
+
+def _square(radius: int) -> NDArray[np.uint8]:
+    return np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+
+
+def _bytes(mask: Mask) -> NDArray[np.uint8]:
+    """A bool layer as 0/1 bytes (a view)."""
+    return mask.view(np.uint8)
+
+
+def _dilate(mask: NDArray[np.uint8], kernel: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """``mask`` dilated by ``kernel``; a 1x1 kernel returns ``mask`` itself."""
+    return mask if kernel.shape == (1, 1) else cv2.dilate(mask, kernel)
+
+
+def shift_mask(mask: NDArray[Any], dx: int, dy: int, fill: int = 0) -> NDArray[Any]:
+    """``mask`` moved by ``(dx, dy)`` whole pixels; what comes in from outside is ``fill``.
+
+    Parameters
+    ----------
+    mask : ndarray, shape (H, W)
+        Any dtype.
+    dx, dy : int
+        Columns to the right, rows down.
+    fill : int
+        The value of the pixels that come in from outside.
+
+    Returns
+    -------
+    ndarray
+        A new array of the same shape and dtype: ``out[y + dy, x + dx] = mask[y, x]``.
+    """
+    height, width = mask.shape
+    out = np.full_like(mask, fill)
+    if abs(dx) >= width or abs(dy) >= height:
+        return out
+    src_y = slice(max(0, -dy), height - max(0, dy))
+    src_x = slice(max(0, -dx), width - max(0, dx))
+    dst_y = slice(max(0, dy), height - max(0, -dy))
+    dst_x = slice(max(0, dx), width - max(0, -dx))
+    out[dst_y, dst_x] = mask[src_y, src_x]
+    return out
+
+
+class TemporalFilter:
+    """Stable masks consistent across the frames of one video, and a health record per frame.
+
+    Parameters
+    ----------
+    params : TemporalParams, optional
+        Thresholds and radii; default ``TemporalParams()``.
+    stabilize : bool
+        False: the stable mask is always the per-frame one and only the health is tracked.
+
+    Notes
+    -----
+    One instance follows one ordered sequence; call :meth:`reset` before another. It keeps the
+    previous frame's downscaled grey image and its decisions (one byte per pixel).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import branchfilter as bf
+    >>> from branchfilter.temporal import TemporalFilter
+    >>> mask = np.zeros((120, 160), bool)
+    >>> mask[10:110, 75:85] = True
+    >>> frame = np.full((120, 160, 3), 128, np.uint8)
+    >>> tracker = TemporalFilter()
+    >>> out = tracker.update(frame, bf.filter_mask(mask))
+    >>> out.health.degraded, out.mask_stable.shape
+    (False, (120, 160))
+    """
+
+    def __init__(self, params: TemporalParams | None = None, *, stabilize: bool = True) -> None:
+        if params is None:
+            params = TemporalParams()
+        elif not isinstance(params, TemporalParams):
+            raise BranchfilterTypeError(
+                f"params must be a TemporalParams, got {type(params).__name__}"
+            )
+        self.params = params
+        self.stabilize = bool(stabilize)
+        self._keep_kernel = _square(params.keep_radius)
+        self._confirm_kernel = _square(params.confirm_radius)
+        self._window: NDArray[np.float32] | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past: the next frame starts a new sequence."""
+        self._frame = 0
+        self._grey: NDArray[np.float32] | None = None
+        #: Previous frame's decisions as 0/1 bytes: stable, and per-frame stable.
+        self._stable: NDArray[np.uint8] | None = None
+        self._stable_now: NDArray[np.uint8] | None = None
+        #: Frames in a row outside the buffers, up to 255.
+        self._clear: NDArray[np.uint8] | None = None
+        self._shape: tuple[int, int] | None = None
+        self._area: int | None = None
+        self._sharpness: float | None = None
+        self._stable_area: int | None = None
+        self._degraded_run = 0
+
+    def _small_grey(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """The green channel (or the grey image) downscaled by ``motion_scale``, float32."""
+        scale = self.params.motion_scale
+        plane = image[..., 1] if image.ndim == 3 else image
+        height, width = plane.shape
+        size = (max(width // scale, 1), max(height // scale, 1))
+        if scale > 1:
+            # Every other pixel first: the area average then reads a quarter of the bytes.
+            step = 2 if scale % 2 == 0 and min(height, width) >= 2 * scale else 1
+            source = np.ascontiguousarray(plane[::step, ::step])
+            small = cv2.resize(source, size, interpolation=cv2.INTER_AREA)
+        else:
+            small = np.ascontiguousarray(plane)
+        return small.astype(np.float32)
+
+    def _motion(self, grey: NDArray[np.float32]) -> tuple[tuple[float, float], float] | None:
+        """Phase correlation of the previous and the current small image: shift (px), response."""
+        previous = self._grey
+        if previous is None or previous.shape != grey.shape or min(grey.shape) < 2:
+            return None
+        if self._window is None or self._window.shape != grey.shape:
+            self._window = cv2.createHanningWindow(grey.shape[::-1], cv2.CV_32F)
+        (dx, dy), response = cv2.phaseCorrelate(previous, grey, self._window)
+        scale = self.params.motion_scale
+        if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(response)):
+            return (0.0, 0.0), 0.0
+        return (float(dx) * scale, float(dy) * scale), float(min(max(response, 0.0), 1.0))
+
+    def update(self, image: NDArray[np.uint8], result: FilterResult) -> TemporalResult:
+        """Decide the stable mask of the next frame of the sequence and record its health.
+
+        Parameters
+        ----------
+        image : ndarray of uint8, shape (H, W, 3) or (H, W)
+            The frame (RGB, or grey), at the size of the filter's layers.
+        result : FilterResult
+            The filter's result for the frame's mask, with the layers of
+            :data:`REQUIRED_LAYERS`.
+
+        Returns
+        -------
+        TemporalResult
+
+        Raises
+        ------
+        TypeError
+            ``image`` is not a numpy ``uint8`` array, or ``result`` not a FilterResult.
+        ValueError
+            ``image`` has the wrong shape, ``result`` lacks a layer, or the frame size changed
+            without a :meth:`reset`.
+        """
+        start = time.perf_counter()
+        clean, stable_now, junction, overlap = (_bytes(m) for m in self._check(image, result))
+        p = self.params
+        grey = self._small_grey(image)
+        brightness = float(grey.mean())
+        sharpness = _sharpness(grey)
+        area = cv2.countNonZero(clean)
+        motion = self._motion(grey)
+
+        reasons = []
+        sharpness_ratio = _ratio(sharpness, self._sharpness)
+        continuity = _ratio(area, self._area)
+        if brightness < p.dark_level:
+            reasons.append("too_dark")
+        if sharpness_ratio is not None and sharpness_ratio < p.blur_ratio:
+            reasons.append("too_blurred")
+        if (
+            continuity is not None
+            and self._area is not None
+            and self._area >= p.min_area_share * clean.size
+            and continuity < p.area_loss
+        ):
+            reasons.append("branch_area_loss")
+        if motion is not None and motion[1] < p.min_confidence:
+            reasons.append("motion_failed")
+        degraded = bool(reasons)
+
+        # Masks are 0/1 bytes here: cv2's byte operations, then views as bool.
+        stable = stable_now
+        changed: float | None = None
+        clear: NDArray[np.uint8] | None = None
+        hazard = cv2.bitwise_or(junction, overlap)
+        shift = None if motion is None else (round(motion[0][0]), round(motion[0][1]))
+        if self.stabilize and p.release_frames > 1:
+            # Frames in a row outside the buffers, moved with the content.
+            if shift is not None and self._clear is not None:
+                clear = cv2.add(shift_mask(self._clear, *shift, fill=255), 1)
+            else:
+                clear = np.full(hazard.shape, 255, np.uint8)
+            clear = cv2.bitwise_and(clear, cv2.compare(hazard, 0, cv2.CMP_EQ))
+        if shift is not None and self._stable is not None and self._stable_now is not None:
+            before = shift_mask(self._stable, *shift)
+            if self.stabilize and not degraded:
+                before_now = shift_mask(self._stable_now, *shift)
+                near_hazard = _dilate(hazard, self._keep_kernel)
+                near = _dilate(clean, self._keep_kernel)
+                keep = cv2.subtract(cv2.bitwise_and(before, near), near_hazard)
+                support = _dilate(cv2.bitwise_or(before, before_now), self._confirm_kernel)
+                if clear is not None:
+                    released = cv2.compare(clear, p.release_frames, cv2.CMP_GE)
+                    support = cv2.bitwise_and(support, released)
+                stable = cv2.bitwise_or(keep, cv2.bitwise_and(stable_now, support))
+            both = cv2.countNonZero(cv2.bitwise_and(stable, before))
+            union = cv2.countNonZero(stable) + cv2.countNonZero(before) - both
+            changed = (union - both) / union if union else 0.0
+        stable_area = cv2.countNonZero(stable)
+
+        health = FrameHealth(
+            frame=self._frame,
+            motion=None if motion is None else motion[0],
+            motion_confidence=None if motion is None else motion[1],
+            brightness=brightness,
+            sharpness=sharpness,
+            sharpness_ratio=sharpness_ratio,
+            branch_area=area,
+            branch_continuity=continuity,
+            stable_area=stable_area,
+            stable_continuity=_ratio(stable_area, self._stable_area),
+            stable_changed=changed,
+            degraded=degraded,
+            reasons=tuple(r for r in REASONS if r in reasons),
+        )
+        self._remember(grey, stable, stable_now, clear, area, sharpness, reasons)
+        mask = stable.view(np.bool_)
+        return TemporalResult(mask, health, (time.perf_counter() - start) * 1e3)
+
+    def _check(self, image: object, result: object) -> tuple[Mask, Mask, Mask, Mask]:
+        if not isinstance(result, FilterResult):
+            raise BranchfilterTypeError(
+                f"result must be a FilterResult, got {type(result).__name__}"
+            )
+        layers = tuple(result.layer(name) for name in REQUIRED_LAYERS)
+        shape = layers[0].shape
+        if not isinstance(image, np.ndarray):
+            raise BranchfilterTypeError(f"image must be a numpy array, got {type(image).__name__}")
+        if image.dtype != np.uint8:
+            raise BranchfilterTypeError(f"image must have dtype uint8, got {image.dtype}")
+        if image.shape[:2] != shape or not (
+            image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)
+        ):
+            raise BranchfilterValueError(
+                f"image must have shape {shape} or {(*shape, 3)} (the filter's layers), "
+                f"got {image.shape}"
+            )
+        if self._shape is not None and self._shape != shape:
+            raise BranchfilterValueError(
+                f"the frame size changed from {self._shape} to {shape}; call reset() to start "
+                "a new sequence"
+            )
+        clean, junction, overlap, stable_now = layers
+        return clean, stable_now, junction, overlap
+
+    def _remember(
+        self,
+        grey: NDArray[np.float32],
+        stable: NDArray[np.uint8],
+        stable_now: NDArray[np.uint8],
+        clear: NDArray[np.uint8] | None,
+        area: int,
+        sharpness: float,
+        reasons: list[str],
+    ) -> None:
+        self._frame += 1
+        self._shape = stable.shape
+        self._stable_area = cv2.countNonZero(stable)
+        unsound = [r for r in reasons if r != "motion_failed"]
+        if unsound:
+            # Nothing of this frame is a reference: the next one starts afresh, with no motion.
+            self._grey = self._stable = self._stable_now = self._clear = None
+            self._degraded_run += 1
+            if self._degraded_run >= self.params.rebase_after:
+                self._area, self._sharpness, self._degraded_run = area, sharpness, 0
+            return
+        # A failed motion estimate only breaks the chain: this frame starts a new history.
+        self._degraded_run = 0
+        self._grey = grey
+        self._stable, self._stable_now, self._clear = stable, stable_now, clear
+        self._area, self._sharpness = area, sharpness
