@@ -21,7 +21,7 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from itertools import count, product
 from pathlib import Path
 from typing import Any, TextIO
@@ -334,8 +334,9 @@ def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
             "Run the segmentation network (ONNX Runtime) and the filter on an image, a folder "
             "of images or a video file. Per frame it writes NAME_mask.png (the network's branch "
             "mask), NAME_filtered.png (the filtered mask), NAME_overlay.png and NAME.json "
-            "(statistics, parameters, model hash, versions, timings); for a video also "
-            "STEM_overlay.mp4 at the source frame rate; run.json sums the run up. A file that "
+            "(statistics, parameters, model hash, versions, timings; for a video the frame's "
+            "health record); for a video also STEM_overlay.mp4 at the source frame rate; "
+            "run.json sums the run up. A file that "
             "cannot be read is reported and skipped, and the exit code is then 2; Ctrl-C stops "
             "after the current frame and keeps what was written (exit code 130)."
         ),
@@ -369,6 +370,14 @@ def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
         help="folder for TensorRT engines, built on the first run at each input size "
         "(default: $XDG_CACHE_HOME/branchfilter/tensorrt)",
     )
+    run_parser.add_argument(
+        "--no-temporal",
+        dest="temporal",
+        action="store_false",
+        help="filter every frame of a video on its own; by default a video's stable mask is "
+        "decided from the current frame and the recent past, with a health record per frame "
+        "(docs/temporal.md). Images and folders are always filtered one by one",
+    )
     return run_parser
 
 
@@ -389,6 +398,7 @@ def run_command(args: argparse.Namespace) -> int:
                 threads=args.threads,
                 layers=RUN_LAYERS,
                 trt_cache_dir=args.trt_cache,
+                temporal=kind == "video" and args.temporal,
                 **filter_options,
             )
         for warning in caught:
@@ -487,8 +497,10 @@ class _RunOutputs:
             "model": pipeline.model.as_dict(),
             "providers": pipeline.providers,
             "threads": pipeline.threads,
+            "temporal": None if pipeline.temporal is None else pipeline.temporal.params.as_dict(),
             "versions": library_versions(),
         }
+        self.degraded = 0
 
     def _start(self) -> None:
         try:
@@ -512,7 +524,10 @@ class _RunOutputs:
         if self.frames == 0:
             self._start()
         start = time.perf_counter()
-        overlay = overlay_on_image(image, out.filtered)
+        shown = out.filtered
+        if out.temporal is not None:
+            shown = replace(shown, mask_filtered=out.mask_filtered)
+        overlay = overlay_on_image(image, shown)
         files = [self.outdir / (name + suffix) for suffix in RUN_FRAME_FILES]
         write_png(files[0], _as_png(out.mask))
         write_png(files[1], _as_png(out.mask_filtered))
@@ -531,9 +546,11 @@ class _RunOutputs:
                 **out.filtered.stats,
             },
             "timings_ms": {**timings, "filter_stages": out.filtered.timings},
+            **({} if out.health is None else {"health": out.health.as_dict()}),
             **self._common,
         }
         _write_json(files[3], record)
+        self.degraded += int(out.health is not None and out.health.degraded)
         self.frames += 1
         self.last_overlay = files[2]
         self._totals.update(timings)
@@ -567,6 +584,7 @@ class _RunOutputs:
             "video_fps": self.video_fps,
             "elapsed_s": elapsed,
             "frames_per_second": self.frames / elapsed if elapsed > 0 else None,
+            "degraded_frames": self.degraded if self.pipeline.temporal is not None else None,
             "mean_timings_ms": {k: v / self.frames for k, v in self._totals.items()},
             **self._common,
         }
@@ -663,6 +681,12 @@ def _run_summary(outputs: _RunOutputs, failed: list[dict[str, str]], elapsed: fl
         f"({', '.join(outputs.pipeline.providers)}, {outputs.pipeline.threads} threads)",
         "legend: yellow kept, red removed, green refined skeleton, pink circles junctions",
     ]
+    if outputs.pipeline.temporal is not None:
+        lines.insert(
+            2,
+            f"temporal: {outputs.mean('temporal'):.1f} ms per frame; {outputs.degraded} "
+            f'degraded frame{"s" * (outputs.degraded != 1)} ("health" in NAME.json)',
+        )
     if outputs.video_path is not None:
         lines.append(f"look at the video: {outputs.video_path}")
     elif outputs.last_overlay is not None:

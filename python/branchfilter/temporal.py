@@ -53,6 +53,8 @@ REQUIRED_LAYERS = ("mask_clean", "junction_buffer", "overlap_buffer", "mask_filt
 REASONS = ("too_dark", "too_blurred", "branch_area_loss", "motion_failed")
 
 Mask = NDArray[np.bool_]
+#: A mask as 0/1 bytes, for OpenCV's byte operations (whose stubs return untyped arrays).
+Bytes = NDArray[Any]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -117,7 +119,7 @@ class TemporalParams:
             ("rebase_after", 1, 1 << 30),
         ):
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
-        for name, high in (
+        for name, top in (
             ("min_confidence", 1.0),
             ("dark_level", 255.0),
             ("blur_ratio", 1.0),
@@ -129,8 +131,8 @@ class TemporalParams:
                 raise BranchfilterTypeError(
                     f"{name} must be a number, got {type(value).__name__} {value!r}"
                 )
-            if not 0.0 <= float(value) <= high:
-                raise BranchfilterValueError(f"{name} must be in 0..{high:g}, got {value}")
+            if not 0.0 <= float(value) <= top:
+                raise BranchfilterValueError(f"{name} must be in 0..{top:g}, got {value}")
             object.__setattr__(self, name, float(value))
 
     def as_dict(self) -> dict[str, int | float]:
@@ -219,9 +221,10 @@ class TemporalResult:
 def _sharpness(grey: NDArray[np.float32]) -> float:
     """Variance of the Laplacian of ``grey`` halved again (sensor noise averages out there)."""
     height, width = grey.shape
+    half: NDArray[Any] = grey
     if min(height, width) >= 4:
-        grey = cv2.resize(grey, (width // 2, height // 2), interpolation=cv2.INTER_AREA)
-    return float(cv2.Laplacian(grey, cv2.CV_32F).var())
+        half = cv2.resize(grey, (width // 2, height // 2), interpolation=cv2.INTER_AREA)
+    return float(cv2.Laplacian(half, cv2.CV_32F).var())
 
 
 def _ratio(part: float, whole: float | None) -> float | None:
@@ -232,12 +235,12 @@ def _square(radius: int) -> NDArray[np.uint8]:
     return np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
 
 
-def _bytes(mask: Mask) -> NDArray[np.uint8]:
+def _bytes(mask: Mask) -> Bytes:
     """A bool layer as 0/1 bytes (a view)."""
     return mask.view(np.uint8)
 
 
-def _dilate(mask: NDArray[np.uint8], kernel: NDArray[np.uint8]) -> NDArray[np.uint8]:
+def _dilate(mask: Bytes, kernel: NDArray[np.uint8]) -> Bytes:
     """``mask`` dilated by ``kernel``; a 1x1 kernel returns ``mask`` itself."""
     return mask if kernel.shape == (1, 1) else cv2.dilate(mask, kernel)
 
@@ -311,7 +314,7 @@ class TemporalFilter:
         self.stabilize = bool(stabilize)
         self._keep_kernel = _square(params.keep_radius)
         self._confirm_kernel = _square(params.confirm_radius)
-        self._window: NDArray[np.float32] | None = None
+        self._window: NDArray[Any] | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -416,10 +419,12 @@ class TemporalFilter:
         if self.stabilize and p.release_frames > 1:
             # Frames in a row outside the buffers, moved with the content.
             if shift is not None and self._clear is not None:
-                clear = cv2.add(shift_mask(self._clear, *shift, fill=255), 1)
+                clear = shift_mask(self._clear, *shift, fill=255)
+                np.minimum(clear, 254, out=clear)
+                clear += 1
             else:
                 clear = np.full(hazard.shape, 255, np.uint8)
-            clear = cv2.bitwise_and(clear, cv2.compare(hazard, 0, cv2.CMP_EQ))
+            clear[hazard.view(np.bool_)] = 0
         if shift is not None and self._stable is not None and self._stable_now is not None:
             before = shift_mask(self._stable, *shift)
             if self.stabilize and not degraded:
@@ -429,7 +434,7 @@ class TemporalFilter:
                 keep = cv2.subtract(cv2.bitwise_and(before, near), near_hazard)
                 support = _dilate(cv2.bitwise_or(before, before_now), self._confirm_kernel)
                 if clear is not None:
-                    released = cv2.compare(clear, p.release_frames, cv2.CMP_GE)
+                    released = (clear >= p.release_frames).view(np.uint8)
                     support = cv2.bitwise_and(support, released)
                 stable = cv2.bitwise_or(keep, cv2.bitwise_and(stable_now, support))
             both = cv2.countNonZero(cv2.bitwise_and(stable, before))

@@ -1,0 +1,354 @@
+"""Temporal stable masks and the frame health record (``branchfilter.temporal``), through
+:class:`branchfilter.Pipeline` and ``branchfilter run``, and ``benches/temporal.py`` at its
+smallest size.
+
+The unit tests build :class:`FilterResult` layers by hand, so that each rule is seen alone, on
+textured frames that phase correlation follows exactly (``np.roll``). The tests named
+``test_shipped_*`` run the model shipped in the package.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.typing import NDArray
+
+import branchfilter as bf
+from branchfilter import FilterParams, FilterResult, Pipeline
+from branchfilter.cli import main
+from branchfilter.io import VideoReader
+from branchfilter.temporal import (
+    REASONS,
+    FrameHealth,
+    TemporalFilter,
+    TemporalParams,
+    shift_mask,
+)
+
+SHAPE = (96, 128)
+BENCHES = Path(__file__).resolve().parents[1] / "benches"
+
+Mask = NDArray[np.bool_]
+
+
+def texture(seed: int = 0, shape: tuple[int, int] = SHAPE) -> NDArray[np.uint8]:
+    """A grey RGB frame with blobs of a few px: phase correlation finds its shifts exactly."""
+    noise = np.random.default_rng(seed).random(shape).astype(np.float32)
+    blobs = cv2.GaussianBlur(noise, (0, 0), 2.0)
+    grey = np.clip((blobs - blobs.mean()) / blobs.std() * 40 + 120, 0, 255).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def empty() -> Mask:
+    return np.zeros(SHAPE, bool)
+
+
+def result(
+    clean: Mask,
+    stable: Mask | None = None,
+    junction: Mask | None = None,
+    overlap: Mask | None = None,
+) -> FilterResult:
+    """A FilterResult with the layers the temporal step reads; the per-frame decision is the
+    clean mask outside the buffers unless given."""
+    junction = empty() if junction is None else junction
+    overlap = empty() if overlap is None else overlap
+    if stable is None:
+        stable = clean & ~junction & ~overlap
+    return FilterResult(
+        mask_clean=clean,
+        junction_buffer=junction,
+        overlap_buffer=overlap,
+        mask_filtered=stable,
+        column_runs=np.zeros(SHAPE[1], np.int32),
+        stats={},
+        params=FilterParams(),
+    )
+
+
+def bar(x0: int, x1: int, y0: int = 8, y1: int = 88) -> Mask:
+    mask = empty()
+    mask[y0:y1, x0:x1] = True
+    return mask
+
+
+def test_the_first_frame_is_the_per_frame_decision_and_reset_starts_again() -> None:
+    tracker = TemporalFilter()
+    frame = texture()
+    first = tracker.update(frame, result(bar(20, 30)))
+    np.testing.assert_array_equal(first.mask_stable, bar(20, 30))
+    assert first.health.frame == 0 and first.health.motion is None
+    assert first.health.stable_changed is None and not first.health.degraded
+    # A piece the per-frame rule drops stays stable (the clean mask still holds it) ...
+    second = tracker.update(frame, result(bar(20, 30), stable=bar(20, 30, 8, 50)))
+    np.testing.assert_array_equal(second.mask_stable, bar(20, 30))
+    assert second.health.frame == 1 and second.health.motion == pytest.approx((0, 0), abs=0.1)
+    # ... but not after a reset, which forgets the past.
+    tracker.reset()
+    third = tracker.update(frame, result(bar(20, 30), stable=bar(20, 30, 8, 50)))
+    np.testing.assert_array_equal(third.mask_stable, bar(20, 30, 8, 50))
+    assert third.health.frame == 0 and third.health.motion is None
+
+
+def test_a_new_stable_piece_waits_one_frame_for_support() -> None:
+    tracker = TemporalFilter(TemporalParams(confirm_radius=2))
+    frame = texture()
+    tracker.update(frame, result(bar(20, 30)))
+    both = bar(20, 30) | bar(80, 90)
+    # The far bar is new: it needs a frame of support.
+    np.testing.assert_array_equal(tracker.update(frame, result(both)).mask_stable, bar(20, 30))
+    np.testing.assert_array_equal(tracker.update(frame, result(both)).mask_stable, both)
+    # Growth within confirm_radius of the stable mask is taken at once.
+    grown = bar(20, 32) | bar(80, 90)
+    np.testing.assert_array_equal(tracker.update(frame, result(grown)).mask_stable, grown)
+
+
+def test_hazards_of_the_current_frame_are_never_delayed() -> None:
+    tracker = TemporalFilter(TemporalParams(keep_radius=1))
+    frame = texture()
+    tracker.update(frame, result(bar(20, 30)))
+    box = bar(15, 35, 40, 60)
+    out = tracker.update(frame, result(bar(20, 30), junction=box))
+    assert not (out.mask_stable & box).any()
+    disk = bar(22, 28, 10, 20)
+    out = tracker.update(frame, result(bar(20, 30), overlap=disk))
+    assert not (out.mask_stable & disk).any()
+
+
+def test_release_frames_keeps_a_vanished_buffer_out_for_a_while() -> None:
+    tracker = TemporalFilter(TemporalParams(release_frames=3))
+    frame = texture()
+    box = bar(18, 32, 40, 60)
+    tracker.update(frame, result(bar(20, 30)))
+    tracker.update(frame, result(bar(20, 30), junction=box))
+    for _ in range(2):
+        out = tracker.update(frame, result(bar(20, 30)))
+        assert not (out.mask_stable & box).any()
+    np.testing.assert_array_equal(
+        tracker.update(frame, result(bar(20, 30))).mask_stable, bar(20, 30)
+    )
+
+
+@given(
+    dx=st.integers(-12, 12),
+    dy=st.integers(-12, 12),
+    blips=st.lists(st.tuples(st.integers(0, 110), st.integers(0, 80)), max_size=4),
+)
+def test_moved_decisions_follow_the_image_and_buffers_always_win(
+    dx: int, dy: int, blips: list[tuple[int, int]]
+) -> None:
+    tracker = TemporalFilter(TemporalParams(motion_scale=1))  # exact on so small a frame
+    frame = texture(3)
+    clean = bar(40, 52, 20, 76) | bar(30, 90, 44, 52)
+    tracker.update(frame, result(clean))
+    moved_frame = np.roll(frame, (dy, dx), axis=(0, 1))
+    moved_clean = shift_mask(clean, dx, dy)
+    junction = empty()
+    for x, y in blips:
+        junction[y : y + 14, x : x + 14] = True
+    out = tracker.update(moved_frame, result(moved_clean, junction=junction))
+    assert out.health.motion == pytest.approx((dx, dy), abs=0.5)
+    assert not (out.mask_stable & junction).any()
+    # Every pixel of the moved mask outside the buffers (and their 1 px ring) is still stable.
+    ring = cv2.dilate(junction.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+    np.testing.assert_array_equal(out.mask_stable & ~ring, moved_clean & ~ring)
+    assert out.health.stable_changed is not None and out.health.stable_changed < 0.5
+
+
+def test_shift_mask_moves_and_fills() -> None:
+    mask = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    np.testing.assert_array_equal(shift_mask(mask, 1, 0)[:, 1:], mask[:, :-1])
+    assert (shift_mask(mask, 1, 0, fill=7)[:, 0] == 7).all()
+    np.testing.assert_array_equal(shift_mask(mask, 0, -1)[:-1], mask[1:])
+    assert not shift_mask(mask, 4, 0).any() and not shift_mask(mask, 0, -3).any()
+
+
+def health_of(tracker: TemporalFilter, frame: NDArray[np.uint8], clean: Mask) -> FrameHealth:
+    return tracker.update(frame, result(clean)).health
+
+
+@pytest.mark.parametrize(
+    ("make", "reason"),
+    [
+        (lambda f: (f * 0.03).astype(np.uint8), "too_dark"),
+        (lambda f: cv2.GaussianBlur(f, (0, 0), 6), "too_blurred"),
+        (lambda f: texture(99), "motion_failed"),
+    ],
+    ids=["blackout", "blur", "unrelated"],
+)
+def test_a_failed_frame_is_flagged_and_the_next_good_one_is_not(make, reason) -> None:  # type: ignore[no-untyped-def]
+    tracker = TemporalFilter()
+    frame, clean = texture(), bar(20, 40)
+    for _ in range(3):
+        assert not health_of(tracker, frame, clean).degraded
+    failed = health_of(tracker, make(frame), clean)
+    assert failed.degraded and reason in failed.reasons
+    assert set(failed.reasons) <= set(REASONS)
+    # The fallback is the per-frame decision.
+    assert tracker.update(frame, result(clean, stable=bar(20, 30))).health.degraded is False
+
+
+def test_a_sudden_loss_of_branch_area_is_flagged() -> None:
+    tracker = TemporalFilter()
+    frame = texture()
+    health_of(tracker, frame, bar(20, 60))
+    lost = health_of(tracker, frame, bar(20, 25))
+    assert lost.degraded and lost.reasons == ("branch_area_loss",)
+    assert lost.branch_continuity == pytest.approx(5 / 40)
+    assert not health_of(tracker, frame, bar(20, 58)).degraded
+    # A frame with almost no branch to begin with is not judged.
+    tracker.reset()
+    health_of(tracker, frame, bar(20, 21, 8, 10))
+    assert not health_of(tracker, frame, empty()).degraded
+
+
+def test_a_lasting_change_is_rebased_after_rebase_after_frames() -> None:
+    tracker = TemporalFilter(TemporalParams(rebase_after=2))
+    frame = texture()
+    health_of(tracker, frame, bar(20, 60))
+    assert health_of(tracker, frame, bar(20, 25)).degraded
+    assert health_of(tracker, frame, bar(20, 25)).degraded
+    assert not health_of(tracker, frame, bar(20, 25)).degraded
+
+
+def test_health_is_json_ready() -> None:
+    tracker = TemporalFilter()
+    tracker.update(texture(), result(bar(20, 30)))
+    record = tracker.update(texture(), result(bar(20, 30))).health.as_dict()
+    assert json.loads(json.dumps(record)) == record
+    assert record["motion"] == pytest.approx([0, 0], abs=0.1) and record["reasons"] == []
+
+
+def test_stabilize_false_tracks_health_only() -> None:
+    tracker = TemporalFilter(stabilize=False)
+    frame = texture()
+    tracker.update(frame, result(bar(20, 30)))
+    out = tracker.update(frame, result(bar(20, 30), stable=bar(20, 30, 8, 50)))
+    np.testing.assert_array_equal(out.mask_stable, bar(20, 30, 8, 50))
+
+
+def test_bad_input_gets_clear_errors() -> None:
+    tracker = TemporalFilter()
+    good = result(bar(20, 30))
+    with pytest.raises(bf.BranchfilterTypeError, match="uint8"):
+        tracker.update(texture().astype(np.float32), good)  # type: ignore[arg-type]
+    with pytest.raises(bf.BranchfilterTypeError, match="numpy array"):
+        tracker.update([[0]], good)  # type: ignore[arg-type]
+    with pytest.raises(bf.BranchfilterValueError, match="shape"):
+        tracker.update(texture()[:50], good)
+    with pytest.raises(bf.BranchfilterTypeError, match="FilterResult"):
+        tracker.update(texture(), bar(20, 30))  # type: ignore[arg-type]
+    with pytest.raises(bf.BranchfilterValueError, match="no layer 'mask_clean'"):
+        tracker.update(texture(), bf.filter_mask(bar(20, 30), layers=["mask_filtered"]))
+    tracker.update(texture(), good)
+    small = bf.filter_mask(np.zeros((40, 40), bool))
+    with pytest.raises(bf.BranchfilterValueError, match="reset"):
+        tracker.update(texture(shape=(40, 40)), small)
+    tracker.reset()
+    tracker.update(texture(shape=(40, 40))[..., 0], small)  # grey frames are fine
+    with pytest.raises(bf.BranchfilterValueError, match="keep_radius"):
+        TemporalParams(keep_radius=16)
+    with pytest.raises(bf.BranchfilterTypeError, match="blur_ratio"):
+        TemporalParams(blur_ratio="low")  # type: ignore[arg-type]
+    with pytest.raises(bf.BranchfilterValueError, match="area_loss"):
+        TemporalParams(area_loss=1.5)
+    with pytest.raises(bf.BranchfilterTypeError, match="TemporalParams"):
+        TemporalFilter({"keep_radius": 1})  # type: ignore[arg-type]
+
+
+def moving_frames(count: int, shape: tuple[int, int] = (96, 160)) -> list[NDArray[np.uint8]]:
+    """A dark bar on a textured background, panning right 3 px a frame."""
+    base = texture(5, (shape[0], shape[1] + 3 * count))
+    base[:, 60:72] = (60, 40, 30)
+    return [np.ascontiguousarray(base[:, 3 * i : 3 * i + shape[1]]) for i in range(count)]
+
+
+def test_shipped_pipeline_temporal_keeps_the_per_frame_result_beside_it() -> None:
+    frames = moving_frames(3)
+    plain = Pipeline(threads=1)
+    temporal = Pipeline(threads=1, temporal=True, layers=["mask_filtered"])
+    for index, frame in enumerate(frames):
+        out, expected = temporal(frame), plain(frame)
+        assert out.health is not None and out.health.frame == index
+        assert out.temporal is not None and "temporal" in out.timings
+        np.testing.assert_array_equal(out.mask_filtered_frame, expected.mask_filtered)
+        assert out.mask_filtered is out.temporal.mask_stable
+        assert expected.health is None and expected.mask_filtered is expected.mask_filtered_frame
+    temporal.reset()
+    assert temporal(frames[0]).health.frame == 0  # type: ignore[union-attr]
+    custom = Pipeline(threads=1, temporal=TemporalParams(keep_radius=0))
+    assert custom.temporal is not None and custom.temporal.params.keep_radius == 0
+    with pytest.raises(bf.BranchfilterTypeError, match="temporal"):
+        Pipeline(threads=1, temporal="yes")  # type: ignore[arg-type]
+
+
+def write_video(path: Path, frames: list[NDArray[np.uint8]]) -> list[NDArray[np.uint8]]:
+    """A Motion-JPEG AVI of ``frames``; returns them as decoded back (RGB)."""
+    height, width = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 10.0, (width, height))
+    for frame in frames:
+        writer.write(np.ascontiguousarray(frame[..., ::-1]))
+    writer.release()
+    return [frame for frame in VideoReader(path)]
+
+
+def test_shipped_run_on_a_video_is_temporal_unless_told_not(tmp_path: Path) -> None:
+    source = tmp_path / "clip.avi"
+    decoded = write_video(source, moving_frames(3))
+    options = ["--model", str(bf.pipeline.default_model_path()), "--threads", "1"]
+    assert main(["run", str(source), "-o", str(tmp_path / "on"), *options]) == 0
+    assert main(["run", str(source), "-o", str(tmp_path / "off"), "--no-temporal", *options]) == 0
+    pipeline = Pipeline(threads=1, temporal=True)
+    for index, frame in enumerate(decoded):
+        name = f"frame_{index:06d}"
+        out = pipeline(frame)
+        on = json.loads((tmp_path / "on" / f"{name}.json").read_text())
+        off = json.loads((tmp_path / "off" / f"{name}.json").read_text())
+        assert out.health is not None
+        assert on["health"]["frame"] == index and "health" not in off
+        assert on["health"]["degraded"] == out.health.degraded
+        written = cv2.imread(str(tmp_path / "on" / f"{name}_filtered.png"), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(written != 0, out.mask_filtered)
+    summary = json.loads((tmp_path / "on" / "run.json").read_text())
+    assert summary["temporal"] == TemporalParams().as_dict()
+    assert summary["degraded_frames"] == 0
+    assert json.loads((tmp_path / "off" / "run.json").read_text())["temporal"] is None
+
+
+@pytest.mark.timeout(600)
+def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(BENCHES / "temporal.py"),
+            "--frames",
+            "8",
+            "--kinds",
+            "crossings",
+            "--threads",
+            "2",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = (tmp_path / "temporal.md").read_text()
+    assert "## Goals (report seeds" in report and "| per-frame |" in report
+    payload = json.loads((tmp_path / "temporal.json").read_text())
+    assert payload["chosen"] in payload["settings"]
+    assert len(payload["health"]) == 8
+    assert set(payload["flags"]["caught"]) == {"blackout", "blur", "hidden"}
+    assert {"flicker", "safe_retention", "hazard_leakage", "extra_leaks", "time_ms"} <= set(
+        payload["report"][payload["chosen"]]
+    )
