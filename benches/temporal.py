@@ -75,7 +75,7 @@ FAILURES = ("blackout", "blur", "hidden")
 TUNE_OFFSET = eq.TUNE_OFFSET
 #: The temporal settings compared on the tune seeds: (keep_radius, confirm_radius,
 #: release_frames).
-GRID = ((0, 1, 1), (1, 2, 1), (1, 3, 1), (1, 5, 1), (2, 3, 1), (1, 2, 2), (1, 3, 2), (1, 3, 4))
+GRID = ((1, 3, 1), (1, 8, 1), (1, 15, 1), (2, 15, 1), (3, 15, 1), (1, 15, 2), (1, 3, 2), (1, 3, 4))
 PER_FRAME = "per-frame"
 #: Retention may drop this much below the per-frame one (the goal).
 RETENTION_SLACK = 0.01
@@ -276,6 +276,8 @@ class Tally:
     extra_leaks: int = 0
     pairs: int = 0
     changed: int = 0
+    #: Changed pixels stable before and inside the current frame's buffers: the safety rule's.
+    forced: int = 0
     union: int = 0
     time_ms: float = 0.0
     timed: int = 0
@@ -283,6 +285,7 @@ class Tally:
     def metrics(self) -> dict[str, float]:
         return {
             "flicker": eq.ratio(self.changed, self.union),
+            "forced_share": eq.ratio(self.forced, self.changed),
             "safe_retention": eq.ratio(self.safe_kept, self.safe),
             "hazard_leakage": eq.ratio(self.hazard_leaked, self.hazard),
             "time_ms": self.time_ms / self.timed if self.timed else math.nan,
@@ -351,6 +354,9 @@ def evaluate(
                 failed = frame.event in FAILURES
                 pair = last is not None and last.event not in FAILURES and not failed
                 leaked_now = per_frame[frame.truth.ys, frame.truth.xs] & frame.truth.hazard
+                buffers = out.filtered.layer("junction_buffer") | out.filtered.layer(
+                    "overlap_buffer"
+                )
                 for name, stable in masks.items():
                     tally = run.tallies[name]
                     if pair:
@@ -358,6 +364,7 @@ def evaluate(
                         moved = true_move(previous[name], last, frame)
                         tally.pairs += 1
                         tally.changed += int(np.count_nonzero(stable ^ moved))
+                        tally.forced += int(np.count_nonzero(moved & buffers))
                         tally.union += int(np.count_nonzero(stable | moved))
                     previous[name] = stable
                     if failed:
@@ -451,6 +458,7 @@ def results_table(run: Run) -> str:
                 name,
                 eq.fmt(m["flicker"]),
                 eq.fmt(m["flicker"] / base["flicker"]) if base["flicker"] else "–",
+                eq.fmt(m["forced_share"]),
                 eq.fmt(m["safe_retention"]),
                 eq.fmt(m["hazard_leakage"]),
                 str(tally.extra_leaks),
@@ -461,6 +469,7 @@ def results_table(run: Run) -> str:
         "setting",
         "flicker",
         "of per-frame",
+        "forced share",
         "safe retention",
         "hazard leakage",
         "extra leaks",

@@ -12,10 +12,10 @@ image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean`
 * **safety:** no pixel of the current frame's junction or overlap buffers is ever stable;
 * **hysteresis:** a stable pixel stays stable while the current clean mask is within
   ``keep_radius`` px of it and no buffer is, even when the per-frame rule drops its piece (a
-  spur near its length limit, a piece left without refined skeleton); a pixel the per-frame
-  filter newly calls stable needs support from the previous frame, a stable or per-frame
-  stable pixel within ``confirm_radius`` px, so a piece that flickers into stable for one
-  frame waits one frame;
+  spur near its length limit, a piece left without refined skeleton) or the mask's edge moves;
+  a pixel the per-frame filter newly calls stable needs support from the previous frame (a
+  stable or per-frame stable pixel within ``confirm_radius`` px) and, with
+  ``release_frames`` > 1, that many frames in a row outside the buffers;
 * **health:** brightness, sharpness, the branch area against the previous sound frame and the
   motion's confidence raise the ``degraded`` flag with its reasons; a degraded frame falls back
   to the per-frame decision and restarts the history.
@@ -65,10 +65,10 @@ class TemporalParams:
     ----------
     motion_scale : int, default 4
         The motion is estimated on the green channel downscaled by this factor (1..16).
-    keep_radius : int, default 1
+    keep_radius : int, default 2
         A stable pixel stays stable while a pixel of the current clean mask is this close (px,
         square) and no pixel of the current buffers is (0..15).
-    confirm_radius : int, default 3
+    confirm_radius : int, default 15
         A newly stable pixel needs a stable or per-frame stable pixel of the previous frame
         this close, after the motion (px, square; 0..15).
     release_frames : int, default 1
@@ -100,8 +100,8 @@ class TemporalParams:
     """
 
     motion_scale: int = 4
-    keep_radius: int = 1
-    confirm_radius: int = 3
+    keep_radius: int = 2
+    confirm_radius: int = 15
     release_frames: int = 1
     min_confidence: float = 0.06
     dark_level: float = 16.0
@@ -322,8 +322,8 @@ class TemporalFilter:
         self._frame = 0
         self._grey: NDArray[np.float32] | None = None
         #: Previous frame's decisions as 0/1 bytes: stable, and per-frame stable.
-        self._stable: NDArray[np.uint8] | None = None
-        self._stable_now: NDArray[np.uint8] | None = None
+        self._stable: Bytes | None = None
+        self._stable_now: Bytes | None = None
         #: Frames in a row outside the buffers, up to 255.
         self._clear: NDArray[np.uint8] | None = None
         self._shape: tuple[int, int] | None = None
@@ -425,6 +425,7 @@ class TemporalFilter:
             else:
                 clear = np.full(hazard.shape, 255, np.uint8)
             clear[hazard.view(np.bool_)] = 0
+        before: Bytes | None = None
         if shift is not None and self._stable is not None and self._stable_now is not None:
             before = shift_mask(self._stable, *shift)
             if self.stabilize and not degraded:
@@ -437,10 +438,13 @@ class TemporalFilter:
                     released = (clear >= p.release_frames).view(np.uint8)
                     support = cv2.bitwise_and(support, released)
                 stable = cv2.bitwise_or(keep, cv2.bitwise_and(stable_now, support))
-            both = cv2.countNonZero(cv2.bitwise_and(stable, before))
-            union = cv2.countNonZero(stable) + cv2.countNonZero(before) - both
-            changed = (union - both) / union if union else 0.0
+        # The filter's own decision never meets its buffers; a hand-made result might.
+        stable = cv2.subtract(stable, hazard)
         stable_area = cv2.countNonZero(stable)
+        if before is not None:
+            both = cv2.countNonZero(cv2.bitwise_and(stable, before))
+            union = stable_area + cv2.countNonZero(before) - both
+            changed = (union - both) / union if union else 0.0
 
         health = FrameHealth(
             frame=self._frame,
@@ -490,8 +494,8 @@ class TemporalFilter:
     def _remember(
         self,
         grey: NDArray[np.float32],
-        stable: NDArray[np.uint8],
-        stable_now: NDArray[np.uint8],
+        stable: Bytes,
+        stable_now: Bytes,
         clear: NDArray[np.uint8] | None,
         area: int,
         sharpness: float,
