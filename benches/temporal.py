@@ -308,6 +308,23 @@ def true_move(stable: Mask, previous: Frame, current: Frame) -> Mask:
     return out
 
 
+def motion_error(estimate: tuple[float, float], previous: Frame, current: Frame) -> float:
+    """px between ``estimate`` and where the far layer's true motion takes the frame's centre."""
+    centre = np.array([SHAPE[1] / 2, SHAPE[0] / 2])
+    true = apply(relative(current.far_motion, previous.far_motion), centre[None])[0] - centre
+    return float(np.hypot(*(np.asarray(estimate) - true)))
+
+
+def motion_line(errors: Sequence[float]) -> str:
+    if not errors:
+        return "No motion estimate to compare."
+    above = float(np.mean(np.greater(errors, 1.0)))
+    return (
+        "Motion estimate against the far layer's true motion at the frame's centre: median "
+        f"error {np.median(errors):.2f} px, {above:.0%} of {len(errors)} estimates above 1 px."
+    )
+
+
 @dataclass
 class Run:
     """Every setting's tallies, and per frame the health records of the first temporal one."""
@@ -315,6 +332,8 @@ class Run:
     tallies: dict[str, Tally]
     health: list[dict[str, Any]] = field(default_factory=list)
     filter_ms: list[float] = field(default_factory=list)
+    #: px between the estimated motion and the far layer's true motion at the frame's centre.
+    motion_errors: list[float] = field(default_factory=list)
 
 
 def evaluate(
@@ -343,6 +362,8 @@ def evaluate(
                     masks[name] = result.mask_stable
                     run.tallies[name].time_ms += result.time_ms
                     run.tallies[name].timed += 1
+                    if number == 0 and result.health.motion is not None and last is not None:
+                        run.motion_errors.append(motion_error(result.health.motion, last, frame))
                     if number == 0:
                         run.health.append(
                             {
@@ -594,6 +615,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"Health flag: failures caught within one frame: {caught}; "
             f"false alarms: {flags['false_alarms']} of {flags['clean_frames']} clean frames.",
             "",
+            motion_line(report.motion_errors),
+            "",
             "## Tune seeds",
             "",
             results_table(tune),
@@ -621,6 +644,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "flags": flags,
         "health": report.health,
         "filter_ms": float(np.mean(report.filter_ms)),
+        "motion_errors": report.motion_errors,
     }
     (options.out / "temporal.json").write_text(json.dumps(payload, indent=1, default=float) + "\n")
     print(markdown)
