@@ -26,10 +26,11 @@ and the per-frame decision (``mask_filtered`` of the filter) is the baseline. Me
 * **the health flag**: a failure is caught when the flag is up on its first frame or the next;
   a false alarm is a flag on a clean frame (leaves included).
 
-The temporal setting is chosen on the tune seeds (scene seeds from 1000): the lowest flicker
-with safe retention within 0.01 of the per-frame one and no more leakage; the report is on the
-other seeds. The tune seeds also print the range of each health signal on clean and on failed
-frames, from which the flag's thresholds (``TemporalParams``' defaults) were set.
+The temporal setting is chosen on the tune seeds (scene seeds from 1000): among the settings
+that leak no more than per-frame filtering, the lowest flicker with safe retention within 0.01
+of the per-frame one, or else the highest safe retention; the report is on the other seeds.
+The tune seeds also print the range of each health signal on clean and on failed frames, from
+which the flag's thresholds (``TemporalParams``' defaults) were set.
 
 ``python benches/temporal.py`` (14 videos of 24 frames, a few minutes on two cores) writes
 ``temporal.md`` and ``temporal.json`` to ``--out`` (default bench-results) and prints the
@@ -456,17 +457,23 @@ def signal_ranges(health: list[dict[str, Any]]) -> list[list[str]]:
 
 
 def choose(run: Run) -> str:
-    """The tune seeds' lowest flicker among the settings within the retention and leakage goals."""
+    """The tune seeds' choice: the goals on safety come first. Among the settings that leak no
+    more than per-frame filtering, the lowest flicker of those whose safe retention is within
+    ``RETENTION_SLACK`` of per-frame filtering's; when none is, the highest safe retention."""
     base = run.tallies[PER_FRAME].metrics()
-    ok = [
-        name
-        for name, tally in run.tallies.items()
-        if name != PER_FRAME
-        and tally.metrics()["safe_retention"] >= base["safe_retention"] - RETENTION_SLACK
-        and tally.metrics()["hazard_leakage"] <= base["hazard_leakage"]
+    names = [n for n in run.tallies if n != PER_FRAME]
+    safe = [
+        n for n in names if run.tallies[n].metrics()["hazard_leakage"] <= base["hazard_leakage"]
     ]
-    pool = ok or [n for n in run.tallies if n != PER_FRAME]
-    return min(pool, key=lambda name: run.tallies[name].metrics()["flicker"])
+    pool = safe or names
+    close = [
+        n
+        for n in pool
+        if run.tallies[n].metrics()["safe_retention"] >= base["safe_retention"] - RETENTION_SLACK
+    ]
+    if close:
+        return min(close, key=lambda n: run.tallies[n].metrics()["flicker"])
+    return max(pool, key=lambda n: run.tallies[n].metrics()["safe_retention"])
 
 
 def results_table(run: Run) -> str:
@@ -621,8 +628,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             results_table(tune),
             "",
-            f"Chosen: `{chosen}` (lowest flicker with safe retention within {RETENTION_SLACK} of "
-            "per-frame and no more leakage).",
+            f"Chosen: `{chosen}` (among the settings that leak no more than per-frame "
+            f"filtering, the lowest flicker with safe retention within {RETENTION_SLACK} of "
+            "per-frame filtering's, or else the highest safe retention).",
             "",
             "Health signals (the first setting's records), clean frames against each failure:",
             "",

@@ -65,7 +65,7 @@ class TemporalParams:
     ----------
     motion_scale : int, default 4
         The motion is estimated on the green channel downscaled by this factor (1..16).
-    keep_radius : int, default 2
+    keep_radius : int, default 3
         A stable pixel stays stable while a pixel of the current clean mask is this close (px,
         square) and no pixel of the current buffers is (0..15).
     confirm_radius : int, default 15
@@ -100,7 +100,7 @@ class TemporalParams:
     """
 
     motion_scale: int = 4
-    keep_radius: int = 2
+    keep_radius: int = 3
     confirm_radius: int = 15
     release_frames: int = 1
     min_confidence: float = 0.06
