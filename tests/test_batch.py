@@ -64,7 +64,8 @@ def outputs(out: Path) -> dict[str, Any]:
             found[rel] = hashlib.sha256(path.read_bytes()).hexdigest()
         elif path.suffix == ".json" and path.name != "run.json":
             record = json.loads(path.read_text(encoding="utf-8"))
-            keys = ("input", "frame", "shape", "stats", "params", "model")
+            # "health": a video's frames are filtered temporally, as by run.
+            keys = ("input", "frame", "shape", "stats", "params", "model", "health")
             found[rel] = {k: record.get(k) for k in keys}
         else:
             found[rel] = path.name

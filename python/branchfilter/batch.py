@@ -142,6 +142,8 @@ class PipelineOptions:
     provider: str = "auto"
     trt_cache_dir: Path | None = None
     precision: str = "fp32"
+    #: videos are filtered temporally, as ``branchfilter run`` does; images never are
+    temporal: bool = True
     params: FilterParams = field(default_factory=FilterParams)
 
     def __post_init__(self) -> None:
@@ -341,6 +343,8 @@ class _Worker:
 
     def __init__(self, options: PipelineOptions, out: Path, threads: int) -> None:
         self.pipeline = options.pipeline(threads)
+        # The temporal state serves videos only; an image item runs without it, as in `run`.
+        self._temporal = self.pipeline.temporal
         self.out = out
         self.name = f"{socket.gethostname()}:{os.getpid()}"
 
@@ -352,9 +356,6 @@ class _Worker:
         Returns its summary rows: one per frame, and one per error. Errors of the input, the
         model or the output never raise.
         """
-        reset = getattr(self.pipeline, "reset", None)
-        if reset is not None:  # a pipeline with state across frames starts each item afresh
-            reset()
         marker = _marker_path(self.out, item.rel)
         folder = self.out / item.rel
         rows: list[dict[str, Any]] = []
@@ -373,6 +374,8 @@ class _Worker:
         except (OSError, ValueError) as exc:
             fail(None, exc)
             return rows
+        self.pipeline.temporal = self._temporal if kind == "video" else None
+        self.pipeline.reset()  # each video starts afresh
         outputs = _RunOutputs(self.pipeline, item.source, kind, folder)
         start = time.perf_counter()
         try:
