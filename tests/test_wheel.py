@@ -34,11 +34,14 @@ from branchfilter.io import read_image, read_mask
 
 data = files("branchfilter") / "data"
 mask = read_mask(data / "sample_mask.png")
-out = branchfilter.Pipeline(threads=1)(read_image(data / "sample_rgb.png"))
+frame = read_image(data / "sample_rgb.png")
+out = branchfilter.Pipeline(threads=1)(frame)
+int8 = branchfilter.Pipeline(threads=1, precision="int8")(frame)
 json.dump({
     "file": branchfilter.__file__,
     "filter": hashlib.sha256(branchfilter.filter_mask(mask).mask_filtered.tobytes()).hexdigest(),
     "pipeline": hashlib.sha256(out.mask_filtered.tobytes()).hexdigest(),
+    "int8": hashlib.sha256(int8.mask_filtered.tobytes()).hexdigest(),
 }, sys.stdout)
 """
 
@@ -94,6 +97,8 @@ def test_the_wheel_runs_in_a_fresh_environment_without_rust(tmp_path: Path) -> N
         branchfilter.filter_mask(read_mask(data / "sample_mask.png")).mask_filtered
     )
     assert seen["pipeline"] == _sha(here.mask_filtered)
+    here8 = branchfilter.Pipeline(threads=1, precision="int8")(read_image(data / "sample_rgb.png"))
+    assert seen["int8"] == _sha(here8.mask_filtered)
 
     cli = subprocess.run(
         [str(venv / "bin" / "branchfilter"), "--version"], env=env, capture_output=True, text=True
