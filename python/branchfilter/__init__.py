@@ -8,12 +8,14 @@ from ._api import Filter, default_threads, filter_mask, skeletonize, thin
 from ._core import __version__
 from ._types import LAYER_NAMES, PRESETS, STAT_NAMES, FilterParams, FilterResult
 from .errors import BranchfilterError, BranchfilterTypeError, BranchfilterValueError, ModelError
+from .graph import BranchGraph, branch_graph
 from .pipeline import Pipeline, PipelineResult
 
 __all__ = [
     "LAYER_NAMES",
     "PRESETS",
     "STAT_NAMES",
+    "BranchGraph",
     "BranchfilterError",
     "BranchfilterTypeError",
     "BranchfilterValueError",
@@ -24,6 +26,7 @@ __all__ = [
     "Pipeline",
     "PipelineResult",
     "__version__",
+    "branch_graph",
     "default_threads",
     "filter_mask",
     "skeletonize",

@@ -8,6 +8,7 @@ from numpy.typing import NDArray
 __all__ = [
     "THREADS_ENV",
     "__version__",
+    "branch_graph",
     "branch_scene",
     "default_threads",
     "filter_mask",
@@ -52,3 +53,10 @@ def branch_scene(
 ) -> NDArray[np.uint8]: ...
 def vessel_scene(rows: int, cols: int, seed: int = 0) -> NDArray[np.uint8]: ...
 def text_scene(rows: int, cols: int, seed: int = 0) -> NDArray[np.uint8]: ...
+def branch_graph(
+    skeleton: NDArray[np.uint8],
+    mask: NDArray[np.uint8] | None = None,
+    stable: NDArray[np.uint8] | None = None,
+    *,
+    threads: int | None = None,
+) -> dict[str, NDArray[Any]]: ...

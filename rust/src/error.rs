@@ -16,6 +16,13 @@ pub enum Error {
         value: u64,
         allowed: &'static str,
     },
+    /// A companion image (a mask beside a skeleton) of another shape.
+    #[error("{name} must have the skeleton's shape {expected:?}, got {got:?}")]
+    ShapeMismatch {
+        name: &'static str,
+        expected: (usize, usize),
+        got: (usize, usize),
+    },
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

@@ -11,6 +11,7 @@
 mod clearance;
 pub mod error;
 pub mod filter;
+pub mod graph;
 mod image;
 mod label;
 mod morphology;

@@ -4,6 +4,8 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
+mod graph;
+
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -30,7 +32,8 @@ impl From<Error> for PyErr {
         match err {
             Error::EmptyImage { .. }
             | Error::ImageTooLarge { .. }
-            | Error::InvalidParameter { .. } => value_error(err.to_string()),
+            | Error::InvalidParameter { .. }
+            | Error::ShapeMismatch { .. } => value_error(err.to_string()),
         }
     }
 }
@@ -272,5 +275,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(branch_scene, m)?)?;
     m.add_function(wrap_pyfunction!(vessel_scene, m)?)?;
     m.add_function(wrap_pyfunction!(text_scene, m)?)?;
+    graph::register(m)?;
     Ok(())
 }

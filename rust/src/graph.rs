@@ -1,0 +1,805 @@
+//! The branch graph of a skeleton: one row per branch, the same set of branches as
+//! `skan.summarize(skan.Skeleton(skeleton))` of skan 0.13, plus widths, directions and stability.
+//!
+//! The rules, as skan applies them (`docs/graph.md`):
+//! - every foreground pixel is a node, 8-connected to its foreground neighbours, with edge
+//!   length 1 (orthogonal) or √2 (diagonal); node ids are raster order;
+//! - junction clusters: among the edges whose both ends have at least three neighbours, only a
+//!   minimum spanning tree is kept. Kruskal takes the edges by length, ties in the order of
+//!   (smaller id, larger id), which is what scipy's `minimum_spanning_tree` does with its stable
+//!   sort of a row-major sparse matrix;
+//! - a branch is a walk from a node of degree 1 or at least 3 (in id order, then its neighbours in
+//!   id order) through nodes of degree 2 until one of another degree; what is left are cycles of
+//!   degree-2 nodes, each walked from its smallest id towards its smaller neighbour;
+//! - isolated pixels (degree 0) give no branch, but they count as skeletons in `skeleton_id`,
+//!   the rank of a connected component's smallest node id.
+//!
+//! One pass over the image finds the pixels; the adjacency is built in CSR form by merging each
+//! row's pixels with the rows above and below (no lookup image, no hash map).
+
+use ndarray::ArrayView2;
+
+use crate::error::{Error, Result};
+use crate::image::BinaryImage;
+
+/// Branch types, as skan numbers them.
+pub const ENDPOINT_ENDPOINT: u8 = 0;
+pub const JUNCTION_ENDPOINT: u8 = 1;
+pub const JUNCTION_JUNCTION: u8 = 2;
+pub const CYCLE: u8 = 3;
+
+/// Widths along each branch: `2·d − 1` px at each pixel, `d` the exact Euclidean distance to the
+/// nearest background pixel of the mask.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Widths {
+    pub mean: Vec<f64>,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+/// The branches of a skeleton, column by column (every vector has one entry per branch).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BranchTable {
+    pub skeleton_id: Vec<u32>,
+    pub node_id_src: Vec<u32>,
+    pub node_id_dst: Vec<u32>,
+    pub branch_distance: Vec<f64>,
+    pub branch_type: Vec<u8>,
+    pub euclidean_distance: Vec<f64>,
+    pub src_row: Vec<u32>,
+    pub src_col: Vec<u32>,
+    pub dst_row: Vec<u32>,
+    pub dst_col: Vec<u32>,
+    /// Direction of the chord src → dst in degrees in [0, 180): 0 along a row, 90 along a
+    /// column; NaN for a cycle.
+    pub angle: Vec<f64>,
+    pub widths: Option<Widths>,
+    /// Share of a branch's pixels that are set in the `stable` image.
+    pub stable_fraction: Option<Vec<f64>>,
+    /// Branch `i` runs over the raster indices `path_pixels[path_offsets[i]..path_offsets[i+1]]`
+    /// from src to dst; a cycle ends where it starts.
+    pub path_offsets: Vec<u32>,
+    pub path_pixels: Vec<u32>,
+}
+
+impl BranchTable {
+    /// The number of branches.
+    pub fn len(&self) -> usize {
+        self.skeleton_id.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.skeleton_id.is_empty()
+    }
+
+    /// The raster indices of branch `i`, src first.
+    pub fn path(&self, i: usize) -> &[u32] {
+        &self.path_pixels[self.path_offsets[i] as usize..self.path_offsets[i + 1] as usize]
+    }
+}
+
+/// The branch graph of `skeleton` (any non-zero byte is a skeleton pixel). With `mask`, the
+/// widths from its exact distance transform; with `stable`, the share of each branch's pixels
+/// set there. Both must have the skeleton's shape.
+pub fn branch_graph(
+    skeleton: ArrayView2<'_, u8>,
+    mask: Option<ArrayView2<'_, u8>>,
+    stable: Option<ArrayView2<'_, u8>>,
+) -> Result<BranchTable> {
+    let (rows, cols) = skeleton.dim();
+    BinaryImage::check_size(rows, cols)?;
+    for (name, other) in [("mask", &mask), ("stable", &stable)] {
+        if let Some(view) = other {
+            if view.dim() != (rows, cols) {
+                return Err(Error::ShapeMismatch {
+                    name,
+                    expected: (rows, cols),
+                    got: view.dim(),
+                });
+            }
+        }
+    }
+    let skeleton = skeleton.as_standard_layout();
+    let pixels = Pixels::collect(skeleton.as_slice().expect("standard layout"), rows, cols);
+    let mut graph = PixelGraph::build(&pixels);
+    graph.keep_junction_spanning_trees(&pixels);
+    let skeleton_ids = graph.component_ranks();
+    let mut table = graph.walk_branches(&pixels, &skeleton_ids, cols);
+    if let Some(mask) = mask {
+        let mask = mask.as_standard_layout();
+        let distances = DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
+        table.widths = Some(branch_widths(&table, &distances, cols));
+    }
+    if let Some(stable) = stable {
+        let stable = stable.as_standard_layout();
+        let stable = stable.as_slice().expect("standard layout");
+        table.stable_fraction = Some(per_branch(&table, |pixels| {
+            let set = pixels.iter().filter(|&&p| stable[p as usize] != 0).count();
+            set as f64 / pixels.len() as f64
+        }));
+    }
+    Ok(table)
+}
+
+/// The skeleton's pixels in raster order (a pixel's index here is its node id).
+struct Pixels {
+    row: Vec<u32>,
+    col: Vec<u32>,
+    /// Pixels of image row `r` are `row_start[r]..row_start[r + 1]`.
+    row_start: Vec<u32>,
+}
+
+impl Pixels {
+    fn collect(data: &[u8], rows: usize, cols: usize) -> Self {
+        let mut pixels = Pixels {
+            row: Vec::new(),
+            col: Vec::new(),
+            row_start: Vec::with_capacity(rows + 1),
+        };
+        pixels.row_start.push(0);
+        for (r, line) in data.chunks_exact(cols).enumerate() {
+            // Skeletons are sparse: skip eight background bytes at a time.
+            let words = line.chunks_exact(8);
+            let tail = words.remainder();
+            for (w, word) in words.enumerate() {
+                if u64::from_ne_bytes(word.try_into().expect("8 bytes")) != 0 {
+                    pixels.push_set(r, w * 8, word);
+                }
+            }
+            pixels.push_set(r, cols - tail.len(), tail);
+            pixels.row_start.push(pixels.col.len() as u32);
+        }
+        pixels
+    }
+
+    fn push_set(&mut self, r: usize, first: usize, bytes: &[u8]) {
+        for (k, &v) in bytes.iter().enumerate() {
+            if v != 0 {
+                self.row.push(r as u32);
+                self.col.push((first + k) as u32);
+            }
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.col.len()
+    }
+
+    fn raster(&self, node: u32, cols: usize) -> u32 {
+        self.row[node as usize] * cols as u32 + self.col[node as usize]
+    }
+
+    fn diagonal(&self, a: u32, b: u32) -> bool {
+        self.row[a as usize] != self.row[b as usize] && self.col[a as usize] != self.col[b as usize]
+    }
+
+    fn step(&self, a: u32, b: u32) -> f64 {
+        if self.diagonal(a, b) {
+            std::f64::consts::SQRT_2
+        } else {
+            1.0
+        }
+    }
+}
+
+/// The 8-connected pixel graph in CSR form; a node's live neighbours are the first `degree` of
+/// its row, in id order.
+struct PixelGraph {
+    start: Vec<u32>,
+    neighbors: Vec<u32>,
+    degree: Vec<u8>,
+}
+
+impl PixelGraph {
+    fn build(pixels: &Pixels) -> Self {
+        let n = pixels.len();
+        let mut start = Vec::with_capacity(n + 1);
+        let mut neighbors = Vec::with_capacity(n * 3);
+        let mut degree = Vec::with_capacity(n);
+        let col = &pixels.col;
+        let rs = &pixels.row_start;
+        let rows = rs.len() - 1;
+        start.push(0u32);
+        for r in 0..rows {
+            let (first, end) = (rs[r] as usize, rs[r + 1] as usize);
+            if first == end {
+                continue;
+            }
+            let above = if r > 0 { rs[r - 1] as usize..first } else { first..first };
+            let below = if r + 1 < rows { end..rs[r + 2] as usize } else { end..end };
+            let (mut up, mut down) = (above.start, below.start);
+            for i in first..end {
+                let c = col[i];
+                let before = neighbors.len();
+                // Neighbours in id order: the row above, left, right, the row below.
+                while up < above.end && col[up] + 1 < c {
+                    up += 1;
+                }
+                let mut k = up;
+                while k < above.end && col[k] <= c + 1 {
+                    neighbors.push(k as u32);
+                    k += 1;
+                }
+                if i > first && col[i - 1] + 1 == c {
+                    neighbors.push(i as u32 - 1);
+                }
+                if i + 1 < end && col[i + 1] == c + 1 {
+                    neighbors.push(i as u32 + 1);
+                }
+                while down < below.end && col[down] + 1 < c {
+                    down += 1;
+                }
+                let mut k = down;
+                while k < below.end && col[k] <= c + 1 {
+                    neighbors.push(k as u32);
+                    k += 1;
+                }
+                degree.push((neighbors.len() - before) as u8);
+                start.push(neighbors.len() as u32);
+            }
+        }
+        PixelGraph {
+            start,
+            neighbors,
+            degree,
+        }
+    }
+
+    fn live(&self, node: u32) -> &[u32] {
+        let s = self.start[node as usize] as usize;
+        &self.neighbors[s..s + self.degree[node as usize] as usize]
+    }
+
+    /// skan's `_mst_junctions`: drops the edges between junction pixels (degree ≥ 3) that are
+    /// not in the minimum spanning forest of those edges.
+    fn keep_junction_spanning_trees(&mut self, pixels: &Pixels) {
+        let mut straight = Vec::new();
+        let mut diagonal = Vec::new();
+        for a in 0..self.degree.len() as u32 {
+            if self.degree[a as usize] < 3 {
+                continue;
+            }
+            for &b in self.live(a) {
+                if b > a && self.degree[b as usize] >= 3 {
+                    if pixels.diagonal(a, b) {
+                        diagonal.push((a, b));
+                    } else {
+                        straight.push((a, b));
+                    }
+                }
+            }
+        }
+        if straight.len() + diagonal.len() < 3 {
+            return; // fewer than three edges cannot close a cycle
+        }
+        let mut forest = DisjointSets::default();
+        let mut dropped = Vec::new();
+        for &(a, b) in straight.iter().chain(&diagonal) {
+            if !forest.union(a, b) {
+                dropped.push((a, b));
+            }
+        }
+        for (a, b) in dropped {
+            self.remove_edge(a, b);
+            self.remove_edge(b, a);
+        }
+    }
+
+    fn remove_edge(&mut self, from: u32, to: u32) {
+        let s = self.start[from as usize] as usize;
+        let d = self.degree[from as usize] as usize;
+        let row = &mut self.neighbors[s..s + d];
+        let at = row.iter().position(|&v| v == to).expect("edge present");
+        row.copy_within(at + 1.., at);
+        self.degree[from as usize] -= 1;
+    }
+
+    /// `skeleton_id` of every node: components ranked by their smallest node id (scipy's
+    /// `connected_components` labels), isolated pixels included.
+    fn component_ranks(&self) -> Vec<u32> {
+        let n = self.degree.len();
+        let mut parent: Vec<u32> = (0..n as u32).collect();
+        for a in 0..n as u32 {
+            for &b in self.live(a) {
+                if b >= a {
+                    break;
+                }
+                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                // The smaller id stays the root.
+                if ra != rb {
+                    let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+                    parent[hi as usize] = lo;
+                }
+            }
+        }
+        let mut next = 0;
+        for a in 0..n {
+            let root = find(&mut parent, a as u32) as usize;
+            if root == a {
+                parent[a] = next;
+                next += 1;
+            } else {
+                parent[a] = parent[root];
+            }
+        }
+        parent
+    }
+
+    /// skan's `_build_paths`: the branches, walked in skan's order.
+    fn walk_branches(&self, pixels: &Pixels, skeleton_ids: &[u32], cols: usize) -> BranchTable {
+        let n = self.degree.len();
+        let mut walker = Walker {
+            graph: self,
+            pixels,
+            cols,
+            visited: vec![false; n],
+            table: BranchTable {
+                path_offsets: vec![0],
+                path_pixels: Vec::with_capacity(n + n / 8),
+                ..BranchTable::default()
+            },
+        };
+        for s in 0..n as u32 {
+            let d = self.degree[s as usize];
+            if d == 0 || d == 2 {
+                continue;
+            }
+            for &t in self.live(s) {
+                // A degree-2 neighbour was walked over iff it is visited; a branch between two
+                // nodes of other degrees (one edge long) is walked from its smaller id.
+                let walked = if self.degree[t as usize] == 2 {
+                    walker.visited[t as usize]
+                } else {
+                    t < s
+                };
+                if !walked {
+                    walker.walk(s, t, skeleton_ids);
+                }
+            }
+        }
+        // What is left are cycles of degree-2 pixels.
+        for s in 0..n as u32 {
+            if self.degree[s as usize] == 2 && !walker.visited[s as usize] {
+                walker.visited[s as usize] = true;
+                walker.walk(s, self.live(s)[0], skeleton_ids);
+            }
+        }
+        walker.table
+    }
+}
+
+struct Walker<'a> {
+    graph: &'a PixelGraph,
+    pixels: &'a Pixels,
+    cols: usize,
+    visited: Vec<bool>,
+    table: BranchTable,
+}
+
+impl Walker<'_> {
+    fn walk(&mut self, src: u32, first: u32, skeleton_ids: &[u32]) {
+        let (graph, pixels) = (self.graph, self.pixels);
+        let t = &mut self.table;
+        t.path_pixels.push(pixels.raster(src, self.cols));
+        let (mut prev, mut cur) = (src, first);
+        let mut distance = 0.0;
+        loop {
+            t.path_pixels.push(pixels.raster(cur, self.cols));
+            distance += pixels.step(prev, cur);
+            if graph.degree[cur as usize] != 2 || cur == src {
+                break;
+            }
+            self.visited[cur as usize] = true;
+            let next = match graph.live(cur) {
+                &[a, b] => {
+                    if a != prev {
+                        a
+                    } else {
+                        b
+                    }
+                }
+                _ => unreachable!("a degree-2 node has two neighbours"),
+            };
+            (prev, cur) = (cur, next);
+        }
+        let dst = cur;
+        let tip = |v: u32| graph.degree[v as usize] == 1;
+        let kind = if src == dst {
+            CYCLE
+        } else if tip(src) && tip(dst) {
+            ENDPOINT_ENDPOINT
+        } else if tip(src) || tip(dst) {
+            JUNCTION_ENDPOINT
+        } else {
+            JUNCTION_JUNCTION
+        };
+        let (sr, sc) = (pixels.row[src as usize], pixels.col[src as usize]);
+        let (dr, dc) = (pixels.row[dst as usize], pixels.col[dst as usize]);
+        let rise = f64::from(dr) - f64::from(sr);
+        let run = f64::from(dc) - f64::from(sc);
+        t.skeleton_id.push(skeleton_ids[src as usize]);
+        t.node_id_src.push(src);
+        t.node_id_dst.push(dst);
+        t.branch_distance.push(distance);
+        t.branch_type.push(kind);
+        t.euclidean_distance.push((rise * rise + run * run).sqrt());
+        t.angle.push(if kind == CYCLE { f64::NAN } else { chord_angle(rise, run) });
+        t.src_row.push(sr);
+        t.src_col.push(sc);
+        t.dst_row.push(dr);
+        t.dst_col.push(dc);
+        t.path_offsets.push(t.path_pixels.len() as u32);
+    }
+}
+
+/// Degrees in [0, 180) of a chord `rise` rows down and `run` columns right: 0 along a row,
+/// 90 along a column, increasing counter-clockwise as the image is shown.
+fn chord_angle(rise: f64, run: f64) -> f64 {
+    let degrees = (-rise).atan2(run).to_degrees().rem_euclid(180.0);
+    // Adding 0.0 turns the -0.0 of a leftward chord into 0.0.
+    if degrees >= 180.0 {
+        0.0
+    } else {
+        degrees + 0.0
+    }
+}
+
+/// Union–find over node ids, allocated for the nodes it meets only.
+#[derive(Default)]
+struct DisjointSets {
+    nodes: Vec<u32>,
+    parent: Vec<u32>,
+}
+
+impl DisjointSets {
+    fn slot(&mut self, node: u32) -> u32 {
+        // The junction edges are few: a linear search beats a lookup table of the image.
+        match self.nodes.iter().position(|&v| v == node) {
+            Some(i) => i as u32,
+            None => {
+                self.nodes.push(node);
+                self.parent.push(self.parent.len() as u32);
+                self.parent.len() as u32 - 1
+            }
+        }
+    }
+
+    /// Joins the sets of `a` and `b`; false if they were one set already.
+    fn union(&mut self, a: u32, b: u32) -> bool {
+        let (sa, sb) = (self.slot(a), self.slot(b));
+        let (ra, rb) = (find(&mut self.parent, sa), find(&mut self.parent, sb));
+        if ra == rb {
+            return false;
+        }
+        self.parent[ra.max(rb) as usize] = ra.min(rb);
+        true
+    }
+}
+
+/// The root of `x`, halving the path on the way.
+fn find(parent: &mut [u32], mut x: u32) -> u32 {
+    while parent[x as usize] != x {
+        let up = parent[parent[x as usize] as usize];
+        parent[x as usize] = up;
+        x = up;
+    }
+    x
+}
+
+/// One value per branch from its distinct pixels (a cycle's repeated first pixel counts once).
+fn per_branch(table: &BranchTable, mut f: impl FnMut(&[u32]) -> f64) -> Vec<f64> {
+    (0..table.len())
+        .map(|i| {
+            let path = table.path(i);
+            let distinct = if table.branch_type[i] == CYCLE || path.first() == path.last() {
+                &path[..path.len() - 1]
+            } else {
+                path
+            };
+            f(distinct)
+        })
+        .collect()
+}
+
+fn branch_widths(table: &BranchTable, distances: &DistanceField, cols: usize) -> Widths {
+    let mut widths = Widths::default();
+    let mut stats = |pixels: &[u32]| {
+        let (mut sum, mut lo, mut hi) = (0.0, f64::INFINITY, f64::NEG_INFINITY);
+        for &p in pixels {
+            let (r, c) = (p as usize / cols, p as usize % cols);
+            let w = 2.0 * (distances.squared(r, c) as f64).sqrt() - 1.0;
+            sum += w;
+            lo = lo.min(w);
+            hi = hi.max(w);
+        }
+        widths.min.push(lo);
+        widths.max.push(hi);
+        sum / pixels.len() as f64
+    };
+    let mean = per_branch(table, &mut stats);
+    widths.mean = mean;
+    widths
+}
+
+/// Exact squared Euclidean distances to the nearest background pixel, evaluated on demand: the
+/// vertical distance in every column is precomputed, the horizontal search runs per query.
+struct DistanceField {
+    rows: usize,
+    cols: usize,
+    /// Rows to the nearest background pixel in the same column (`FAR` when the column has none).
+    vertical: Vec<u32>,
+    /// scipy's `distance_transform_edt` of an image without background measures to the pixel
+    /// (−1, 0) just outside it.
+    no_background: bool,
+}
+
+const FAR: u32 = 1 << 30;
+
+impl DistanceField {
+    fn new(mask: &[u8], rows: usize, cols: usize) -> Self {
+        let mut vertical = vec![0u32; rows * cols];
+        let mut above = vec![FAR; cols];
+        for (line, out) in mask.chunks_exact(cols).zip(vertical.chunks_exact_mut(cols)) {
+            for ((&m, o), a) in line.iter().zip(out.iter_mut()).zip(above.iter_mut()) {
+                *a = if m != 0 { (*a + 1).min(FAR) } else { 0 };
+                *o = *a;
+            }
+        }
+        let mut below = vec![FAR; cols];
+        for (line, out) in mask
+            .chunks_exact(cols)
+            .zip(vertical.chunks_exact_mut(cols))
+            .rev()
+        {
+            for ((&m, o), b) in line.iter().zip(out.iter_mut()).zip(below.iter_mut()) {
+                *b = if m != 0 { (*b + 1).min(FAR) } else { 0 };
+                *o = (*o).min(*b);
+            }
+        }
+        let no_background = !mask.contains(&0);
+        DistanceField {
+            rows,
+            cols,
+            vertical,
+            no_background,
+        }
+    }
+
+    fn squared(&self, r: usize, c: usize) -> u64 {
+        debug_assert!(r < self.rows);
+        if self.no_background {
+            return ((r + 1) * (r + 1) + c * c) as u64;
+        }
+        let line = &self.vertical[r * self.cols..(r + 1) * self.cols];
+        let g = |x: usize| u64::from(line[x]).pow(2);
+        let mut best = g(c);
+        let mut k = 1usize;
+        while ((k * k) as u64) < best && (k <= c || c + k < self.cols) {
+            let kk = (k * k) as u64;
+            if k <= c {
+                best = best.min(kk + g(c - k));
+            }
+            if c + k < self.cols {
+                best = best.min(kk + g(c + k));
+            }
+            k += 1;
+        }
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    fn art(text: &str) -> Array2<u8> {
+        let lines: Vec<&str> = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect();
+        let mut image = Array2::zeros((lines.len(), lines[0].len()));
+        for (r, line) in lines.iter().enumerate() {
+            for (c, ch) in line.chars().enumerate() {
+                image[(r, c)] = u8::from(ch == '#');
+            }
+        }
+        image
+    }
+
+    fn graph(text: &str) -> BranchTable {
+        branch_graph(art(text).view(), None, None).unwrap()
+    }
+
+    /// (src, dst, type, distance) of every branch, as (row, col) pairs.
+    fn rows(t: &BranchTable) -> Vec<((u32, u32), (u32, u32), u8, f64)> {
+        (0..t.len())
+            .map(|i| {
+                (
+                    (t.src_row[i], t.src_col[i]),
+                    (t.dst_row[i], t.dst_col[i]),
+                    t.branch_type[i],
+                    t.branch_distance[i],
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_line_is_one_tip_to_tip_branch() {
+        let t = graph(
+            "
+            .....
+            .###.
+            ....#",
+        );
+        assert_eq!(rows(&t), vec![((1, 1), (2, 4), 0, 2.0 + std::f64::consts::SQRT_2)]);
+        assert_eq!(t.path(0), &[6, 7, 8, 14]);
+        assert_eq!(t.euclidean_distance[0], 10f64.sqrt());
+    }
+
+    #[test]
+    fn isolated_pixels_give_no_branch_but_a_skeleton_id() {
+        let t = graph(
+            "
+            #....
+            ..###",
+        );
+        assert_eq!(t.len(), 1);
+        assert_eq!(t.skeleton_id, vec![1]);
+        assert_eq!(t.node_id_src, vec![1]);
+    }
+
+    #[test]
+    fn a_plus_keeps_its_centre_as_the_one_junction() {
+        // The centre and its four arms' first pixels all have degree >= 3: the spanning tree
+        // keeps the four straight edges and drops the four diagonal ones.
+        let t = graph(
+            "
+            ...#...
+            ...#...
+            ...#...
+            #######
+            ...#...
+            ...#...
+            ...#...",
+        );
+        assert_eq!(t.len(), 4);
+        assert!(t.branch_type.iter().all(|&k| k == JUNCTION_ENDPOINT));
+        assert!(t.branch_distance.iter().all(|&d| d == 3.0));
+        let centre = 3 * 7 + 3;
+        assert!((0..4).all(|i| t.path(i).first() == Some(&centre) || t.path(i).last() == Some(&centre)));
+    }
+
+    #[test]
+    fn a_two_by_two_block_keeps_a_spanning_tree() {
+        // Every pixel of the block has degree 3. Of its straight edges (0,1), (0,2), (1,3)
+        // stay and (2,3) closes a cycle; both diagonals go. Pixels 0 and 1 are left with
+        // degree 2, so the block is one tip-to-tip branch 2-0-1-3, as skan finds.
+        let t = graph(
+            "
+            ##
+            ##",
+        );
+        assert_eq!(rows(&t), vec![((1, 0), (1, 1), ENDPOINT_ENDPOINT, 3.0)]);
+        assert_eq!(t.path(0), &[2, 0, 1, 3]);
+    }
+
+    #[test]
+    fn a_ring_is_one_cycle_from_its_first_pixel() {
+        let t = graph(
+            "
+            .#.
+            #.#
+            .#.",
+        );
+        assert_eq!(rows(&t), vec![((0, 1), (0, 1), CYCLE, 4.0 * std::f64::consts::SQRT_2)]);
+        assert_eq!(t.path(0), &[1, 3, 7, 5, 1]);
+        assert!(t.angle[0].is_nan());
+    }
+
+    #[test]
+    fn a_ring_on_a_stem_is_a_cycle_at_the_junction() {
+        let t = graph(
+            "
+            .#.
+            #.#
+            .#.
+            .#.
+            .#.",
+        );
+        let mut kinds = t.branch_type.clone();
+        kinds.sort();
+        assert_eq!(kinds, vec![JUNCTION_ENDPOINT, CYCLE]);
+    }
+
+    #[test]
+    fn chord_angles_follow_the_image() {
+        assert_eq!(chord_angle(0.0, 5.0), 0.0);
+        assert!(chord_angle(0.0, -5.0).is_sign_positive() && chord_angle(0.0, -5.0) == 0.0);
+        assert_eq!(chord_angle(-3.0, 0.0), 90.0);
+        assert_eq!(chord_angle(3.0, 0.0), 90.0);
+        assert_eq!(chord_angle(-1.0, 1.0), 45.0);
+        assert_eq!(chord_angle(1.0, 1.0), 135.0);
+    }
+
+    #[test]
+    fn widths_come_from_the_exact_distance_transform() {
+        let skeleton = art(
+            "
+            .......
+            .......
+            .#####.
+            .......
+            .......",
+        );
+        let mut mask = Array2::zeros((5, 7));
+        mask.slice_mut(ndarray::s![1..4, 0..7]).fill(1u8);
+        let t = branch_graph(skeleton.view(), Some(mask.view()), Some(skeleton.view())).unwrap();
+        let w = t.widths.unwrap();
+        // d = 2 at every pixel of the middle row (background rows 0 and 4): width 3.
+        assert_eq!((w.mean[0], w.min[0], w.max[0]), (3.0, 3.0, 3.0));
+        assert_eq!(t.stable_fraction.unwrap(), vec![1.0]);
+    }
+
+    #[test]
+    fn distance_field_matches_brute_force() {
+        let mut seed = 7u64;
+        for trial in 0..40 {
+            let (rows, cols) = (1 + trial % 9, 1 + (trial * 7) % 11);
+            let mask: Vec<u8> = (0..rows * cols)
+                .map(|_| {
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    u8::from((seed >> 33) % 5 != 0)
+                })
+                .collect();
+            let field = DistanceField::new(&mask, rows, cols);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let mut best = u64::MAX;
+                    for (i, &m) in mask.iter().enumerate() {
+                        if m == 0 {
+                            let (dr, dc) = ((i / cols) as i64 - r as i64, (i % cols) as i64 - c as i64);
+                            best = best.min((dr * dr + dc * dc) as u64);
+                        }
+                    }
+                    if best == u64::MAX {
+                        best = ((r + 1) * (r + 1) + c * c) as u64;
+                    }
+                    assert_eq!(field.squared(r, c), best, "{rows}x{cols} at ({r}, {c})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn shapes_must_agree_and_empty_skeletons_have_no_branches() {
+        let skeleton = Array2::<u8>::zeros((3, 4));
+        let mask = Array2::<u8>::zeros((4, 3));
+        assert!(matches!(
+            branch_graph(skeleton.view(), Some(mask.view()), None),
+            Err(Error::ShapeMismatch { .. })
+        ));
+        let t = branch_graph(skeleton.view(), None, None).unwrap();
+        assert!(t.is_empty());
+        assert_eq!(t.path_offsets, vec![0]);
+    }
+
+    #[test]
+    fn any_memory_layout_gives_the_same_graph() {
+        let image = art(
+            "
+            #...#
+            .#.#.
+            ..#..
+            ..#..",
+        );
+        let transposed = image.t().to_owned();
+        let fortran = transposed.t();
+        assert_eq!(
+            branch_graph(image.view(), None, None).unwrap(),
+            branch_graph(fortran, None, None).unwrap()
+        );
+    }
+}
