@@ -40,6 +40,7 @@ fi
 packages=(maturin numpy opencv-contrib-python-headless onnxruntime)
 if [[ ",$extras," == *",reference,"* ]]; then packages+=(scikit-image); fi
 if [[ ",$extras," == *",test,"* ]]; then packages+=(pytest pytest-timeout hypothesis mypy ruff); fi
+if [[ ",$extras," == *",test,"* ]]; then packages+=(skan sknw networkx pandas); fi
 pip=(.venv/bin/python -m pip install --quiet --constraint constraints.txt)
 step "packages-${extras:-none}" "installing ${packages[*]} (versions from constraints.txt)" \
   "constraints.txt ${packages[*]}" -- "${pip[@]}" "${packages[@]}"

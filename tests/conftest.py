@@ -38,6 +38,7 @@ TIMEOUTS = {
     "test_cli.py": 60,
     "test_cli_run.py": 120,
     "test_frame_loop.py": 120,
+    "test_graph.py": 120,
     "test_model_card.py": 60,
     "test_parity.py": 240,
     "test_pipeline.py": 120,

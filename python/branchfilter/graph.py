@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -18,10 +18,6 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from ._validation import as_mask, check_threads
 from .errors import BranchfilterValueError
-
-if TYPE_CHECKING:
-    import networkx
-    import pandas
 
 __all__ = ["BRANCH_TYPES", "COLUMNS", "BranchGraph", "branch_graph"]
 
@@ -84,16 +80,18 @@ class BranchGraph:
 
         A cycle's path ends on the pixel it starts from. Computed on first access.
         """
+        if len(self) == 0:
+            return []
         rows, cols = np.divmod(self._pixels, self.shape[1])
         coords = np.stack([rows, cols], axis=1)
         return np.split(coords, self._offsets[1:-1])
 
-    def to_pandas(self) -> pandas.DataFrame:
+    def to_pandas(self) -> Any:
         """The table as a ``pandas.DataFrame`` (needs pandas)."""
         pd = _optional("pandas", "to_pandas")
         return pd.DataFrame(self.table)
 
-    def to_networkx(self) -> networkx.MultiGraph:
+    def to_networkx(self) -> Any:
         """The graph as a ``networkx.MultiGraph`` (needs networkx).
 
         Nodes are the branch end pixels' node ids, with ``coord`` = ``(row, col)`` and
@@ -138,16 +136,17 @@ class BranchGraph:
 
     def _rows(self) -> list[dict[str, int | float]]:
         columns = {name: values.tolist() for name, values in self.table.items()}
-        return [dict(zip(columns, values, strict=True)) for values in zip(*columns.values())]
+        return [
+            dict(zip(columns, values, strict=True))
+            for values in zip(*columns.values(), strict=True)
+        ]
 
 
 def _optional(package: str, method: str) -> Any:
     try:
         return __import__(package)
     except ImportError as exc:
-        raise ImportError(
-            f"BranchGraph.{method}() needs {package}: pip install {package}"
-        ) from exc
+        raise ImportError(f"BranchGraph.{method}() needs {package}: pip install {package}") from exc
 
 
 def branch_graph(
@@ -213,7 +212,7 @@ def branch_graph(
         skeleton_u8, extras.get("mask"), extras.get("stable"), threads=check_threads(threads)
     )
     offsets, pixels = out.pop("path_offsets"), out.pop("path_pixels")
-    names = COLUMNS
+    names: tuple[str, ...] = COLUMNS
     if mask is not None:
         names += WIDTH_COLUMNS
     if stable is not None:

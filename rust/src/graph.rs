@@ -312,17 +312,19 @@ impl PixelGraph {
                 }
             }
         }
+        let mut ranks = vec![0u32; n];
         let mut next = 0;
         for a in 0..n {
+            // A root is its component's smallest id, so its rank is set before its members'.
             let root = find(&mut parent, a as u32) as usize;
             if root == a {
-                parent[a] = next;
+                ranks[a] = next;
                 next += 1;
             } else {
-                parent[a] = parent[root];
+                ranks[a] = ranks[root];
             }
         }
-        parent
+        ranks
     }
 
     /// skan's `_build_paths`: the branches, walked in skan's order.
@@ -649,6 +651,12 @@ mod tests {
         assert_eq!(t.len(), 1);
         assert_eq!(t.skeleton_id, vec![1]);
         assert_eq!(t.node_id_src, vec![1]);
+        let two = graph(
+            "
+            ##.##
+            ##.##",
+        );
+        assert_eq!(two.skeleton_id, vec![0, 1]);
     }
 
     #[test]
