@@ -122,6 +122,19 @@ def test_demo_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert str(outdir / "overlay.png") in last_line
 
 
+def test_filter_writes_the_branch_graph_and_can_number_it(tmp_path: Path) -> None:
+    mask = read_mask(sample_mask_path())
+    expected = branchfilter.filter_mask(mask).branches().to_json()
+    plain, numbered = tmp_path / "plain", tmp_path / "numbered"
+    assert main(["filter", str(sample_mask_path()), "-o", str(plain)]) == 0
+    assert main(["filter", str(sample_mask_path()), "-o", str(numbered), "--number-branches"]) == 0
+    graph = json.loads((plain / "branches.json").read_text(encoding="utf-8"))
+    assert graph == json.loads(json.dumps(expected)) and graph["features"]
+    assert "width_mean" in graph["features"][0]["properties"]
+    overlays = [cv2.imread(str(d / "overlay.png")) for d in (plain, numbered)]
+    assert (overlays[0] != overlays[1]).any()
+
+
 @pytest.mark.parametrize("kind", sorted(WRITERS))
 def test_filter_reads_each_image_format_like_the_array(
     kind: str, tmp_path: Path, sample: NDArray[np.uint8]

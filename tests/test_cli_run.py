@@ -91,8 +91,10 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
     outdir = tmp_path / "out"
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *OPTIONS]) == 0
 
-    mask_png, filtered_png, overlay_png, record_json = frame_files(outdir, "bar")
+    mask_png, filtered_png, overlay_png, branches_json, record_json = frame_files(outdir, "bar")
     expected = Pipeline(model, threads=1, min_area=5)(rgb)
+    branches = json.loads(branches_json.read_text(encoding="utf-8"))
+    assert branches == json.loads(json.dumps(expected.branches().to_json()))
     np.testing.assert_array_equal(read_png(mask_png), expected.mask * np.uint8(255))
     np.testing.assert_array_equal(read_png(filtered_png), expected.mask_filtered * np.uint8(255))
     assert read_png(overlay_png).shape == (60, 80, 3)

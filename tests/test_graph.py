@@ -288,3 +288,28 @@ def test_optional_exports_name_their_package(
     graph = bf.branch_graph(np.eye(4, dtype=bool))
     with pytest.raises(ImportError, match=f"pip install {package}"):
         getattr(graph, method)()
+
+
+def assert_same_tables(a: bf.BranchGraph, b: bf.BranchGraph) -> None:
+    assert tuple(a.table) == tuple(b.table)
+    assert all(np.array_equal(a.table[k], b.table[k], equal_nan=True) for k in a.table)
+
+
+def test_filter_results_give_the_graph_of_their_layers() -> None:
+    mask = synthetic.branch_scene(180, 240, 4, 0.2, seed=3)
+    result = bf.filter_mask(mask)
+    graph = result.branches()
+    expected = bf.branch_graph(
+        result.layer("skeleton"),
+        mask=result.layer("mask_clean"),
+        stable=result.layer("skeleton_refined"),
+    )
+    assert_same_tables(graph, expected)
+    assert ((graph.table["stable_fraction"] >= 0) & (graph.table["stable_fraction"] <= 1)).all()
+    lean = bf.Filter(layers=["mask_filtered", "branches"])(mask)
+    assert lean.junctions is None and lean.overlap_buffer is None
+    assert_same_tables(lean.branches(threads=1), graph)
+    with pytest.raises(BranchfilterValueError, match="branches"):
+        bf.Filter(layers=["mask_filtered"])(mask).branches()
+    with pytest.raises(BranchfilterValueError, match="branches"):
+        bf.Filter(layers=["branch"])

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
-from ._types import LAYER_NAMES, FilterParams, FilterResult
+from ._types import BRANCH_LAYERS, LAYER_NAMES, FilterParams, FilterResult
 from ._validation import as_mask, check_max_num_iter, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError
 
@@ -37,7 +37,8 @@ def filter_mask(
     layers : iterable of str, optional
         The image layers to return (names from ``LAYER_NAMES``); the others are None in the
         result. Default: all seven. A frame loop that uses only ``mask_filtered`` saves six
-        full-size arrays per frame.
+        full-size arrays per frame. ``"branches"`` stands for the layers that
+        :meth:`FilterResult.branches` reads.
     threads : int, optional
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.
@@ -149,9 +150,14 @@ def _check_layers(layers: object) -> list[str]:
     if isinstance(layers, str) or not isinstance(layers, Iterable):
         raise BranchfilterTypeError(f"layers must be a list of layer names, got {layers!r}")
     names = list(layers)
-    unknown = [n for n in names if n not in LAYER_NAMES]
+    unknown = [n for n in names if n not in (*LAYER_NAMES, "branches")]
     if unknown:
-        raise BranchfilterValueError(f"unknown layers {unknown}; layers are {list(LAYER_NAMES)}")
+        raise BranchfilterValueError(
+            f"unknown layers {unknown}; layers are {list(LAYER_NAMES)} and 'branches'"
+        )
+    if "branches" in names:  # the layers FilterResult.branches() reads
+        names = [n for n in names if n != "branches"]
+        names += [n for n in BRANCH_LAYERS if n not in names]
     return names
 
 

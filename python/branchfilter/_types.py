@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from ._validation import INT31_MAX, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
+from .graph import BranchGraph, branch_graph
 
 #: Allowed ``(low, high)`` of every integer parameter (``docs/filter.md`` and
 #: ``docs/clearance.md``).
@@ -70,6 +71,9 @@ LAYER_NAMES = (
     "skeleton_refined",
     "mask_filtered",
 )
+
+#: The layers :meth:`FilterResult.branches` reads; ``layers=["branches", ...]`` asks for them.
+BRANCH_LAYERS = ("skeleton", "mask_clean", "skeleton_refined")
 
 
 def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
@@ -244,3 +248,23 @@ class FilterResult:
     def layers(self) -> dict[str, NDArray[np.bool_]]:
         """The image layers present, by name, in pipeline order."""
         return {n: getattr(self, n) for n in LAYER_NAMES if getattr(self, n) is not None}
+
+    def branches(self, *, threads: int | None = None) -> BranchGraph:
+        """The branch graph (:func:`branchfilter.branch_graph`) of the stage-3 ``skeleton``.
+
+        Widths come from ``mask_clean``, ``stable_fraction`` from ``skeleton_refined``; a
+        ValueError if the call that made this result left one of these layers out (ask for
+        ``layers=["branches", ...]``).
+        """
+        missing = [name for name in BRANCH_LAYERS if getattr(self, name) is None]
+        if missing:
+            raise BranchfilterValueError(
+                f"this result has no layer {missing[0]!r}, which the branch graph reads: ask "
+                'for layers=["branches", ...]'
+            )
+        return branch_graph(
+            self.layer("skeleton"),
+            mask=self.layer("mask_clean"),
+            stable=self.layer("skeleton_refined"),
+            threads=threads,
+        )

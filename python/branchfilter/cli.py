@@ -1,7 +1,8 @@
 """The ``branchfilter`` command: filter a mask image and write every layer, or run the demo.
 
 ``branchfilter filter MASK`` writes ``mask_clean.png``, ``skeleton.png``, ``mask_filtered.png``
-(0/255), ``overlay.png`` (:func:`branchfilter.overlay.render_overlay`) and ``stats.json``;
+(0/255), ``overlay.png`` (:func:`branchfilter.overlay.render_overlay`), ``branches.json`` (the
+branch graph, :meth:`branchfilter.FilterResult.branches`) and ``stats.json``;
 ``branchfilter demo`` does the same on the shipped sample mask. ``branchfilter run INPUT`` runs
 the whole pipeline (:class:`branchfilter.Pipeline`: the network, then the filter) on RGB images
 or a video. User errors (a missing or unreadable file, a parameter out of range, an unwritable
@@ -60,7 +61,14 @@ __all__ = [
 
 PROG = "branchfilter"
 #: What ``filter`` and ``demo`` write into the output folder, in this order.
-OUTPUT_FILES = ("mask_clean.png", "skeleton.png", "mask_filtered.png", "overlay.png", "stats.json")
+OUTPUT_FILES = (
+    "mask_clean.png",
+    "skeleton.png",
+    "mask_filtered.png",
+    "overlay.png",
+    "branches.json",
+    "stats.json",
+)
 #: The statistics printed after a run (all of them are in stats.json).
 SUMMARY_STATS = (
     "skeleton_length",
@@ -132,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Filter a binary mask image (any non-zero colour is foreground; for images with "
             "alpha, transparent pixels are background) and write mask_clean.png, skeleton.png, "
-            "mask_filtered.png, overlay.png and stats.json."
+            "mask_filtered.png, overlay.png, branches.json (the branch graph) and stats.json."
         ),
     )
     filter_parser.add_argument("mask", type=Path, metavar="MASK", help="the mask image file")
@@ -145,6 +153,11 @@ def build_parser() -> argparse.ArgumentParser:
             default=None,
             help="named parameter set that the options below override; 'paper' is the paper's "
             "filter exactly (default: default, medial clearance)",
+        )
+        command_parser.add_argument(
+            "--number-branches",
+            action="store_true",
+            help="write each branch's row number in the branch graph onto the overlay",
         )
     for command_parser, field in product((filter_parser, run_parser), fields(FilterParams)):
         # String parameters (overlap_rule, junction_source) are choices; the rest integers.
@@ -182,14 +195,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_output_option(demo_parser, "branchfilter-demo")
     # The demo runs with the default parameters: give it the attributes that filter's options set.
-    demo_parser.set_defaults(threads=None, preset=None, **dict.fromkeys(PARAM_HELP))
+    demo_parser.set_defaults(
+        threads=None, preset=None, number_branches=False, **dict.fromkeys(PARAM_HELP)
+    )
     return parser
 
 
 def run_filter(
-    mask_path: Path, outdir: Path, params: FilterParams, *, threads: int | None = None
+    mask_path: Path,
+    outdir: Path,
+    params: FilterParams,
+    *,
+    threads: int | None = None,
+    number_branches: bool = False,
 ) -> tuple[FilterResult, list[Path]]:
     """Read ``mask_path``, filter it with ``params`` and write the outputs into ``outdir``.
+
+    ``number_branches`` writes each branch's row number onto the overlay.
 
     Returns
     -------
@@ -212,7 +234,7 @@ def run_filter(
         raise OSError(f"cannot create the output folder {outdir}: {exc.strerror or exc}") from exc
     options: dict[str, Any] = params.as_dict()  # Any: checked already, and no preset among them
     result = filter_mask(mask, layers=None, threads=threads, **options)
-    return result, write_outputs(result, mask_path, outdir)
+    return result, write_outputs(result, mask_path, outdir, number_branches=number_branches)
 
 
 def _as_png(layer: NDArray[np.bool_]) -> NDArray[np.uint8]:
@@ -220,7 +242,9 @@ def _as_png(layer: NDArray[np.bool_]) -> NDArray[np.uint8]:
     return layer.astype(np.uint8) * np.uint8(255)
 
 
-def write_outputs(result: FilterResult, source: Path, outdir: Path) -> list[Path]:
+def write_outputs(
+    result: FilterResult, source: Path, outdir: Path, *, number_branches: bool = False
+) -> list[Path]:
     """Write the files of :data:`OUTPUT_FILES` for ``result`` (read from ``source``) to ``outdir``.
 
     Raises
@@ -228,14 +252,16 @@ def write_outputs(result: FilterResult, source: Path, outdir: Path) -> list[Path
     OSError
         If a file cannot be written.
     """
+    branches = result.branches()
     images = {
         "mask_clean.png": _as_png(result.layer("mask_clean")),
         "skeleton.png": _as_png(result.layer("skeleton")),
         "mask_filtered.png": _as_png(result.layer("mask_filtered")),
-        "overlay.png": render_overlay(result),
+        "overlay.png": render_overlay(result, branches=branches if number_branches else None),
     }
     for name, image in images.items():
         write_png(outdir / name, image)
+    _write_json(outdir / "branches.json", branches.to_json())
     report = {
         "input": str(source),
         "branchfilter_version": __version__,
@@ -292,7 +318,9 @@ def main(argv: list[str] | None = None) -> int:
             Path("branchfilter-demo") if demo else Path("branchfilter-out") / mask_path.stem
         )
         outdir = args.outdir or default_outdir
-        result, written = run_filter(mask_path, outdir, params, threads=args.threads)
+        result, written = run_filter(
+            mask_path, outdir, params, threads=args.threads, number_branches=args.number_branches
+        )
     except (OSError, ValueError) as exc:
         # Expected failures get one line, as argparse reports usage errors; bugs keep a traceback.
         print(f"{PROG}: error: {exc}", file=sys.stderr)
@@ -315,10 +343,11 @@ def _filter_params(args: argparse.Namespace) -> FilterParams:
 
 # --- branchfilter run: RGB frames through the network and the filter --------------------------
 
-#: The filter layers ``run`` writes or draws (the overlay needs the first three).
-RUN_LAYERS = ("mask_clean", "skeleton_refined", "junctions", "mask_filtered")
+#: The filter layers ``run`` writes or draws (the overlay needs the first three; the branch
+#: graph adds the skeleton).
+RUN_LAYERS = ("mask_clean", "skeleton_refined", "junctions", "mask_filtered", "branches")
 #: What ``run`` writes per frame, after the frame's name.
-RUN_FRAME_FILES = ("_mask.png", "_filtered.png", "_overlay.png", ".json")
+RUN_FRAME_FILES = ("_mask.png", "_filtered.png", "_overlay.png", "_branches.json", ".json")
 #: Frame rate of the annotated video when the source declares none.
 FALLBACK_FPS = 30.0
 #: Exit code after Ctrl-C, as shells report SIGINT.
@@ -333,7 +362,8 @@ def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
         description=(
             "Run the segmentation network (ONNX Runtime) and the filter on an image, a folder "
             "of images or a video file. Per frame it writes NAME_mask.png (the network's branch "
-            "mask), NAME_filtered.png (the filtered mask), NAME_overlay.png and NAME.json "
+            "mask), NAME_filtered.png (the filtered mask), NAME_overlay.png, NAME_branches.json "
+            "(the branch graph) and NAME.json "
             "(statistics, parameters, model hash, versions, timings); for a video also "
             "STEM_overlay.mp4 at the source frame rate; run.json sums the run up. A file that "
             "cannot be read is reported and skipped, and the exit code is then 2; Ctrl-C stops "
@@ -397,7 +427,7 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     outdir = args.outdir or Path("branchfilter-run") / args.input.stem
-    outputs = _RunOutputs(pipeline, args.input, kind, outdir)
+    outputs = _RunOutputs(pipeline, args.input, kind, outdir, args.number_branches)
     return _run_frames(pipeline, frames, outputs, _Progress(frames.total, sys.stderr))
 
 
@@ -474,8 +504,11 @@ def _read_video(video: VideoReader) -> Iterator[_Frame]:
 class _RunOutputs:
     """Writes the files of one ``run``: per frame, the annotated video, run.json."""
 
-    def __init__(self, pipeline: Pipeline, source: Path, kind: str, outdir: Path) -> None:
+    def __init__(
+        self, pipeline: Pipeline, source: Path, kind: str, outdir: Path, number_branches: bool
+    ) -> None:
         self.pipeline, self.source, self.kind, self.outdir = pipeline, source, kind, outdir
+        self.number_branches = number_branches
         self.frames = 0
         self.last_overlay: Path | None = None
         self.video_path: Path | None = None
@@ -512,11 +545,15 @@ class _RunOutputs:
         if self.frames == 0:
             self._start()
         start = time.perf_counter()
-        overlay = overlay_on_image(image, out.filtered)
+        branches = out.branches()
+        overlay = overlay_on_image(
+            image, out.filtered, branches=branches if self.number_branches else None
+        )
         files = [self.outdir / (name + suffix) for suffix in RUN_FRAME_FILES]
         write_png(files[0], _as_png(out.mask))
         write_png(files[1], _as_png(out.mask_filtered))
         write_png(files[2], overlay)
+        _write_json(files[3], branches.to_json())
         if self.kind == "video":
             self._append_video(overlay, fps)
         timings["write"] = (time.perf_counter() - start) * 1e3
@@ -533,7 +570,7 @@ class _RunOutputs:
             "timings_ms": {**timings, "filter_stages": out.filtered.timings},
             **self._common,
         }
-        _write_json(files[3], record)
+        _write_json(files[4], record)
         self.frames += 1
         self.last_overlay = files[2]
         self._totals.update(timings)

@@ -7,6 +7,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._types import FilterResult
+from .graph import BranchGraph
 
 __all__ = ["render_overlay"]
 
@@ -16,11 +17,14 @@ KEPT = (0, 215, 255)  # yellow
 REMOVED = (20, 20, 220)  # red
 SKELETON = (60, 230, 60)  # green
 JUNCTION = (203, 102, 255)  # pink
+LABEL = (255, 255, 255)  # white branch numbers
 #: Weight of red over yellow in removed areas: they stay recognisably mask, but read as dropped.
 REMOVED_ALPHA = 0.8
 
 
-def render_overlay(result: FilterResult) -> NDArray[np.uint8]:
+def render_overlay(
+    result: FilterResult, *, branches: BranchGraph | None = None
+) -> NDArray[np.uint8]:
     """Draw what the filter kept and removed on a dark background.
 
     Parameters
@@ -34,7 +38,8 @@ def render_overlay(result: FilterResult) -> NDArray[np.uint8]:
         A BGR image (write it with OpenCV): ``mask_clean`` in yellow, the part of it that is not
         in ``mask_filtered`` shaded red, ``skeleton_refined`` in green (thickened to about 3 px),
         and one pink circle of radius ``max(4, junction_box // 2)`` around each 8-connected
-        cluster of ``junctions``.
+        cluster of ``junctions``. With ``branches``, each branch's row number in
+        ``branches.table`` is written in white at the middle pixel of its path.
 
     Examples
     --------
@@ -71,4 +76,9 @@ def render_overlay(result: FilterResult) -> NDArray[np.uint8]:
     for cx, cy in centroids[1:count]:
         centre = (round(cx * scale), round(cy * scale))
         cv2.circle(image, centre, radius * scale, JUNCTION, 2, cv2.LINE_AA, subpixel)
+    if branches is not None:
+        font, size = cv2.FONT_HERSHEY_SIMPLEX, 0.4
+        for number, path in enumerate(branches.paths):
+            row, col = path[len(path) // 2]
+            cv2.putText(image, str(number), (int(col), int(row)), font, size, LABEL, 1, cv2.LINE_AA)
     return image

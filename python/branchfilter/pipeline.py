@@ -36,6 +36,7 @@ from ._core import __version__
 from ._types import FilterResult
 from ._validation import check_int, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError, ModelError
+from .graph import BranchGraph
 from .overlay import BACKGROUND, render_overlay
 
 __all__ = [
@@ -450,6 +451,10 @@ class PipelineResult:
         """The refined mask: branch regions the filter keeps as stable."""
         return self.filtered.layer("mask_filtered")
 
+    def branches(self, *, threads: int | None = None) -> BranchGraph:
+        """The branch graph of the frame: :meth:`FilterResult.branches` of ``filtered``."""
+        return self.filtered.branches(threads=threads)
+
 
 class Pipeline:
     """RGB frame in, branch mask and filtered mask out: the network in ONNX Runtime + the filter.
@@ -760,7 +765,11 @@ def library_versions() -> dict[str, str]:
 
 
 def overlay_on_image(
-    image: NDArray[np.uint8], result: FilterResult, *, opacity: float = 0.6
+    image: NDArray[np.uint8],
+    result: FilterResult,
+    *,
+    opacity: float = 0.6,
+    branches: BranchGraph | None = None,
 ) -> NDArray[np.uint8]:
     """The filter's picture (:func:`branchfilter.overlay.render_overlay`) over the RGB frame.
 
@@ -774,6 +783,8 @@ def overlay_on_image(
     opacity : float
         Weight of the overlay's colours over the frame, 0..1; elsewhere the frame is dimmed to
         60 % so that the colours stand out.
+    branches : BranchGraph, optional
+        Numbers its branches by row (:func:`branchfilter.overlay.render_overlay`).
 
     Returns
     -------
@@ -782,7 +793,7 @@ def overlay_on_image(
     """
     if not 0.0 <= opacity <= 1.0:
         raise BranchfilterValueError(f"opacity must be in 0..1, got {opacity}")
-    drawing = render_overlay(result)
+    drawing = render_overlay(result, branches=branches)
     if image.shape != drawing.shape:
         raise BranchfilterValueError(
             f"image has shape {image.shape}; the result is {drawing.shape[:2]}"
