@@ -47,6 +47,26 @@ def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) ->
     assert "Medial clearance" in report
 
 
+def test_graph_benchmark_reports_the_ratios(tmp_path: Path) -> None:
+    _run(
+        "graph.py",
+        "--rows",
+        "0",
+        "4",
+        "--repeats",
+        "2",
+        "--shape",
+        "96x128",
+        "--out",
+        str(tmp_path),
+    )
+    report = (tmp_path / "graph.md").read_text()
+    assert "x skan (goal >= 30x" in report and "x sknw (goal >= 15x" in report
+    rows = json.loads((tmp_path / "graph.json").read_text())["rows"]
+    assert [r["row"] for r in rows] == [0, 4] and all(r["branches"] > 0 for r in rows)
+    assert all(len(r["samples"]["skan"]) == 2 for r in rows)
+
+
 def _table5(monkeypatch: pytest.MonkeyPatch) -> Any:
     spec = importlib.util.spec_from_file_location("table5", BENCHES / "table5.py")
     assert spec is not None and spec.loader is not None

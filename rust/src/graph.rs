@@ -104,19 +104,33 @@ pub fn branch_graph(
     let mut graph = PixelGraph::build(&pixels);
     graph.keep_junction_spanning_trees(&pixels);
     let skeleton_ids = graph.component_ranks();
-    let mut table = graph.walk_branches(&pixels, &skeleton_ids, cols);
+    // The paths hold node ids until the end.
+    let mut table = graph.walk_branches(&pixels, &skeleton_ids);
     if let Some(mask) = mask {
         let mask = mask.as_standard_layout();
-        let distances = DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
-        table.widths = Some(branch_widths(&table, &distances, cols));
+        let mut field = DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
+        // In node order, which is raster order, as the field's column cursors need.
+        let widths: Vec<f64> = (0..pixels.len())
+            .map(|v| {
+                let d2 = field.squared(pixels.row[v] as usize, pixels.col[v] as usize);
+                2.0 * (d2 as f64).sqrt() - 1.0
+            })
+            .collect();
+        table.widths = Some(branch_widths(&table, &widths));
     }
     if let Some(stable) = stable {
         let stable = stable.as_standard_layout();
         let stable = stable.as_slice().expect("standard layout");
-        table.stable_fraction = Some(per_branch(&table, |pixels| {
-            let set = pixels.iter().filter(|&&p| stable[p as usize] != 0).count();
-            set as f64 / pixels.len() as f64
+        table.stable_fraction = Some(per_branch(&table, |nodes| {
+            let set = nodes
+                .iter()
+                .filter(|&&v| stable[pixels.raster(v, cols) as usize] != 0)
+                .count();
+            set as f64 / nodes.len() as f64
         }));
+    }
+    for p in &mut table.path_pixels {
+        *p = pixels.raster(*p, cols);
     }
     Ok(table)
 }
@@ -205,8 +219,16 @@ impl PixelGraph {
             if first == end {
                 continue;
             }
-            let above = if r > 0 { rs[r - 1] as usize..first } else { first..first };
-            let below = if r + 1 < rows { end..rs[r + 2] as usize } else { end..end };
+            let above = if r > 0 {
+                rs[r - 1] as usize..first
+            } else {
+                first..first
+            };
+            let below = if r + 1 < rows {
+                end..rs[r + 2] as usize
+            } else {
+                end..end
+            };
             let (mut up, mut down) = (above.start, below.start);
             for i in first..end {
                 let c = col[i];
@@ -328,12 +350,11 @@ impl PixelGraph {
     }
 
     /// skan's `_build_paths`: the branches, walked in skan's order.
-    fn walk_branches(&self, pixels: &Pixels, skeleton_ids: &[u32], cols: usize) -> BranchTable {
+    fn walk_branches(&self, pixels: &Pixels, skeleton_ids: &[u32]) -> BranchTable {
         let n = self.degree.len();
         let mut walker = Walker {
             graph: self,
             pixels,
-            cols,
             visited: vec![false; n],
             table: BranchTable {
                 path_offsets: vec![0],
@@ -373,7 +394,6 @@ impl PixelGraph {
 struct Walker<'a> {
     graph: &'a PixelGraph,
     pixels: &'a Pixels,
-    cols: usize,
     visited: Vec<bool>,
     table: BranchTable,
 }
@@ -382,11 +402,11 @@ impl Walker<'_> {
     fn walk(&mut self, src: u32, first: u32, skeleton_ids: &[u32]) {
         let (graph, pixels) = (self.graph, self.pixels);
         let t = &mut self.table;
-        t.path_pixels.push(pixels.raster(src, self.cols));
+        t.path_pixels.push(src);
         let (mut prev, mut cur) = (src, first);
         let mut distance = 0.0;
         loop {
-            t.path_pixels.push(pixels.raster(cur, self.cols));
+            t.path_pixels.push(cur);
             distance += pixels.step(prev, cur);
             if graph.degree[cur as usize] != 2 || cur == src {
                 break;
@@ -425,7 +445,11 @@ impl Walker<'_> {
         t.branch_distance.push(distance);
         t.branch_type.push(kind);
         t.euclidean_distance.push((rise * rise + run * run).sqrt());
-        t.angle.push(if kind == CYCLE { f64::NAN } else { chord_angle(rise, run) });
+        t.angle.push(if kind == CYCLE {
+            f64::NAN
+        } else {
+            chord_angle(rise, run)
+        });
         t.src_row.push(sr);
         t.src_col.push(sc);
         t.dst_row.push(dr);
@@ -503,90 +527,148 @@ fn per_branch(table: &BranchTable, mut f: impl FnMut(&[u32]) -> f64) -> Vec<f64>
         .collect()
 }
 
-fn branch_widths(table: &BranchTable, distances: &DistanceField, cols: usize) -> Widths {
+fn branch_widths(table: &BranchTable, node_widths: &[f64]) -> Widths {
     let mut widths = Widths::default();
-    let mut stats = |pixels: &[u32]| {
+    let mut stats = |nodes: &[u32]| {
         let (mut sum, mut lo, mut hi) = (0.0, f64::INFINITY, f64::NEG_INFINITY);
-        for &p in pixels {
-            let (r, c) = (p as usize / cols, p as usize % cols);
-            let w = 2.0 * (distances.squared(r, c) as f64).sqrt() - 1.0;
+        for &v in nodes {
+            let w = node_widths[v as usize];
             sum += w;
             lo = lo.min(w);
             hi = hi.max(w);
         }
         widths.min.push(lo);
         widths.max.push(hi);
-        sum / pixels.len() as f64
+        sum / nodes.len() as f64
     };
     let mean = per_branch(table, &mut stats);
     widths.mean = mean;
     widths
 }
 
-/// Exact squared Euclidean distances to the nearest background pixel, evaluated on demand: the
-/// vertical distance in every column is precomputed, the horizontal search runs per query.
-struct DistanceField {
-    rows: usize,
+/// Exact squared Euclidean distances to the nearest background pixel, evaluated on demand.
+///
+/// One pass over the mask, eight bytes at a time, records where each column switches between
+/// background and foreground; the vertical distance at a pixel is then a binary search in its
+/// column, and a query searches sideways from its column until the column offset alone exceeds
+/// the best distance found. No full-size distance image is made.
+struct DistanceField<'a> {
+    mask: &'a [u8],
     cols: usize,
-    /// Rows to the nearest background pixel in the same column (`FAR` when the column has none).
-    vertical: Vec<u32>,
+    /// Rows of column `c` where the mask switches, counting a background row above the image:
+    /// `switches[starts[c]..starts[c + 1]]`, ascending, a foreground run's first row then the
+    /// first background row after it, and so on.
+    starts: Vec<u32>,
+    switches: Vec<u32>,
+    /// Per column, the first switch below the row last asked for: queries come in raster
+    /// order, so each cursor only moves down.
+    cursor: Vec<u32>,
     /// scipy's `distance_transform_edt` of an image without background measures to the pixel
     /// (−1, 0) just outside it.
     no_background: bool,
 }
 
-const FAR: u32 = 1 << 30;
+/// The vertical distance of a column without background: far enough that no sideways search
+/// stops on it, small enough that its square plus any column offset's fits in a u64.
+const FAR: u64 = 1 << 30;
 
-impl DistanceField {
-    fn new(mask: &[u8], rows: usize, cols: usize) -> Self {
-        let mut vertical = vec![0u32; rows * cols];
-        let mut above = vec![FAR; cols];
-        for (line, out) in mask.chunks_exact(cols).zip(vertical.chunks_exact_mut(cols)) {
-            for ((&m, o), a) in line.iter().zip(out.iter_mut()).zip(above.iter_mut()) {
-                *a = if m != 0 { (*a + 1).min(FAR) } else { 0 };
-                *o = *a;
+impl<'a> DistanceField<'a> {
+    fn new(mask: &'a [u8], rows: usize, cols: usize) -> Self {
+        let mut found: Vec<(u32, u32)> = Vec::new();
+        let zeros = vec![0u8; cols];
+        let mut above: &[u8] = &zeros;
+        for (r, line) in mask.chunks_exact(cols).enumerate() {
+            let (words, tail) = (line.chunks_exact(8), cols - cols % 8);
+            for (w, (word, up)) in words.zip(above.chunks_exact(8)).enumerate() {
+                if word != up {
+                    switches_in(&mut found, r, w * 8, word, up);
+                }
             }
+            switches_in(&mut found, r, tail, &line[tail..], &above[tail..]);
+            above = line;
         }
-        let mut below = vec![FAR; cols];
-        for (line, out) in mask
-            .chunks_exact(cols)
-            .zip(vertical.chunks_exact_mut(cols))
-            .rev()
-        {
-            for ((&m, o), b) in line.iter().zip(out.iter_mut()).zip(below.iter_mut()) {
-                *b = if m != 0 { (*b + 1).min(FAR) } else { 0 };
-                *o = (*o).min(*b);
-            }
+        // Bucket by column; the scan order keeps each column's rows ascending.
+        let mut starts = vec![0u32; cols + 1];
+        for &(_, c) in &found {
+            starts[c as usize + 1] += 1;
         }
-        let no_background = !mask.contains(&0);
+        for c in 0..cols {
+            starts[c + 1] += starts[c];
+        }
+        let mut next = starts.clone();
+        let mut switches = vec![0u32; found.len()];
+        for (r, c) in found {
+            switches[next[c as usize] as usize] = r;
+            next[c as usize] += 1;
+        }
+        debug_assert_eq!(mask.len(), rows * cols);
+        let cursor = starts[..cols].to_vec();
         DistanceField {
-            rows,
+            mask,
             cols,
-            vertical,
-            no_background,
+            starts,
+            switches,
+            cursor,
+            no_background: !mask.contains(&0),
         }
     }
 
-    fn squared(&self, r: usize, c: usize) -> u64 {
-        debug_assert!(r < self.rows);
+    /// Rows from `(r, c)` to the nearest background pixel in column `c` (`FAR` if none); `r`
+    /// must not be above a row asked for before in this column.
+    fn column_distance(&mut self, r: usize, c: usize) -> u64 {
+        if self.mask[r * self.cols + c] == 0 {
+            return 0;
+        }
+        let end = self.starts[c + 1] as usize;
+        let mut after = self.cursor[c] as usize;
+        while after < end && self.switches[after] as usize <= r {
+            after += 1;
+        }
+        self.cursor[c] = after as u32;
+        // (r, c) is foreground: the last switch at or above r starts its run.
+        let first = self.switches[after - 1] as usize;
+        let up = if first == 0 {
+            FAR
+        } else {
+            (r - first + 1) as u64
+        };
+        let down = if after < end {
+            (self.switches[after] as usize - r) as u64
+        } else {
+            FAR
+        };
+        up.min(down)
+    }
+
+    /// The squared distance at `(r, c)`; queries must come in raster order.
+    fn squared(&mut self, r: usize, c: usize) -> u64 {
         if self.no_background {
             return ((r + 1) * (r + 1) + c * c) as u64;
         }
-        let line = &self.vertical[r * self.cols..(r + 1) * self.cols];
-        let g = |x: usize| u64::from(line[x]).pow(2);
+        let cols = self.cols;
+        let mut g = |x: usize| self.column_distance(r, x).pow(2);
         let mut best = g(c);
         let mut k = 1usize;
-        while ((k * k) as u64) < best && (k <= c || c + k < self.cols) {
+        while ((k * k) as u64) < best && (k <= c || c + k < cols) {
             let kk = (k * k) as u64;
             if k <= c {
                 best = best.min(kk + g(c - k));
             }
-            if c + k < self.cols {
+            if c + k < cols {
                 best = best.min(kk + g(c + k));
             }
             k += 1;
         }
         best
+    }
+}
+
+/// Appends `(row, column)` for each byte where `line` and `above` differ in being zero.
+fn switches_in(found: &mut Vec<(u32, u32)>, r: usize, first: usize, line: &[u8], above: &[u8]) {
+    for (k, (&v, &u)) in line.iter().zip(above).enumerate() {
+        if (v != 0) != (u != 0) {
+            found.push((r as u32, (first + k) as u32));
+        }
     }
 }
 
@@ -636,7 +718,10 @@ mod tests {
             .###.
             ....#",
         );
-        assert_eq!(rows(&t), vec![((1, 1), (2, 4), 0, 2.0 + std::f64::consts::SQRT_2)]);
+        assert_eq!(
+            rows(&t),
+            vec![((1, 1), (2, 4), 0, 2.0 + std::f64::consts::SQRT_2)]
+        );
         assert_eq!(t.path(0), &[6, 7, 8, 14]);
         assert_eq!(t.euclidean_distance[0], 10f64.sqrt());
     }
@@ -677,7 +762,9 @@ mod tests {
         assert!(t.branch_type.iter().all(|&k| k == JUNCTION_ENDPOINT));
         assert!(t.branch_distance.iter().all(|&d| d == 3.0));
         let centre = 3 * 7 + 3;
-        assert!((0..4).all(|i| t.path(i).first() == Some(&centre) || t.path(i).last() == Some(&centre)));
+        assert!(
+            (0..4).all(|i| t.path(i).first() == Some(&centre) || t.path(i).last() == Some(&centre))
+        );
     }
 
     #[test]
@@ -702,7 +789,10 @@ mod tests {
             #.#
             .#.",
         );
-        assert_eq!(rows(&t), vec![((0, 1), (0, 1), CYCLE, 4.0 * std::f64::consts::SQRT_2)]);
+        assert_eq!(
+            rows(&t),
+            vec![((0, 1), (0, 1), CYCLE, 4.0 * std::f64::consts::SQRT_2)]
+        );
         assert_eq!(t.path(0), &[1, 3, 7, 5, 1]);
         assert!(t.angle[0].is_nan());
     }
@@ -734,14 +824,12 @@ mod tests {
 
     #[test]
     fn widths_come_from_the_exact_distance_transform() {
-        let skeleton = art(
-            "
+        let skeleton = art("
             .......
             .......
             .#####.
             .......
-            .......",
-        );
+            .......");
         let mut mask = Array2::zeros((5, 7));
         mask.slice_mut(ndarray::s![1..4, 0..7]).fill(1u8);
         let t = branch_graph(skeleton.view(), Some(mask.view()), Some(skeleton.view())).unwrap();
@@ -758,17 +846,20 @@ mod tests {
             let (rows, cols) = (1 + trial % 9, 1 + (trial * 7) % 11);
             let mask: Vec<u8> = (0..rows * cols)
                 .map(|_| {
-                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
                     u8::from((seed >> 33) % 5 != 0)
                 })
                 .collect();
-            let field = DistanceField::new(&mask, rows, cols);
+            let mut field = DistanceField::new(&mask, rows, cols);
             for r in 0..rows {
                 for c in 0..cols {
                     let mut best = u64::MAX;
                     for (i, &m) in mask.iter().enumerate() {
                         if m == 0 {
-                            let (dr, dc) = ((i / cols) as i64 - r as i64, (i % cols) as i64 - c as i64);
+                            let (dr, dc) =
+                                ((i / cols) as i64 - r as i64, (i % cols) as i64 - c as i64);
                             best = best.min((dr * dr + dc * dc) as u64);
                         }
                     }
@@ -779,6 +870,24 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn long_vertical_distances_are_exact() {
+        // A column of 600 foreground rows between background rows.
+        let (rows, cols) = (602, 3);
+        let mut mask = vec![1u8; rows * cols];
+        mask[..cols].fill(0);
+        mask[(rows - 1) * cols..].fill(0);
+        let squared =
+            |mask: &[u8], r: usize, c: usize| DistanceField::new(mask, rows, cols).squared(r, c);
+        assert_eq!(squared(&mask, 300, 1), 300 * 300);
+        assert_eq!(squared(&mask, 1, 0), 1);
+        // A column without background: the search goes sideways to the others.
+        mask[..cols].fill(1);
+        mask[(rows - 1) * cols] = 1;
+        assert_eq!(squared(&mask, rows - 1, 0), 1);
+        assert_eq!(squared(&mask, 0, 0), 1 + (rows as u64 - 1).pow(2));
     }
 
     #[test]
@@ -796,13 +905,11 @@ mod tests {
 
     #[test]
     fn any_memory_layout_gives_the_same_graph() {
-        let image = art(
-            "
+        let image = art("
             #...#
             .#.#.
             ..#..
-            ..#..",
-        );
+            ..#..");
         let transposed = image.t().to_owned();
         let fortran = transposed.t();
         assert_eq!(
