@@ -51,19 +51,19 @@ def test_graph_benchmark_reports_the_ratios(tmp_path: Path) -> None:
     _run(
         "graph.py",
         "--rows",
-        "0",
+        "1",
         "4",
         "--repeats",
         "2",
         "--shape",
-        "96x128",
+        "120x160",
         "--out",
         str(tmp_path),
     )
     report = (tmp_path / "graph.md").read_text()
     assert "x skan (goal >= 30x" in report and "x sknw (goal >= 15x" in report
     rows = json.loads((tmp_path / "graph.json").read_text())["rows"]
-    assert [r["row"] for r in rows] == [0, 4] and all(r["branches"] > 0 for r in rows)
+    assert [r["row"] for r in rows] == [1, 4] and all(r["branches"] > 0 for r in rows)
     assert all(len(r["samples"]["skan"]) == 2 for r in rows)
 
 

@@ -696,8 +696,10 @@ mod tests {
         branch_graph(art(text).view(), None, None).unwrap()
     }
 
-    /// (src, dst, type, distance) of every branch, as (row, col) pairs.
-    fn rows(t: &BranchTable) -> Vec<((u32, u32), (u32, u32), u8, f64)> {
+    /// A branch as (src, dst, type, distance), the ends as (row, col).
+    type Row = ((u32, u32), (u32, u32), u8, f64);
+
+    fn rows(t: &BranchTable) -> Vec<Row> {
         (0..t.len())
             .map(|i| {
                 (
