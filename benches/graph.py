@@ -8,9 +8,9 @@ then it times, in alternating rounds (one call of each per round, medians over t
 
 * ``branch_graph(skeleton)`` vs skan (``Skeleton`` + ``summarize``) vs sknw (``build_sknw``),
   each warmed up first, so numba's first-call compilation is not counted;
-* the filter of a frame alone vs the filter followed by ``FilterResult.branches()`` (the graph
-  with widths and stable fraction, what a ``Pipeline`` frame adds): the median of the pairwise
-  differences over the filter's median.
+* the filter of a frame (default parameters, every layer, as a ``Pipeline`` frame) and then
+  ``FilterResult.branches()`` of that result (the graph with widths and stable fraction, what
+  the frame adds): the graph's median over the filter's median.
 
 It prints the ratios and writes ``graph.md`` and ``graph.json`` to ``--out``. The goals (issue
 31): at least 30x skan, 15x sknw, at most 15 % of the filter's time. ``--shape`` draws the
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import warnings
 from importlib import metadata
@@ -80,19 +79,22 @@ def measure(row: int, shape: tuple[int, int] | None, repeats: int) -> dict[str, 
     skeleton = result.layer("skeleton")
     branches = check_against_skan(skeleton)
 
-    def filter_and_graph() -> Any:
-        return frame_filter(mask).branches(threads=1)
-
     thunks = [
         lambda: bf.branch_graph(skeleton, threads=1),
         lambda: skan_table(skeleton),
         lambda: sknw.build_sknw(skeleton),
     ]
     ours, skan_ms, sknw_ms = alternating_ms(thunks, repeats, WARMUP_MS)
-    alone, with_graph = alternating_ms(
-        [lambda: frame_filter(mask), filter_and_graph], repeats, WARMUP_MS
+    # Each round filters the frame, then takes the graph of that round's result.
+    frame: list[bf.FilterResult] = [result]
+
+    def filter_frame() -> None:
+        frame[0] = frame_filter(mask)
+
+    alone, graph = alternating_ms(
+        [filter_frame, lambda: frame[0].branches(threads=1)], repeats, WARMUP_MS
     )
-    added = statistics.median(b - a for a, b in zip(alone.samples, with_graph.samples, strict=True))
+    added = graph.ms
     return {
         "row": row,
         "shape": list(mask.shape),
@@ -110,8 +112,8 @@ def measure(row: int, shape: tuple[int, int] | None, repeats: int) -> dict[str, 
         "samples": {
             name: t.samples
             for name, t in zip(
-                ("branch_graph", "skan", "sknw", "filter", "filter_and_graph"),
-                (ours, skan_ms, sknw_ms, alone, with_graph),
+                ("branch_graph", "skan", "sknw", "filter", "branches"),
+                (ours, skan_ms, sknw_ms, alone, graph),
                 strict=True,
             )
         },
