@@ -313,3 +313,10 @@ def test_filter_results_give_the_graph_of_their_layers() -> None:
         bf.Filter(layers=["mask_filtered"])(mask).branches()
     with pytest.raises(BranchfilterValueError, match="branches"):
         bf.Filter(layers=["branch"])
+
+
+def test_solid_blocks_are_one_big_junction_cluster() -> None:
+    # Every pixel a junction: the spanning tree covers the whole block.
+    assert_matches_skan(np.ones((30, 41), bool))
+    graph = bf.branch_graph(np.ones((300, 400), bool), mask=np.ones((300, 400), bool))
+    assert len(graph) > 0 and graph.table["width_min"].min() >= 1

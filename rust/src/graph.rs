@@ -58,7 +58,7 @@ pub struct BranchTable {
     pub stable_fraction: Option<Vec<f64>>,
     /// Branch `i` runs over the raster indices `path_pixels[path_offsets[i]..path_offsets[i+1]]`
     /// from src to dst; a cycle ends where it starts.
-    pub path_offsets: Vec<u32>,
+    pub path_offsets: Vec<u64>,
     pub path_pixels: Vec<u32>,
 }
 
@@ -294,7 +294,7 @@ impl PixelGraph {
         if straight.len() + diagonal.len() < 3 {
             return; // fewer than three edges cannot close a cycle
         }
-        let mut forest = DisjointSets::default();
+        let mut forest = DisjointSets::new(self.degree.len());
         let mut dropped = Vec::new();
         for &(a, b) in straight.iter().chain(&diagonal) {
             if !forest.union(a, b) {
@@ -320,25 +320,21 @@ impl PixelGraph {
     /// `connected_components` labels), isolated pixels included.
     fn component_ranks(&self) -> Vec<u32> {
         let n = self.degree.len();
-        let mut parent: Vec<u32> = (0..n as u32).collect();
+        let mut sets = DisjointSets::new(n);
         for a in 0..n as u32 {
             for &b in self.live(a) {
                 if b >= a {
                     break;
                 }
-                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-                // The smaller id stays the root.
-                if ra != rb {
-                    let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-                    parent[hi as usize] = lo;
-                }
+                sets.union(a, b);
             }
         }
+        let parent = &mut sets.parent;
         let mut ranks = vec![0u32; n];
         let mut next = 0;
         for a in 0..n {
             // A root is its component's smallest id, so its rank is set before its members'.
-            let root = find(&mut parent, a as u32) as usize;
+            let root = find(parent, a as u32) as usize;
             if root == a {
                 ranks[a] = next;
                 next += 1;
@@ -454,7 +450,7 @@ impl Walker<'_> {
         t.src_col.push(sc);
         t.dst_row.push(dr);
         t.dst_col.push(dc);
-        t.path_offsets.push(t.path_pixels.len() as u32);
+        t.path_offsets.push(t.path_pixels.len() as u64);
     }
 }
 
@@ -470,30 +466,21 @@ fn chord_angle(rise: f64, run: f64) -> f64 {
     }
 }
 
-/// Union–find over node ids, allocated for the nodes it meets only.
-#[derive(Default)]
+/// Union–find over node ids.
 struct DisjointSets {
-    nodes: Vec<u32>,
     parent: Vec<u32>,
 }
 
 impl DisjointSets {
-    fn slot(&mut self, node: u32) -> u32 {
-        // The junction edges are few: a linear search beats a lookup table of the image.
-        match self.nodes.iter().position(|&v| v == node) {
-            Some(i) => i as u32,
-            None => {
-                self.nodes.push(node);
-                self.parent.push(self.parent.len() as u32);
-                self.parent.len() as u32 - 1
-            }
+    fn new(nodes: usize) -> Self {
+        DisjointSets {
+            parent: (0..nodes as u32).collect(),
         }
     }
 
     /// Joins the sets of `a` and `b`; false if they were one set already.
     fn union(&mut self, a: u32, b: u32) -> bool {
-        let (sa, sb) = (self.slot(a), self.slot(b));
-        let (ra, rb) = (find(&mut self.parent, sa), find(&mut self.parent, sb));
+        let (ra, rb) = (find(&mut self.parent, a), find(&mut self.parent, b));
         if ra == rb {
             return false;
         }

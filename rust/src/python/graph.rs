@@ -35,12 +35,13 @@ fn branch_graph<'py>(
         ("image_coord_src_1", t.src_col),
         ("image_coord_dst_0", t.dst_row),
         ("image_coord_dst_1", t.dst_col),
-        ("path_offsets", t.path_offsets),
         ("path_pixels", t.path_pixels),
     ];
     for (name, values) in ints {
         out.set_item(name, widen(values).into_pyarray(py))?;
     }
+    let offsets: Vec<i64> = t.path_offsets.into_iter().map(|o| o as i64).collect();
+    out.set_item("path_offsets", offsets.into_pyarray(py))?;
     let kinds: Vec<i64> = t.branch_type.into_iter().map(i64::from).collect();
     out.set_item("branch_type", kinds.into_pyarray(py))?;
     out.set_item("branch_distance", t.branch_distance.into_pyarray(py))?;
