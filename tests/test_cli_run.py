@@ -124,6 +124,21 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
     assert captured.out.strip().splitlines()[-1] == f"look at the overlay: {overlay_png}"
 
 
+def test_run_numbers_the_branches_on_request(tmp_path: Path, model: Path) -> None:
+    source = write_rgb(tmp_path / "bar.png", scene())
+    overlays = []
+    for extra in ([], ["--number-branches"]):
+        outdir = tmp_path / f"out{len(extra)}"
+        assert (
+            main(["run", str(source), "-o", str(outdir), "--model", str(model), *OPTIONS, *extra])
+            == 0
+        )
+        graph = json.loads((outdir / "bar_branches.json").read_text(encoding="utf-8"))
+        assert graph["features"], "the bar is one branch"
+        overlays.append(read_png(outdir / "bar_overlay.png"))
+    assert (overlays[0] != overlays[1]).any()
+
+
 def test_channel_order_survives_the_file(tmp_path: Path, model: Path) -> None:
     # Red on the left, blue on the right, written by OpenCV in BGR order: the mask must be the
     # left half, which it would not be if the BGR pixels reached the network as RGB.

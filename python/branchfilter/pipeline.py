@@ -476,6 +476,7 @@ class Pipeline:
         from the filter) and then the filter's workers.
     layers : iterable of str, optional
         The filter layers to compute (:func:`branchfilter.filter_mask`); default all.
+        ``"branches"`` adds those :meth:`PipelineResult.branches` reads.
     device_id : int
         GPU for TensorRT and CUDA.
     trt_cache_dir : str or path-like, optional
