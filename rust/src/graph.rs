@@ -151,16 +151,23 @@ impl Pixels {
             row_start: Vec::with_capacity(rows + 1),
         };
         pixels.row_start.push(0);
+        let word = |bytes: &[u8]| u64::from_ne_bytes(bytes.try_into().expect("8 bytes"));
         for (r, line) in data.chunks_exact(cols).enumerate() {
-            // Skeletons are sparse: skip eight background bytes at a time.
-            let words = line.chunks_exact(8);
-            let tail = words.remainder();
-            for (w, word) in words.enumerate() {
-                if u64::from_ne_bytes(word.try_into().expect("8 bytes")) != 0 {
-                    pixels.push_set(r, w * 8, word);
+            // Skeletons are sparse: skip 32 background bytes at a time, then 8.
+            let blocks = line.chunks_exact(32);
+            let rest = cols - blocks.remainder().len();
+            for (b, block) in blocks.enumerate() {
+                let any = word(&block[..8]) | word(&block[8..16]);
+                if any | word(&block[16..24]) | word(&block[24..]) == 0 {
+                    continue;
+                }
+                for (w, bytes) in block.chunks_exact(8).enumerate() {
+                    if word(bytes) != 0 {
+                        pixels.push_set(r, b * 32 + w * 8, bytes);
+                    }
                 }
             }
-            pixels.push_set(r, cols - tail.len(), tail);
+            pixels.push_set(r, rest, &line[rest..]);
             pixels.row_start.push(pixels.col.len() as u32);
         }
         pixels
@@ -890,6 +897,35 @@ mod tests {
         let t = branch_graph(skeleton.view(), None, None).unwrap();
         assert!(t.is_empty());
         assert_eq!(t.path_offsets, vec![0]);
+    }
+
+    #[test]
+    fn pixels_are_found_in_every_block_of_a_row() {
+        let (rows, cols) = (3, 101);
+        let mut data = vec![0u8; rows * cols];
+        let set = [
+            (0, 0),
+            (0, 31),
+            (0, 32),
+            (1, 39),
+            (1, 64),
+            (2, 95),
+            (2, 96),
+            (2, 100),
+        ];
+        for &(r, c) in &set {
+            data[r * cols + c] = 7;
+        }
+        let pixels = Pixels::collect(&data, rows, cols);
+        let found: Vec<(u32, u32)> = pixels
+            .row
+            .iter()
+            .copied()
+            .zip(pixels.col.iter().copied())
+            .collect();
+        let expected: Vec<(u32, u32)> = set.iter().map(|&(r, c)| (r as u32, c as u32)).collect();
+        assert_eq!(found, expected);
+        assert_eq!(pixels.row_start, vec![0, 3, 5, 8]);
     }
 
     #[test]
