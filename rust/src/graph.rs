@@ -103,9 +103,8 @@ pub fn branch_graph(
     let pixels = Pixels::collect(skeleton.as_slice().expect("standard layout"), rows, cols);
     let mut graph = PixelGraph::build(&pixels);
     graph.keep_junction_spanning_trees(&pixels);
-    let skeleton_ids = graph.component_ranks();
     // The paths hold node ids until the end.
-    let mut table = graph.walk_branches(&pixels, &skeleton_ids);
+    let mut table = graph.walk_branches(&pixels);
     if let Some(mask) = mask {
         let mask = mask.as_standard_layout();
         let mut field = DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
@@ -151,7 +150,7 @@ impl Pixels {
             row_start: Vec::with_capacity(rows + 1),
         };
         pixels.row_start.push(0);
-        let word = |bytes: &[u8]| u64::from_ne_bytes(bytes.try_into().expect("8 bytes"));
+        let word = |bytes: &[u8]| u64::from_le_bytes(bytes.try_into().expect("8 bytes"));
         for (r, line) in data.chunks_exact(cols).enumerate() {
             // Skeletons are sparse: skip 32 background bytes at a time, then 8.
             let blocks = line.chunks_exact(32);
@@ -162,15 +161,26 @@ impl Pixels {
                     continue;
                 }
                 for (w, bytes) in block.chunks_exact(8).enumerate() {
-                    if word(bytes) != 0 {
-                        pixels.push_set(r, b * 32 + w * 8, bytes);
-                    }
+                    pixels.push_word(r, b * 32 + w * 8, word(bytes));
                 }
             }
             pixels.push_set(r, rest, &line[rest..]);
             pixels.row_start.push(pixels.col.len() as u32);
         }
         pixels
+    }
+
+    /// Pushes the non-zero bytes of `bytes`, eight pixels from column `first` (little-endian).
+    fn push_word(&mut self, r: usize, first: usize, bytes: u64) {
+        const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
+        // The high bit of each non-zero byte.
+        let mut set = (((bytes & LOW7) + LOW7) | bytes) & !LOW7;
+        while set != 0 {
+            self.row.push(r as u32);
+            self.col
+                .push((first + set.trailing_zeros() as usize / 8) as u32);
+            set &= set - 1;
+        }
     }
 
     fn push_set(&mut self, r: usize, first: usize, bytes: &[u8]) {
@@ -323,42 +333,14 @@ impl PixelGraph {
         self.degree[from as usize] -= 1;
     }
 
-    /// `skeleton_id` of every node: components ranked by their smallest node id (scipy's
-    /// `connected_components` labels), isolated pixels included.
-    fn component_ranks(&self) -> Vec<u32> {
-        let n = self.degree.len();
-        let mut sets = DisjointSets::new(n);
-        for a in 0..n as u32 {
-            for &b in self.live(a) {
-                if b >= a {
-                    break;
-                }
-                sets.union(a, b);
-            }
-        }
-        let parent = &mut sets.parent;
-        let mut ranks = vec![0u32; n];
-        let mut next = 0;
-        for a in 0..n {
-            // A root is its component's smallest id, so its rank is set before its members'.
-            let root = find(parent, a as u32) as usize;
-            if root == a {
-                ranks[a] = next;
-                next += 1;
-            } else {
-                ranks[a] = ranks[root];
-            }
-        }
-        ranks
-    }
-
     /// skan's `_build_paths`: the branches, walked in skan's order.
-    fn walk_branches(&self, pixels: &Pixels, skeleton_ids: &[u32]) -> BranchTable {
+    fn walk_branches(&self, pixels: &Pixels) -> BranchTable {
         let n = self.degree.len();
         let mut walker = Walker {
             graph: self,
             pixels,
             visited: vec![false; n],
+            lowest: Vec::new(),
             table: BranchTable {
                 path_offsets: vec![0],
                 path_pixels: Vec::with_capacity(n + n / 8),
@@ -379,7 +361,7 @@ impl PixelGraph {
                     t < s
                 };
                 if !walked {
-                    walker.walk(s, t, skeleton_ids);
+                    walker.walk(s, t);
                 }
             }
         }
@@ -387,10 +369,46 @@ impl PixelGraph {
         for s in 0..n as u32 {
             if self.degree[s as usize] == 2 && !walker.visited[s as usize] {
                 walker.visited[s as usize] = true;
-                walker.walk(s, self.live(s)[0], skeleton_ids);
+                walker.walk(s, self.live(s)[0]);
             }
         }
-        walker.table
+        let mut table = walker.table;
+        table.skeleton_id = self.skeleton_ids(&table, &walker.lowest);
+        table
+    }
+
+    /// scipy's `connected_components` labels of the branches' skeletons: components ranked by
+    /// their smallest node id, isolated pixels included. Branches sharing an end lie on one
+    /// component, and every other pixel lies on exactly one branch, so a union–find over the
+    /// branches' ends and their smallest node ids (`lowest`) finds them.
+    fn skeleton_ids(&self, table: &BranchTable, lowest: &[u32]) -> Vec<u32> {
+        let n = self.degree.len();
+        let mut ends = DisjointSets::new(n);
+        for (&src, &dst) in table.node_id_src.iter().zip(&table.node_id_dst) {
+            ends.union(src, dst);
+        }
+        let mut component_low = vec![u32::MAX; n];
+        let roots: Vec<u32> = table
+            .node_id_src
+            .iter()
+            .zip(lowest)
+            .map(|(&src, &low)| {
+                let root = find(&mut ends.parent, src);
+                let slot = &mut component_low[root as usize];
+                *slot = (*slot).min(low);
+                root
+            })
+            .collect();
+        // Each component's smallest id, and each isolated pixel's, in order: their ranks.
+        let mut keys: Vec<u32> = (0..n as u32)
+            .filter(|&v| self.degree[v as usize] == 0 || component_low[v as usize] != u32::MAX)
+            .map(|v| component_low[v as usize].min(v))
+            .collect();
+        keys.sort_unstable();
+        roots
+            .iter()
+            .map(|&root| keys.partition_point(|&k| k < component_low[root as usize]) as u32)
+            .collect()
     }
 }
 
@@ -398,18 +416,21 @@ struct Walker<'a> {
     graph: &'a PixelGraph,
     pixels: &'a Pixels,
     visited: Vec<bool>,
+    /// The smallest node id on each branch.
+    lowest: Vec<u32>,
     table: BranchTable,
 }
 
 impl Walker<'_> {
-    fn walk(&mut self, src: u32, first: u32, skeleton_ids: &[u32]) {
+    fn walk(&mut self, src: u32, first: u32) {
         let (graph, pixels) = (self.graph, self.pixels);
         let t = &mut self.table;
         t.path_pixels.push(src);
         let (mut prev, mut cur) = (src, first);
-        let mut distance = 0.0;
+        let (mut distance, mut lowest) = (0.0, src);
         loop {
             t.path_pixels.push(cur);
+            lowest = lowest.min(cur);
             distance += pixels.step(prev, cur);
             if graph.degree[cur as usize] != 2 || cur == src {
                 break;
@@ -428,6 +449,7 @@ impl Walker<'_> {
             (prev, cur) = (cur, next);
         }
         let dst = cur;
+        self.lowest.push(lowest);
         let tip = |v: u32| graph.degree[v as usize] == 1;
         let kind = if src == dst {
             CYCLE
@@ -442,7 +464,6 @@ impl Walker<'_> {
         let (dr, dc) = (pixels.row[dst as usize], pixels.col[dst as usize]);
         let rise = f64::from(dr) - f64::from(sr);
         let run = f64::from(dc) - f64::from(sc);
-        t.skeleton_id.push(skeleton_ids[src as usize]);
         t.node_id_src.push(src);
         t.node_id_dst.push(dst);
         t.branch_distance.push(distance);
