@@ -573,14 +573,23 @@ struct DistanceField<'a> {
     /// Rows of column `c` where the mask switches, counting a background row above the image:
     /// `switches[starts[c]..starts[c + 1]]`, ascending, a foreground run's first row then the
     /// first background row after it, and so on.
-    starts: Vec<u32>,
     switches: Vec<u32>,
-    /// Per column, the first switch below the row last asked for: queries come in raster
-    /// order, so each cursor only moves down.
-    cursor: Vec<u32>,
+    /// Per column, the foreground run of the row last asked for; queries come in raster
+    /// order, so each column's cursor only moves down.
+    runs: Vec<Run>,
     /// scipy's `distance_transform_edt` of an image without background measures to the pixel
     /// (−1, 0) just outside it.
     no_background: bool,
+}
+
+/// A column's switches `switches[cursor..end]` below its run `[first, stop)` (`stop` is
+/// `u32::MAX` for a run to the bottom edge).
+#[derive(Clone, Copy)]
+struct Run {
+    first: u32,
+    stop: u32,
+    cursor: u32,
+    end: u32,
 }
 
 /// The vertical distance of a column without background: far enough that no sideways search
@@ -593,10 +602,11 @@ impl<'a> DistanceField<'a> {
         let zeros = vec![0u8; cols];
         let mut above: &[u8] = &zeros;
         for (r, line) in mask.chunks_exact(cols).enumerate() {
-            let (words, tail) = (line.chunks_exact(8), cols - cols % 8);
-            for (w, (word, up)) in words.zip(above.chunks_exact(8)).enumerate() {
-                if word != up {
-                    switches_in(&mut found, r, w * 8, word, up);
+            // Rows mostly equal the one above: compare 32 bytes at a time.
+            let (blocks, tail) = (line.chunks_exact(32), cols - cols % 32);
+            for (b, (block, up)) in blocks.zip(above.chunks_exact(32)).enumerate() {
+                if block != up {
+                    switches_in(&mut found, r, b * 32, block, up);
                 }
             }
             switches_in(&mut found, r, tail, &line[tail..], &above[tail..]);
@@ -617,13 +627,20 @@ impl<'a> DistanceField<'a> {
             next[c as usize] += 1;
         }
         debug_assert_eq!(mask.len(), rows * cols);
-        let cursor = starts[..cols].to_vec();
+        let runs = starts
+            .windows(2)
+            .map(|w| Run {
+                first: 0,
+                stop: 0,
+                cursor: w[0],
+                end: w[1],
+            })
+            .collect();
         DistanceField {
             mask,
             cols,
-            starts,
             switches,
-            cursor,
+            runs,
             no_background: !mask.contains(&0),
         }
     }
@@ -634,23 +651,31 @@ impl<'a> DistanceField<'a> {
         if self.mask[r * self.cols + c] == 0 {
             return 0;
         }
-        let end = self.starts[c + 1] as usize;
-        let mut after = self.cursor[c] as usize;
-        while after < end && self.switches[after] as usize <= r {
-            after += 1;
+        let run = &mut self.runs[c];
+        let row = r as u32;
+        if !(run.first <= row && row < run.stop) {
+            // (r, c) is foreground: the last switch at or above r starts its run.
+            let (mut after, end) = (run.cursor as usize, run.end as usize);
+            while after < end && self.switches[after] <= row {
+                after += 1;
+            }
+            run.cursor = after as u32;
+            run.first = self.switches[after - 1];
+            run.stop = if after < end {
+                self.switches[after]
+            } else {
+                u32::MAX
+            };
         }
-        self.cursor[c] = after as u32;
-        // (r, c) is foreground: the last switch at or above r starts its run.
-        let first = self.switches[after - 1] as usize;
-        let up = if first == 0 {
+        let up = if run.first == 0 {
             FAR
         } else {
-            (r - first + 1) as u64
+            u64::from(row - run.first + 1)
         };
-        let down = if after < end {
-            (self.switches[after] as usize - r) as u64
-        } else {
+        let down = if run.stop == u32::MAX {
             FAR
+        } else {
+            u64::from(run.stop - row)
         };
         up.min(down)
     }
@@ -860,7 +885,7 @@ mod tests {
     fn distance_field_matches_brute_force() {
         let mut seed = 7u64;
         for trial in 0..40 {
-            let (rows, cols) = (1 + trial % 9, 1 + (trial * 7) % 11);
+            let (rows, cols) = (1 + trial % 9, 1 + (trial * 7) % 71);
             let mask: Vec<u8> = (0..rows * cols)
                 .map(|_| {
                     seed = seed
