@@ -57,6 +57,4 @@ def branch_graph(
     skeleton: NDArray[np.uint8],
     mask: NDArray[np.uint8] | None = None,
     stable: NDArray[np.uint8] | None = None,
-    *,
-    threads: int | None = None,
 ) -> dict[str, NDArray[Any]]: ...

@@ -171,7 +171,8 @@ def branch_graph(
     stable : array_like, shape (H, W), optional
         A refined skeleton: adds ``stable_fraction``, the share of each branch's pixels set in it.
     threads : int, optional
-        Worker threads, as for :func:`branchfilter.filter_mask`; the result does not depend on it.
+        Accepted (and checked) as by :func:`branchfilter.filter_mask`; the graph is one pass
+        and runs on the calling thread, without the GIL.
 
     Returns
     -------
@@ -208,9 +209,8 @@ def branch_graph(
                 f"{name} must have the skeleton's shape {skeleton_u8.shape}, got {array.shape}"
             )
         extras[name] = array
-    out = _core.branch_graph(
-        skeleton_u8, extras.get("mask"), extras.get("stable"), threads=check_threads(threads)
-    )
+    check_threads(threads)
+    out = _core.branch_graph(skeleton_u8, extras.get("mask"), extras.get("stable"))
     offsets, pixels = out.pop("path_offsets"), out.pop("path_pixels")
     names: tuple[str, ...] = COLUMNS
     if mask is not None:

@@ -12,20 +12,21 @@ fn widen(values: Vec<u32>) -> Vec<i64> {
 }
 
 #[pyfunction]
-#[pyo3(signature = (skeleton, mask = None, stable = None, *, threads = None))]
+#[pyo3(signature = (skeleton, mask = None, stable = None))]
 fn branch_graph<'py>(
     py: Python<'py>,
     skeleton: PyReadonlyArray2<'py, u8>,
     mask: Option<PyReadonlyArray2<'py, u8>>,
     stable: Option<PyReadonlyArray2<'py, u8>>,
-    threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (skeleton, mask, stable) = (
         skeleton.as_array(),
         mask.as_ref().map(|m| m.as_array()),
         stable.as_ref().map(|s| s.as_array()),
     );
-    let t = compute(py, threads, || graph::branch_graph(skeleton, mask, stable))?;
+    // One pass per image: serial on the calling thread (a crew of helpers would only cost their
+    // wake-ups).
+    let t = compute(py, Some(1), || graph::branch_graph(skeleton, mask, stable))?;
     let out = PyDict::new(py);
     let ints = [
         ("skeleton_id", t.skeleton_id),
