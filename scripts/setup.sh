@@ -42,6 +42,7 @@ if [[ ",$extras," == *",reference,"* ]]; then packages+=(scikit-image); fi
 if [[ ",$extras," == *",test,"* ]]; then packages+=(pytest pytest-timeout hypothesis mypy ruff); fi
 if [[ ",$extras," == *",test,"* ]]; then packages+=(ziglang auditwheel); fi
 if [[ ",$extras," == *",test,"* || ",$extras," == *",ray,"* ]]; then packages+=("ray[data]" pyarrow); fi
+if [[ ",$extras," == *",test,"* ]]; then packages+=(skan sknw networkx pandas); fi
 pip=(.venv/bin/python -m pip install --quiet --constraint constraints.txt)
 step "packages-${extras:-none}" "installing ${packages[*]} (versions from constraints.txt)" \
   "constraints.txt ${packages[*]}" -- "${pip[@]}" "${packages[@]}"

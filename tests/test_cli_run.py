@@ -91,8 +91,10 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
     outdir = tmp_path / "out"
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *OPTIONS]) == 0
 
-    mask_png, filtered_png, overlay_png, record_json = frame_files(outdir, "bar")
+    mask_png, filtered_png, overlay_png, branches_json, record_json = frame_files(outdir, "bar")
     expected = Pipeline(model, threads=1, min_area=5)(rgb)
+    branches = json.loads(branches_json.read_text(encoding="utf-8"))
+    assert branches == json.loads(json.dumps(expected.branches().to_json()))
     np.testing.assert_array_equal(read_png(mask_png), expected.mask * np.uint8(255))
     np.testing.assert_array_equal(read_png(filtered_png), expected.mask_filtered * np.uint8(255))
     assert read_png(overlay_png).shape == (60, 80, 3)
@@ -120,6 +122,21 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
     captured = capsys.readouterr()
     assert captured.err == ""  # no progress line when stderr is not a terminal
     assert captured.out.strip().splitlines()[-1] == f"look at the overlay: {overlay_png}"
+
+
+def test_run_numbers_the_branches_on_request(tmp_path: Path, model: Path) -> None:
+    source = write_rgb(tmp_path / "bar.png", scene())
+    overlays = []
+    for extra in ([], ["--number-branches"]):
+        outdir = tmp_path / f"out{len(extra)}"
+        assert (
+            main(["run", str(source), "-o", str(outdir), "--model", str(model), *OPTIONS, *extra])
+            == 0
+        )
+        graph = json.loads((outdir / "bar_branches.json").read_text(encoding="utf-8"))
+        assert graph["features"], "the bar is one branch"
+        overlays.append(read_png(outdir / "bar_overlay.png"))
+    assert (overlays[0] != overlays[1]).any()
 
 
 def test_channel_order_survives_the_file(tmp_path: Path, model: Path) -> None:
