@@ -4,8 +4,6 @@ Each variant is a copy of the sources with one change, built in release mode (th
 cargo profile) in a temporary folder:
 
 - ``shipped``: the sources as they are;
-- ``system-allocator``: without the extension's global allocator (``rust/src/recycle.rs``), so
-  freed blocks go straight back to the system;
 - ``fixed-bands``: thinning bands that keep the rows they start with (no rows move between
   bands at the exchanges, ``rust/src/thinning/packed.rs``).
 
@@ -37,7 +35,6 @@ REPO = Path(__file__).resolve().parents[1]
 #: variant -> (file, text, replacement): the one change, which must occur exactly once.
 CHANGES: dict[str, tuple[str, str, str] | None] = {
     "shipped": None,
-    "system-allocator": ("rust/src/python/mod.rs", "#[global_allocator]\n", ""),
     "fixed-bands": (
         "rust/src/thinning/packed.rs",
         "thin_balanced(packed, method, max_iter, even_times, out);",

@@ -16,7 +16,6 @@ mod image;
 mod label;
 mod morphology;
 pub mod parallel;
-pub mod recycle;
 pub mod synth;
 pub mod thinning;
 mod topology;

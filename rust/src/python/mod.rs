@@ -14,15 +14,10 @@ use pyo3::types::{PyDict, PyType};
 use ndarray::Array2;
 
 use crate::error::Error;
-use crate::image::buffers;
-use crate::recycle::Recycling;
-
-/// Large arrays handed to numpy come back here when Python frees them, ready for the next call.
-#[global_allocator]
-static ALLOCATOR: Recycling = Recycling::new();
 use crate::filter::{
     filter_mask_layers, FilterParams, FilterStats, JunctionSource, Layers, OverlapRule,
 };
+use crate::image::buffers;
 use crate::parallel;
 use crate::synth;
 use crate::thinning::{thin_with, Method};
