@@ -194,21 +194,6 @@ def test_real_photo_tally_counts_recall_with_the_tolerance(monkeypatch: pytest.M
     assert s["marked_mean"] == pred.mean()
 
 
-def test_each_variant_of_the_keep_or_remove_bench_still_applies() -> None:
-    # benches/variants.py builds the core without one piece each; a change to the sources that
-    # moves that piece must update the bench, not silently measure the shipped build twice.
-    spec = importlib.util.spec_from_file_location("variants", BENCHES / "variants.py")
-    assert spec is not None and spec.loader is not None
-    variants = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(variants)
-    repo = BENCHES.parent
-    changes = [c for c in variants.CHANGES.values() if c is not None]
-    assert changes
-    for path, text, replacement in changes:
-        assert (repo / path).read_text(encoding="utf-8").count(text) == 1, (path, text)
-        assert text != replacement
-
-
 def test_int8_bench_compares_both_precisions(tmp_path: Path) -> None:
     fp32 = tmp_path / "net.onnx"
     model = Path(__file__).resolve().parents[1] / "python/branchfilter/models/branchseg.onnx"

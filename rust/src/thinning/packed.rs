@@ -2,7 +2,7 @@
 //! sub-iteration's rule evaluated as boolean logic on whole tiles ([`super::rules`]).
 //!
 //! Both algorithms are synchronous (every pixel is judged on the image as the sub-iteration found
-//! it), so the result does not depend on the order of evaluation or the thread count. Five
+//! it), so the result does not depend on the order of evaluation or the thread count. Four
 //! things keep the work small and the workers apart:
 //! - **Tiles, not row words.** A sub-iteration's work is the tiles along the contours being
 //!   peeled. A square tile holds eight pixels of a contour in any direction; a 64x1 row word
@@ -17,27 +17,19 @@
 //!   and of one tile row of each neighbour (its halo) for four iterations alone. A pixel's
 //!   verdict depends on its 3x3 neighbourhood, so an error that the halo's stale surroundings
 //!   cause spreads a pixel per sub-iteration, too slowly to reach the band in eight. Then each
-//!   band reports its deletions, its time and its boundary rows, and after a barrier every
+//!   band reports its deletions and its boundary rows, and after a barrier every
 //!   worker takes its halo's true rows from its neighbours, skipping those that neither side
 //!   changed; the reports are atomics, so nobody waits on a lock. Thick masks take hundreds of
 //!   sub-iterations of a few microseconds each, and at a barrier after each one every worker
-//!   waits for that sub-iteration's slowest.
-//! - **Rows move to the idler band.** Bands start with equal foreground, but the work ends where
-//!   the thickest shapes are and swings between the bands from period to period, and a vCPU of
-//!   this VM can run slower than the other for seconds. At each exchange a band more than an
-//!   eighth slower than its neighbour gives it up to [`MAX_ROW_MOVE`] rows: as many as even out
-//!   the period's times, if each row took the band's time in proportion to the tiles judged in
-//!   it (a row's work changes little from one period to the next: a contour moves four pixels).
-//!   The giver shows the rows, with their dirty marks, after a second barrier that only periods
-//!   with moves take, so the reports carry just the halo and frozen rows otherwise.
+//!   waits for that sub-iteration's slowest. The bands start with equal foreground and keep
+//!   their rows: moving rows to the idler band at the exchanges measured no faster on the
+//!   README's frame loop.
 
 use std::borrow::Cow;
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
 use std::ops::Range;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering::Relaxed};
-use std::sync::OnceLock;
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::Relaxed};
 
 use ndarray::{Array2, ArrayView2};
 
@@ -86,23 +78,12 @@ pub(super) fn thin_view(
 
 /// Thins `packed` into `out`.
 fn thin_packed(packed: &Packed, method: Method, max_iter: Option<u32>, out: &RowsOut) {
-    thin_balanced(packed, method, max_iter, even_times, out);
-}
-
-/// [`thin_packed`], with `balance` choosing which way rows move between bands.
-fn thin_balanced(
-    packed: &Packed,
-    method: Method,
-    max_iter: Option<u32>,
-    balance: Balance,
-    out: &RowsOut,
-) {
     // (`FROZEN` is `method.frozen_border()`, as a constant for the inner loop.)
     match method {
-        Method::Zhang => run::<Zhang, false>(packed, max_iter, balance, out),
-        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, balance, out),
-        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, balance, out),
-        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, balance, out),
+        Method::Zhang => run::<Zhang, false>(packed, max_iter, out),
+        Method::GuoHall => run::<GuoHall, false>(packed, max_iter, out),
+        Method::OpenCvZhangSuen => run::<ZhangSuen1984, true>(packed, max_iter, out),
+        Method::OpenCvGuoHall => run::<OpenCvGuoHall, true>(packed, max_iter, out),
     }
 }
 
@@ -352,11 +333,6 @@ impl Mask {
         }
     }
 
-    #[inline(always)]
-    fn count(self) -> u32 {
-        self.0.iter().map(|word| word.count_ones()).sum()
-    }
-
     /// Calls `f` with each set bit, in order.
     #[inline(always)]
     fn for_each(self, mut f: impl FnMut(usize)) {
@@ -474,68 +450,21 @@ const HALO_TILE_ROWS: usize = 1;
 /// rows exact ([`HALO_TILE_ROWS`]).
 const ITERATIONS_PER_EXCHANGE: usize = 4 * HALO_TILE_ROWS;
 
-/// Most rows that change hands at one seam in one exchange. The work of a thick mask swings
-/// between two bands by a few rows' worth in a period; one row per exchange followed too
-/// slowly.
-const MAX_ROW_MOVE: usize = 8;
-
 /// Own rows a band shows each neighbour at every exchange: the neighbour's halo and frozen row.
 const SHOWN_ROWS: usize = HALO_TILE_ROWS + 1;
 
-/// Own rows a band may show a neighbour at an exchange: up to [`MAX_ROW_MOVE`] that change
-/// hands, then the neighbour's halo and frozen row beyond them.
-const EDGE_ROWS: usize = MAX_ROW_MOVE + SHOWN_ROWS;
 const _: () = assert!(MIN_BAND_TILE_ROWS >= SHOWN_ROWS);
-
-/// How a band's exchange period went.
-struct Load<'a> {
-    /// Pixels deleted from the band's own rows in each iteration of the period.
-    deleted: [usize; ITERATIONS_PER_EXCHANGE],
-    /// Per own row, top first: the tiles judged in the period's counted iteration.
-    work: &'a [AtomicU32],
-    /// Time the band's sweeps took.
-    nanos: u64,
-}
-
-impl Load<'_> {
-    fn rows(&self) -> usize {
-        self.work.len()
-    }
-
-    /// The work of the own rows, from the seam at `side` inwards.
-    fn work_from(&self, side: Side) -> impl Iterator<Item = u64> + '_ {
-        let n = self.work.len();
-        (0..n).map(move |i| {
-            let r = match side {
-                Side::Above => i,
-                Side::Below => n - 1 - i,
-            };
-            u64::from(self.work[r].load(Relaxed))
-        })
-    }
-
-    /// Rows the band can give at each end, keeping at least [`MIN_BAND_TILE_ROWS`]; its edge
-    /// rows hold them and the rows beyond that the neighbour needs.
-    fn can_give(&self) -> isize {
-        let rows = self.rows().saturating_sub(MIN_BAND_TILE_ROWS) / 2;
-        rows.min(MAX_ROW_MOVE) as isize
-    }
-}
 
 /// What a band tells the others at the end of an exchange period. The band writes it before the
 /// barrier that ends the period and the others read it after; it is written again only after the
 /// next barrier (reports alternate by period parity). The barrier orders every access, so relaxed
 /// atomics do, and no worker waits on a lock or moves a lock's cache line at the exchange.
 struct Report {
+    /// Pixels deleted from the band's own rows in each iteration of the period.
     deleted: [AtomicUsize; ITERATIONS_PER_EXCHANGE],
-    rows: AtomicUsize,
-    /// Per own row, top first (room for every tile row): [`Load::work`].
-    work: Vec<AtomicU32>,
-    nanos: AtomicU64,
-    /// The band's first and last own tile rows, outermost first: [`SHOWN_ROWS`] of them, and
-    /// those a neighbour takes over with their marks, once the moves are known.
-    top: [EdgeRow; EDGE_ROWS],
-    bottom: [EdgeRow; EDGE_ROWS],
+    /// The band's first and last [`SHOWN_ROWS`] own tile rows, outermost first.
+    top: [EdgeRow; SHOWN_ROWS],
+    bottom: [EdgeRow; SHOWN_ROWS],
 }
 
 /// An own tile row of a band, as its neighbour needs it.
@@ -544,37 +473,27 @@ struct EdgeRow {
     /// skips it. Late in a thick mask's thinning most edge rows are settled.
     changed: AtomicBool,
     tiles: Vec<AtomicU64>,
-    /// The row's dirty tiles per sub-iteration, for a neighbour that takes the row over.
-    dirty: [[AtomicU64; 4]; 2],
 }
 
 impl Report {
-    /// A report of edge rows of `edge_tiles` tiles, with room for the work of `tile_rows` rows.
-    fn new(edge_tiles: usize, tile_rows: usize) -> Self {
+    /// A report of edge rows of `edge_tiles` tiles.
+    fn new(edge_tiles: usize) -> Self {
         let edge = || EdgeRow {
             changed: AtomicBool::new(true),
             tiles: (0..edge_tiles).map(|_| AtomicU64::new(0)).collect(),
-            dirty: Default::default(),
         };
         Self {
             deleted: Default::default(),
-            rows: AtomicUsize::new(0),
-            work: (0..tile_rows).map(|_| AtomicU32::new(0)).collect(),
-            nanos: AtomicU64::new(0),
             top: std::array::from_fn(|_| edge()),
             bottom: std::array::from_fn(|_| edge()),
         }
     }
 
-    fn load(&self) -> Load<'_> {
-        Load {
-            deleted: std::array::from_fn(|j| self.deleted[j].load(Relaxed)),
-            work: &self.work[..self.rows.load(Relaxed)],
-            nanos: self.nanos.load(Relaxed),
-        }
+    fn deleted(&self) -> [usize; ITERATIONS_PER_EXCHANGE] {
+        std::array::from_fn(|j| self.deleted[j].load(Relaxed))
     }
 
-    fn edges(&self, side: Side) -> &[EdgeRow; EDGE_ROWS] {
+    fn edges(&self, side: Side) -> &[EdgeRow; SHOWN_ROWS] {
         match side {
             Side::Above => &self.top,
             Side::Below => &self.bottom,
@@ -582,61 +501,14 @@ impl Report {
     }
 }
 
-/// From the loads of two neighbouring bands, how many of its last rows the band above should
-/// give the band below (negative: how many of its first rows the band below should give).
-type Balance = fn(&Load, &Load) -> isize;
-
-/// Moves rows from the slower band, if it was more than an eighth slower, to even out the two
-/// bands' times, each row taking its band's time in proportion to its judged tiles plus one (a
-/// row with none still costs a pass). The tiles alone do not say it: in a trial that evened
-/// them out, the two bands' times differed more than with one row moved per exchange.
-fn even_times(above: &Load, below: &Load) -> isize {
-    let (a, b) = (above.nanos, below.nanos);
-    if a.abs_diff(b) <= a.max(b) / 8 {
-        return 0;
-    }
-    let (giver, side, sign) = if a > b {
-        (above, Side::Below, 1)
-    } else {
-        (below, Side::Above, -1)
-    };
-    let tiles = giver.work_from(side).sum::<u64>() + giver.rows() as u64;
-    let per_tile = giver.nanos as f64 / tiles as f64;
-    // Each row given moves its time from one side of the difference to the other; ties keep
-    // the fewer moves.
-    let mut excess = a.abs_diff(b) as f64;
-    let (mut best, mut best_rows) = (excess, 0);
-    for (rows, work) in (1..=MAX_ROW_MOVE as isize).zip(giver.work_from(side)) {
-        excess -= 2.0 * per_tile * (work + 1) as f64;
-        if excess.abs() < best {
-            (best, best_rows) = (excess.abs(), rows);
-        }
-        if excess <= 0.0 {
-            break;
-        }
-    }
-    sign * best_rows
-}
-
-/// What `balance` wants, as far as the giving band can give (it may give rows at each end in the
-/// same exchange). Both neighbours decide from the same two loads.
-fn row_moves(above: &Load, below: &Load, balance: Balance) -> isize {
-    balance(above, below).clamp(-below.can_give(), above.can_give())
-}
-
 /// Thins `packed` into `out` with rule `R`, never deleting a border pixel if `FROZEN`.
-fn run<R: Rule, const FROZEN: bool>(
-    packed: &Packed,
-    max_iter: Option<u32>,
-    balance: Balance,
-    out: &RowsOut,
-) {
+fn run<R: Rule, const FROZEN: bool>(packed: &Packed, max_iter: Option<u32>, out: &RowsOut) {
     let (tile_rows, stride) = (packed.counts.len(), packed.stride);
     let workers = parallel::spmd_threads()
         .min(tile_rows / MIN_BAND_TILE_ROWS)
         .max(1);
-    // The work follows the foreground, so bands of equal foreground start the workers equally
-    // busy; rows then move to where the work is as it concentrates.
+    // The work follows the foreground, so bands of equal foreground keep the workers about
+    // equally busy.
     let weights: Vec<u64> = packed.counts.iter().map(|n| n + 1).collect();
     let ranges = parallel::balanced_bands(&weights, workers, MIN_BAND_TILE_ROWS);
     let last = ranges.len() - 1;
@@ -650,10 +522,9 @@ fn run<R: Rule, const FROZEN: bool>(
     let shown = if last > 0 { stride } else { 0 };
     let reports: Vec<[Report; 2]> = ranges
         .iter()
-        .map(|_| [Report::new(shown, tile_rows), Report::new(shown, tile_rows)])
+        .map(|_| [Report::new(shown), Report::new(shown)])
         .collect();
 
-    let done: Vec<OnceLock<Band>> = ranges.iter().map(|_| OnceLock::new()).collect();
     parallel::spmd(ranges.len(), |w, barrier| {
         let mut band = Band::new(image, ranges[w].clone(), w > 0, w < last, groups);
         let (mut iterations, mut period) = (0, 0);
@@ -664,61 +535,31 @@ fn run<R: Rule, const FROZEN: bool>(
             if todo == 0 {
                 break;
             }
-            let start = Instant::now();
             let mut deleted = [0; ITERATIONS_PER_EXCHANGE];
-            for (j, gone) in deleted[..todo].iter_mut().enumerate() {
-                // The balance needs to know where the work lies, and one iteration a period
-                // shows it (counting in every sweep made the sweeps 1.5 % slower).
-                *gone = if last > 0 && j + 1 == todo {
-                    band.iterate::<R, FROZEN, true>(border.as_ref())
-                } else {
-                    band.iterate::<R, FROZEN, false>(border.as_ref())
-                };
+            for gone in &mut deleted[..todo] {
+                *gone = band.iterate::<R, FROZEN>(border.as_ref());
             }
-            let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
             let slot = period % 2;
-            band.report(&reports[w][slot], slot, deleted, nanos);
+            band.report(&reports[w][slot], slot, deleted);
             barrier.wait();
             iterations += todo;
             // Every worker reads the same reports, so all stop after the same period. An
             // iteration that deleted nothing anywhere left a fixed point, which the later ones
             // of its period kept.
-            let loads: Vec<Load> = reports.iter().map(|r| r[slot].load()).collect();
-            if (0..todo).any(|j| loads.iter().all(|load| load.deleted[j] == 0)) {
+            let deleted: Vec<_> = reports.iter().map(|r| r[slot].deleted()).collect();
+            if (0..todo).any(|j| deleted.iter().all(|band| band[j] == 0)) {
                 break;
             }
-            // Per seam, the rows the band above gives the band below. Every worker knows them
-            // all, so all meet again if any rows change hands, once the givers have shown them.
-            let moves: Vec<isize> = (0..last)
-                .map(|seam| row_moves(&loads[seam], &loads[seam + 1], balance))
-                .collect();
-            let above = if w > 0 { moves[w - 1] } else { 0 };
-            let below = if w < last { moves[w] } else { 0 };
-            if moves.iter().any(|&m| m != 0) {
-                band.hand_over(&reports[w][slot], Side::Above, -above);
-                band.hand_over(&reports[w][slot], Side::Below, below);
-                barrier.wait();
-            }
             if w > 0 {
-                band.take_edge(Side::Above, reports[w - 1][slot].edges(Side::Below), above);
+                band.take_edge(Side::Above, reports[w - 1][slot].edges(Side::Below));
             }
             if w < last {
-                band.take_edge(Side::Below, reports[w + 1][slot].edges(Side::Above), -below);
+                band.take_edge(Side::Below, reports[w + 1][slot].edges(Side::Above));
             }
             period += 1;
         }
-        // Rows move, so the bands end up of any size: the result's rows are written in even
-        // shares, each from the band that owns it, once all are done.
-        done[w].get_or_init(|| band);
-        barrier.wait();
-        let bands = ranges.len();
-        let share = 1 + tile_rows * w / bands..1 + tile_rows * (w + 1) / bands;
-        for band in &done {
-            let band = band.get().expect("every band is done after the barrier");
-            let rows = band.own.start.max(share.start)..band.own.end.min(share.end);
-            // SAFETY: the shares partition the image's tile rows, one to each worker.
-            unsafe { out.write(rows, &band.tiles, stride) };
-        }
+        // SAFETY: the bands' own rows partition the image's tile rows, one band to each worker.
+        unsafe { out.write(band.own.clone(), &band.tiles, stride) };
     });
 }
 
@@ -739,8 +580,6 @@ struct Band {
     tiles: Vec<u64>,
     /// Per sub-iteration, per row, the tiles to judge.
     dirty: [Vec<Mask>; 2],
-    /// Per row, the tiles judged in the sweeps that count them since the last report.
-    work: Vec<u32>,
     /// `(tile, deletions)` of the tile row being judged, and of the row above, not yet applied.
     judged: Vec<(usize, u64)>,
     pending: Vec<(usize, u64)>,
@@ -775,7 +614,6 @@ impl Band {
             groups,
             tiles: copy,
             dirty: [vec![groups.all; n], vec![groups.all; n]],
-            work: vec![0; n],
             judged: Vec::with_capacity(groups.stride),
             pending: Vec::with_capacity(groups.stride),
             epoch: 1,
@@ -801,32 +639,18 @@ impl Band {
         &mut self.tiles[r * s..(r + 1) * s]
     }
 
-    /// Publishes the period's deletions, work and time, and the [`SHOWN_ROWS`] own rows at each
-    /// end that face a neighbour, into `report`, the one of parity `slot`. A row that slot holds
-    /// already, unchanged since, is not copied again.
-    fn report(
-        &mut self,
-        report: &Report,
-        slot: usize,
-        deleted: [usize; ITERATIONS_PER_EXCHANGE],
-        nanos: u64,
-    ) {
+    /// Publishes the period's deletions and the [`SHOWN_ROWS`] own rows at each end that face a
+    /// neighbour into `report`, the one of parity `slot`. A row that slot holds already,
+    /// unchanged since, is not copied again.
+    fn report(&mut self, report: &Report, slot: usize, deleted: [usize; ITERATIONS_PER_EXCHANGE]) {
         for (to, gone) in report.deleted.iter().zip(deleted) {
             to.store(gone, Relaxed);
-        }
-        report.nanos.store(nanos, Relaxed);
-        report.rows.store(self.own.len(), Relaxed);
-        if self.faces(Side::Above) || self.faces(Side::Below) {
-            for (to, &work) in report.work.iter().zip(&self.work[self.own.clone()]) {
-                to.store(work, Relaxed);
-            }
-            self.work.fill(0);
         }
         for side in [Side::Above, Side::Below] {
             if !self.faces(side) {
                 continue;
             }
-            for (p, edge) in report.edges(side)[..SHOWN_ROWS].iter().enumerate() {
+            for (p, edge) in report.edges(side).iter().enumerate() {
                 let r = self.inward(side, p);
                 edge.changed.store(self.stamps[r] == self.epoch, Relaxed);
                 let sent = &mut self.sent[slot][side as usize][p];
@@ -849,29 +673,6 @@ impl Band {
         }
     }
 
-    /// Shows the neighbour at `side`, in `report` (this exchange's), the rest of the rows it
-    /// takes over when the band gives it `given` rows, and the marks of all it takes over. (A
-    /// band keeps at least [`MIN_BAND_TILE_ROWS`] rows, so it has them: see [`Load::can_give`].)
-    fn hand_over(&self, report: &Report, side: Side, given: isize) {
-        let Ok(given @ 1..) = usize::try_from(given) else {
-            return;
-        };
-        let edge = &report.edges(side)[..given + SHOWN_ROWS];
-        for (p, row) in edge.iter().enumerate() {
-            let r = self.inward(side, p);
-            if p >= SHOWN_ROWS {
-                for (to, &tile) in row.tiles.iter().zip(self.row(r)) {
-                    to.store(tile, Relaxed);
-                }
-            }
-            for (to, marks) in row.dirty.iter().zip(&self.dirty) {
-                for (to, &word) in to.iter().zip(&marks[r].0) {
-                    to.store(word, Relaxed);
-                }
-            }
-        }
-    }
-
     /// Row `p` from the band's `side`: its own row at that end for 0, then the halo rows, then
     /// the frozen row.
     fn outward(&self, side: Side, p: usize) -> usize {
@@ -882,58 +683,17 @@ impl Band {
     }
 
     /// Takes the true rows of the neighbour at `side` from its report's `edge` rows (its own rows
-    /// from the seam on), after `gained` rows (see [`row_moves`]) changed hands at that end (the
-    /// neighbour handed them over, [`Band::hand_over`]).
-    fn take_edge(&mut self, side: Side, edge: &[EdgeRow; EDGE_ROWS], gained: isize) {
-        let old = self.own.clone();
-        // Edge row `j`'s row: the `j`th beyond the seam as it was.
-        let beyond = |j: usize| match side {
-            Side::Above => old.start - 1 - j,
-            Side::Below => old.end + j,
-        };
-        let (own, swept) = match side {
-            Side::Above => (&mut self.own.start, &mut self.swept.start),
-            Side::Below => (&mut self.own.end, &mut self.swept.end),
-        };
-        let grow = |end: &mut usize| match side {
-            Side::Above => *end = end.wrapping_add_signed(-gained),
-            Side::Below => *end = end.wrapping_add_signed(gained),
-        };
-        grow(own);
-        grow(swept);
+    /// from the seam on): the halo rows and the frozen row beyond them.
+    fn take_edge(&mut self, side: Side, edge: &[EdgeRow; SHOWN_ROWS]) {
+        // The halo rows' marks hold for the rows as they were, so a halo tile is judged again if
+        // a tile of its 3x3 block changed. (The own rows need no marks: the halo's pixel row next
+        // to them was exact.) A row that neither band changed in the period was exact after the
+        // last exchange and still is (the halo rows and the frozen row are the neighbour's rows
+        // of the same index).
         let groups = self.groups;
-        if let Ok(gained @ 1..) = usize::try_from(gained) {
-            // The edge rows fill the gained rows, the halo and the frozen row. The neighbour swept
-            // the gained and the halo rows as its own, exact rows, and the rows around them are
-            // now the true ones here too, so its marks hold for them.
-            for (j, truth) in edge[..gained + SHOWN_ROWS].iter().enumerate() {
-                let r = beyond(j);
-                for (tile, true_tile) in self.row_mut(r).iter_mut().zip(&truth.tiles) {
-                    *tile = true_tile.load(Relaxed);
-                }
-                for (dirty, marks) in self.dirty.iter_mut().zip(&truth.dirty) {
-                    dirty[r] = Mask(std::array::from_fn(|i| marks[i].load(Relaxed)));
-                }
-                // A gained row may be one the band reported before it gave it away: the report
-                // slot that still holds that copy must not pass for current.
-                if j < gained {
-                    self.stamps[r] = self.epoch;
-                }
-            }
-            return;
-        }
-        // Otherwise the halo rows' marks hold for the rows as they were, so a halo tile is judged
-        // again if a tile of its 3x3 block changed. (The own rows need no marks: the halo's pixel
-        // row next to them was exact.)
-        // The edge rows fill the halo and frozen rows beyond the old seam; those before it, after
-        // rows were given, are old own rows, exact.
-        // A row that neither band changed in the period was exact after the last exchange and
-        // still is (the halo rows and the frozen row are the neighbour's rows of the same index).
-        let given = gained.unsigned_abs();
         let mut changed = Mask::default();
-        let rows_beyond = SHOWN_ROWS.saturating_sub(given);
-        for (j, truth) in edge[..rows_beyond].iter().enumerate() {
-            let r = beyond(j);
+        for (j, truth) in edge.iter().enumerate() {
+            let r = self.outward(side, j + 1);
             let swept_here = self.stamps[r] + 1 >= self.epoch;
             if !swept_here && !truth.changed.load(Relaxed) {
                 continue;
@@ -955,19 +715,14 @@ impl Band {
     }
 
     /// One iteration of rule `R`: its two sub-iterations ([`Band::sweep`]).
-    fn iterate<R: Rule, const FROZEN: bool, const COUNT: bool>(
-        &mut self,
-        border: Option<&Border>,
-    ) -> usize {
-        self.sweep::<FROZEN, COUNT>(0, R::first, border)
-            + self.sweep::<FROZEN, COUNT>(1, R::second, border)
+    fn iterate<R: Rule, const FROZEN: bool>(&mut self, border: Option<&Border>) -> usize {
+        self.sweep::<FROZEN>(0, R::first, border) + self.sweep::<FROZEN>(1, R::second, border)
     }
 
     /// One sub-iteration over the swept rows: judges the dirty tiles of every row against the
     /// rows as the sub-iteration found them, deletes, and marks the tiles each deletion reaches
-    /// dirty. Returns the number of pixels deleted from the own rows; adds the tiles judged to
-    /// the rows' work if `COUNT`.
-    fn sweep<const FROZEN: bool, const COUNT: bool>(
+    /// dirty. Returns the number of pixels deleted from the own rows.
+    fn sweep<const FROZEN: bool>(
         &mut self,
         sub: usize,
         rule: impl Fn(Neighbours) -> u64,
@@ -1007,9 +762,6 @@ impl Band {
                         groups.tiles(b).for_each(&mut judge);
                     }
                 });
-                if COUNT {
-                    self.work[r] += todo.count();
-                }
             }
             if r > self.swept.start {
                 self.apply_pending(r - 1);
@@ -1202,9 +954,9 @@ mod tests {
         );
         for _ in 0..ITERATIONS_PER_EXCHANGE {
             scramble(&mut band);
-            band.sweep::<false, false>(0, R::first, None);
+            band.sweep::<false>(0, R::first, None);
             scramble(&mut band);
-            band.sweep::<false, false>(1, R::second, None);
+            band.sweep::<false>(1, R::second, None);
         }
         let (mut alone, mut whole) = (image.clone(), image.clone());
         // SAFETY: one thread writes.
@@ -1213,7 +965,7 @@ mod tests {
         };
         let iterations = Some(ITERATIONS_PER_EXCHANGE as u32);
         let out = RowsOut::of_image(&mut whole);
-        parallel::run(1, || run::<R, false>(&packed, iterations, even_times, &out));
+        parallel::run(1, || run::<R, false>(&packed, iterations, &out));
         let pixels = |img: &BinaryImage| -> Vec<u8> {
             (8 * own.start..8 * own.end)
                 .flat_map(|y| img.row(y).to_vec())
@@ -1266,13 +1018,7 @@ mod tests {
     fn two_bands() -> (Band, Band, [[Report; 2]; 2]) {
         let packed = Packed::from_image(&random_image(&mut test_rng(4), 160, 40, 8));
         let groups = Groups::new(packed.stride);
-        let tile_rows = packed.counts.len();
-        let report = || {
-            [
-                Report::new(packed.stride, tile_rows),
-                Report::new(packed.stride, tile_rows),
-            ]
-        };
+        let report = || [Report::new(packed.stride), Report::new(packed.stride)];
         (
             Band::new(&packed.tiles, 0..10, false, true, groups),
             Band::new(&packed.tiles, 10..20, true, false, groups),
@@ -1280,21 +1026,14 @@ mod tests {
         )
     }
 
-    /// One exchange as `run` makes it, with `moves` rows going from `above` to `below`; then
-    /// checks that each band's halo and frozen rows equal their owner's.
-    fn exchange(
-        [above, below]: [&mut Band; 2],
-        reports: &[[Report; 2]; 2],
-        period: usize,
-        moves: isize,
-    ) {
+    /// One exchange as `run` makes it; then checks that each band's halo and frozen rows equal
+    /// their owner's.
+    fn exchange([above, below]: [&mut Band; 2], reports: &[[Report; 2]; 2], period: usize) {
         let slot = period % 2;
-        above.report(&reports[0][slot], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
-        below.report(&reports[1][slot], slot, [1; ITERATIONS_PER_EXCHANGE], 0);
-        above.hand_over(&reports[0][slot], Side::Below, moves);
-        below.hand_over(&reports[1][slot], Side::Above, -moves);
-        above.take_edge(Side::Below, reports[1][slot].edges(Side::Above), -moves);
-        below.take_edge(Side::Above, reports[0][slot].edges(Side::Below), moves);
+        above.report(&reports[0][slot], slot, [1; ITERATIONS_PER_EXCHANGE]);
+        below.report(&reports[1][slot], slot, [1; ITERATIONS_PER_EXCHANGE]);
+        above.take_edge(Side::Below, reports[1][slot].edges(Side::Above));
+        below.take_edge(Side::Above, reports[0][slot].edges(Side::Below));
         let seam = below.own.start;
         assert_eq!(above.own.end, seam);
         for r in seam - SHOWN_ROWS..seam {
@@ -1325,37 +1064,13 @@ mod tests {
                 Some((false, r)) => erase_one(&mut below, r),
                 None => {}
             }
-            exchange([&mut above, &mut below], &reports, period, 0);
+            exchange([&mut above, &mut below], &reports, period);
         }
     }
 
-    /// A row that comes back to a band is news, though the band did not sweep it: the report slot
-    /// that holds the band's copy from before it gave the row away is stale.
-    #[test]
-    fn a_row_taken_back_is_reported_again() {
-        for moved in [1, 2, MAX_ROW_MOVE] {
-            let (mut above, mut below, reports) = two_bands();
-            // `below` reports its first rows into slot 0, then gives them to `above`, which
-            // changes the first of them and gives them back; then `above` changes its halo copy
-            // of it, so it reads slot 0 again.
-            let row = below.own.start;
-            exchange([&mut above, &mut below], &reports, 0, -(moved as isize));
-            erase_one(&mut above, row);
-            exchange([&mut above, &mut below], &reports, 1, moved as isize);
-            erase_one(&mut above, row);
-            exchange([&mut above, &mut below], &reports, 2, 0);
-        }
-    }
-
-    /// Moves up to [`MAX_ROW_MOVE`] rows either way at most exchanges, whatever the work.
-    fn shuffled(above: &Load, below: &Load) -> isize {
-        let choice = above.deleted[0] + 3 * below.deleted[1] + above.rows();
-        [1, -1, 0, 3, -2, 8, -8][choice % 7]
-    }
-
-    /// Several bands exchange rows only every few iterations, and move rows between them: stopped
-    /// after any number of iterations, on shapes thick enough to keep peeling across band edges
-    /// for many periods, they equal one band.
+    /// Several bands exchange rows only every few iterations: stopped after any number of
+    /// iterations, on shapes thick enough to keep peeling across band edges for many periods,
+    /// they equal one band.
     #[test]
     fn bands_equal_one_band_after_every_iteration() {
         // Bands meet at barriers: a deadlock fails the test instead of hanging it.
@@ -1400,38 +1115,27 @@ mod tests {
             for (i, image) in images.iter().enumerate() {
                 for method in methods {
                     for max_iter in (1..=19).map(Some).chain([None]) {
-                        let thinned = |threads, balance| {
+                        let thinned = |threads| {
                             let packed = Packed::from_image(image);
                             let mut got = image.clone();
                             let out = RowsOut::of_image(&mut got);
-                            parallel::run(threads, || {
-                                thin_balanced(&packed, method, max_iter, balance, &out)
-                            });
+                            parallel::run(threads, || thin_packed(&packed, method, max_iter, &out));
                             got
                         };
-                        let serial = thinned(1, even_times);
+                        let serial = thinned(1);
                         for threads in [2, 3, 4] {
-                            for (name, balance) in [
-                                ("even times", even_times as Balance),
-                                ("shuffled", shuffled),
-                            ] {
-                                assert!(
-                                    thinned(threads, balance) == serial,
-                                    "image {i}, {method:?}, {max_iter:?} iterations, {threads} threads, {name}"
-                                );
-                                checked += 1;
-                            }
+                            assert!(
+                                thinned(threads) == serial,
+                                "image {i}, {method:?}, {max_iter:?} iterations, {threads} threads"
+                            );
+                            checked += 1;
                         }
                     }
                 }
             }
             checked
         });
-        assert_eq!(
-            checked,
-            4 * 4 * 20 * 3 * 2,
-            "images, methods, limits, threads, balances"
-        );
+        assert_eq!(checked, 4 * 4 * 20 * 3, "images, methods, limits, threads");
     }
 
     #[test]
