@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._validation import INT31_MAX, check_int
+from ._validation import INT31_MAX, check_choice, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
 from .graph import BranchGraph, branch_graph
 
@@ -82,17 +82,6 @@ LAYER_NAMES = (
 
 #: The layers :meth:`FilterResult.branches` reads; ``layers=["branches", ...]`` asks for them.
 BRANCH_LAYERS = ("skeleton", "mask_clean", "skeleton_refined")
-
-
-def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
-    """Return ``value`` after checking that it is one of the strings ``choices``."""
-    if not isinstance(value, str):
-        raise BranchfilterTypeError(
-            f"{name} must be a string, one of {choices}; got {type(value).__name__}"
-        )
-    if value not in choices:
-        raise BranchfilterValueError(f"{name} must be one of {choices}, got {value!r}")
-    return str(value)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -177,7 +166,7 @@ class FilterParams:
         for name, (low, high) in PARAM_RANGES.items():
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
         for name, choices in PARAM_CHOICES.items():
-            object.__setattr__(self, name, _check_choice(name, getattr(self, name), choices))
+            object.__setattr__(self, name, check_choice(name, getattr(self, name), choices))
         if self.junction_source == "auto":
             source = "pruned" if self.overlap_rule == "clearance" else "skeleton"
             object.__setattr__(self, "junction_source", source)
@@ -196,7 +185,7 @@ class FilterParams:
         >>> FilterParams.from_preset("paper", junction_box=31).junction_box
         31
         """
-        name = "default" if preset is None else _check_choice("preset", preset, tuple(PRESETS))
+        name = "default" if preset is None else check_choice("preset", preset, tuple(PRESETS))
         unknown = sorted(set(params) - {f.name for f in fields(cls)})
         if unknown:
             known = ", ".join(f.name for f in fields(cls))

@@ -1093,17 +1093,17 @@ mod tests {
         (pruned, count)
     }
 
-    #[test]
-    fn spurs_are_pruned_and_the_knot_rethinned() {
-        // A line with a 2-pixel spur at a junction; the line's end pieces are long.
-        let skeleton = parse(
-            "
+    /// A line with a 2-pixel spur at a junction; the line's end pieces are long.
+    const SPUR_AT_A_JUNCTION: &str = "
             .............
             .....#.......
             .....#.......
             #############
-            .............",
-        );
+            .............";
+
+    #[test]
+    fn spurs_are_pruned_and_the_knot_rethinned() {
+        let skeleton = parse(SPUR_AT_A_JUNCTION);
         // The spur's foot and its three neighbours on the line have 3 or more neighbours.
         let junction = junctions(&skeleton, 13);
         assert_eq!(junction.count(), 4);
@@ -1129,14 +1129,7 @@ mod tests {
 
     #[test]
     fn the_spur_limit_grows_with_the_width_at_the_junction() {
-        let skeleton = parse(
-            "
-            .............
-            .....#.......
-            .....#.......
-            #############
-            .............",
-        );
+        let skeleton = parse(SPUR_AT_A_JUNCTION);
         let junction = junctions(&skeleton, 13);
         // The spur is the one pixel (1, 5); its junction (2, 5) is 2 px above the background
         // row, k = 4 and width 4: 25 % of it is 1 px, 24 % rounds down to 0.
