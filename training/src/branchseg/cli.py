@@ -18,6 +18,7 @@ from branchseg import __version__
 __all__ = [
     "MASK_VALUES_CHOICES",
     "HelpFormatter",
+    "add_image_source",
     "add_mask_values",
     "error",
     "json_safe",
@@ -69,6 +70,18 @@ def make_parser(
         "--version", action="version", version=f"branchseg {__version__}", help="show the version"
     )
     return p
+
+
+def add_image_source(parser: argparse.ArgumentParser, what: str) -> None:
+    """Add ``--data``, ``--format``, ``--mask-values``, ``--split`` and ``--images``: the images
+    of a split that a command measures on (``lift``, ``quantize``); ``what`` names their use."""
+    parser.add_argument("--data", type=Path, required=True, help=f"data set root ({what})")
+    parser.add_argument(
+        "--format", choices=("folder", "voc"), default="folder", help="data set layout"
+    )
+    add_mask_values(parser)
+    parser.add_argument("--split", default="train", help=f"split of the {what}")
+    parser.add_argument("--images", type=int, default=32, help=f"{what}, spread evenly")
 
 
 def add_mask_values(group: Any) -> None:

@@ -32,10 +32,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from branchseg.cli import add_mask_values, error, make_parser
+from branchseg.cli import add_image_source, error, make_parser
 from branchseg.config import ModelConfig
 from branchseg.constants import CLASS_NAMES, MEAN, STD
-from branchseg.data.frames import normalize, pad_to_stride
+from branchseg.data.frames import normalize, pad_to_stride, spread
 
 if TYPE_CHECKING:
     import torch
@@ -321,11 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("model", type=Path, help="deploy-form ONNX file")
     p.add_argument("-o", "--out", type=Path, required=True, help="checkpoint to write")
-    p.add_argument("--data", type=Path, required=True, help="data set root (images to measure on)")
-    p.add_argument("--format", choices=("folder", "voc"), default="folder", help="data set layout")
-    add_mask_values(p)
-    p.add_argument("--split", default="train", help="split whose images to measure on")
-    p.add_argument("--images", type=int, default=32, help="images to measure on")
+    add_image_source(p, "images to measure on")
     p.add_argument(
         "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
     )
@@ -334,11 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def lift_split(model: Path, split: Any, count: int) -> tuple[nn.Module, ModelConfig, float]:
     """Lift ``model`` on ``count`` images of ``split``: the model, its config, its deviation."""
-    n = min(count, len(split))
-    # Evenly spread over the split, which may list its sources one after another.
-    picks = np.linspace(0, len(split) - 1, n).round().astype(int)
-    lifted, config, _ = lift_onnx(model, (split.load(int(i))[0] for i in picks))
-    return lifted, config, deviation(lifted, model, split.load(int(picks[0]))[0], config.stride)
+    picks = spread(len(split), count)
+    lifted, config, _ = lift_onnx(model, (split.load(i)[0] for i in picks))
+    return lifted, config, deviation(lifted, model, split.load(picks[0])[0], config.stride)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from branchseg.cli import add_mask_values, error, make_parser
-from branchseg.data.frames import normalize, pad_to_stride
+from branchseg.cli import add_image_source, error, make_parser
+from branchseg.data.frames import normalize, pad_to_stride, spread
 
 __all__ = ["QuantizeError", "agreement", "build_parser", "float_nodes", "main", "quantize_model"]
 
@@ -187,11 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "-o", "--out", type=Path, help="file to write (default: MODEL's folder, <stem>.int8.onnx)"
     )
-    p.add_argument("--data", type=Path, required=True, help="data set root (calibration images)")
-    p.add_argument("--format", choices=("folder", "voc"), default="folder", help="data set layout")
-    add_mask_values(p)
-    p.add_argument("--split", default="train", help="split whose images calibrate")
-    p.add_argument("--images", type=int, default=32, help="calibration images, spread evenly")
+    add_image_source(p, "calibration images")
     p.add_argument(
         "--check", type=int, default=4, help="images of the split to compare the two models on"
     )
@@ -211,10 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         _metadata(a.model)
         split = open_checked(a.data, a.format, [a.split], a.mask_values, need_branch=False)
         samples = split.splits[a.split]
-        count = min(a.images, len(samples))
-        picks = np.linspace(0, len(samples) - 1, count).round().astype(int)
-        images = [samples.load(int(i))[0] for i in picks]
-        print(f"calibrating on {count} images of {a.data} ({a.split})", file=sys.stderr)
+        images = [samples.load(i)[0] for i in spread(len(samples), a.images)]
+        print(f"calibrating on {len(images)} images of {a.data} ({a.split})", file=sys.stderr)
         quantize_model(a.model, images, out, source=f"{a.data.name}/{a.split}")
         checks = images[: max(0, a.check)]
         share = agreement(a.model, out, checks) if checks else None

@@ -6,7 +6,7 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["PairSource", "normalize", "pad_to_stride"]
+__all__ = ["PairSource", "normalize", "pad_to_stride", "spread"]
 
 
 class PairSource(Protocol):
@@ -35,3 +35,10 @@ def pad_to_stride(x: np.ndarray, stride: int) -> np.ndarray:
         return x
     pad = [(0, 0)] * (x.ndim - 2) + [(0, ph), (0, pw)]
     return np.pad(x, pad)
+
+
+def spread(length: int, count: int) -> list[int]:
+    """``min(count, length)`` indices spread evenly over ``range(length)``, first and last included:
+    a split may list its sources one after another."""
+    n = min(count, length)
+    return [int(i) for i in np.linspace(0, length - 1, n).round().astype(int)]
