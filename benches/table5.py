@@ -45,14 +45,14 @@ from skimage.morphology import skeletonize as skimage_skeletonize
 from skimage.morphology import thin as skimage_thin
 
 import branchfilter as bf
-from branchfilter import LAYER_NAMES, STAT_NAMES, FilterResult, reference, synthetic
+from branchfilter import LAYER_NAMES, STAT_NAMES, TIMING_NAMES, FilterResult, reference, synthetic
 
 Mask = NDArray[np.bool_]
 #: A prepared call: all input conversion done, only the work left to time.
 Thunk = Callable[[], Any]
 
 #: The per-stage columns of Table 5, as both filters report them in ``result.timings``.
-STAGES = ("preprocess", "skeletonize", "junction", "overlap", "removal", "output")
+STAGES = TIMING_NAMES
 #: Frame sizes of the scaling study, and the tree drawn on each.
 SCALING_SIZES = ((256, 256), (512, 512), (720, 1280), (1080, 1920), (2160, 3840))
 SCALING_FOREGROUND = 0.30

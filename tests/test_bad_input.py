@@ -152,7 +152,7 @@ def test_errors_share_a_base_and_keep_the_builtin_classes() -> None:
     from branchfilter import _core
 
     with pytest.raises(branchfilter.BranchfilterValueError, match="overlap_rule"):
-        _core.filter_mask(np.zeros((4, 4), np.uint8), 150, 13, 2, 30, 30, 20, overlap_rule="x")
+        _core.filter_mask(np.zeros((4, 4), np.uint8), overlap_rule="x")
 
 
 def test_huge_iteration_limits_mean_until_done() -> None:

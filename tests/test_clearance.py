@@ -200,7 +200,7 @@ def test_filter_object_and_stats_carry_the_new_parameters() -> None:
 
 def test_the_core_checks_what_it_is_given() -> None:
     mask = np.zeros((8, 8), np.uint8)
-    args = (mask, 150, 13, 2, 30, 30, 20)
+    args = (mask,)
     with pytest.raises(ValueError, match="overlap_rule must be one of"):
         _core.filter_mask(*args, overlap_rule="Clearance")
     with pytest.raises(ValueError, match="junction_source must be one of"):

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 import branchfilter
 from branchfilter import FilterParams
-from branchfilter._types import PARAM_CHOICES
+from branchfilter._contract import PARAM_CHOICES
 from branchfilter.cli import OUTPUT_FILES, main
 from branchfilter.data import sample_mask_path
 from branchfilter.io import read_mask

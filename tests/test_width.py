@@ -196,7 +196,7 @@ def test_the_percentages_are_checked_on_both_sides(name: str) -> None:
         FilterParams(**{name: True})
     with pytest.raises(TypeError, match=name):
         FilterParams(**{name: 1.5})
-    args = (np.zeros((8, 8), np.uint8), 150, 13, 2, 30, 30, 20)
+    args = (np.zeros((8, 8), np.uint8),)
     with pytest.raises((ValueError, OverflowError)):
         _core.filter_mask(*args, **{name: too_big})
     if name != "max_hole_area":

@@ -5,8 +5,9 @@ plain numpy + OpenCV + scikit-image implementation in :mod:`branchfilter.referen
 """
 
 from ._api import Filter, default_threads, filter_mask, skeletonize, thin
+from ._contract import LAYER_NAMES, PRESETS, STAT_NAMES, TIMING_NAMES
 from ._core import __version__
-from ._types import LAYER_NAMES, PRESETS, STAT_NAMES, FilterParams, FilterResult
+from ._types import FilterParams, FilterResult
 from .errors import BranchfilterError, BranchfilterTypeError, BranchfilterValueError, ModelError
 from .graph import BranchGraph, branch_graph
 from .pipeline import Pipeline, PipelineResult
@@ -15,6 +16,7 @@ __all__ = [
     "LAYER_NAMES",
     "PRESETS",
     "STAT_NAMES",
+    "TIMING_NAMES",
     "BranchGraph",
     "BranchfilterError",
     "BranchfilterTypeError",

@@ -8,7 +8,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
-from ._types import BRANCH_LAYERS, LAYER_NAMES, FilterParams, FilterResult
+from ._contract import LAYER_NAMES
+from ._types import BRANCH_LAYERS, FilterParams, FilterResult
 from ._validation import as_mask, check_max_num_iter, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError
 
@@ -128,23 +129,7 @@ class Filter:
     def __call__(self, mask: ArrayLike) -> FilterResult:
         p = self.params
         layers, stats, timings = _core.filter_mask(
-            as_mask(mask),
-            p.min_area,
-            p.junction_threshold,
-            p.overlap_min_runs,
-            p.overlap_radius,
-            p.junction_box,
-            p.min_spur_area,
-            overlap_rule=p.overlap_rule,
-            clearance=p.clearance,
-            clearance_spur_length=p.clearance_spur_length,
-            junction_source=p.junction_source,
-            max_hole_area=p.max_hole_area,
-            clearance_width_percent=p.clearance_width_percent,
-            junction_width_percent=p.junction_width_percent,
-            spur_width_percent=p.spur_width_percent,
-            layers=self.layers,
-            threads=self.threads,
+            as_mask(mask), layers=self.layers, threads=self.threads, **p.as_dict()
         )
         return FilterResult(**layers, stats=stats, params=p, timings=timings)
 

@@ -6,7 +6,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "LAYER_NAMES",
+    "PARAMS",
+    "PRESETS",
+    "STAT_NAMES",
+    "TABLE5",
+    "TABLE5_REPORTED",
     "THREADS_ENV",
+    "TIMING_NAMES",
     "__version__",
     "branch_graph",
     "branch_scene",
@@ -21,6 +28,21 @@ __all__ = [
 __version__: str
 THREADS_ENV: str
 
+# The filter's contract (``rust/src/contract.rs``); ``scripts/gen_contract.py`` turns it into
+# ``branchfilter._contract``.
+
+#: ``(name, kind, default, bounds, doc, help)`` of every filter parameter: ``kind`` is ``"int"``
+#: (``bounds`` is ``(low, high)``) or ``"choice"`` (``bounds`` holds the names, the default first).
+PARAMS: tuple[tuple[str, str, int | str, tuple[int, int] | tuple[str, ...], str, str], ...]
+#: ``{preset: {parameter: value}}``, the values each preset sets over the defaults.
+PRESETS: dict[str, dict[str, int | str]]
+STAT_NAMES: tuple[str, ...]
+LAYER_NAMES: tuple[str, ...]
+TIMING_NAMES: tuple[str, ...]
+#: ``(foreground share, branches)`` of the rows of the paper's Table 5.
+TABLE5: tuple[tuple[float, int], ...]
+TABLE5_REPORTED: tuple[float, ...]
+
 def skeletonize(
     image: NDArray[np.uint8], method: str = "zhang", *, threads: int | None = None
 ) -> NDArray[np.bool_]: ...
@@ -33,23 +55,10 @@ def thin(
 ) -> NDArray[np.bool_]: ...
 def filter_mask(
     mask: NDArray[np.uint8],
-    min_area: int,
-    junction_threshold: int,
-    overlap_min_runs: int,
-    overlap_radius: int,
-    junction_box: int,
-    min_spur_area: int,
     *,
-    overlap_rule: str = "clearance",
-    clearance: int = 30,
-    clearance_spur_length: int = 20,
-    junction_source: str = "pruned",
-    max_hole_area: int = 0,
-    clearance_width_percent: int = 0,
-    junction_width_percent: int = 0,
-    spur_width_percent: int = 0,
     layers: list[str] | None = None,
     threads: int | None = None,
+    **params: int | str,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...
 def default_threads() -> int: ...
 def branch_scene(

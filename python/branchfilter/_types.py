@@ -8,159 +8,49 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._validation import INT31_MAX, check_choice, check_int
+from ._contract import (
+    LAYER_NAMES,
+    PARAM_CHOICES,
+    PARAM_RANGES,
+    PARAMETERS_DOC,
+    PRESETS,
+    ParamFields,
+)
+from ._validation import check_choice, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
 from .graph import BranchGraph, branch_graph
-
-#: Allowed ``(low, high)`` of every integer parameter (``docs/filter.md`` and
-#: ``docs/clearance.md``).
-PARAM_RANGES: dict[str, tuple[int, int]] = {
-    "min_area": (0, INT31_MAX),
-    "max_hole_area": (0, INT31_MAX),
-    "junction_threshold": (9, 18),
-    "overlap_min_runs": (1, INT31_MAX),
-    "overlap_radius": (0, INT31_MAX),
-    "junction_box": (1, INT31_MAX),
-    "min_spur_area": (0, INT31_MAX),
-    "clearance": (0, 65535),
-    "clearance_spur_length": (0, INT31_MAX),
-    "clearance_width_percent": (0, 1000),
-    "junction_width_percent": (0, 1000),
-    "spur_width_percent": (0, 1000),
-}
-
-#: Accepted values of every string parameter, the default first.
-PARAM_CHOICES: dict[str, tuple[str, ...]] = {
-    "overlap_rule": ("clearance", "columns"),
-    "junction_source": ("auto", "pruned", "skeleton"),
-}
-
-#: Named parameter sets: ``"default"`` is the product's (medial clearance, pruned junctions);
-#: ``"paper"`` is every value of the paper's Algorithm A1, bit for bit.
-PRESETS: dict[str, dict[str, int | str]] = {
-    "default": {},
-    "paper": {
-        "min_area": 150,
-        "max_hole_area": 0,
-        "junction_threshold": 13,
-        "overlap_min_runs": 2,
-        "overlap_radius": 30,
-        "junction_box": 30,
-        "min_spur_area": 20,
-        "overlap_rule": "columns",
-        "junction_source": "skeleton",
-        "clearance_width_percent": 0,
-        "junction_width_percent": 0,
-        "spur_width_percent": 0,
-    },
-}
-
-#: Names of the entries of :attr:`FilterResult.stats`.
-STAT_NAMES = (
-    "skeleton_length",
-    "refined_length",
-    "safe_ratio",
-    "junction_pixels",
-    "junction_count",
-    "overlap_columns",
-    "removed_overlap_area",
-    "removed_area",
-    "clearance_conflicts",
-    "pruned_spurs",
-)
-
-#: The image layers of a :class:`FilterResult`, in pipeline order.
-LAYER_NAMES = (
-    "mask_clean",
-    "skeleton",
-    "junctions",
-    "overlap_buffer",
-    "junction_buffer",
-    "skeleton_refined",
-    "mask_filtered",
-)
 
 #: The layers :meth:`FilterResult.branches` reads; ``layers=["branches", ...]`` asks for them.
 BRANCH_LAYERS = ("skeleton", "mask_clean", "skeleton_refined")
 
 
+_DOC_HEAD = """Parameters of the topology-guided structural filter.
+
+The defaults are the paper's values except in stage 5, which uses medial clearance, and in
+stage 6, which boxes the junctions of the spur-pruned skeleton: on network masks the
+paper's overlap columns remove nearly every branch of a frame with more than one.
+``FilterParams.from_preset("paper")`` (or ``preset="paper"`` wherever parameters are taken)
+gives the paper's filter exactly.
+
+"""
+
+_DOC_RAISES = """
+Raises
+------
+TypeError
+    For a value of the wrong type (bool is not an integer here; the choices are strings) or
+    an unknown parameter name.
+ValueError
+    For an integer outside its range, a string that is not one of the choices, or
+    ``junction_source="pruned"`` with ``overlap_rule="columns"``.
+"""
+
+
 @dataclass(frozen=True, kw_only=True)
-class FilterParams:
-    """Parameters of the topology-guided structural filter.
-
-    The defaults are the paper's values except in stage 5, which uses medial clearance, and in
-    stage 6, which boxes the junctions of the spur-pruned skeleton: on network masks the
-    paper's overlap columns remove nearly every branch of a frame with more than one.
-    ``FilterParams.from_preset("paper")`` (or ``preset="paper"`` wherever parameters are taken)
-    gives the paper's filter exactly.
-
-    Parameters
-    ----------
-    min_area : int, default 150
-        Stage 2: 8-connected components with at most this many pixels are removed.
-    max_hole_area : int, default 0
-        Stage 2: holes (8-connected components of the background that do not reach the image's
-        edge) of at most this many pixels are filled (0: none). A hole becomes a loop of the
-        skeleton, and so two false junctions.
-    junction_threshold : int, default 13
-        Stage 4: response of ``[[1,1,1],[1,10,1],[1,1,1]]`` that marks a junction, 9..18
-        (13: a skeleton pixel with at least three skeleton neighbours).
-    overlap_min_runs : int, default 2
-        Stage 5: a column with at least this many vertical foreground runs is an overlap column.
-    overlap_radius : int, default 30
-        Stage 5: overlap columns are widened by this many columns on each side.
-    junction_box : int, default 30
-        Stage 6: side of the square (OpenCV anchor ``k // 2``) stamped around each junction pixel.
-    min_spur_area : int, default 20
-        Stage 8: 8-connected skeleton pieces with at most this many pixels are removed.
-    overlap_rule : {"clearance", "columns"}, default "clearance"
-        Stage 5: medial clearance (``docs/clearance.md``): a skeleton pixel is unsafe when
-        another branch's body comes within ``clearance`` pixels of it, in any direction; or the
-        paper's overlap columns.
-    clearance : int, default 30
-        Medial clearance: ``D``, the free distance in pixels, 0..65535. No effect with
-        ``overlap_rule="columns"``.
-    clearance_spur_length : int, default 20
-        Medial clearance: terminal skeleton pieces of at most this many pixels at a junction are
-        pruned before segmenting (0: no pruning). No effect with ``overlap_rule="columns"``.
-    junction_source : {"auto", "pruned", "skeleton"}, default "auto"
-        Stage 6: box the junctions of the spur-pruned skeleton or of the skeleton (the paper);
-        ``"pruned"`` needs ``overlap_rule="clearance"``. ``"auto"`` is ``"pruned"`` with medial
-        clearance and ``"skeleton"`` with the columns, and is resolved on construction.
-    clearance_width_percent : int, default 0
-        Medial clearance, width-adaptive: in the conflict test the other branch's radius grows
-        by this percentage of its local width (``docs/clearance.md``), 0..1000 (0: fixed ``D``).
-    junction_width_percent : int, default 0
-        Medial clearance, width-adaptive: each junction box grows on every side by this
-        percentage of the branch width at its junction pixel, 0..1000 (0: fixed box).
-    spur_width_percent : int, default 0
-        Medial clearance, width-adaptive: terminal pieces up to ``clearance_spur_length`` plus
-        this percentage of the branch width at their junction are spurs, 0..1000 (0: fixed).
-
-    Raises
-    ------
-    TypeError
-        For a value of the wrong type (bool is not an integer here; the choices are strings) or
-        an unknown parameter name.
-    ValueError
-        For an integer outside its range, a string that is not one of the choices, or
-        ``junction_source="pruned"`` with ``overlap_rule="columns"``.
-    """
-
-    min_area: int = 150
-    max_hole_area: int = 0
-    junction_threshold: int = 13
-    overlap_min_runs: int = 2
-    overlap_radius: int = 30
-    junction_box: int = 30
-    min_spur_area: int = 20
-    overlap_rule: str = "clearance"
-    clearance: int = 30
-    clearance_spur_length: int = 20
-    junction_source: str = "auto"
-    clearance_width_percent: int = 0
-    junction_width_percent: int = 0
-    spur_width_percent: int = 0
+class FilterParams(ParamFields):
+    # The fields, their defaults and the docstring's "Parameters" section are generated from
+    # the Rust core's table (``_contract.py``, ``rust/src/contract.rs``).
+    __doc__ = _DOC_HEAD + PARAMETERS_DOC + _DOC_RAISES
 
     def __post_init__(self) -> None:
         for name, (low, high) in PARAM_RANGES.items():

@@ -50,7 +50,8 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._api import default_threads
-from ._types import STAT_NAMES, FilterParams
+from ._contract import STAT_NAMES
+from ._types import FilterParams
 from ._validation import check_choice, check_int
 from .cli import (
     PROG,

@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._api import filter_mask
-from ._types import PARAM_CHOICES, PRESETS, FilterParams, FilterResult
+from ._contract import PARAM_CHOICES, PARAM_HELP, PRESETS
+from ._types import FilterParams, FilterResult
 from .data import sample_mask_path
 from .errors import BranchfilterValueError
 from .io import (
@@ -88,46 +89,6 @@ SUMMARY_STATS = (
     "junction_count",
     "overlap_columns",
 )
-
-#: Help of each filter option: the meanings of FilterParams' docstring, in command-line words.
-PARAM_HELP = {
-    "min_area": "stage 2: after the opening, remove 8-connected components of at most N pixels",
-    "max_hole_area": "stage 2: then fill holes in the mask of at most N pixels (0: none)",
-    "junction_threshold": (
-        "stage 4: a skeleton pixel is a junction when 10 + its number of skeleton neighbours "
-        "reaches N, 9..18 (13: at least three neighbours)"
-    ),
-    "overlap_min_runs": (
-        "stage 5: a column crossing at least N separate vertical runs of foreground is an "
-        "overlap column"
-    ),
-    "overlap_radius": "stage 5: also remove N columns on each side of every overlap column",
-    "junction_box": "stage 6: side in pixels of the square removed around each junction pixel",
-    "min_spur_area": "stage 8: remove spurs, pieces of the safe skeleton of at most N pixels",
-    "overlap_rule": (
-        "stage 5: 'columns' (the paper: columns crossing several runs) or 'clearance' (medial "
-        "clearance: skeleton pixels with another branch within --clearance pixels)"
-    ),
-    "clearance": "medial clearance: free distance in pixels required around the skeleton",
-    "clearance_spur_length": (
-        "medial clearance: prune skeleton end pieces of at most N pixels at a junction first"
-    ),
-    "junction_source": (
-        "stage 6: box the junctions of the spur-'pruned' skeleton or of the 'skeleton' "
-        "('pruned' needs --overlap-rule clearance; 'auto': pruned with clearance, else skeleton)"
-    ),
-    "clearance_width_percent": (
-        "medial clearance: grow the other branch's radius by N %% of its local width (0: fixed)"
-    ),
-    "junction_width_percent": (
-        "medial clearance: grow each junction box on every side by N %% of the branch width at "
-        "its junction (0: fixed)"
-    ),
-    "spur_width_percent": (
-        "medial clearance: the spur limit is --clearance-spur-length plus N %% of the branch "
-        "width at the spur's junction (0: fixed)"
-    ),
-}
 
 
 def _threads(text: str) -> int:
@@ -228,7 +189,8 @@ def add_filter_options(parser: argparse.ArgumentParser) -> None:
             choices=choices,
             default=None,
             metavar="{" + ",".join(choices) + "}" if choices else "N",
-            help=f"{PARAM_HELP[field.name]} (default: {field.default})",
+            # argparse formats help with %: the contract's help is plain text.
+            help=f"{PARAM_HELP[field.name].replace('%', '%%')} (default: {field.default})",
         )
 
 

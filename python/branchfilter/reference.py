@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._types import FilterParams, FilterResult
-from ._validation import as_mask, check_max_num_iter
+from ._validation import as_mask, check_choice, check_max_num_iter
 from .errors import BranchfilterValueError
 
 try:
@@ -34,11 +34,14 @@ except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
     ) from exc
 
 __all__ = [
+    "DEFAULTS",
+    "PRESETS",
     "Clearance",
     "clearance_conflicts",
     "column_runs",
     "fill_small_holes",
     "filter_mask",
+    "filter_params",
     "inscribed_disks",
     "junction_buffer",
     "junction_map",
@@ -137,9 +140,59 @@ def refine_mask(safe_mask: Mask, skeleton_refined: Mask) -> Mask:
     return keep[labels].astype(np.uint8)
 
 
+#: The parameters' defaults as ``docs/filter.md`` states them, written here rather than taken
+#: from the core's contract, so that the parity tests catch a wrong default there.
+DEFAULTS: dict[str, int | str] = {
+    "min_area": 150,
+    "max_hole_area": 0,
+    "junction_threshold": 13,
+    "overlap_min_runs": 2,
+    "overlap_radius": 30,
+    "junction_box": 30,
+    "min_spur_area": 20,
+    "overlap_rule": "clearance",
+    "clearance": 30,
+    "clearance_spur_length": 20,
+    "junction_source": "auto",
+    "clearance_width_percent": 0,
+    "junction_width_percent": 0,
+    "spur_width_percent": 0,
+}
+
+#: The presets as ``docs/filter.md`` states them, over :data:`DEFAULTS`: ``"paper"`` is the
+#: paper's Algorithm A1 (overlap columns, the skeleton's junctions, no width adaptation).
+PRESETS: dict[str, dict[str, int | str]] = {
+    "default": {},
+    "paper": {
+        "min_area": 150,
+        "max_hole_area": 0,
+        "junction_threshold": 13,
+        "overlap_min_runs": 2,
+        "overlap_radius": 30,
+        "junction_box": 30,
+        "min_spur_area": 20,
+        "overlap_rule": "columns",
+        "junction_source": "skeleton",
+        "clearance_width_percent": 0,
+        "junction_width_percent": 0,
+        "spur_width_percent": 0,
+    },
+}
+
+
+def filter_params(preset: str | None = None, **params: int | str) -> FilterParams:
+    """The parameters of ``preset`` from :data:`PRESETS` and :data:`DEFAULTS`, then ``params``.
+
+    Every value is given to :class:`~branchfilter.FilterParams` explicitly, which checks them
+    (and resolves ``junction_source="auto"``), so none of the core's defaults is used.
+    """
+    name = "default" if preset is None else check_choice("preset", preset, tuple(PRESETS))
+    return FilterParams.from_preset(None, **{**DEFAULTS, **PRESETS[name], **params})
+
+
 def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | str) -> FilterResult:
     """The whole filter, stage by stage; the same signature and result as the fast one."""
-    p = FilterParams.from_preset(preset, **params)
+    p = filter_params(preset, **params)
     laps = _Laps()
     m = (as_mask(mask) != 0).astype(np.uint8)
     mask_clean = fill_small_holes(

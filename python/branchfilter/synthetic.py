@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _core
+from ._contract import TABLE5, TABLE5_REPORTED
 from ._validation import check_int
 from .errors import BranchfilterValueError
 
@@ -22,11 +23,6 @@ __all__ = [
     "text_scene",
     "vessel_scene",
 ]
-
-#: ``(foreground share, branches)`` of the rows of the paper's Table 5.
-TABLE5 = ((0.10, 10), (0.20, 8), (0.30, 6), (0.50, 4), (0.80, 2))
-#: The foreground shares the paper's Table 5 reports for those rows (pixel counts / 720x1280).
-TABLE5_REPORTED = (0.104, 0.204, 0.302, 0.221, 0.100)
 
 
 def _shape(rows: object, cols: object) -> tuple[int, int]:

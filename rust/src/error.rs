@@ -1,4 +1,5 @@
-//! The crate's one error type; the Python layer maps every variant to `ValueError`.
+//! The crate's one error type; the Python layer maps each variant to `ValueError` or
+//! `TypeError`.
 
 /// Why a kernel refused its input. Kernels never panic on user input: they return one of these.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -9,13 +10,16 @@ pub enum Error {
     /// Pixel indices are 32-bit; a padded image beyond that cannot be addressed.
     #[error("image of shape ({rows}, {cols}) is too large: at most {max} pixels including a 1-pixel border")]
     ImageTooLarge { rows: usize, cols: usize, max: u64 },
-    /// A parameter outside the range the specification allows.
+    /// A parameter outside the range or choices the contract allows.
     #[error("{name} must be {allowed}, got {value}")]
     InvalidParameter {
         name: &'static str,
-        value: u64,
-        allowed: &'static str,
+        value: String,
+        allowed: String,
     },
+    /// A parameter name the contract does not have.
+    #[error("unknown filter parameter {name}; the parameters are {known}")]
+    UnknownParameter { name: String, known: String },
     /// A companion image (a mask beside a skeleton) of another shape.
     #[error("{name} must have the skeleton's shape {expected:?}, got {got:?}")]
     ShapeMismatch {

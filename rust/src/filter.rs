@@ -6,6 +6,7 @@ use std::time::Instant;
 use ndarray::{Array1, Array2, ArrayView2};
 
 use crate::clearance::{medial_clearance, width_boxes, Rule};
+use crate::contract::{self, Value};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{
@@ -17,77 +18,152 @@ use crate::parallel;
 use crate::thinning::{thin_in_place, Method};
 use crate::topology::{column_runs, fill_columns, junctions, overlap_columns};
 
-/// The filter's parameters; [`FilterParams::paper`] holds the paper's values.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FilterParams {
-    /// Stage 2: 8-connected components of at most this many pixels are removed.
-    pub min_area: u32,
-    /// Stage 2: holes (closed 8-connected background components) of at most this many pixels
-    /// are filled.
-    pub max_hole_area: u32,
-    /// Stage 4: junction response threshold, 9..=18.
-    pub junction_threshold: u32,
-    /// Stage 5: a column with at least this many vertical runs is an overlap column (>= 1).
-    pub overlap_min_runs: u32,
-    /// Stage 5: overlap columns are widened by this many columns on each side.
-    pub overlap_radius: u32,
-    /// Stage 6: side of the square stamped around each junction pixel (>= 1).
-    pub junction_box: u32,
-    /// Stage 8: skeleton pieces of at most this many pixels are removed.
-    pub min_spur_area: u32,
-    /// Stage 5: the paper's overlap columns or medial clearance (`clearance-rule.md`).
-    pub overlap_rule: OverlapRule,
-    /// Medial clearance: `D`, the free distance required around a skeleton pixel, 0..=65535.
-    pub clearance: u32,
-    /// Medial clearance: terminal skeleton pieces of at most this many pixels are pruned.
-    pub clearance_spur_length: u32,
-    /// Stage 6: junctions of the skeleton (the paper) or of the pruned skeleton.
-    pub junction_source: JunctionSource,
-    /// Medial clearance: the other branch's radius grows by this % of its width, 0..=1000.
-    pub clearance_width_percent: u32,
-    /// Medial clearance: each junction box grows on every side by this % of the branch width at
-    /// its junction pixel, 0..=1000.
-    pub junction_width_percent: u32,
-    /// Medial clearance: the spur limit grows by this % of the branch width at the spur's
-    /// junction, 0..=1000.
-    pub spur_width_percent: u32,
+/// Declares [`FilterParams`] and its conversions from and to the contract's named values, so
+/// that the field list is written once (a test checks it against [`contract::PARAMS`]).
+macro_rules! filter_params {
+    ($(#[$meta:meta])* pub struct FilterParams { $($field:ident: $ty:ty,)+ }) => {
+        $(#[$meta])*
+        pub struct FilterParams {
+            $(pub $field: $ty,)+
+        }
+
+        impl FilterParams {
+            /// Every value with its parameter's name, in the order of [`contract::PARAMS`].
+            pub fn values(&self) -> Vec<(&'static str, Value<'static>)> {
+                vec![$((stringify!($field), ParamValue::to_value(self.$field)),)+]
+            }
+
+            /// The parameters `value(name)` gives; None where one is not of its field's kind.
+            fn from_lookup<'a>(value: impl Fn(&str) -> Value<'a>) -> Option<Self> {
+                Some(Self {
+                    $($field: ParamValue::from_value(value(stringify!($field)))?,)+
+                })
+            }
+        }
+    };
+}
+
+filter_params! {
+    /// The filter's parameters. Their ranges, defaults, presets and documentation are the
+    /// table [`contract::PARAMS`]; [`FilterParams::default`] and [`FilterParams::paper`] read it.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct FilterParams {
+        min_area: u32,
+        max_hole_area: u32,
+        junction_threshold: u32,
+        overlap_min_runs: u32,
+        overlap_radius: u32,
+        junction_box: u32,
+        min_spur_area: u32,
+        overlap_rule: OverlapRule,
+        clearance: u32,
+        clearance_spur_length: u32,
+        junction_source: JunctionSource,
+        clearance_width_percent: u32,
+        junction_width_percent: u32,
+        spur_width_percent: u32,
+    }
+}
+
+/// A field type of [`FilterParams`], as a contract [`Value`].
+trait ParamValue: Sized {
+    fn to_value(self) -> Value<'static>;
+    fn from_value(value: Value<'_>) -> Option<Self>;
+}
+
+impl ParamValue for u32 {
+    fn to_value(self) -> Value<'static> {
+        Value::Int(self)
+    }
+    fn from_value(value: Value<'_>) -> Option<Self> {
+        match value {
+            Value::Int(v) => Some(v),
+            Value::Name(_) => None,
+        }
+    }
 }
 
 impl Default for FilterParams {
-    /// The product's defaults: [`FilterParams::paper`] with medial clearance in stage 5 and the
-    /// junctions of the spur-pruned skeleton in stage 6 (`docs/clearance.md`).
+    /// The product's defaults (the `"default"` preset): the paper's values with medial clearance
+    /// in stage 5 and the junctions of the spur-pruned skeleton in stage 6 (`docs/clearance.md`).
     fn default() -> Self {
-        Self {
-            overlap_rule: OverlapRule::Clearance,
-            junction_source: JunctionSource::Pruned,
-            ..Self::paper()
-        }
+        Self::preset("default").expect("the contract's defaults are valid")
     }
 }
 
 impl FilterParams {
-    /// The paper's values: overlap columns in stage 5, the skeleton's junctions in stage 6.
-    pub const fn paper() -> Self {
-        Self {
-            min_area: 150,
-            max_hole_area: 0,
-            junction_threshold: 13,
-            overlap_min_runs: 2,
-            overlap_radius: 30,
-            junction_box: 30,
-            min_spur_area: 20,
-            overlap_rule: OverlapRule::Columns,
-            clearance: 30,
-            clearance_spur_length: 20,
-            junction_source: JunctionSource::Skeleton,
-            clearance_width_percent: 0,
-            junction_width_percent: 0,
-            spur_width_percent: 0,
+    /// The paper's values (the `"paper"` preset): overlap columns in stage 5, the skeleton's
+    /// junctions in stage 6.
+    pub fn paper() -> Self {
+        Self::preset("paper").expect("the contract's paper preset is valid")
+    }
+
+    /// The parameters of the preset `name` ([`contract::PRESETS`]).
+    pub fn preset(name: &str) -> Result<Self> {
+        Self::from_values(name, [])
+    }
+
+    /// The parameters of the preset `preset`, then `values` over them, checked against
+    /// [`contract::PARAMS`]. `junction_source` `"auto"` resolves here: `"pruned"` under medial
+    /// clearance, `"skeleton"` under the paper's columns.
+    pub fn from_values<'a>(
+        preset: &str,
+        values: impl IntoIterator<Item = (&'a str, Value<'a>)>,
+    ) -> Result<Self> {
+        let overrides = contract::preset(preset).ok_or_else(|| Error::InvalidParameter {
+            name: "preset",
+            value: format!("{preset:?}"),
+            allowed: format!(
+                "one of {:?}",
+                contract::PRESETS
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+            ),
+        })?;
+        let mut chosen: Vec<(&str, Value<'a>)> = contract::PARAMS
+            .iter()
+            .map(|p| (p.name, p.default))
+            .collect();
+        for (name, value) in overrides.iter().copied().chain(values) {
+            let Some(i) = contract::PARAMS.iter().position(|p| p.name == name) else {
+                let known: Vec<_> = contract::PARAMS.iter().map(|p| p.name).collect();
+                return Err(Error::UnknownParameter {
+                    name: name.to_string(),
+                    known: known.join(", "),
+                });
+            };
+            let param = &contract::PARAMS[i];
+            if !param.allows(value) {
+                return Err(param.refuse(value));
+            }
+            chosen[i].1 = value;
         }
+        let lookup = |name: &str| {
+            let value = chosen.iter().find(|(n, _)| *n == name).map(|&(_, v)| v);
+            match (name, value) {
+                ("junction_source", Some(Value::Name("auto"))) => {
+                    let columns = lookup_rule(&chosen) == Some(OverlapRule::Columns);
+                    Value::Name(if columns { "skeleton" } else { "pruned" })
+                }
+                (_, value) => value.expect("every field is a parameter of the contract"),
+            }
+        };
+        let params = Self::from_lookup(lookup).expect("values of the contract's kinds");
+        params.validate()?;
+        Ok(params)
     }
 }
 
-/// Implements `NAMED` and `named` for an option whose values have fixed names.
+/// The overlap rule among the chosen values.
+fn lookup_rule(chosen: &[(&str, Value<'_>)]) -> Option<OverlapRule> {
+    chosen
+        .iter()
+        .find(|(n, _)| *n == "overlap_rule")
+        .and_then(|&(_, v)| OverlapRule::from_value(v))
+}
+
+/// Implements `NAMED`, `named` and [`ParamValue`] for an option whose values have fixed names.
 macro_rules! named_choices {
     ($t:ident { $($variant:ident => $name:literal),+ $(,)? }) => {
         impl $t {
@@ -97,6 +173,25 @@ macro_rules! named_choices {
             /// The value called `name`, if there is one.
             pub fn named(name: &str) -> Option<Self> {
                 Self::NAMED.iter().find(|(n, _)| *n == name).map(|&(_, v)| v)
+            }
+
+            /// The name of this value.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Self::$variant => $name,)+
+                }
+            }
+        }
+
+        impl ParamValue for $t {
+            fn to_value(self) -> Value<'static> {
+                Value::Name(self.name())
+            }
+            fn from_value(value: Value<'_>) -> Option<Self> {
+                match value {
+                    Value::Name(name) => Self::named(name),
+                    Value::Int(_) => None,
+                }
             }
         }
     };
@@ -111,7 +206,7 @@ pub enum OverlapRule {
     Clearance,
 }
 
-named_choices!(OverlapRule { Columns => "columns", Clearance => "clearance" });
+named_choices!(OverlapRule { Clearance => "clearance", Columns => "columns" });
 
 /// Which junctions stage 6 boxes in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -122,105 +217,16 @@ pub enum JunctionSource {
     Pruned,
 }
 
-named_choices!(JunctionSource { Skeleton => "skeleton", Pruned => "pruned" });
+named_choices!(JunctionSource { Pruned => "pruned", Skeleton => "skeleton" });
 
 impl FilterParams {
-    /// Checks every value against the range the specification allows.
+    /// Checks every value against its range in [`contract::PARAMS`], and that the pruned
+    /// skeleton's junctions are asked for only under medial clearance.
     pub fn validate(&self) -> Result<()> {
-        const MAX: u32 = i32::MAX as u32;
-        let checks: [(&'static str, u32, u32, u32, &'static str); 12] = [
-            (
-                "min_area",
-                self.min_area,
-                0,
-                MAX,
-                "an integer in 0..=2147483647",
-            ),
-            (
-                "max_hole_area",
-                self.max_hole_area,
-                0,
-                MAX,
-                "an integer in 0..=2147483647",
-            ),
-            (
-                "junction_threshold",
-                self.junction_threshold,
-                9,
-                18,
-                "an integer in 9..=18",
-            ),
-            (
-                "overlap_min_runs",
-                self.overlap_min_runs,
-                1,
-                MAX,
-                "an integer in 1..=2147483647",
-            ),
-            (
-                "overlap_radius",
-                self.overlap_radius,
-                0,
-                MAX,
-                "an integer in 0..=2147483647",
-            ),
-            (
-                "junction_box",
-                self.junction_box,
-                1,
-                MAX,
-                "an integer in 1..=2147483647",
-            ),
-            (
-                "min_spur_area",
-                self.min_spur_area,
-                0,
-                MAX,
-                "an integer in 0..=2147483647",
-            ),
-            (
-                "clearance",
-                self.clearance,
-                0,
-                65535,
-                "an integer in 0..=65535",
-            ),
-            (
-                "clearance_spur_length",
-                self.clearance_spur_length,
-                0,
-                MAX,
-                "an integer in 0..=2147483647",
-            ),
-            (
-                "clearance_width_percent",
-                self.clearance_width_percent,
-                0,
-                1000,
-                "an integer in 0..=1000",
-            ),
-            (
-                "junction_width_percent",
-                self.junction_width_percent,
-                0,
-                1000,
-                "an integer in 0..=1000",
-            ),
-            (
-                "spur_width_percent",
-                self.spur_width_percent,
-                0,
-                1000,
-                "an integer in 0..=1000",
-            ),
-        ];
-        for (name, value, lo, hi, allowed) in checks {
-            if !(lo..=hi).contains(&value) {
-                return Err(Error::InvalidParameter {
-                    name,
-                    value: u64::from(value),
-                    allowed,
-                });
+        for ((name, value), param) in self.values().into_iter().zip(contract::PARAMS) {
+            debug_assert_eq!(name, param.name);
+            if !param.allows(value) {
+                return Err(param.refuse(value));
             }
         }
         if self.overlap_rule == OverlapRule::Columns
@@ -229,11 +235,42 @@ impl FilterParams {
             // The pruned skeleton exists only under medial clearance.
             return Err(Error::InvalidParameter {
                 name: "junction_source",
-                value: self.junction_source as u64,
-                allowed: "0 (\"skeleton\") when overlap_rule is \"columns\"",
+                value: format!("{:?}", self.junction_source.name()),
+                allowed: "\"skeleton\" when overlap_rule is \"columns\"".to_string(),
             });
         }
         Ok(())
+    }
+}
+
+/// A statistic's value: a count or a ratio.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Stat {
+    Count(u64),
+    Ratio(f64),
+}
+
+impl FilterStats {
+    /// The statistics in the order of their names, [`contract::STAT_NAMES`].
+    pub fn values(&self) -> [Stat; contract::STAT_NAMES.len()] {
+        use Stat::{Count, Ratio};
+        [
+            Count(self.skeleton_length),
+            Count(self.refined_length),
+            Ratio(self.safe_ratio),
+            Count(self.junction_pixels),
+            Count(self.junction_count),
+            Count(self.overlap_columns),
+            Count(self.removed_overlap_area),
+            Count(self.removed_area),
+            Count(self.clearance_conflicts),
+            Count(self.pruned_spurs),
+        ]
+    }
+
+    /// The statistics with their names.
+    pub fn named(&self) -> impl Iterator<Item = (&'static str, Stat)> {
+        contract::STAT_NAMES.into_iter().zip(self.values())
     }
 }
 
@@ -319,16 +356,27 @@ impl std::ops::BitOr for Layers {
 }
 
 impl StageTimings {
-    /// The timings with their names, as the Python result's `timings` dict holds them.
-    pub fn named(&self) -> [(&'static str, f64); 6] {
-        [
-            ("preprocess", self.preprocess),
-            ("skeletonize", self.skeletonize),
-            ("junction", self.junction),
-            ("overlap", self.overlap),
-            ("removal", self.removal),
-            ("output", self.output),
-        ]
+    /// The names of the timings, as the Python result's `timings` dict holds them.
+    pub const NAMES: [&'static str; 6] = [
+        "preprocess",
+        "skeletonize",
+        "junction",
+        "overlap",
+        "removal",
+        "output",
+    ];
+
+    /// The timings with their names.
+    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
+        let values = [
+            self.preprocess,
+            self.skeletonize,
+            self.junction,
+            self.overlap,
+            self.removal,
+            self.output,
+        ];
+        Self::NAMES.into_iter().zip(values)
     }
 }
 
@@ -663,6 +711,116 @@ mod tests {
         assert_eq!(some.stats, all.stats);
         assert_eq!(Layers::named("junctions"), Some(Layers::JUNCTIONS));
         assert_eq!(Layers::named("nope"), None);
+    }
+
+    #[test]
+    fn the_fields_are_the_contracts_parameters() {
+        let names: Vec<_> = FilterParams::default()
+            .values()
+            .iter()
+            .map(|v| v.0)
+            .collect();
+        let table: Vec<_> = contract::PARAMS.iter().map(|p| p.name).collect();
+        assert_eq!(names, table);
+        for (option, named) in [
+            (
+                "overlap_rule",
+                OverlapRule::NAMED.iter().map(|n| n.0).collect::<Vec<_>>(),
+            ),
+            (
+                "junction_source",
+                JunctionSource::NAMED.iter().map(|n| n.0).collect(),
+            ),
+        ] {
+            let contract::Kind::Choice(choices) = contract::param(option).unwrap().kind else {
+                panic!("{option} is a choice");
+            };
+            assert!(named.iter().all(|n| choices.contains(n)), "{option}");
+        }
+    }
+
+    #[test]
+    fn presets_come_from_the_contract() {
+        let paper = FilterParams::paper();
+        assert_eq!(
+            paper,
+            FilterParams::from_values(
+                "default",
+                contract::preset("paper").unwrap().iter().copied()
+            )
+            .unwrap()
+        );
+        assert_eq!(
+            (
+                paper.overlap_rule,
+                paper.junction_source,
+                paper.min_area,
+                paper.junction_box
+            ),
+            (OverlapRule::Columns, JunctionSource::Skeleton, 150, 30)
+        );
+        let default = FilterParams::default();
+        assert_eq!(
+            (
+                default.overlap_rule,
+                default.junction_source,
+                default.clearance
+            ),
+            (OverlapRule::Clearance, JunctionSource::Pruned, 30)
+        );
+        assert_eq!(
+            default,
+            FilterParams {
+                overlap_rule: OverlapRule::Clearance,
+                junction_source: JunctionSource::Pruned,
+                ..paper
+            }
+        );
+        // "auto" follows the overlap rule; explicit values override the preset.
+        let columns = [("overlap_rule", Value::Name("columns"))];
+        assert_eq!(
+            FilterParams::from_values("default", columns)
+                .unwrap()
+                .junction_source,
+            JunctionSource::Skeleton
+        );
+        let box31 = FilterParams::from_values("paper", [("junction_box", Value::Int(31))]).unwrap();
+        assert_eq!(
+            box31,
+            FilterParams {
+                junction_box: 31,
+                ..paper
+            }
+        );
+    }
+
+    #[test]
+    fn named_values_are_checked() {
+        let err = |preset: &str, values: &[(&str, Value<'_>)]| {
+            FilterParams::from_values(preset, values.iter().copied())
+                .unwrap_err()
+                .to_string()
+        };
+        assert_eq!(
+            err("nope", &[]),
+            r#"preset must be one of ["default", "paper"], got "nope""#
+        );
+        assert!(err("default", &[("nope", Value::Int(1))])
+            .starts_with("unknown filter parameter nope; the parameters are min_area, "));
+        assert_eq!(
+            err("default", &[("junction_threshold", Value::Int(19))]),
+            "junction_threshold must be an integer in 9..=18, got 19"
+        );
+        assert_eq!(
+            err("default", &[("min_area", Value::Name("x"))]),
+            "min_area must be an integer in 0..=2147483647, got \"x\""
+        );
+        assert_eq!(
+            err("default", &[("overlap_rule", Value::Name("Columns"))]),
+            r#"overlap_rule must be one of ["clearance", "columns"], got "Columns""#
+        );
+        assert!(err("paper", &[("junction_source", Value::Name("pruned"))])
+            .starts_with("junction_source must be"));
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! `python/` behind the `python` feature, so `cargo test` and `cargo bench` need no Python.
 
 mod clearance;
+pub mod contract;
 pub mod error;
 pub mod filter;
 pub mod graph;
@@ -26,6 +27,6 @@ mod python;
 pub use error::{Error, Result};
 pub use filter::{
     filter_mask, filter_mask_layers, FilterOutput, FilterParams, FilterStats, JunctionSource,
-    Layers, OverlapRule, StageTimings,
+    Layers, OverlapRule, StageTimings, Stat,
 };
 pub use thinning::{skeletonize, thin};

@@ -7,16 +7,15 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 mod graph;
 
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyType};
+use pyo3::types::{PyDict, PyTuple, PyType};
 
 use ndarray::Array2;
 
+use crate::contract::{self, Kind, Value};
 use crate::error::Error;
-use crate::filter::{
-    filter_mask_layers, FilterParams, FilterStats, JunctionSource, Layers, OverlapRule,
-};
+use crate::filter::{filter_mask_layers, FilterParams, Layers, StageTimings, Stat};
 use crate::image::buffers;
 use crate::parallel;
 use crate::synth;
@@ -29,20 +28,29 @@ impl From<Error> for PyErr {
             | Error::ImageTooLarge { .. }
             | Error::InvalidParameter { .. }
             | Error::ShapeMismatch { .. } => value_error(err.to_string()),
+            Error::UnknownParameter { .. } => {
+                python_error("BranchfilterTypeError", err.to_string())
+            }
         }
     }
 }
 
-/// `branchfilter.errors.BranchfilterValueError(message)` (a `ValueError`), or a plain
-/// `ValueError` where the Python package is not importable (the core on its own).
+/// `branchfilter.errors.BranchfilterValueError(message)` (a `ValueError`).
 fn value_error(message: String) -> PyErr {
+    python_error("BranchfilterValueError", message)
+}
+
+/// `branchfilter.errors.<class>(message)`, or the built-in `ValueError` or `TypeError` it
+/// derives from where the Python package is not importable (the core on its own).
+fn python_error(class: &str, message: String) -> PyErr {
     Python::attach(|py| {
-        let class = py
+        let found = py
             .import("branchfilter.errors")
-            .and_then(|module| module.getattr("BranchfilterValueError"))
+            .and_then(|module| module.getattr(class))
             .and_then(|class| Ok(class.cast_into::<PyType>()?));
-        match class {
+        match found {
             Ok(class) => PyErr::from_type(class, message),
+            Err(_) if class == "BranchfilterTypeError" => PyTypeError::new_err(message),
             Err(_) => PyValueError::new_err(message),
         }
     })
@@ -109,19 +117,6 @@ fn thin<'py>(
     Ok(out.into_pyarray(py))
 }
 
-/// Parses the name of a choice option; the error lists the accepted names.
-fn parse_choice<T: Copy>(
-    option: &str,
-    name: &str,
-    named: &[(&'static str, T)],
-    lookup: fn(&str) -> Option<T>,
-) -> PyResult<T> {
-    lookup(name).ok_or_else(|| {
-        let known: Vec<_> = named.iter().map(|(n, _)| *n).collect();
-        value_error(format!("{option} must be one of {known:?}, got {name:?}"))
-    })
-}
-
 /// Owns a filter layer while numpy uses its memory (it is the numpy array's `base`). When
 /// Python frees the array, the buffer goes back to the filter's image cache on that thread, so
 /// the next frame reuses it without zeroing a fresh one.
@@ -141,60 +136,44 @@ fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArra
     Ok(unsafe { PyArray2::borrow_from_array(&owner.get().0, owner.clone().into_any()) })
 }
 
+/// A keyword argument of `filter_mask`, converted by its parameter's kind.
+enum Given {
+    Int(u32),
+    Name(String),
+}
+
+/// The filter parameters given as keyword arguments; the others keep their defaults.
+fn filter_params(params: Option<&Bound<'_, PyDict>>) -> PyResult<FilterParams> {
+    let mut given = Vec::new();
+    for (key, value) in params.into_iter().flatten() {
+        let name: String = key.extract()?;
+        let value = match contract::param(&name).map(|p| p.kind) {
+            Some(Kind::Choice(_)) => Given::Name(value.extract()?),
+            // An unknown name is reported by `from_values`.
+            Some(Kind::Int { .. }) | None => Given::Int(value.extract()?),
+        };
+        given.push((name, value));
+    }
+    let values = given.iter().map(|(name, value)| {
+        let value = match value {
+            Given::Int(v) => Value::Int(*v),
+            Given::Name(n) => Value::Name(n),
+        };
+        (name.as_str(), value)
+    });
+    Ok(FilterParams::from_values("default", values)?)
+}
+
 #[pyfunction]
-#[pyo3(signature = (
-    mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
-    min_spur_area, *, overlap_rule = "clearance", clearance = 30, clearance_spur_length = 20,
-    junction_source = "pruned", max_hole_area = 0, clearance_width_percent = 0, junction_width_percent = 0,
-    spur_width_percent = 0, layers = None, threads = None
-))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (mask, *, layers = None, threads = None, **params))]
 fn filter_mask<'py>(
     py: Python<'py>,
     mask: PyReadonlyArray2<'py, u8>,
-    min_area: u32,
-    junction_threshold: u32,
-    overlap_min_runs: u32,
-    overlap_radius: u32,
-    junction_box: u32,
-    min_spur_area: u32,
-    overlap_rule: &str,
-    clearance: u32,
-    clearance_spur_length: u32,
-    junction_source: &str,
-    max_hole_area: u32,
-    clearance_width_percent: u32,
-    junction_width_percent: u32,
-    spur_width_percent: u32,
     layers: Option<Vec<String>>,
     threads: Option<usize>,
+    params: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
-    let params = FilterParams {
-        min_area,
-        max_hole_area,
-        junction_threshold,
-        overlap_min_runs,
-        overlap_radius,
-        junction_box,
-        min_spur_area,
-        overlap_rule: parse_choice(
-            "overlap_rule",
-            overlap_rule,
-            OverlapRule::NAMED,
-            OverlapRule::named,
-        )?,
-        clearance,
-        clearance_spur_length,
-        junction_source: parse_choice(
-            "junction_source",
-            junction_source,
-            JunctionSource::NAMED,
-            JunctionSource::named,
-        )?,
-        clearance_width_percent,
-        junction_width_percent,
-        spur_width_percent,
-    };
+    let params = filter_params(params)?;
     let wanted = match layers {
         None => Layers::ALL,
         Some(names) => names.iter().try_fold(Layers::NONE, |set, name| {
@@ -216,22 +195,55 @@ fn filter_mask<'py>(
     for (name, ms) in out.timings.named() {
         timings.set_item(name, ms)?;
     }
-    Ok((layers, stats_dict(py, &out.stats)?, timings))
+    let stats = PyDict::new(py);
+    for (name, stat) in out.stats.named() {
+        match stat {
+            Stat::Count(n) => stats.set_item(name, n)?,
+            Stat::Ratio(r) => stats.set_item(name, r)?,
+        }
+    }
+    Ok((layers, stats, timings))
 }
 
-fn stats_dict<'py>(py: Python<'py>, s: &FilterStats) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("skeleton_length", s.skeleton_length)?;
-    d.set_item("refined_length", s.refined_length)?;
-    d.set_item("safe_ratio", s.safe_ratio)?;
-    d.set_item("junction_pixels", s.junction_pixels)?;
-    d.set_item("junction_count", s.junction_count)?;
-    d.set_item("overlap_columns", s.overlap_columns)?;
-    d.set_item("removed_overlap_area", s.removed_overlap_area)?;
-    d.set_item("removed_area", s.removed_area)?;
-    d.set_item("clearance_conflicts", s.clearance_conflicts)?;
-    d.set_item("pruned_spurs", s.pruned_spurs)?;
-    Ok(d)
+/// The contract's parameters as `(name, kind, default, bounds, doc, help)`: `kind` is `"int"`
+/// (`bounds` is `(low, high)`) or `"choice"` (`bounds` holds the names, the default first).
+fn params_table(py: Python<'_>) -> PyResult<Bound<'_, PyTuple>> {
+    let rows = contract::PARAMS.iter().map(|p| {
+        let (kind, bounds) = match p.kind {
+            Kind::Int { low, high } => ("int", (low, high).into_pyobject(py)?),
+            Kind::Choice(names) => ("choice", PyTuple::new(py, names)?),
+        };
+        (
+            p.name,
+            kind,
+            value_object(py, p.default)?,
+            bounds,
+            p.doc,
+            p.help,
+        )
+            .into_pyobject(py)
+    });
+    PyTuple::new(py, rows.collect::<PyResult<Vec<_>>>()?)
+}
+
+fn value_object<'py>(py: Python<'py>, value: Value<'_>) -> PyResult<Bound<'py, PyAny>> {
+    match value {
+        Value::Int(v) => Ok(v.into_pyobject(py)?.into_any()),
+        Value::Name(n) => Ok(n.into_pyobject(py)?.into_any()),
+    }
+}
+
+/// The presets as `{name: {parameter: value}}`.
+fn presets_dict(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let presets = PyDict::new(py);
+    for (name, values) in contract::PRESETS {
+        let preset = PyDict::new(py);
+        for &(param, value) in *values {
+            preset.set_item(param, value_object(py, value)?)?;
+        }
+        presets.set_item(name, preset)?;
+    }
+    Ok(presets)
 }
 
 #[pyfunction]
@@ -272,6 +284,17 @@ fn default_threads() -> usize {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("THREADS_ENV", parallel::THREADS_ENV)?;
+    let py = m.py();
+    m.add("PARAMS", params_table(py)?)?;
+    m.add("PRESETS", presets_dict(py)?)?;
+    m.add("STAT_NAMES", PyTuple::new(py, contract::STAT_NAMES)?)?;
+    m.add(
+        "LAYER_NAMES",
+        PyTuple::new(py, Layers::NAMED.iter().map(|(n, _)| *n))?,
+    )?;
+    m.add("TIMING_NAMES", PyTuple::new(py, StageTimings::NAMES)?)?;
+    m.add("TABLE5", PyTuple::new(py, synth::TABLE5)?)?;
+    m.add("TABLE5_REPORTED", PyTuple::new(py, synth::TABLE5_REPORTED)?)?;
     m.add_function(wrap_pyfunction!(skeletonize, m)?)?;
     m.add_function(wrap_pyfunction!(thin, m)?)?;
     m.add_function(wrap_pyfunction!(filter_mask, m)?)?;

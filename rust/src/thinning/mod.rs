@@ -78,8 +78,8 @@ pub fn thin_with(
     if max_num_iter == Some(0) {
         return Err(Error::InvalidParameter {
             name: "max_num_iter",
-            value: 0,
-            allowed: "None or an integer >= 1",
+            value: "0".to_string(),
+            allowed: "None or an integer >= 1".to_string(),
         });
     }
     packed::thin_view(image, method, max_num_iter)
