@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -86,7 +86,8 @@ class FilterParams(ParamFields):
 
     def as_dict(self) -> dict[str, int | str]:
         """The parameters as a plain, JSON-ready dict."""
-        return asdict(self)
+        # Every value is an int or a str: no need for asdict's deep copy (a frame loop calls this).
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
