@@ -80,10 +80,11 @@ const fn int(low: u32, high: u32) -> Kind {
 
 /// Every parameter, in the order of `FilterParams`'s fields and of `docs/filter.md`'s table.
 ///
-/// To add a parameter: add its row here, its field to `FilterParams` (`filter.rs`), its value to
-/// the `"paper"` preset below if the paper's filter fixes it, its row to `docs/filter.md`'s
-/// table and its statement to `branchfilter.reference`; then regenerate the Python side with
-/// `python scripts/gen_contract.py`.
+/// To add a parameter: add its row here, its field to `filter_params!` in `filter.rs` (same
+/// place in the order; a test checks), its value to the `"paper"` preset below if the paper's
+/// filter fixes it, its row to `docs/filter.md`'s table and its default to
+/// `branchfilter.reference.DEFAULTS`; then rebuild the extension and regenerate the Python side
+/// with `.venv/bin/python scripts/gen_contract.py` (`docs/development.md`).
 pub const PARAMS: &[Param] = &[
     Param {
         name: "min_area",
