@@ -22,8 +22,10 @@ per setting (``branchfilter.filter_mask`` with every parameter passed explicitly
 * a safe pixel is **kept** when the refined mask (``mask_filtered``) covers a pixel within 2 px
   of it; a hazard pixel **leaks** when the refined mask covers that very pixel;
 * a detected junction (an 8-connected cluster of the junctions the filter boxes: ``J``, or
-  ``J_p`` for ``junction_source="pruned"``) matches the nearest unmatched true junction within
-  15 px (quality.py's ``junction_detection``).
+  ``J_p`` for ``junction_source="pruned"``, with the bridges of ``junction_merge_percent``)
+  matches the nearest unmatched true junction within 15 px (quality.py's
+  ``junction_detection``); true junctions within 15 px of each other are one (two children
+  forking from one spot, a branch crossing another where it forks: one tangle in the image).
 
 Measures, per scene type, per version (clean, leaves) and pooled (pixel and junction counts
 summed over frames): safe retention (safe kept / safe), hazard leakage (hazard leaked /
@@ -39,7 +41,9 @@ seeds that shows the choice.
 The visible true mask also goes through the paper's filter, the product's default and two of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
 
-Run ``python benches/e2e_quality.py`` (126 frames, about ten minutes on two cores); it prints
+Run ``python benches/e2e_quality.py`` (126 frames, about ten minutes on two cores, most of it
+the network's; its masks are kept in ``--cache``, default bench-results/e2e-masks, so a rerun
+that changes only the filter takes a few minutes, ``--no-cache`` turns that off); it prints
 progress to stderr, writes ``e2e-quality.md`` and its two figures to ``--figures`` (default
 docs) and ``e2e_quality.json`` to ``--out`` (default bench-results). ``--seeds 1 --tune-seeds 1
 --kinds crossings`` is a quick check.
@@ -50,6 +54,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import hashlib
 import json
 import math
 import shlex
@@ -102,6 +107,7 @@ def setting(
             "clearance_width_percent",
             "junction_width_percent",
             "spur_width_percent",
+            "junction_merge_percent",
         ),
         0,
     )
@@ -126,6 +132,13 @@ OPTIONS: dict[str, dict[str, int]] = {
     "spur +50 % w, holes 200": {"spur_width_percent": 50, "max_hole_area": 200},
     "D +25 % w": {"clearance_width_percent": 25},
     "boxes +50 % w": {"junction_width_percent": 50},
+    "merge 50 % w": {"junction_merge_percent": 50},
+    "merge 100 % w": {"junction_merge_percent": 100},
+    "merge 50 % w, spur +50 % w, holes 200": {
+        "junction_merge_percent": 50,
+        "spur_width_percent": 50,
+        "max_hole_area": 200,
+    },
 }
 #: The filter settings compared: label -> every parameter of ``branchfilter.filter_mask``.
 SETTINGS: dict[str, dict[str, Any]] = {
@@ -143,7 +156,15 @@ SETTINGS: dict[str, dict[str, Any]] = {
 }
 PAPER = "columns, skeleton J (paper)"
 #: Settings also run on the true masks.
-CAPPED = (PAPER, DEFAULT, f"{DEFAULT}, holes 50", f"{DEFAULT}, spur +50 % w, holes 200")
+CAPPED = (
+    PAPER,
+    DEFAULT,
+    f"{DEFAULT}, holes 50",
+    f"{DEFAULT}, spur +50 % w, holes 200",
+    f"{DEFAULT}, merge 50 % w",
+    f"{DEFAULT}, merge 100 % w",
+    f"{DEFAULT}, merge 50 % w, spur +50 % w, holes 200",
+)
 #: Disc of radius ``KEEP_RADIUS`` (Euclidean), for "a mask pixel within 2 px".
 DISC = (
     np.hypot(*np.mgrid[-KEEP_RADIUS : KEEP_RADIUS + 1, -KEEP_RADIUS : KEEP_RADIUS + 1])
@@ -700,6 +721,7 @@ def evaluate(
     seeds: Sequence[int],
     options: argparse.Namespace,
     label: str,
+    cache: Path | None = None,
     keep: Sequence[str] = (),
 ) -> tuple[Tallies, Tallies, list[Example]]:
     """Every scene of ``kinds`` and ``seeds``, in both versions, through the network once and
@@ -717,6 +739,8 @@ def evaluate(
         ``clearance`` (D of the truth) and ``threads`` (the filter's).
     label : str
         Names the seeds in the progress lines.
+    cache : Path or None
+        Folder of the network's masks (:func:`segment`); None runs the network on every frame.
     keep : sequence of str
         Settings whose refined masks the examples keep.
 
@@ -745,7 +769,7 @@ def evaluate(
             truth = scene_truth(scene, canvases, union, options.clearance)
             for version, (rgb, hidden) in render(scene, canvases, union).items():
                 seen = truth.hide(hidden)
-                network = pipeline.segment(rgb)
+                network = segment(pipeline, rgb, cache)
                 base = network_counts(seen, network)
                 refined = {}
                 for name, params in SETTINGS.items():
@@ -764,6 +788,29 @@ def evaluate(
     return tallies, caps, examples
 
 
+def segment(pipeline: Pipeline, rgb: Image, cache: Path | None) -> Mask:
+    """The network's mask of ``rgb``, read from ``cache`` when it holds it (else computed and
+    stored there): one ``.npy`` per frame, named by the SHA-256 of the frame's pixels, in a
+    folder per model and provider (:func:`cache_folder`), so a changed rendering is never
+    served a stale mask."""
+    if cache is None:
+        return pipeline.segment(rgb)
+    path = cache / f"{hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()[:32]}.npy"
+    if path.exists():
+        return np.load(path)
+    network = pipeline.segment(rgb)
+    cache.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".part.npy")
+    np.save(partial, network)
+    partial.replace(path)
+    return network
+
+
+def cache_folder(root: Path | None, info: ModelInfo, provider: str) -> Path | None:
+    """``root``'s folder for one model (by its sha256) and ONNX Runtime provider."""
+    return None if root is None else root / f"{info.sha256[:12]}-{provider}"
+
+
 def filter_frame(
     seen: Truth, base: Counts, mask: Mask, params: dict[str, Any], options: argparse.Namespace
 ) -> tuple[Counts, Mask]:
@@ -774,7 +821,7 @@ def filter_frame(
         threads=options.threads,
         **params,
     )
-    detected = quality.boxed_junctions(result, params)
+    detected = quality.boxed_junctions(result)
     return filter_counts(seen, base, result.mask_filtered, detected), result.mask_filtered
 
 
@@ -974,7 +1021,8 @@ def write_report(
         f" are left out\n"
         f"- matching: a safe pixel is kept with a refined-mask pixel within {KEEP_RADIUS} px;"
         f" a hazard pixel leaks when the refined mask covers it; a junction cluster matches a"
-        f" true junction within {JUNCTION_RADIUS:g} px",
+        f" true junction within {JUNCTION_RADIUS:g} px (true junctions within"
+        f" {JUNCTION_RADIUS:g} px of each other count as one, `quality.distinct_junctions`)",
         "## Result",
         f"Chosen on the tune seeds (the highest pooled safe retention − {weight:g} × hazard"
         f" leakage): **{chosen}**. On the report seeds it keeps {fmt(best['safe_retention'])}"
@@ -993,18 +1041,19 @@ def write_report(
         f" {fmt(cap['junction_recall'])}: the cap the junction matching sets on any network.",
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
-        " filling) and the same with stage 2's hole filling (`max_hole_area`) and medial"
+        " filling) and the same with stage 2's hole filling (`max_hole_area`), medial"
         " clearance's width-adaptive buffers (`spur_width_percent`, `clearance_width_percent`,"
-        " `junction_width_percent`; `docs/clearance.md`), on the report seeds.\n\n"
+        " `junction_width_percent`) and junction merging (`junction_merge_percent`;"
+        " `docs/clearance.md`), on the report seeds.\n\n"
         + settings_table(
             report, kinds, chosen, weight, [DEFAULT, *(f"{DEFAULT}, {o}" for o in OPTIONS)]
         ),
         "## The network alone\n\nThe same under every setting.\n\n" + network_table(report, kinds),
         "## The filter on the true masks\n\nThe visible true mask in place of the network's, on"
-        " the report seeds: the junction matching's own cap (a fork's skeleton junction lies"
-        " where the branches' medial axes meet, often more than"
-        f" {JUNCTION_RADIUS:g} px from the fork point; a crossing's skeleton has two).\n\n"
-        + settings_table(caps, kinds, "", weight, CAPPED),
+        " the report seeds: the junction matching's own cap (a shallow fork's skeleton junction"
+        " lies where the branches' medial axes meet, often more than"
+        f" {JUNCTION_RADIUS:g} px from the fork point; a crossing's skeleton has two junctions"
+        " unless they are merged).\n\n" + settings_table(caps, kinds, "", weight, CAPPED),
         "## Figures\n\nThe first report seed of every scene type: the RGB frame; the network's"
         " mask against the truth; the refined mask (light grey; the rest of the network's mask"
         " dark grey) of the paper's columns and of the chosen setting, with the true centre"
@@ -1135,6 +1184,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--figures", type=Path, default=Path("docs"), help="report and figures folder"
     )
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("bench-results/e2e-masks"),
+        help="folder of the network's masks, reused by later runs (default "
+        "bench-results/e2e-masks)",
+    )
+    parser.add_argument(
+        "--no-cache", action="store_true", help="run the network on every frame, store nothing"
+    )
     return parser
 
 
@@ -1153,12 +1212,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.perf_counter()
     info = read_model_info(options.model)
     pipeline = Pipeline(options.model, provider=options.provider, threads=options.threads)
+    cache = cache_folder(None if options.no_cache else options.cache, info, options.provider)
     tune_seeds = range(TUNE_OFFSET, TUNE_OFFSET + options.tune_seeds)
-    tune, _, _ = evaluate(pipeline, options.kinds, tune_seeds, options, "tune")
+    tune, _, _ = evaluate(pipeline, options.kinds, tune_seeds, options, "tune", cache)
     chosen = choose(tune, options.kinds, options.leakage_weight)
     log(f"chosen on the tune seeds: {chosen}")
     report, caps, examples = evaluate(
-        pipeline, options.kinds, range(options.seeds), options, "report", keep=(PAPER, chosen)
+        pipeline,
+        options.kinds,
+        range(options.seeds),
+        options,
+        "report",
+        cache,
+        keep=(PAPER, chosen),
     )
     seconds = time.perf_counter() - started
     markdown = write_report(tune, report, caps, chosen, options, info, command, seconds)

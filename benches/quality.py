@@ -25,7 +25,8 @@ summed over the masks):
 * empty: masks whose refined skeleton is empty;
 * junctions as Table 3 reports them: GT / Detected / False / Missed, where a detection is an
   8-connected cluster of the junctions the filter boxes (``J``, or ``J_p`` for "pruned") and
-  it matches the nearest unmatched true junction within ``--match-radius`` px of its centroid;
+  it matches the nearest unmatched true junction within ``--match-radius`` px of its centroid
+  (true junctions that close to each other count as one);
 * the hazard pixels each rule keeps, by cause (covered by two branches; another branch within
   ``D``; in a junction box only), pooled.
 
@@ -367,16 +368,48 @@ def ground_truth(
     return Truth(ys, xs, twice | near_other | in_box, cause)
 
 
+def distinct_junctions(points: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
+    """``points`` (``(n, 2)``) with every group of them linked by steps of at most ``radius``
+    px (single linkage) replaced by its mean, in the order of the groups' first points.
+
+    Two true junctions that close together (two children forking from one spot of a trunk,
+    a branch crossing another where it forks, two wiggly branches crossing twice) are one
+    tangle in the image: a detection within ``radius`` of one is within about ``radius`` of the
+    other, and the matching cannot tell which it found.
+    """
+    parent = list(range(len(points)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(len(points)):
+        for j in range(i + 1, len(points)):
+            if math.dist(points[i], points[j]) <= radius:
+                parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(points)):
+        groups.setdefault(root(i), []).append(i)
+    return np.array([points[g].mean(axis=0) for g in groups.values()], np.float64).reshape(-1, 2)
+
+
 def junction_detection(
     detected: NDArray[np.bool_], truth: NDArray[np.float64], radius: float
 ) -> dict[str, int]:
-    """GT / Detected / False / Missed: clusters matched greedily to the nearest true junction."""
-    inside = truth[
-        (truth[:, 0] >= 0)
-        & (truth[:, 0] < SHAPE[1])
-        & (truth[:, 1] >= 0)
-        & (truth[:, 1] < SHAPE[0])
-    ]
+    """GT / Detected / False / Missed: clusters matched greedily to the nearest true junction.
+
+    The true junctions inside the image count as :func:`distinct_junctions` at ``radius``."""
+    inside = distinct_junctions(
+        truth[
+            (truth[:, 0] >= 0)
+            & (truth[:, 0] < SHAPE[1])
+            & (truth[:, 1] >= 0)
+            & (truth[:, 1] < SHAPE[0])
+        ],
+        radius,
+    )
     count, _, _, centroids = cv2.connectedComponentsWithStats(detected.astype(np.uint8), 8)
     centroids = centroids[1:count]
     pairs = sorted(
@@ -459,21 +492,27 @@ def score(result: bf.FilterResult, truth: Truth) -> tuple[Tally, NDArray[np.uint
     return tally, classes
 
 
-def boxed_junctions(result: bf.FilterResult, params: dict[str, Any]) -> NDArray[np.bool_]:
-    """The junctions stage 6 boxes: ``J``, or ``J_p`` of the pruned skeleton (the result needs
-    the layers ``mask_clean``, ``skeleton`` and ``junctions``)."""
-    if params.get("junction_source") != "pruned":
-        return result.junctions
+def boxed_junctions(result: bf.FilterResult) -> NDArray[np.bool_]:
+    """The junctions stage 6 boxes: ``J``, or ``J_p`` of the pruned skeleton, with the bridges
+    of junction merging (the result needs the layers ``mask_clean``, ``skeleton`` and
+    ``junctions``)."""
     p = result.params
-    _, _, pruned_junctions, _ = reference.spur_pruning(
+    if p.overlap_rule != "clearance" or (
+        p.junction_source != "pruned" and not p.junction_merge_percent
+    ):
+        return result.junctions
+    skeleton, junctions = result.skeleton.astype(np.uint8), result.junctions.astype(np.uint8)
+    k, pruned, pruned_junctions, _ = reference.spur_pruning(
         result.mask_clean.astype(np.uint8),
-        result.skeleton.astype(np.uint8),
-        result.junctions.astype(np.uint8),
+        skeleton,
+        junctions,
         junction_threshold=p.junction_threshold,
         spur_length=p.clearance_spur_length,
         spur_width=p.spur_width_percent,
     )
-    return pruned_junctions.astype(bool)
+    if p.junction_source == "pruned":
+        skeleton, junctions = pruned, pruned_junctions
+    return reference.merge_junctions(skeleton, junctions, k, p.junction_merge_percent) > 0
 
 
 @dataclass
@@ -526,7 +565,7 @@ def run(options: argparse.Namespace) -> tuple[dict[tuple[str, str, str, str], Ta
                 classes = {}
                 for name, result in results.items():
                     detection = junction_detection(
-                        boxed_junctions(result, rules[name]), junctions, options.match_radius
+                        boxed_junctions(result), junctions, options.match_radius
                     )
                     for g, t in truth.items():
                         tally, classes[(g, name)] = score(result, t)

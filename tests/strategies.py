@@ -132,7 +132,14 @@ def thick_and_thin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarra
     for _ in range(draw(st.integers(0, 3)) if ys.size else 0):  # holes, as networks leave
         at = draw(st.integers(0, ys.size - 1))
         cv2.circle(canvas, (int(xs[at]), int(ys[at])), draw(st.integers(1, 4)), 0, -1)
+    return roughened(draw, canvas)
+
+
+def roughened(draw: st.DrawFn, canvas: np.ndarray) -> np.ndarray:
+    """``canvas``, three times in four with its boundary made ragged the way a network's is:
+    smoothed noise added to a blurred copy and thresholded again near the edge."""
     if draw(st.integers(0, 3)):
+        h, w = canvas.shape
         rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
         noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 1.5)
         noise /= max(float(noise.std()), 1e-6)
@@ -143,6 +150,28 @@ def thick_and_thin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarra
         band = cv2.dilate(canvas, disc) & (1 - cv2.erode(canvas, disc))
         canvas = np.where(band > 0, rough, canvas).astype(np.uint8)
     return canvas
+
+
+@st.composite
+def crossing_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
+    """A uint8 0/1 mask of 2 to 4 straight limbs (5 to 30 px) through points near the centre,
+    at any angles: crossings, whose skeletons have two forks a short bridge apart, and forks
+    where a limb ends on another; often ragged."""
+    h, w = draw(st.integers(48, max_side)), draw(st.integers(48, max_side))
+    canvas = np.zeros((h, w), np.uint8)
+    for _ in range(draw(st.integers(2, 4))):
+        cx = w // 2 + draw(st.integers(-w // 8, w // 8))
+        cy = h // 2 + draw(st.integers(-h // 8, h // 8))
+        angle = draw(st.floats(0, np.pi))
+        reach = max(h, w)
+        back = reach if draw(st.integers(0, 2)) else 0  # a limb that ends here: a fork
+        dx, dy = np.cos(angle), np.sin(angle)
+        ends = [
+            (round(cx - back * dx), round(cy - back * dy)),
+            (round(cx + reach * dx), round(cy + reach * dy)),
+        ]
+        cv2.line(canvas, ends[0], ends[1], 1, draw(st.integers(5, 30)))
+    return roughened(draw, canvas)
 
 
 def hole_areas() -> st.SearchStrategy[int]:
@@ -160,4 +189,17 @@ def width_params(draw: st.DrawFn) -> dict[str, int | str]:
         params[name] = draw(
             st.one_of(st.just(0), st.integers(1, 60), st.integers(0, 300), st.just(1000))
         )
+    return params
+
+
+def merge_percents() -> st.SearchStrategy[int]:
+    """``junction_merge_percent``: often 0, mostly a branch width or so, sometimes unbounded."""
+    return st.one_of(st.just(0), st.integers(1, 300), st.integers(50, 200), st.just(1000))
+
+
+@st.composite
+def merge_params(draw: st.DrawFn) -> dict[str, int | str]:
+    """:func:`width_params` with ``junction_merge_percent``."""
+    params: dict[str, int | str] = dict(draw(width_params()))
+    params["junction_merge_percent"] = draw(merge_percents())
     return params

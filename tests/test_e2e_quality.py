@@ -58,7 +58,7 @@ def counts_for(eq: Any, truth: Any, network: np.ndarray, name: str) -> Any:
     params = eq.SETTINGS[name]
     layers = ["mask_clean", "skeleton", "junctions", "mask_filtered"]
     result = bf.filter_mask(network, layers=layers, **params)
-    detected = eq.quality.boxed_junctions(result, params)
+    detected = eq.quality.boxed_junctions(result)
     return eq.filter_counts(
         truth, eq.network_counts(truth, network), result.mask_filtered, detected
     )
@@ -139,6 +139,19 @@ def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
     m = counts.metrics()
     assert m["junction_precision"] == pytest.approx(1 / 3)
     assert m["junction_recall"] == pytest.approx(1 / 2)
+
+
+def test_true_junctions_within_15_px_of_each_other_are_one(eq: Any) -> None:
+    # A chain of three, each 10 px from the next (one tangle, at their mean), and a lone one
+    # 16 px from the chain's end.
+    junctions = np.array([[100.0, 100.0], [110.0, 100.0], [120.0, 100.0], [136.0, 100.0]])
+    distinct = eq.quality.distinct_junctions(junctions, eq.JUNCTION_RADIUS)
+    assert distinct.tolist() == [[110.0, 100.0], [136.0, 100.0]]
+    assert eq.quality.distinct_junctions(np.zeros((0, 2)), 15.0).shape == (0, 2)
+    detected = np.zeros(eq.SHAPE, bool)
+    detected[100, 100] = True  # 10 px from the tangle's mean
+    counts = eq.quality.junction_detection(detected, junctions, eq.JUNCTION_RADIUS)
+    assert counts == {"gt": 2, "detected": 1, "false": 0, "missed": 1}
 
 
 def test_the_two_versions_differ_only_around_the_leaves(eq: Any) -> None:

@@ -47,7 +47,8 @@ def filter_mask(
         ``junction_threshold``,
         ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``,
         ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``,
-        ``clearance_width_percent``, ``junction_width_percent``, ``spur_width_percent``).
+        ``clearance_width_percent``, ``junction_width_percent``, ``spur_width_percent``,
+        ``junction_merge_percent``).
 
     Returns
     -------
@@ -143,6 +144,7 @@ class Filter:
             clearance_width_percent=p.clearance_width_percent,
             junction_width_percent=p.junction_width_percent,
             spur_width_percent=p.spur_width_percent,
+            junction_merge_percent=p.junction_merge_percent,
             layers=self.layers,
             threads=self.threads,
         )

@@ -48,6 +48,7 @@ def filter_mask(
     clearance_width_percent: int = 0,
     junction_width_percent: int = 0,
     spur_width_percent: int = 0,
+    junction_merge_percent: int = 0,
     layers: list[str] | None = None,
     threads: int | None = None,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...

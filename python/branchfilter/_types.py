@@ -27,6 +27,7 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
     "clearance_width_percent": (0, 1000),
     "junction_width_percent": (0, 1000),
     "spur_width_percent": (0, 1000),
+    "junction_merge_percent": (0, 1000),
 }
 
 #: Accepted values of every string parameter, the default first.
@@ -52,6 +53,7 @@ PRESETS: dict[str, dict[str, int | str]] = {
         "clearance_width_percent": 0,
         "junction_width_percent": 0,
         "spur_width_percent": 0,
+        "junction_merge_percent": 0,
     },
 }
 
@@ -136,6 +138,10 @@ class FilterParams:
     spur_width_percent : int, default 0
         Medial clearance, width-adaptive: terminal pieces up to ``clearance_spur_length`` plus
         this percentage of the branch width at their junction are spurs, 0..1000 (0: fixed).
+    junction_merge_percent : int, default 0
+        Medial clearance: junctions joined by a skeleton piece of at most this percentage of
+        the branch width at its junctions are one junction, the piece boxed with them (a
+        crossing's two forks become one), 0..1000 (0: no merging).
 
     Raises
     ------
@@ -161,6 +167,7 @@ class FilterParams:
     clearance_width_percent: int = 0
     junction_width_percent: int = 0
     spur_width_percent: int = 0
+    junction_merge_percent: int = 0
 
     def __post_init__(self) -> None:
         for name, (low, high) in PARAM_RANGES.items():

@@ -127,6 +127,10 @@ PARAM_HELP = {
         "medial clearance: the spur limit is --clearance-spur-length plus N %% of the branch "
         "width at the spur's junction (0: fixed)"
     ),
+    "junction_merge_percent": (
+        "medial clearance: junctions joined by a skeleton piece of at most N %% of the branch "
+        "width at its junctions are one junction (0: no merging)"
+    ),
 }
 
 

@@ -43,6 +43,7 @@ __all__ = [
     "junction_buffer",
     "junction_map",
     "medial_clearance",
+    "merge_junctions",
     "open_mask",
     "overlap_buffer",
     "prune_spurs",
@@ -169,6 +170,9 @@ def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | s
         b_overlap, b_skeleton = clearance.disks, clearance.buffer
     laps.lap("overlap")
     boxed = clearance.junctions if clearance and p.junction_source == "pruned" else junctions
+    if clearance and p.junction_merge_percent:
+        bridged = clearance.pruned if p.junction_source == "pruned" else skeleton
+        boxed = merge_junctions(bridged, boxed, clearance.k, p.junction_merge_percent)
     if clearance and p.junction_width_percent:
         b_junction = width_boxes(boxed, p.junction_box, clearance.k, p.junction_width_percent)
     else:
@@ -273,6 +277,50 @@ def prune_spurs(
         return skeleton, 0
     kept = skeleton.astype(bool) & ~spur[labels]
     return _skimage_skeletonize(kept).astype(np.uint8), int(spur.sum())
+
+
+def merge_junctions(
+    skeleton: Mask, junctions: Mask, k: NDArray[np.int64] | None, percent: int
+) -> Mask:
+    """Junction merging: ``junctions`` with the bridges that join them.
+
+    A bridge is an 8-connected component of ``skeleton and not junctions`` with pixels
+    8-adjacent to two or more components of ``junctions`` (clusters) and at most
+    ``widening(K, percent)`` pixels, ``K`` the largest ``k`` of the junction pixels adjacent to
+    it (no limit for ``K = +inf``). The result joins every cluster to the clusters it is bridged
+    to, so two junctions a branch width apart (the two forks a crossing's skeleton has) become
+    one. ``percent = 0`` returns ``junctions``.
+
+    ``k`` is an ``(H, W)`` map of ``k`` that holds it at least at the junction pixels (None:
+    ``+inf``).
+    """
+    if percent == 0:
+        return junctions
+    _, clusters = cv2.connectedComponents(junctions, connectivity=8)
+    count, pieces, stats, _ = cv2.connectedComponentsWithStats(
+        (skeleton & ~junctions).astype(np.uint8), connectivity=8
+    )
+    padded_c = np.pad(clusters, 1)
+    padded_k = np.pad(np.zeros(skeleton.shape, np.int64) if k is None else k, 1)
+    ys, xs = np.nonzero(pieces)
+    # (piece, cluster) pairs of the piece pixels 8-adjacent to a junction, and K per piece.
+    pairs = []
+    widest = np.full(count, -1, np.int64)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            c = padded_c[ys + 1 + dy, xs + 1 + dx]
+            at = c > 0
+            piece = pieces[ys[at], xs[at]].astype(np.int64)
+            pairs.append(np.stack([piece, c[at]], axis=1))
+            np.maximum.at(widest, piece, padded_k[ys[at] + 1 + dy, xs[at] + 1 + dx])
+    distinct = np.unique(np.concatenate(pairs), axis=0)
+    touched = np.bincount(distinct[:, 0], minlength=count)
+    bridge = np.zeros(count, np.bool_)
+    for label in np.flatnonzero(touched >= 2).tolist():
+        limit = widening(None if k is None else int(widest[label]), percent)
+        bridge[label] = limit is None or stats[label, cv2.CC_STAT_AREA] <= limit
+    bridge[0] = False
+    return (junctions | bridge[pieces]).astype(np.uint8)
 
 
 def widening(k: int | None, percent: int) -> int | None:

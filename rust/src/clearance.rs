@@ -28,7 +28,7 @@
 //! Image and Signal Processing, 2000 (the separable decomposition used in step 3).
 
 use crate::image::{for_each_run, neighbourhood, neighbours, BinaryImage};
-use crate::label::{label8_excluding, Components, Run};
+use crate::label::{label8, label8_excluding, Components, Run};
 use crate::parallel;
 use crate::thinning::{rethin, Method};
 use crate::topology::junctions_after_removal;
@@ -52,6 +52,8 @@ pub(crate) struct Rule {
 pub(crate) struct Clearance {
     /// `J_p`, the junctions of the pruned skeleton; None when nothing was pruned (`J_p = J`).
     pub junctions: Option<BinaryImage>,
+    /// `S_p`, the pruned skeleton; None when nothing was pruned (`S_p = S`).
+    pub skeleton: Option<BinaryImage>,
     /// `B_clear`: skeleton pixels that are never safe (padded indices, in raster order).
     pub buffer: Vec<usize>,
     /// Pixel count of the conflicted segment pixels.
@@ -152,6 +154,7 @@ pub(crate) fn medial_clearance(
     let disks = inscribed_disks(mask, &centres);
     let clearance = Clearance {
         junctions: pruned_junctions,
+        skeleton: pruned.map(|pruned| pruned.skeleton),
         buffer,
         conflicts: conflict_count,
         pruned_spurs,
@@ -519,6 +522,65 @@ pub(crate) fn width_boxes(
             for r in y0..=y1 {
                 out.row_mut(r)[x0..=x1].fill(1);
             }
+        }
+    }
+    out
+}
+
+/// Junction merging (`docs/clearance.md`): `junction` with the bridges that join its clusters.
+///
+/// A bridge is a component of `skeleton and not junction` 8-adjacent to pixels of two or more
+/// components of `junction` and of at most `widening(K, percent)` pixels, `K` the largest `k` of
+/// the junction pixels adjacent to it (no limit for `K = +inf`). `percent = 0` merges nothing.
+pub(crate) fn merge_junctions(
+    skeleton: &BinaryImage,
+    junction: &BinaryImage,
+    distances: &ColumnDistances,
+    percent: u32,
+) -> BinaryImage {
+    let mut out = junction.clone();
+    if percent == 0 {
+        return out;
+    }
+    const NONE: u32 = u32::MAX;
+    let clusters = label8(junction);
+    let mut cluster_of = vec![NONE; junction.data.len()];
+    for (run, &label) in clusters.runs.iter().zip(&clusters.labels) {
+        let row = junction.index(run.row as usize, 0);
+        cluster_of[row + run.start as usize..row + run.end as usize].fill(label);
+    }
+    let pieces = label8_excluding(skeleton, junction);
+    let stride = skeleton.stride;
+    // Per piece: the first cluster it touches, whether it touches another, and K (None: +inf).
+    let mut first = vec![NONE; pieces.count()];
+    let mut joins = vec![false; pieces.count()];
+    let mut widest = vec![Some(0u64); pieces.count()];
+    for (run, &label) in pieces.runs.iter().zip(&pieces.labels) {
+        let label = label as usize;
+        for x in run.start..run.end {
+            let p = skeleton.index(run.row as usize, x as usize);
+            for q in neighbours(p, stride) {
+                let cluster = cluster_of[q];
+                if cluster == NONE {
+                    continue;
+                }
+                if first[label] == NONE {
+                    first[label] = cluster;
+                }
+                joins[label] |= first[label] != cluster;
+                let k = distances.squared(q / stride - 1, q % stride - 1);
+                widest[label] = widest[label].zip(k).map(|(a, b)| a.max(b));
+            }
+        }
+    }
+    let bridge = |label: usize| {
+        joins[label]
+            && widening(widest[label], percent).is_none_or(|limit| pieces.sizes[label] <= limit)
+    };
+    for (run, &label) in pieces.runs.iter().zip(&pieces.labels) {
+        if bridge(label as usize) {
+            let row = out.index(run.row as usize, 0);
+            out.data[row + run.start as usize..row + run.end as usize].fill(1);
         }
     }
     out
@@ -1143,6 +1205,41 @@ mod tests {
         let full = parse(&"#############\n".repeat(5));
         assert_eq!(prune_in(&full, &skeleton, &junction, 0, 1).1, 3);
         assert_eq!(prune_in(&full, &skeleton, &junction, 0, 0).1, 0);
+    }
+
+    #[test]
+    fn junctions_a_short_bridge_apart_merge() {
+        // Two forks joined by a 3-pixel piece (the bridge), the other pieces long.
+        let skeleton = parse(
+            "
+            #...........#
+            .#.........#.
+            ..#.......#..
+            ...#.....#...
+            ....#####....
+            ...#.....#...
+            ..#.......#..
+            .#.........#.
+            #...........#",
+        );
+        let junction = junctions(&skeleton, 13);
+        assert_eq!(label8(&junction).count(), 2);
+        // The background is the last row: the junctions (row 4) have k = 16, width 8.
+        let mask = parse(&("#############\n".repeat(8) + "............."));
+        let distances = ColumnDistances::new(&mask);
+        let merged = |percent| merge_junctions(&skeleton, &junction, &distances, percent);
+        // The bridge is 3 px: 38 % of the width is 3.04 px, 37 % 2.96.
+        let joined = merged(38);
+        assert_eq!(label8(&joined).count(), 1);
+        assert_eq!(joined.count(), junction.count() + 3);
+        assert_eq!(merged(37), junction);
+        assert_eq!(merged(0), junction);
+        // Without background k = +inf: every bridge merges, the end pieces never do.
+        let full = ColumnDistances::new(&parse(&"#############\n".repeat(9)));
+        assert_eq!(
+            merge_junctions(&skeleton, &junction, &full, 1).count(),
+            junction.count() + 3
+        );
     }
 
     #[test]

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::{medial_clearance, width_boxes, Rule};
+use crate::clearance::{medial_clearance, merge_junctions, width_boxes, Rule};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{
@@ -51,6 +51,9 @@ pub struct FilterParams {
     /// Medial clearance: the spur limit grows by this % of the branch width at the spur's
     /// junction, 0..=1000.
     pub spur_width_percent: u32,
+    /// Medial clearance: junctions joined by a skeleton piece of at most this % of the branch
+    /// width at its junctions are merged into one, 0..=1000 (0: none).
+    pub junction_merge_percent: u32,
 }
 
 impl Default for FilterParams {
@@ -83,6 +86,7 @@ impl FilterParams {
             clearance_width_percent: 0,
             junction_width_percent: 0,
             spur_width_percent: 0,
+            junction_merge_percent: 0,
         }
     }
 }
@@ -128,7 +132,7 @@ impl FilterParams {
     /// Checks every value against the range the specification allows.
     pub fn validate(&self) -> Result<()> {
         const MAX: u32 = i32::MAX as u32;
-        let checks: [(&'static str, u32, u32, u32, &'static str); 12] = [
+        let checks: [(&'static str, u32, u32, u32, &'static str); 13] = [
             (
                 "min_area",
                 self.min_area,
@@ -209,6 +213,13 @@ impl FilterParams {
             (
                 "spur_width_percent",
                 self.spur_width_percent,
+                0,
+                1000,
+                "an integer in 0..=1000",
+            ),
+            (
+                "junction_merge_percent",
+                self.junction_merge_percent,
                 0,
                 1000,
                 "an integer in 0..=1000",
@@ -437,6 +448,22 @@ pub fn filter_mask_layers(
         (Some(c), JunctionSource::Pruned) => c.junctions.as_ref().unwrap_or(&junction),
         _ => &junction,
     };
+    let merged = match &clearance {
+        Some(c) if params.junction_merge_percent > 0 => {
+            let bridged = match (params.junction_source, &c.skeleton) {
+                (JunctionSource::Pruned, Some(pruned)) => pruned,
+                _ => &skeleton,
+            };
+            Some(merge_junctions(
+                bridged,
+                boxed,
+                &c.distances,
+                params.junction_merge_percent,
+            ))
+        }
+        _ => None,
+    };
+    let boxed = merged.as_ref().unwrap_or(boxed);
     let junction_buffer = match &clearance {
         Some(c) if params.junction_width_percent > 0 => width_boxes(
             boxed,
@@ -557,6 +584,7 @@ mod tests {
         clearance_width_percent: 0,
         junction_width_percent: 0,
         spur_width_percent: 0,
+        junction_merge_percent: 0,
     };
 
     #[test]
@@ -711,6 +739,10 @@ mod tests {
             },
             FilterParams {
                 spur_width_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_merge_percent: 1001,
                 ..Default::default()
             },
             FilterParams {

@@ -146,7 +146,7 @@ fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArra
     mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
     min_spur_area, *, overlap_rule = "clearance", clearance = 30, clearance_spur_length = 20,
     junction_source = "pruned", max_hole_area = 0, clearance_width_percent = 0, junction_width_percent = 0,
-    spur_width_percent = 0, layers = None, threads = None
+    spur_width_percent = 0, junction_merge_percent = 0, layers = None, threads = None
 ))]
 #[allow(clippy::too_many_arguments)]
 fn filter_mask<'py>(
@@ -166,6 +166,7 @@ fn filter_mask<'py>(
     clearance_width_percent: u32,
     junction_width_percent: u32,
     spur_width_percent: u32,
+    junction_merge_percent: u32,
     layers: Option<Vec<String>>,
     threads: Option<usize>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
@@ -194,6 +195,7 @@ fn filter_mask<'py>(
         clearance_width_percent,
         junction_width_percent,
         spur_width_percent,
+        junction_merge_percent,
     };
     let wanted = match layers {
         None => Layers::ALL,
