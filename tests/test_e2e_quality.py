@@ -171,20 +171,35 @@ def test_the_two_versions_differ_only_around_the_leaves(eq: Any) -> None:
     assert np.array_equal(again["leaves"][0], leafy), "a scene renders the same every time"
 
 
-def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any) -> None:
-    done = subprocess.run(
+def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
         [
             sys.executable,
             str(BENCHES / "e2e_quality.py"),
             *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
-            *("--out", str(tmp_path), "--figures", str(tmp_path)),
+            *("--out", str(out), "--figures", str(out), "--cache", str(cache)),
         ],
         capture_output=True,
         text=True,
         timeout=600,
     )
+
+
+def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any) -> None:
+    done = small_run(tmp_path, tmp_path / "cache")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "report: 2/2 frames" in done.stderr
+    # One mask per frame, in the folder of the shipped model and the provider; a second run
+    # reads them and counts the same.
+    info = read_model_info(default_model_path())
+    stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu").glob("*.npy"))
+    assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
+    again = small_run(tmp_path / "again", tmp_path / "cache")
+    assert again.returncode == 0, again.stderr[-2000:]
+    first, second = (
+        json.loads((d / "e2e_quality.json").read_text()) for d in (tmp_path, tmp_path / "again")
+    )
+    assert first["tallies"] == second["tallies"]
     report = (tmp_path / "e2e-quality.md").read_text()
     assert read_model_info(default_model_path()).sha256 in report
     assert "## Pooled over every scene type" in report and "### crossings" in report
