@@ -165,6 +165,8 @@ CAPPED = (
     f"{DEFAULT}, merge 100 % w",
     f"{DEFAULT}, merge 50 % w, spur +50 % w, holes 200",
 )
+#: The junction-merging settings the report's junction section sets beside the default.
+MERGED = (f"{DEFAULT}, merge 50 % w", f"{DEFAULT}, merge 100 % w")
 #: Disc of radius ``KEEP_RADIUS`` (Euclidean), for "a mask pixel within 2 px".
 DISC = (
     np.hypot(*np.mgrid[-KEEP_RADIUS : KEEP_RADIUS + 1, -KEEP_RADIUS : KEEP_RADIUS + 1])
@@ -953,6 +955,49 @@ def network_table(tallies: Tallies, kinds: Sequence[str]) -> str:
     return markdown_table(headers, rows)
 
 
+def junction_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
+    """Where the default's junction errors are, and junction merging against it, on the
+    network's and the true masks (report seeds)."""
+
+    def counts(name: str, group: Sequence[str] = kinds) -> dict[str, int]:
+        return pooled(report, name, group).junctions
+
+    default = counts(DEFAULT)
+    empty = [k for k in kinds if counts(DEFAULT, [k])["gt"] == 0]
+    false_empty = sum(counts(DEFAULT, [k])["false"] for k in empty)
+    worst = max(kinds, key=lambda k: counts(DEFAULT, [k])["missed"])
+    rows = []
+    for name in (DEFAULT, *MERGED):
+        by = [pooled(t, name, kinds).metrics() for t in (report, caps)]
+        rows.append(
+            [name]
+            + [fmt(m[f"junction_{w}"]) for m in by for w in ("precision", "recall")]
+            + [junction_cell(pooled(report, name, kinds))]
+        )
+    headers = [
+        "setting",
+        "network: precision",
+        "recall",
+        "true masks: precision",
+        "recall",
+        "network: GT/Det/False/Missed",
+    ]
+    return (
+        "## Junctions\n\n"
+        f"Of the default's {default['false']} false junctions on the network's masks,"
+        f" {false_empty} are in the scene types without a true junction"
+        f" ({', '.join(empty) or 'none'}): there the network joins neighbouring branches and"
+        " leaves ragged edges and holes, whose skeletons fork. Of its"
+        f" {default['missed']} missed junctions, {counts(DEFAULT, [worst])['missed']} are in"
+        f" {worst}, where true junctions crowd within a branch width of each other and a"
+        " shallow fork's skeleton junction lies at the crotch, often beyond"
+        f" {JUNCTION_RADIUS:g} px of the fork point. Junction merging"
+        " (`junction_merge_percent`, `docs/clearance.md`) makes a crossing's two skeleton"
+        " forks one junction: precision rises, and recall falls where it joins true junctions"
+        " that are distinct.\n\n" + markdown_table(headers, rows)
+    )
+
+
 def write_report(
     tune: Tallies,
     report: Tallies,
@@ -1040,6 +1085,7 @@ def write_report(
         f" junction precision {fmt(cap['junction_precision'])} and recall"
         f" {fmt(cap['junction_recall'])}: the cap the junction matching sets on any network.",
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
+        junction_section(report, caps, kinds),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
         " filling) and the same with stage 2's hole filling (`max_hole_area`), medial"
         " clearance's width-adaptive buffers (`spur_width_percent`, `clearance_width_percent`,"
