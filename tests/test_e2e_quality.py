@@ -58,7 +58,7 @@ def counts_for(eq: Any, truth: Any, network: np.ndarray, name: str) -> Any:
     params = eq.SETTINGS[name]
     layers = ["mask_clean", "skeleton", "junctions", "mask_filtered"]
     result = bf.filter_mask(network, layers=layers, **params)
-    detected = eq.quality.boxed_junctions(result, params)
+    detected = eq.quality.boxed_junctions(result)
     return eq.filter_counts(
         truth, eq.network_counts(truth, network), result.mask_filtered, detected
     )
@@ -141,6 +141,19 @@ def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
     assert m["junction_recall"] == pytest.approx(1 / 2)
 
 
+def test_true_junctions_within_15_px_of_each_other_are_one(eq: Any) -> None:
+    # A chain of three, each 10 px from the next (one tangle, at their mean), and a lone one
+    # 16 px from the chain's end.
+    junctions = np.array([[100.0, 100.0], [110.0, 100.0], [120.0, 100.0], [136.0, 100.0]])
+    distinct = eq.quality.distinct_junctions(junctions, eq.JUNCTION_RADIUS)
+    assert distinct.tolist() == [[110.0, 100.0], [136.0, 100.0]]
+    assert eq.quality.distinct_junctions(np.zeros((0, 2)), 15.0).shape == (0, 2)
+    detected = np.zeros(eq.SHAPE, bool)
+    detected[100, 100] = True  # 10 px from the tangle's mean
+    counts = eq.quality.junction_detection(detected, junctions, eq.JUNCTION_RADIUS)
+    assert counts == {"gt": 2, "detected": 1, "false": 0, "missed": 1}
+
+
 def test_the_two_versions_differ_only_around_the_leaves(eq: Any) -> None:
     kind = "crossings"
     scene = eq.quality.SCENE_TYPES[kind](np.random.default_rng(eq.quality.hash_seed(kind, 0)), 0)
@@ -158,20 +171,35 @@ def test_the_two_versions_differ_only_around_the_leaves(eq: Any) -> None:
     assert np.array_equal(again["leaves"][0], leafy), "a scene renders the same every time"
 
 
-def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any) -> None:
-    done = subprocess.run(
+def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
         [
             sys.executable,
             str(BENCHES / "e2e_quality.py"),
             *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
-            *("--out", str(tmp_path), "--figures", str(tmp_path)),
+            *("--out", str(out), "--figures", str(out), "--cache", str(cache)),
         ],
         capture_output=True,
         text=True,
         timeout=600,
     )
+
+
+def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any) -> None:
+    done = small_run(tmp_path, tmp_path / "cache")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "report: 2/2 frames" in done.stderr
+    # One mask per frame, in the folder of the shipped model and the provider; a second run
+    # reads them and counts the same.
+    info = read_model_info(default_model_path())
+    stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu").glob("*.npy"))
+    assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
+    again = small_run(tmp_path / "again", tmp_path / "cache")
+    assert again.returncode == 0, again.stderr[-2000:]
+    first, second = (
+        json.loads((d / "e2e_quality.json").read_text()) for d in (tmp_path, tmp_path / "again")
+    )
+    assert first["tallies"] == second["tallies"]
     report = (tmp_path / "e2e-quality.md").read_text()
     assert read_model_info(default_model_path()).sha256 in report
     assert "## Pooled over every scene type" in report and "### crossings" in report

@@ -185,7 +185,7 @@ def test_widening_rounds_down_exactly() -> None:
     assert huge is not None and int(huge[0]) == 441 * 2**61
 
 
-@pytest.mark.parametrize("name", (*WIDTHS, "max_hole_area"))
+@pytest.mark.parametrize("name", (*WIDTHS, "max_hole_area", "junction_merge_percent"))
 def test_the_percentages_are_checked_on_both_sides(name: str) -> None:
     too_big = 2**31 if name == "max_hole_area" else 1001
     with pytest.raises(ValueError, match=name):

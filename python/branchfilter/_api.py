@@ -44,11 +44,7 @@ def filter_mask(
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.
     **params : int or str
-        Any of :class:`FilterParams`' fields (``min_area``, ``max_hole_area``,
-        ``junction_threshold``,
-        ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``,
-        ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``,
-        ``clearance_width_percent``, ``junction_width_percent``, ``spur_width_percent``).
+        Any of :class:`FilterParams`' fields, by name.
 
     Returns
     -------

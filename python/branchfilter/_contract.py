@@ -23,6 +23,7 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
     "clearance_width_percent": (0, 1000),
     "junction_width_percent": (0, 1000),
     "spur_width_percent": (0, 1000),
+    "junction_merge_percent": (0, 1000),
 }
 
 #: Accepted values of every string parameter, the default first.
@@ -49,6 +50,7 @@ PRESETS: dict[str, dict[str, int | str]] = {
         "clearance_width_percent": 0,
         "junction_width_percent": 0,
         "spur_width_percent": 0,
+        "junction_merge_percent": 0,
     },
 }
 
@@ -89,6 +91,10 @@ PARAM_HELP: dict[str, str] = {
     "spur_width_percent": (
         "medial clearance: the spur limit is --clearance-spur-length plus N % of the branch width "
         "at the spur's junction (0: fixed)"
+    ),
+    "junction_merge_percent": (
+        "medial clearance: junctions joined by a skeleton piece of at most N % of the branch width "
+        "at its junctions are one junction (0: no merging)"
     ),
 }
 
@@ -183,6 +189,10 @@ junction_width_percent : int, default 0
 spur_width_percent : int, default 0
     Medial clearance, width-adaptive: terminal pieces up to ``clearance_spur_length`` plus this
     percentage of the branch width at their junction are spurs, 0..1000 (0: fixed).
+junction_merge_percent : int, default 0
+    Medial clearance: junctions joined by a skeleton piece of at most this percentage of the
+    branch width at its junctions are one junction, the piece boxed with them (a crossing's two
+    forks become one), 0..1000 (0: no merging).
 """
 
 
@@ -204,3 +214,4 @@ class ParamFields:
     clearance_width_percent: int = 0
     junction_width_percent: int = 0
     spur_width_percent: int = 0
+    junction_merge_percent: int = 0

@@ -212,6 +212,16 @@ pub const PARAMS: &[Param] = &[
         help: "medial clearance: the spur limit is --clearance-spur-length plus N % of the \
                branch width at the spur's junction (0: fixed)",
     },
+    Param {
+        name: "junction_merge_percent",
+        kind: int(0, 1000),
+        default: Value::Int(0),
+        doc: "Medial clearance: junctions joined by a skeleton piece of at most this percentage \
+              of the branch width at its junctions are one junction, the piece boxed with them \
+              (a crossing's two forks become one), 0..1000 (0: no merging).",
+        help: "medial clearance: junctions joined by a skeleton piece of at most N % of the \
+               branch width at its junctions are one junction (0: no merging)",
+    },
 ];
 
 /// Named parameter sets, as the values they change from the defaults: `"default"` is the
@@ -234,6 +244,7 @@ pub const PRESETS: &[(&str, &[(&str, Value<'static>)])] = &[
             ("clearance_width_percent", Value::Int(0)),
             ("junction_width_percent", Value::Int(0)),
             ("spur_width_percent", Value::Int(0)),
+            ("junction_merge_percent", Value::Int(0)),
         ],
     ),
 ];

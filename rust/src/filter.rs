@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::{medial_clearance, width_boxes, Rule};
+use crate::clearance::{medial_clearance, merge_junctions, width_boxes, Rule};
 use crate::contract::{self, Value};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
@@ -62,6 +62,7 @@ filter_params! {
         clearance_width_percent: u32,
         junction_width_percent: u32,
         spur_width_percent: u32,
+        junction_merge_percent: u32,
     }
 }
 
@@ -485,6 +486,22 @@ pub fn filter_mask_layers(
         (Some(c), JunctionSource::Pruned) => c.junctions.as_ref().unwrap_or(&junction),
         _ => &junction,
     };
+    let merged = match &clearance {
+        Some(c) if params.junction_merge_percent > 0 => {
+            let bridged = match (params.junction_source, &c.skeleton) {
+                (JunctionSource::Pruned, Some(pruned)) => pruned,
+                _ => &skeleton,
+            };
+            Some(merge_junctions(
+                bridged,
+                boxed,
+                &c.distances,
+                params.junction_merge_percent,
+            ))
+        }
+        _ => None,
+    };
+    let boxed = merged.as_ref().unwrap_or(boxed);
     let junction_buffer = match &clearance {
         Some(c) if params.junction_width_percent > 0 => width_boxes(
             boxed,
@@ -605,6 +622,7 @@ mod tests {
         clearance_width_percent: 0,
         junction_width_percent: 0,
         spur_width_percent: 0,
+        junction_merge_percent: 0,
     };
 
     #[test]
@@ -869,6 +887,10 @@ mod tests {
             },
             FilterParams {
                 spur_width_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                junction_merge_percent: 1001,
                 ..Default::default()
             },
             FilterParams {
