@@ -67,6 +67,21 @@ def test_the_references_statement_agrees_with_the_contract() -> None:
     assert (paper.overlap_rule, paper.junction_source) == ("columns", "skeleton")
 
 
+@pytest.mark.parametrize("rule", ["clearance", "columns"])
+@pytest.mark.parametrize("source", ["auto", "pruned", "skeleton"])
+def test_the_reference_resolves_junction_source_as_the_core_does(rule: str, source: str) -> None:
+    # The reference resolves "auto" itself; the core refuses the pruned skeleton under columns.
+    if (rule, source) == ("columns", "pruned"):
+        for make in (reference.filter_params, branchfilter.FilterParams):
+            with pytest.raises(branchfilter.BranchfilterValueError, match="junction_source"):
+                make(overlap_rule=rule, junction_source=source)
+        return
+    mine = reference.filter_params(overlap_rule=rule, junction_source=source)
+    core = _core.resolve_params(overlap_rule=rule, junction_source=source)
+    assert mine.junction_source == core["junction_source"] != "auto"
+    assert mine.as_dict() == core == branchfilter.FilterParams(**core).as_dict()
+
+
 def test_the_core_reads_its_defaults_and_presets_from_the_contract() -> None:
     mask = np.zeros((40, 40), np.uint8)
     mask[5:35, 18:23] = 1

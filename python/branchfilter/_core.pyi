@@ -19,6 +19,7 @@ __all__ = [
     "branch_scene",
     "default_threads",
     "filter_mask",
+    "resolve_params",
     "skeletonize",
     "text_scene",
     "thin",
@@ -60,6 +61,7 @@ def filter_mask(
     threads: int | None = None,
     **params: int | str,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...
+def resolve_params(**params: int | str) -> dict[str, int | str]: ...
 def default_threads() -> int: ...
 def branch_scene(
     rows: int, cols: int, branches: int, foreground: float, seed: int = 0

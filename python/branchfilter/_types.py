@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _core
 from ._contract import (
     LAYER_NAMES,
     PARAM_CHOICES,
@@ -57,14 +58,9 @@ class FilterParams(ParamFields):
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
         for name, choices in PARAM_CHOICES.items():
             object.__setattr__(self, name, check_choice(name, getattr(self, name), choices))
-        if self.junction_source == "auto":
-            source = "pruned" if self.overlap_rule == "clearance" else "skeleton"
-            object.__setattr__(self, "junction_source", source)
-        if self.overlap_rule == "columns" and self.junction_source != "skeleton":
-            raise BranchfilterValueError(
-                f"junction_source={self.junction_source!r} needs overlap_rule='clearance' "
-                "(the pruned skeleton exists only there); got overlap_rule='columns'"
-            )
+        # The core checks the rules between parameters and resolves junction_source="auto".
+        resolved = _core.resolve_params(**self.as_dict())
+        object.__setattr__(self, "junction_source", resolved["junction_source"])
 
     @classmethod
     def from_preset(cls, preset: str | None = None, **params: int | str) -> FilterParams:

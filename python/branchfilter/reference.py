@@ -186,11 +186,16 @@ PRESETS: dict[str, dict[str, int | str]] = {
 def filter_params(preset: str | None = None, **params: int | str) -> FilterParams:
     """The parameters of ``preset`` from :data:`PRESETS` and :data:`DEFAULTS`, then ``params``.
 
-    Every value is given to :class:`~branchfilter.FilterParams` explicitly, which checks them
-    (and resolves ``junction_source="auto"``), so none of the core's defaults is used.
+    ``junction_source="auto"`` is resolved here, and every value is given to
+    :class:`~branchfilter.FilterParams` explicitly, which checks them, so none of the core's
+    defaults or resolutions is used.
     """
     name = "default" if preset is None else check_choice("preset", preset, tuple(PRESETS))
-    return FilterParams.from_preset(None, **{**DEFAULTS, **PRESETS[name], **params})
+    values = {**DEFAULTS, **PRESETS[name], **params}
+    if values["junction_source"] == "auto":
+        columns = values["overlap_rule"] == "columns"
+        values["junction_source"] = "skeleton" if columns else "pruned"
+    return FilterParams.from_preset(None, **values)
 
 
 def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | str) -> FilterResult:

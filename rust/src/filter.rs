@@ -237,7 +237,10 @@ impl FilterParams {
             return Err(Error::InvalidParameter {
                 name: "junction_source",
                 value: format!("{:?}", self.junction_source.name()),
-                allowed: "\"skeleton\" when overlap_rule is \"columns\"".to_string(),
+                allowed:
+                    "\"skeleton\" when overlap_rule is \"columns\" (the pruned skeleton exists \
+                          only under overlap_rule \"clearance\")"
+                        .to_string(),
             });
         }
         Ok(())

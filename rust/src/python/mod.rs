@@ -205,6 +205,21 @@ fn filter_mask<'py>(
     Ok((layers, stats, timings))
 }
 
+/// The parameters given by keyword over the defaults, checked and with `junction_source`
+/// `"auto"` resolved, as a dict of every parameter.
+#[pyfunction]
+#[pyo3(signature = (**params))]
+fn resolve_params<'py>(
+    py: Python<'py>,
+    params: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let resolved = PyDict::new(py);
+    for (name, value) in filter_params(params)?.values() {
+        resolved.set_item(name, value_object(py, value)?)?;
+    }
+    Ok(resolved)
+}
+
 /// The contract's parameters as `(name, kind, default, bounds, doc, help)`: `kind` is `"int"`
 /// (`bounds` is `(low, high)`) or `"choice"` (`bounds` holds the names, the default first).
 fn params_table(py: Python<'_>) -> PyResult<Bound<'_, PyTuple>> {
@@ -298,6 +313,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(skeletonize, m)?)?;
     m.add_function(wrap_pyfunction!(thin, m)?)?;
     m.add_function(wrap_pyfunction!(filter_mask, m)?)?;
+    m.add_function(wrap_pyfunction!(resolve_params, m)?)?;
     m.add_function(wrap_pyfunction!(default_threads, m)?)?;
     m.add_function(wrap_pyfunction!(branch_scene, m)?)?;
     m.add_function(wrap_pyfunction!(vessel_scene, m)?)?;
