@@ -1,13 +1,13 @@
 //! Criterion benchmarks of the branch graph (`branchfilter::graph`) at 1 thread on the skeletons
-//! of the paper's Table 5 masks (720 x 1280, 10 to 80 % foreground): the graph alone, with the
-//! widths of the cleaned mask and the stable fraction of the refined skeleton (what
-//! `FilterResult.branches()` computes), and the filter that makes those layers, for scale.
-//! Throughput is in image pixels.
+//! of the paper's Table 5 masks (720 x 1280, 10 to 80 % foreground): the graph alone; with the
+//! widths of the cleaned mask and the stable fraction of the refined skeleton; the same with the
+//! widths from the filter's squared distances (what `FilterResult.branches()` computes); and
+//! the filter that makes those layers, for scale. Throughput is in image pixels.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use ndarray::Array2;
 
-use branchfilter::graph::branch_graph;
+use branchfilter::graph::{branch_graph, WidthSource};
 use branchfilter::synth::{branch_scene, TABLE5};
 use branchfilter::{filter_mask, parallel, FilterParams};
 
@@ -32,16 +32,23 @@ fn table5(c: &mut Criterion) {
         group.bench_function(BenchmarkId::new("branch_graph", &label), |b| {
             b.iter(|| parallel::run(1, || branch_graph(skeleton.view(), None, None)))
         });
-        group.bench_function(
-            BenchmarkId::new("branch_graph_widths_stable", &label),
-            |b| {
+        let squared = out.skeleton_squared.as_deref().expect("medial clearance");
+        let sources = [
+            (
+                "branch_graph_widths_stable",
+                WidthSource::Mask(clean.view()),
+            ),
+            ("branch_graph_squared_stable", WidthSource::Squared(squared)),
+        ];
+        for (name, source) in sources {
+            group.bench_function(BenchmarkId::new(name, &label), |b| {
                 b.iter(|| {
                     parallel::run(1, || {
-                        branch_graph(skeleton.view(), Some(clean.view()), Some(refined.view()))
+                        branch_graph(skeleton.view(), Some(source), Some(refined.view()))
                     })
                 })
-            },
-        );
+            });
+        }
         group.bench_function(BenchmarkId::new("filter_mask", &label), |b| {
             b.iter(|| parallel::run(1, || filter_mask(mask.view(), &params)))
         });

@@ -17,9 +17,9 @@ from scipy import ndimage as ndi
 import branchfilter as bf
 from branchfilter import synthetic
 from branchfilter.errors import BranchfilterTypeError, BranchfilterValueError
-from branchfilter.graph import COLUMNS, STABLE_COLUMNS, WIDTH_COLUMNS
+from branchfilter.graph import COLUMNS, STABLE_COLUMNS, WIDTH_COLUMNS, graph_of_layers
 
-from strategies import branch_masks
+from strategies import branch_masks, thick_and_thin_masks, width_params
 
 #: The columns compared with skan's summary, which has them under the same names.
 SKAN_COLUMNS = (
@@ -313,6 +313,46 @@ def test_filter_results_give_the_graph_of_their_layers() -> None:
         bf.Filter(layers=["mask_filtered"])(mask).branches()
     with pytest.raises(BranchfilterValueError, match="branches"):
         bf.Filter(layers=["branch"])
+
+
+@given(st.one_of(branch_masks(max_side=96), thick_and_thin_masks(max_side=96)), width_params())
+def test_filter_results_reuse_their_distances_for_exact_widths(
+    mask: np.ndarray, params: dict[str, int | str]
+) -> None:
+    # Under medial clearance the result hands its skeleton pixels' squared distances to the
+    # graph (spur pruning and hole filling included); the widths must stay scipy's.
+    result = bf.filter_mask(mask, **params)
+    # None only where k is +inf: a mask without background.
+    assert (result._skeleton_squared is None) == bool(result.layer("mask_clean").all())
+    graph = result.branches()
+    assert_same_tables(
+        graph,
+        bf.branch_graph(
+            result.layer("skeleton"),
+            mask=result.layer("mask_clean"),
+            stable=result.layer("skeleton_refined"),
+        ),
+    )
+    for name, values in expected_widths(graph, result.layer("mask_clean")).items():
+        np.testing.assert_allclose(graph.table[name], values, rtol=1e-12, atol=1e-12)
+
+
+def test_filter_results_hand_back_distances_only_for_the_graph() -> None:
+    mask = synthetic.branch_scene(120, 160, 3, 0.2, seed=1)
+    assert bf.filter_mask(mask)._skeleton_squared is not None
+    assert bf.Filter(layers=["branches"])(mask)._skeleton_squared is not None
+    assert bf.Filter(layers=["skeleton", "mask_clean"])(mask)._skeleton_squared is None
+    assert bf.filter_mask(mask, preset="paper")._skeleton_squared is None
+    paper = bf.filter_mask(mask, preset="paper")
+    assert_same_tables(
+        paper.branches(),
+        bf.branch_graph(paper.skeleton, mask=paper.mask_clean, stable=paper.skeleton_refined),
+    )
+    result = bf.filter_mask(mask)
+    squared = result._skeleton_squared
+    assert squared is not None
+    with pytest.raises(BranchfilterValueError, match="one entry per skeleton pixel"):
+        graph_of_layers(result.skeleton, result.mask_clean, None, None, squared[1:])
 
 
 def test_solid_blocks_are_one_big_junction_cluster() -> None:

@@ -146,7 +146,10 @@ class Filter:
             layers=self.layers,
             threads=self.threads,
         )
-        return FilterResult(**layers, stats=stats, params=p, timings=timings)
+        squared = layers.pop("skeleton_squared", None)
+        return FilterResult(
+            **layers, stats=stats, params=p, timings=timings, _skeleton_squared=squared
+        )
 
     def __repr__(self) -> str:
         return f"Filter(layers={self.layers!r}, threads={self.threads!r}, params={self.params!r})"

@@ -61,4 +61,5 @@ def branch_graph(
     skeleton: NDArray[np.uint8],
     mask: NDArray[np.uint8] | None = None,
     stable: NDArray[np.uint8] | None = None,
+    squared: NDArray[np.uint32] | None = None,
 ) -> dict[str, NDArray[Any]]: ...

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from ._validation import INT31_MAX, check_choice, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
-from .graph import BranchGraph, branch_graph
+from .graph import BranchGraph, graph_of_layers
 
 #: Allowed ``(low, high)`` of every integer parameter (``docs/filter.md`` and
 #: ``docs/clearance.md``).
@@ -249,6 +249,9 @@ class FilterResult:
     stats: dict[str, Any]
     params: FilterParams
     timings: dict[str, float] = field(default_factory=dict)
+    #: Under medial clearance: the squared distance from each ``skeleton`` pixel (raster order)
+    #: to the background of ``mask_clean``, which :meth:`branches` takes its widths from.
+    _skeleton_squared: NDArray[np.uint32] | None = field(default=None, repr=False)
 
     def layer(self, name: str) -> NDArray[np.bool_]:
         """The layer ``name``; a ValueError if the call that made this result left it out."""
@@ -266,9 +269,11 @@ class FilterResult:
     def branches(self, *, threads: int | None = None) -> BranchGraph:
         """The branch graph (:func:`branchfilter.branch_graph`) of the stage-3 ``skeleton``.
 
-        Widths come from ``mask_clean``, ``stable_fraction`` from ``skeleton_refined``; a
-        ValueError if the call that made this result left one of these layers out (ask for
-        ``layers=["branches", ...]``).
+        Widths come from ``mask_clean`` (under medial clearance from the distances the filter
+        already computed for it, which are the same), ``stable_fraction`` from
+        ``skeleton_refined``; a ValueError if the call that made this result left one of these
+        layers out (ask for ``layers=["branches", ...]``). It reads the layers as the filter
+        made them: do not modify them in place first.
         """
         missing = [name for name in BRANCH_LAYERS if getattr(self, name) is None]
         if missing:
@@ -276,9 +281,10 @@ class FilterResult:
                 f"this result has no layer {missing[0]!r}, which the branch graph reads: ask "
                 'for layers=["branches", ...]'
             )
-        return branch_graph(
+        return graph_of_layers(
             self.layer("skeleton"),
-            mask=self.layer("mask_clean"),
-            stable=self.layer("skeleton_refined"),
-            threads=threads,
+            self.layer("mask_clean"),
+            self.layer("skeleton_refined"),
+            threads,
+            self._skeleton_squared,
         )

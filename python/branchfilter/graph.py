@@ -198,6 +198,23 @@ def branch_graph(
     >>> g.to_json()["features"][0]["geometry"]["coordinates"]
     [[0, 0], [1, 1], [2, 2]]
     """
+    return graph_of_layers(skeleton, mask, stable, threads, None)
+
+
+def graph_of_layers(
+    skeleton: ArrayLike,
+    mask: ArrayLike | None,
+    stable: ArrayLike | None,
+    threads: int | None,
+    squared: NDArray[np.uint32] | None,
+) -> BranchGraph:
+    """:func:`branch_graph`, with the widths from ``squared`` where given.
+
+    ``squared`` is the squared distance from each skeleton pixel, in raster order, to the
+    background of ``mask`` (a filter result's, ``docs/graph.md``): the widths are then ``mask``'s
+    without a distance search. A length other than the skeleton's pixel count raises a
+    ValueError.
+    """
     skeleton_u8 = as_mask(skeleton, "skeleton")
     extras = {}
     for name, image in (("mask", mask), ("stable", stable)):
@@ -210,10 +227,13 @@ def branch_graph(
             )
         extras[name] = array
     check_threads(threads)
-    out = _core.branch_graph(skeleton_u8, extras.get("mask"), extras.get("stable"))
+    if squared is None:
+        out = _core.branch_graph(skeleton_u8, extras.get("mask"), extras.get("stable"))
+    else:
+        out = _core.branch_graph(skeleton_u8, None, extras.get("stable"), squared)
     offsets, pixels = out.pop("path_offsets"), out.pop("path_pixels")
     names: tuple[str, ...] = COLUMNS
-    if mask is not None:
+    if mask is not None or squared is not None:
         names += WIDTH_COLUMNS
     if stable is not None:
         names += STABLE_COLUMNS

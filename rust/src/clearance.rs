@@ -46,6 +46,8 @@ pub(crate) struct Rule {
     pub clearance_width: u32,
     /// `s`: the spur limit grows by `s` % of the width at the spur's junction.
     pub spur_width: u32,
+    /// Also hand back `k` of every skeleton pixel ([`Clearance::skeleton_squared`]).
+    pub skeleton_squared: bool,
 }
 
 /// What the medial-clearance stage hands to stages 6 to 9.
@@ -61,6 +63,10 @@ pub(crate) struct Clearance {
     /// The vertical distances of `M_clean`, from which `k` of any pixel follows (for the
     /// width-adaptive junction boxes).
     pub distances: ColumnDistances,
+    /// With [`Rule::skeleton_squared`], `k` of every pixel of `S` in raster order (the branch
+    /// graph's widths, `docs/graph.md`); None when not asked for, when the mask has no
+    /// background (`k = +inf`) or when some `k` exceeds `u32::MAX`.
+    pub skeleton_squared: Option<Vec<u32>>,
 }
 
 /// The medial-clearance stage on `mask` (`M_clean`), its `skeleton` (`S`) and the skeleton's
@@ -133,6 +139,16 @@ pub(crate) fn medial_clearance(
         x,
         k: distances.squared(y as usize, x as usize),
     });
+    // Every pixel of S is in G, in J_p or pruned: their k, merged in raster order.
+    let skeleton_squared = if rule.skeleton_squared {
+        let merged = merge_squared(&points, &radii, &centres);
+        debug_assert!(merged
+            .as_ref()
+            .is_none_or(|k| k.len() as u64 == skeleton.count()));
+        merged
+    } else {
+        None
+    };
     let before = centres.len();
     for ((p, &k), _) in points
         .iter()
@@ -156,8 +172,29 @@ pub(crate) fn medial_clearance(
         conflicts: conflict_count,
         pruned_spurs,
         distances,
+        skeleton_squared,
     };
     (clearance, disks)
+}
+
+/// `k` of the `points` (radii `radii`) and of the `others`, both in raster order, merged in
+/// raster order; None if some `k` is `+inf` or does not fit in 32 bits.
+fn merge_squared(points: &[Point], radii: &[Option<u64>], others: &[Disk]) -> Option<Vec<u32>> {
+    let mut merged = Vec::with_capacity(points.len() + others.len());
+    let (mut i, mut j) = (0, 0);
+    while i < points.len() || j < others.len() {
+        let point_first = j == others.len()
+            || (i < points.len() && (points[i].y, points[i].x) < (others[j].y, others[j].x));
+        let k = if point_first {
+            i += 1;
+            radii[i - 1]
+        } else {
+            j += 1;
+            others[j - 1].k
+        };
+        merged.push(u32::try_from(k?).ok()?);
+    }
+    Some(merged)
 }
 
 /// `f` applied to every item, in parallel over chunks, in order.
@@ -1265,6 +1302,61 @@ mod tests {
     }
 
     #[test]
+    fn skeleton_squared_is_k_of_every_skeleton_pixel_in_raster_order() {
+        let mut pruned = 0;
+        for seed in 0..6 {
+            let scene = crate::synth::branch_scene(60, 80, 3, 0.25, seed);
+            let mask = BinaryImage::from_view(scene.view()).unwrap();
+            let mut skeleton = mask.clone();
+            thin_in_place(&mut skeleton, Method::Zhang, None);
+            let junction = junctions(&skeleton, 13);
+            let rule = Rule {
+                threshold: 13,
+                clearance: 10,
+                spur_length: 20,
+                clearance_width: 0,
+                spur_width: 0,
+                skeleton_squared: true,
+            };
+            let (out, _) = medial_clearance(&mask, &skeleton, &junction, &rule);
+            pruned += out.pruned_spurs;
+            let mut expected = Vec::new();
+            for y in 0..skeleton.rows {
+                for (x, &v) in skeleton.row(y).iter().enumerate() {
+                    if v != 0 {
+                        expected.push(brute_force(&mask, y, x).unwrap() as u32);
+                    }
+                }
+            }
+            assert_eq!(out.skeleton_squared, Some(expected), "seed {seed}");
+            let unasked = Rule {
+                skeleton_squared: false,
+                ..rule
+            };
+            let (out, _) = medial_clearance(&mask, &skeleton, &junction, &unasked);
+            assert_eq!(out.skeleton_squared, None);
+        }
+        assert!(pruned > 0, "no scene had a spur to prune");
+        // Without background k is +inf: nothing to hand back.
+        let full = parse("###\n###\n###");
+        let rule = Rule {
+            threshold: 13,
+            clearance: 1,
+            spur_length: 0,
+            clearance_width: 0,
+            spur_width: 0,
+            skeleton_squared: true,
+        };
+        let (out, _) = medial_clearance(
+            &full,
+            &parse("...\n.#.\n..."),
+            &parse("...\n...\n..."),
+            &rule,
+        );
+        assert_eq!(out.skeleton_squared, None);
+    }
+
+    #[test]
     fn two_close_bars_conflict_and_a_lone_bar_does_not() {
         // Threads meet in a pool: a deadlock fails the test instead of hanging it.
         crate::parallel::finishes_within(60, || {
@@ -1282,6 +1374,7 @@ mod tests {
                 spur_length: 20,
                 clearance_width: 0,
                 spur_width: 0,
+                skeleton_squared: true,
             };
             let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, &rule(10));
             assert_eq!(near.conflicts, skeleton.count());

@@ -23,6 +23,13 @@ pub enum Error {
         expected: (usize, usize),
         got: (usize, usize),
     },
+    /// Per-pixel values (one per skeleton pixel) of another length.
+    #[error("{name} must have one entry per skeleton pixel ({expected}), got {got}")]
+    LengthMismatch {
+        name: &'static str,
+        expected: usize,
+        got: usize,
+    },
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

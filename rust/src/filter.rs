@@ -286,6 +286,8 @@ impl Layers {
     pub const SKELETON_REFINED: Self = Self(1 << 5);
     pub const MASK_FILTERED: Self = Self(1 << 6);
     pub const ALL: Self = Self(127);
+    /// The layers the branch graph of a result reads (`FilterResult.branches()`).
+    pub const BRANCHES: Self = Self(1 | 1 << 1 | 1 << 5);
 
     /// Every layer with its name, in pipeline order.
     pub const NAMED: [(&'static str, Self); 7] = [
@@ -347,6 +349,10 @@ pub struct FilterOutput {
     pub skeleton_refined: Option<Array2<bool>>,
     pub mask_filtered: Option<Array2<bool>>,
     pub column_runs: Array1<i32>,
+    /// Under medial clearance, with the [`Layers::BRANCHES`] layers: the squared Euclidean
+    /// distance from each `skeleton` pixel, in raster order, to the background of `mask_clean`
+    /// (`docs/clearance.md`, step 3), from which the branch graph takes its widths.
+    pub skeleton_squared: Option<Vec<u32>>,
     pub stats: FilterStats,
     pub timings: StageTimings,
 }
@@ -427,6 +433,7 @@ pub fn filter_mask_layers(
                 spur_length: params.clearance_spur_length,
                 clearance_width: params.clearance_width_percent,
                 spur_width: params.spur_width_percent,
+                skeleton_squared: layers.contains(Layers::BRANCHES),
             };
             let (c, disks) = medial_clearance(&mask_clean, &skeleton, &junction, &rule);
             (disks, Some(c))
@@ -516,6 +523,7 @@ pub fn filter_mask_layers(
         skeleton_refined,
         mask_filtered,
         column_runs: Array1::from(runs),
+        skeleton_squared: clearance.and_then(|c| c.skeleton_squared),
         stats,
         timings,
     };

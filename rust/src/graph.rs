@@ -78,16 +78,30 @@ impl BranchTable {
     }
 }
 
-/// The branch graph of `skeleton` (any non-zero byte is a skeleton pixel). With `mask`, the
-/// widths from its exact distance transform; with `stable`, the share of each branch's pixels
-/// set there. Both must have the skeleton's shape.
+/// Where the widths of [`branch_graph`] come from.
+#[derive(Clone, Copy, Debug)]
+pub enum WidthSource<'a> {
+    /// The mask the skeleton came from: its exact distance transform at the skeleton's pixels.
+    Mask(ArrayView2<'a, u8>),
+    /// The squared distances to the mask's background, one per skeleton pixel in raster order,
+    /// as the filter's medial clearance computes them ([`crate::FilterOutput::skeleton_squared`]).
+    Squared(&'a [u32]),
+}
+
+/// The branch graph of `skeleton` (any non-zero byte is a skeleton pixel). With `widths`, each
+/// branch's widths; with `stable`, the share of each branch's pixels set there. Images must
+/// have the skeleton's shape, and squared distances one entry per skeleton pixel.
 pub fn branch_graph(
     skeleton: ArrayView2<'_, u8>,
-    mask: Option<ArrayView2<'_, u8>>,
+    widths: Option<WidthSource<'_>>,
     stable: Option<ArrayView2<'_, u8>>,
 ) -> Result<BranchTable> {
     let (rows, cols) = skeleton.dim();
     BinaryImage::check_size(rows, cols)?;
+    let mask = match widths {
+        Some(WidthSource::Mask(mask)) => Some(mask),
+        _ => None,
+    };
     for (name, other) in [("mask", &mask), ("stable", &stable)] {
         if let Some(view) = other {
             if view.dim() != (rows, cols) {
@@ -101,21 +115,36 @@ pub fn branch_graph(
     }
     let skeleton = skeleton.as_standard_layout();
     let pixels = Pixels::collect(skeleton.as_slice().expect("standard layout"), rows, cols);
+    if let Some(WidthSource::Squared(squared)) = widths {
+        if squared.len() != pixels.len() {
+            return Err(Error::LengthMismatch {
+                name: "squared distances",
+                expected: pixels.len(),
+                got: squared.len(),
+            });
+        }
+    }
     let mut graph = PixelGraph::build(&pixels);
     graph.keep_junction_spanning_trees(&pixels);
     // The paths hold node ids until the end.
     let mut table = graph.walk_branches(&pixels);
-    if let Some(mask) = mask {
-        let mask = mask.as_standard_layout();
-        let mut field = DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
-        // In node order, which is raster order, as the field's column cursors need.
-        let widths: Vec<f64> = (0..pixels.len())
-            .map(|v| {
-                let d2 = field.squared(pixels.row[v] as usize, pixels.col[v] as usize);
-                2.0 * (d2 as f64).sqrt() - 1.0
-            })
-            .collect();
-        table.widths = Some(branch_widths(&table, &widths));
+    let width = |d2: u64| 2.0 * (d2 as f64).sqrt() - 1.0;
+    match widths {
+        Some(WidthSource::Mask(mask)) => {
+            let mask = mask.as_standard_layout();
+            let mut field =
+                DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
+            // In node order, which is raster order, as the field's column cursors need.
+            let widths: Vec<f64> = (0..pixels.len())
+                .map(|v| width(field.squared(pixels.row[v] as usize, pixels.col[v] as usize)))
+                .collect();
+            table.widths = Some(branch_widths(&table, &widths));
+        }
+        Some(WidthSource::Squared(squared)) => {
+            let widths: Vec<f64> = squared.iter().map(|&d2| width(u64::from(d2))).collect();
+            table.widths = Some(branch_widths(&table, &widths));
+        }
+        None => {}
     }
     if let Some(stable) = stable {
         let stable = stable.as_standard_layout();
@@ -201,15 +230,13 @@ impl Pixels {
     }
 
     fn diagonal(&self, a: u32, b: u32) -> bool {
-        self.row[a as usize] != self.row[b as usize] && self.col[a as usize] != self.col[b as usize]
+        (self.row[a as usize] != self.row[b as usize])
+            & (self.col[a as usize] != self.col[b as usize])
     }
 
     fn step(&self, a: u32, b: u32) -> f64 {
-        if self.diagonal(a, b) {
-            std::f64::consts::SQRT_2
-        } else {
-            1.0
-        }
+        // A select rather than a branch: diagonal and straight steps alternate unpredictably.
+        [1.0, std::f64::consts::SQRT_2][usize::from(self.diagonal(a, b))]
     }
 }
 
@@ -436,16 +463,9 @@ impl Walker<'_> {
                 break;
             }
             self.visited[cur as usize] = true;
-            let next = match graph.live(cur) {
-                &[a, b] => {
-                    if a != prev {
-                        a
-                    } else {
-                        b
-                    }
-                }
-                _ => unreachable!("a degree-2 node has two neighbours"),
-            };
+            // The neighbour that is not `prev`, without a branch.
+            let s = graph.start[cur as usize] as usize;
+            let next = graph.neighbors[s] ^ graph.neighbors[s + 1] ^ prev;
             (prev, cur) = (cur, next);
         }
         let dst = cur;
@@ -874,11 +894,53 @@ mod tests {
             .......");
         let mut mask = Array2::zeros((5, 7));
         mask.slice_mut(ndarray::s![1..4, 0..7]).fill(1u8);
-        let t = branch_graph(skeleton.view(), Some(mask.view()), Some(skeleton.view())).unwrap();
+        let t = branch_graph(
+            skeleton.view(),
+            Some(WidthSource::Mask(mask.view())),
+            Some(skeleton.view()),
+        )
+        .unwrap();
         let w = t.widths.unwrap();
         // d = 2 at every pixel of the middle row (background rows 0 and 4): width 3.
         assert_eq!((w.mean[0], w.min[0], w.max[0]), (3.0, 3.0, 3.0));
         assert_eq!(t.stable_fraction.unwrap(), vec![1.0]);
+    }
+
+    #[test]
+    fn squared_distances_give_the_widths_of_the_mask() {
+        let skeleton = art("
+            .......
+            ..#....
+            .#.###.
+            ...#...
+            .......");
+        let mut mask = Array2::zeros((5, 7));
+        mask.slice_mut(ndarray::s![1..4, 0..6]).fill(1u8);
+        let from_mask =
+            branch_graph(skeleton.view(), Some(WidthSource::Mask(mask.view())), None).unwrap();
+        let (rows, cols) = mask.dim();
+        let mut field = DistanceField::new(mask.as_slice().unwrap(), rows, cols);
+        let squared: Vec<u32> = skeleton
+            .indexed_iter()
+            .filter(|&(_, &v)| v != 0)
+            .map(|((r, c), _)| field.squared(r, c) as u32)
+            .collect();
+        let from_squared =
+            branch_graph(skeleton.view(), Some(WidthSource::Squared(&squared)), None).unwrap();
+        assert!(from_mask.widths.is_some());
+        assert_eq!(from_squared, from_mask);
+        assert!(matches!(
+            branch_graph(
+                skeleton.view(),
+                Some(WidthSource::Squared(&squared[1..])),
+                None
+            ),
+            Err(Error::LengthMismatch {
+                expected: 6,
+                got: 5,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -937,7 +999,7 @@ mod tests {
         let skeleton = Array2::<u8>::zeros((3, 4));
         let mask = Array2::<u8>::zeros((4, 3));
         assert!(matches!(
-            branch_graph(skeleton.view(), Some(mask.view()), None),
+            branch_graph(skeleton.view(), Some(WidthSource::Mask(mask.view())), None),
             Err(Error::ShapeMismatch { .. })
         ));
         let t = branch_graph(skeleton.view(), None, None).unwrap();

@@ -1,6 +1,6 @@
 //! `_core.branch_graph`: the branch table of [`crate::graph`] as a dict of numpy arrays.
 
-use numpy::{IntoPyArray, PyReadonlyArray2};
+use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -12,21 +12,27 @@ fn widen(values: Vec<u32>) -> Vec<i64> {
 }
 
 #[pyfunction]
-#[pyo3(signature = (skeleton, mask = None, stable = None))]
+#[pyo3(signature = (skeleton, mask = None, stable = None, squared = None))]
 fn branch_graph<'py>(
     py: Python<'py>,
     skeleton: PyReadonlyArray2<'py, u8>,
     mask: Option<PyReadonlyArray2<'py, u8>>,
     stable: Option<PyReadonlyArray2<'py, u8>>,
+    squared: Option<PyReadonlyArray1<'py, u32>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let (skeleton, mask, stable) = (
-        skeleton.as_array(),
-        mask.as_ref().map(|m| m.as_array()),
-        stable.as_ref().map(|s| s.as_array()),
-    );
+    let skeleton = skeleton.as_array();
+    let stable = stable.as_ref().map(|s| s.as_array());
+    let squared = squared.as_ref().map(|s| s.as_slice()).transpose()?;
+    let widths = match (squared, &mask) {
+        (Some(squared), _) => Some(graph::WidthSource::Squared(squared)),
+        (None, Some(mask)) => Some(graph::WidthSource::Mask(mask.as_array())),
+        (None, None) => None,
+    };
     // One pass per image: serial on the calling thread (a crew of helpers would only cost their
     // wake-ups).
-    let t = compute(py, Some(1), || graph::branch_graph(skeleton, mask, stable))?;
+    let t = compute(py, Some(1), || {
+        graph::branch_graph(skeleton, widths, stable)
+    })?;
     let out = PyDict::new(py);
     let ints = [
         ("skeleton_id", t.skeleton_id),

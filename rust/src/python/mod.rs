@@ -28,7 +28,8 @@ impl From<Error> for PyErr {
             Error::EmptyImage { .. }
             | Error::ImageTooLarge { .. }
             | Error::InvalidParameter { .. }
-            | Error::ShapeMismatch { .. } => value_error(err.to_string()),
+            | Error::ShapeMismatch { .. }
+            | Error::LengthMismatch { .. } => value_error(err.to_string()),
         }
     }
 }
@@ -209,6 +210,9 @@ fn filter_mask<'py>(
     let layers = PyDict::new(py);
     for (name, array) in out.take_layers() {
         layers.set_item(name, layer_array(py, array)?)?;
+    }
+    if let Some(squared) = out.skeleton_squared.take() {
+        layers.set_item("skeleton_squared", squared.into_pyarray(py))?;
     }
     let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
     layers.set_item("column_runs", runs)?;
