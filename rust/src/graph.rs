@@ -14,8 +14,11 @@
 //! - isolated pixels (degree 0) give no branch, but they count as skeletons in `skeleton_id`,
 //!   the rank of a connected component's smallest node id.
 //!
-//! One pass over the image finds the pixels; the adjacency is built in CSR form by merging each
-//! row's pixels with the rows above and below (no lookup image, no hash map).
+//! One pass over the image, 64 bytes at a time without a branch, finds the pixels and a bitmap
+//! of them. Each pixel's neighbourhood is then a byte of direction bits read off the bitmap,
+//! plus the ids of its first neighbours above and below (the others follow from the bits), so
+//! the graph needs no adjacency lists: spanning trees clear bits, and walks step by direction,
+//! with each step's length known from its direction.
 
 use ndarray::ArrayView2;
 
@@ -125,7 +128,7 @@ pub fn branch_graph(
         }
     }
     let mut graph = PixelGraph::build(&pixels);
-    graph.keep_junction_spanning_trees(&pixels);
+    graph.keep_junction_spanning_trees();
     // The paths hold node ids until the end.
     let mut table = graph.walk_branches(&pixels);
     let width = |d2: u64| 2.0 * (d2 as f64).sqrt() - 1.0;
@@ -163,61 +166,73 @@ pub fn branch_graph(
     Ok(table)
 }
 
-/// The skeleton's pixels in raster order (a pixel's index here is its node id).
+/// The skeleton's pixels in raster order (a pixel's index here is its node id), and its bitmap.
 struct Pixels {
     row: Vec<u32>,
     col: Vec<u32>,
     /// Pixels of image row `r` are `row_start[r]..row_start[r + 1]`.
     row_start: Vec<u32>,
+    /// Bit `c % 64` of `bits[r * words + c / 64]` is set for a skeleton pixel `(r, c)`; a row
+    /// has a word more than its columns need, so the column right of the last reads 0.
+    bits: Vec<u64>,
+    words: usize,
 }
 
 impl Pixels {
     fn collect(data: &[u8], rows: usize, cols: usize) -> Self {
+        // Room for a sparse skeleton's pixels, which are a few per 64 image pixels.
+        let guess = rows * cols / 64;
+        let words = cols / 64 + 1;
         let mut pixels = Pixels {
-            row: Vec::new(),
-            col: Vec::new(),
+            row: Vec::with_capacity(guess),
+            col: Vec::with_capacity(guess),
             row_start: Vec::with_capacity(rows + 1),
+            bits: vec![0; rows * words],
+            words,
         };
         pixels.row_start.push(0);
-        let word = |bytes: &[u8]| u64::from_le_bytes(bytes.try_into().expect("8 bytes"));
         for (r, line) in data.chunks_exact(cols).enumerate() {
-            // Skeletons are sparse: skip 32 background bytes at a time, then 8.
-            let blocks = line.chunks_exact(32);
-            let rest = cols - blocks.remainder().len();
-            for (b, block) in blocks.enumerate() {
-                let any = word(&block[..8]) | word(&block[8..16]);
-                if any | word(&block[16..24]) | word(&block[24..]) == 0 {
-                    continue;
-                }
-                for (w, bytes) in block.chunks_exact(8).enumerate() {
-                    pixels.push_word(r, b * 32 + w * 8, word(bytes));
+            let chunks = line.chunks_exact(64);
+            let rest = cols - chunks.remainder().len();
+            for (k, chunk) in chunks.enumerate() {
+                let set = nonzero_bytes(chunk.try_into().expect("64 bytes"));
+                if set != 0 {
+                    pixels.bits[r * words + k] = set;
+                    pixels.push_set(r, k * 64, set);
                 }
             }
-            pixels.push_set(r, rest, &line[rest..]);
+            let tail = line[rest..]
+                .iter()
+                .enumerate()
+                .fold(0u64, |set, (k, &v)| set | u64::from(v != 0) << k);
+            pixels.bits[r * words + rest / 64] = tail;
+            pixels.push_set(r, rest, tail);
             pixels.row_start.push(pixels.col.len() as u32);
         }
         pixels
     }
 
-    /// Pushes the non-zero bytes of `bytes`, eight pixels from column `first` (little-endian).
-    fn push_word(&mut self, r: usize, first: usize, bytes: u64) {
-        const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
-        // The high bit of each non-zero byte.
-        let mut set = (((bytes & LOW7) + LOW7) | bytes) & !LOW7;
+    /// Bits 0, 1, 2 for columns `c - 1`, `c`, `c + 1` of row `r` (0 outside the image).
+    fn three(&self, r: usize, c: usize) -> u8 {
+        let row = &self.bits[r * self.words..(r + 1) * self.words];
+        if c == 0 {
+            return (row[0] << 1) as u8 & 7;
+        }
+        let (w, s) = ((c - 1) / 64, (c - 1) % 64);
+        let mut v = row[w] >> s;
+        if s > 61 {
+            v |= row[w + 1] << (64 - s);
+        }
+        v as u8 & 7
+    }
+
+    /// Pushes the pixels of row `r` at columns `first + k` for the set bits `k` of `set`.
+    fn push_set(&mut self, r: usize, first: usize, mut set: u64) {
         while set != 0 {
             self.row.push(r as u32);
             self.col
-                .push((first + set.trailing_zeros() as usize / 8) as u32);
+                .push((first + set.trailing_zeros() as usize) as u32);
             set &= set - 1;
-        }
-    }
-
-    fn push_set(&mut self, r: usize, first: usize, bytes: &[u8]) {
-        for (k, &v) in bytes.iter().enumerate() {
-            if v != 0 {
-                self.row.push(r as u32);
-                self.col.push((first + k) as u32);
-            }
         }
     }
 
@@ -228,109 +243,205 @@ impl Pixels {
     fn raster(&self, node: u32, cols: usize) -> u32 {
         self.row[node as usize] * cols as u32 + self.col[node as usize]
     }
-
-    fn diagonal(&self, a: u32, b: u32) -> bool {
-        (self.row[a as usize] != self.row[b as usize])
-            & (self.col[a as usize] != self.col[b as usize])
-    }
-
-    fn step(&self, a: u32, b: u32) -> f64 {
-        // A select rather than a branch: diagonal and straight steps alternate unpredictably.
-        [1.0, std::f64::consts::SQRT_2][usize::from(self.diagonal(a, b))]
-    }
 }
 
-/// The 8-connected pixel graph in CSR form; a node's live neighbours are the first `degree` of
-/// its row, in id order.
+/// Bit `k` set for each non-zero byte `k` of `chunk`: four SSE2 compares and byte-mask moves
+/// (SSE2 is part of the x86-64 baseline).
+#[cfg(target_arch = "x86_64")]
+fn nonzero_bytes(chunk: &[u8; 64]) -> u64 {
+    use std::arch::x86_64::{
+        __m128i, _mm_cmpeq_epi8, _mm_loadu_si128, _mm_movemask_epi8, _mm_setzero_si128,
+    };
+    let mut zero = 0u64;
+    for k in 0..4 {
+        // SAFETY: SSE2 is enabled on every x86-64 target, and the unaligned load reads bytes
+        // 16k..16k + 16 of the 64-byte `chunk`.
+        let mask = unsafe {
+            let bytes = _mm_loadu_si128(chunk.as_ptr().add(16 * k).cast::<__m128i>());
+            _mm_movemask_epi8(_mm_cmpeq_epi8(bytes, _mm_setzero_si128()))
+        };
+        zero |= u64::from(mask as u16) << (16 * k);
+    }
+    !zero
+}
+
+/// [`nonzero_bytes`] in plain integer arithmetic, eight bytes at a time.
+#[cfg(any(test, not(target_arch = "x86_64")))]
+fn nonzero_bytes_portable(chunk: &[u8; 64]) -> u64 {
+    const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
+    let mut set = 0u64;
+    for (w, bytes) in chunk.chunks_exact(8).enumerate() {
+        let word = u64::from_le_bytes(bytes.try_into().expect("8 bytes"));
+        // The high bit of each non-zero byte, moved to the byte's lowest bit, then gathered
+        // into the top byte: the product puts bit 8k at bit 56 + k, without carries.
+        let low = ((((word & LOW7) + LOW7) | word) & !LOW7) >> 7;
+        set |= (low.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * w);
+    }
+    set
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+use nonzero_bytes_portable as nonzero_bytes;
+
+/// A pixel's 8-neighbourhood, one bit per direction, in the order of the neighbours' ids:
+/// 0, 1, 2 the row above (columns `c - 1`, `c`, `c + 1`), 3 left, 4 right, 5, 6, 7 the row below.
+/// Direction `d` seen from the neighbour is `7 - d`.
+#[derive(Clone, Copy, Default)]
+struct Node {
+    /// The id of the first skeleton pixel among the three above (the others there follow it).
+    up: u32,
+    /// The same below.
+    down: u32,
+    /// The directions that hold a skeleton pixel.
+    full: u8,
+    /// Those still linked after the junction clusters' spanning trees are kept.
+    live: u8,
+}
+
+/// Set bits of a byte (a table: the baseline x86-64 target has no population-count instruction).
+static ONES: [u8; 256] = {
+    let mut t = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        t[i] = (i as u8).count_ones() as u8;
+        i += 1;
+    }
+    t
+};
+
+/// `RANK[full][d]`: the set directions of `full` in `d`'s row of three before `d` (0 for left
+/// and right), which is how far `d`'s neighbour's id is past [`Node::up`] or [`Node::down`].
+static RANK: [[u8; 8]; 256] = {
+    let mut t = [[0u8; 8]; 256];
+    let mut full = 0;
+    while full < 256 {
+        let mut d = 0;
+        while d < 8 {
+            let group = match d {
+                0..=2 => full & 0b111 & ((1 << d) - 1),
+                5..=7 => (full >> 5) & ((1 << (d - 5)) - 1),
+                _ => 0,
+            };
+            t[full][d] = ONES[group];
+            d += 1;
+        }
+        full += 1;
+    }
+    t
+};
+
+/// The length of a step in each direction.
+const STEP: [f64; 8] = {
+    let r = std::f64::consts::SQRT_2;
+    [r, 1.0, r, 1.0, 1.0, r, 1.0, r]
+};
+
+/// The set bits of `bits`, lowest first.
+fn directions(mut bits: u8) -> impl Iterator<Item = u32> {
+    std::iter::from_fn(move || {
+        (bits != 0).then(|| {
+            let d = bits.trailing_zeros();
+            bits &= bits - 1;
+            d
+        })
+    })
+}
+
+/// The 8-connected pixel graph: each node's neighbourhood as bits, from which its neighbours'
+/// ids follow without a search.
 struct PixelGraph {
-    start: Vec<u32>,
-    neighbors: Vec<u32>,
-    degree: Vec<u8>,
+    nodes: Vec<Node>,
 }
 
 impl PixelGraph {
     fn build(pixels: &Pixels) -> Self {
-        let n = pixels.len();
-        let mut start = Vec::with_capacity(n + 1);
-        let mut neighbors = Vec::with_capacity(n * 3);
-        let mut degree = Vec::with_capacity(n);
-        let col = &pixels.col;
-        let rs = &pixels.row_start;
-        let rows = rs.len() - 1;
-        start.push(0u32);
+        let rows = pixels.row_start.len() - 1;
+        let cols = pixels.words * 64;
+        let three = |r: usize, c: usize| pixels.three(r, c);
+        // The ids of rows r - 1, r and r + 1 by column, where they have pixels (the other
+        // entries are stale and only read for an empty row of three, whose id is not used).
+        let mut ids = vec![0u32; 3 * cols];
+        let fill = |ids: &mut [u32], r: usize| {
+            let line = &mut ids[(r % 3) * cols..(r % 3 + 1) * cols];
+            for i in pixels.row_start[r]..pixels.row_start[r + 1] {
+                line[pixels.col[i as usize] as usize] = i;
+            }
+        };
+        // The first set pixel of a row of three, as a column offset from c - 1.
+        const FIRST: [usize; 8] = [0, 0, 1, 0, 2, 0, 1, 0];
+        let mut nodes = Vec::with_capacity(pixels.len());
+        fill(&mut ids, 0);
         for r in 0..rows {
-            let (first, end) = (rs[r] as usize, rs[r + 1] as usize);
-            if first == end {
-                continue;
+            if r + 1 < rows {
+                fill(&mut ids, r + 1);
             }
-            let above = if r > 0 {
-                rs[r - 1] as usize..first
-            } else {
-                first..first
-            };
-            let below = if r + 1 < rows {
-                end..rs[r + 2] as usize
-            } else {
-                end..end
-            };
-            let (mut up, mut down) = (above.start, below.start);
-            for i in first..end {
-                let c = col[i];
-                let before = neighbors.len();
-                // Neighbours in id order: the row above, left, right, the row below.
-                while up < above.end && col[up] + 1 < c {
-                    up += 1;
+            let line = |r: usize| &ids[(r % 3) * cols..(r % 3 + 1) * cols];
+            let first_id =
+                |r: usize, bits: u8, c: usize| line(r)[(c + FIRST[bits as usize]).max(1) - 1];
+            for i in pixels.row_start[r]..pixels.row_start[r + 1] {
+                let c = pixels.col[i as usize] as usize;
+                let mut node = Node::default();
+                if r > 0 {
+                    let up = three(r - 1, c);
+                    node.up = first_id(r - 1, up, c);
+                    node.full = up;
                 }
-                let mut k = up;
-                while k < above.end && col[k] <= c + 1 {
-                    neighbors.push(k as u32);
-                    k += 1;
+                let side = three(r, c);
+                node.full |= (side & 1) << 3 | (side & 4) << 2;
+                if r + 1 < rows {
+                    let down = three(r + 1, c);
+                    node.down = first_id(r + 1, down, c);
+                    node.full |= down << 5;
                 }
-                if i > first && col[i - 1] + 1 == c {
-                    neighbors.push(i as u32 - 1);
-                }
-                if i + 1 < end && col[i + 1] == c + 1 {
-                    neighbors.push(i as u32 + 1);
-                }
-                while down < below.end && col[down] + 1 < c {
-                    down += 1;
-                }
-                let mut k = down;
-                while k < below.end && col[k] <= c + 1 {
-                    neighbors.push(k as u32);
-                    k += 1;
-                }
-                degree.push((neighbors.len() - before) as u8);
-                start.push(neighbors.len() as u32);
+                node.live = node.full;
+                nodes.push(node);
             }
         }
-        PixelGraph {
-            start,
-            neighbors,
-            degree,
-        }
+        PixelGraph { nodes }
     }
 
-    fn live(&self, node: u32) -> &[u32] {
-        let s = self.start[node as usize] as usize;
-        &self.neighbors[s..s + self.degree[node as usize] as usize]
+    fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// The number of live neighbours.
+    fn degree(&self, v: u32) -> u8 {
+        ONES[self.nodes[v as usize].live as usize]
+    }
+
+    /// The id of `v`'s neighbour in direction `d` (which `v` must have).
+    fn neighbor(&self, v: u32, d: u32) -> u32 {
+        let node = self.nodes[v as usize];
+        let base = [
+            node.up,
+            node.up,
+            node.up,
+            v.wrapping_sub(1),
+            v.wrapping_add(1),
+            node.down,
+            node.down,
+            node.down,
+        ][d as usize];
+        base + u32::from(RANK[node.full as usize][d as usize])
     }
 
     /// skan's `_mst_junctions`: drops the edges between junction pixels (degree ≥ 3) that are
     /// not in the minimum spanning forest of those edges.
-    fn keep_junction_spanning_trees(&mut self, pixels: &Pixels) {
+    fn keep_junction_spanning_trees(&mut self) {
         let mut straight = Vec::new();
         let mut diagonal = Vec::new();
-        for a in 0..self.degree.len() as u32 {
-            if self.degree[a as usize] < 3 {
+        for a in 0..self.len() as u32 {
+            if self.degree(a) < 3 {
                 continue;
             }
-            for &b in self.live(a) {
-                if b > a && self.degree[b as usize] >= 3 {
-                    if pixels.diagonal(a, b) {
-                        diagonal.push((a, b));
+            // Directions 4 to 7 lead to larger ids, in id order.
+            for d in directions(self.nodes[a as usize].live & 0xf0) {
+                let b = self.neighbor(a, d);
+                if self.degree(b) >= 3 {
+                    if d == 4 || d == 6 {
+                        straight.push((a, b, d));
                     } else {
-                        straight.push((a, b));
+                        diagonal.push((a, b, d));
                     }
                 }
             }
@@ -338,31 +449,22 @@ impl PixelGraph {
         if straight.len() + diagonal.len() < 3 {
             return; // fewer than three edges cannot close a cycle
         }
-        let mut forest = DisjointSets::new(self.degree.len());
+        let mut forest = DisjointSets::new(self.len());
         let mut dropped = Vec::new();
-        for &(a, b) in straight.iter().chain(&diagonal) {
+        for &(a, b, d) in straight.iter().chain(&diagonal) {
             if !forest.union(a, b) {
-                dropped.push((a, b));
+                dropped.push((a, b, d));
             }
         }
-        for (a, b) in dropped {
-            self.remove_edge(a, b);
-            self.remove_edge(b, a);
+        for (a, b, d) in dropped {
+            self.nodes[a as usize].live &= !(1 << d);
+            self.nodes[b as usize].live &= !(1 << (7 - d));
         }
-    }
-
-    fn remove_edge(&mut self, from: u32, to: u32) {
-        let s = self.start[from as usize] as usize;
-        let d = self.degree[from as usize] as usize;
-        let row = &mut self.neighbors[s..s + d];
-        let at = row.iter().position(|&v| v == to).expect("edge present");
-        row.copy_within(at + 1.., at);
-        self.degree[from as usize] -= 1;
     }
 
     /// skan's `_build_paths`: the branches, walked in skan's order.
     fn walk_branches(&self, pixels: &Pixels) -> BranchTable {
-        let n = self.degree.len();
+        let n = self.len();
         let mut walker = Walker {
             graph: self,
             pixels,
@@ -375,28 +477,30 @@ impl PixelGraph {
             },
         };
         for s in 0..n as u32 {
-            let d = self.degree[s as usize];
+            let d = self.degree(s);
             if d == 0 || d == 2 {
                 continue;
             }
-            for &t in self.live(s) {
+            for dir in directions(self.nodes[s as usize].live) {
+                let t = self.neighbor(s, dir);
                 // A degree-2 neighbour was walked over iff it is visited; a branch between two
                 // nodes of other degrees (one edge long) is walked from its smaller id.
-                let walked = if self.degree[t as usize] == 2 {
+                let walked = if self.degree(t) == 2 {
                     walker.visited[t as usize]
                 } else {
                     t < s
                 };
                 if !walked {
-                    walker.walk(s, t);
+                    walker.walk(s, dir);
                 }
             }
         }
-        // What is left are cycles of degree-2 pixels.
+        // What is left are cycles of degree-2 pixels, walked towards the smaller neighbour.
         for s in 0..n as u32 {
-            if self.degree[s as usize] == 2 && !walker.visited[s as usize] {
+            if self.degree(s) == 2 && !walker.visited[s as usize] {
                 walker.visited[s as usize] = true;
-                walker.walk(s, self.live(s)[0]);
+                let live = self.nodes[s as usize].live;
+                walker.walk(s, live.trailing_zeros());
             }
         }
         let mut table = walker.table;
@@ -409,7 +513,7 @@ impl PixelGraph {
     /// component, and every other pixel lies on exactly one branch, so a union–find over the
     /// branches' ends and their smallest node ids (`lowest`) finds them.
     fn skeleton_ids(&self, table: &BranchTable, lowest: &[u32]) -> Vec<u32> {
-        let n = self.degree.len();
+        let n = self.len();
         let mut ends = DisjointSets::new(n);
         for (&src, &dst) in table.node_id_src.iter().zip(&table.node_id_dst) {
             ends.union(src, dst);
@@ -428,7 +532,7 @@ impl PixelGraph {
             .collect();
         // Each component's smallest id, and each isolated pixel's, in order: their ranks.
         let mut keys: Vec<u32> = (0..n as u32)
-            .filter(|&v| self.degree[v as usize] == 0 || component_low[v as usize] != u32::MAX)
+            .filter(|&v| self.degree(v) == 0 || component_low[v as usize] != u32::MAX)
             .map(|v| component_low[v as usize].min(v))
             .collect();
         keys.sort_unstable();
@@ -449,28 +553,29 @@ struct Walker<'a> {
 }
 
 impl Walker<'_> {
-    fn walk(&mut self, src: u32, first: u32) {
+    /// The branch from `src` that leaves it in direction `dir`.
+    fn walk(&mut self, src: u32, dir: u32) {
         let (graph, pixels) = (self.graph, self.pixels);
         let t = &mut self.table;
         t.path_pixels.push(src);
-        let (mut prev, mut cur) = (src, first);
+        let (mut dir, mut cur) = (dir, graph.neighbor(src, dir));
         let (mut distance, mut lowest) = (0.0, src);
         loop {
             t.path_pixels.push(cur);
             lowest = lowest.min(cur);
-            distance += pixels.step(prev, cur);
-            if graph.degree[cur as usize] != 2 || cur == src {
+            distance += STEP[dir as usize];
+            let live = graph.nodes[cur as usize].live;
+            if ONES[live as usize] != 2 || cur == src {
                 break;
             }
             self.visited[cur as usize] = true;
-            // The neighbour that is not `prev`, without a branch.
-            let s = graph.start[cur as usize] as usize;
-            let next = graph.neighbors[s] ^ graph.neighbors[s + 1] ^ prev;
-            (prev, cur) = (cur, next);
+            // On, by the other live direction than the way back.
+            dir = (live & !(1 << (7 - dir))).trailing_zeros();
+            cur = graph.neighbor(cur, dir);
         }
         let dst = cur;
         self.lowest.push(lowest);
-        let tip = |v: u32| graph.degree[v as usize] == 1;
+        let tip = |v: u32| graph.degree(v) == 1;
         let kind = if src == dst {
             CYCLE
         } else if tip(src) && tip(dst) {
@@ -1005,6 +1110,29 @@ mod tests {
         let t = branch_graph(skeleton.view(), None, None).unwrap();
         assert!(t.is_empty());
         assert_eq!(t.path_offsets, vec![0]);
+    }
+
+    #[test]
+    fn nonzero_bytes_are_found_in_any_pattern() {
+        let mut seed = 11u64;
+        for trial in 0..200 {
+            let mut chunk = [0u8; 64];
+            for byte in chunk.iter_mut() {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                // Sparse and dense chunks, and every byte value, 0x80 and 0x01 included.
+                if (seed >> 40) % 8 < trial % 9 {
+                    *byte = (seed >> 24) as u8 | 1 << ((seed >> 33) % 8);
+                }
+            }
+            let expected = chunk
+                .iter()
+                .enumerate()
+                .fold(0u64, |set, (k, &v)| set | u64::from(v != 0) << k);
+            assert_eq!(nonzero_bytes(&chunk), expected);
+            assert_eq!(nonzero_bytes_portable(&chunk), expected);
+        }
     }
 
     #[test]
