@@ -212,20 +212,6 @@ impl Pixels {
         pixels
     }
 
-    /// Bits 0, 1, 2 for columns `c - 1`, `c`, `c + 1` of row `r` (0 outside the image).
-    fn three(&self, r: usize, c: usize) -> u8 {
-        let row = &self.bits[r * self.words..(r + 1) * self.words];
-        if c == 0 {
-            return (row[0] << 1) as u8 & 7;
-        }
-        let (w, s) = ((c - 1) / 64, (c - 1) % 64);
-        let mut v = row[w] >> s;
-        if s > 61 {
-            v |= row[w + 1] << (64 - s);
-        }
-        v as u8 & 7
-    }
-
     /// Pushes the pixels of row `r` at columns `first + k` for the set bits `k` of `set`.
     fn push_set(&mut self, r: usize, first: usize, mut set: u64) {
         while set != 0 {
@@ -243,6 +229,20 @@ impl Pixels {
     fn raster(&self, node: u32, cols: usize) -> u32 {
         self.row[node as usize] * cols as u32 + self.col[node as usize]
     }
+}
+
+/// Bits 0, 1, 2 for columns `c - 1`, `c`, `c + 1` of a bitmap row of [`Pixels::bits`] (0
+/// outside the image).
+fn three(row: &[u64], c: usize) -> u8 {
+    if c == 0 {
+        return (row[0] << 1) as u8 & 7;
+    }
+    let (w, s) = ((c - 1) / 64, (c - 1) % 64);
+    let mut v = row[w] >> s;
+    if s > 61 {
+        v |= row[w + 1] << (64 - s);
+    }
+    v as u8 & 7
 }
 
 /// Bit `k` set for each non-zero byte `k` of `chunk`: four SSE2 compares and byte-mask moves
@@ -357,7 +357,6 @@ impl PixelGraph {
     fn build(pixels: &Pixels) -> Self {
         let rows = pixels.row_start.len() - 1;
         let cols = pixels.words * 64;
-        let three = |r: usize, c: usize| pixels.three(r, c);
         // The ids of rows r - 1, r and r + 1 by column, where they have pixels (the other
         // entries are stale and only read for an empty row of three, whose id is not used).
         let mut ids = vec![0u32; 3 * cols];
@@ -369,28 +368,39 @@ impl PixelGraph {
         };
         // The first set pixel of a row of three, as a column offset from c - 1.
         const FIRST: [usize; 8] = [0, 0, 1, 0, 2, 0, 1, 0];
+        let first_id = |ids: &[u32], bits: u8, c: usize| ids[(c + FIRST[bits as usize]).max(1) - 1];
         let mut nodes = Vec::with_capacity(pixels.len());
         fill(&mut ids, 0);
         for r in 0..rows {
             if r + 1 < rows {
                 fill(&mut ids, r + 1);
             }
+            let (first, end) = (
+                pixels.row_start[r] as usize,
+                pixels.row_start[r + 1] as usize,
+            );
+            if first == end {
+                continue;
+            }
+            let words = pixels.words;
+            let bits = |r: usize| &pixels.bits[r * words..(r + 1) * words];
             let line = |r: usize| &ids[(r % 3) * cols..(r % 3 + 1) * cols];
-            let first_id =
-                |r: usize, bits: u8, c: usize| line(r)[(c + FIRST[bits as usize]).max(1) - 1];
-            for i in pixels.row_start[r]..pixels.row_start[r + 1] {
-                let c = pixels.col[i as usize] as usize;
+            let above = (r > 0).then(|| (bits(r - 1), line(r - 1)));
+            let below = (r + 1 < rows).then(|| (bits(r + 1), line(r + 1)));
+            let here = bits(r);
+            for &c in &pixels.col[first..end] {
+                let c = c as usize;
                 let mut node = Node::default();
-                if r > 0 {
-                    let up = three(r - 1, c);
-                    node.up = first_id(r - 1, up, c);
+                if let Some((bits, ids)) = above {
+                    let up = three(bits, c);
+                    node.up = first_id(ids, up, c);
                     node.full = up;
                 }
-                let side = three(r, c);
+                let side = three(here, c);
                 node.full |= (side & 1) << 3 | (side & 4) << 2;
-                if r + 1 < rows {
-                    let down = three(r + 1, c);
-                    node.down = first_id(r + 1, down, c);
+                if let Some((bits, ids)) = below {
+                    let down = three(bits, c);
+                    node.down = first_id(ids, down, c);
                     node.full |= down << 5;
                 }
                 node.live = node.full;
