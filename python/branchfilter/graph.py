@@ -69,7 +69,7 @@ class BranchGraph:
     table: dict[str, NDArray[Any]]
     shape: tuple[int, int]
     _offsets: NDArray[np.int64] = field(repr=False)
-    _pixels: NDArray[np.int64] = field(repr=False)
+    _pixels: NDArray[np.uint32] = field(repr=False)
 
     def __len__(self) -> int:
         return int(self.table["skeleton_id"].shape[0])
@@ -82,7 +82,7 @@ class BranchGraph:
         """
         if len(self) == 0:
             return []
-        rows, cols = np.divmod(self._pixels, self.shape[1])
+        rows, cols = np.divmod(self._pixels.astype(np.int64), self.shape[1])
         coords = np.stack([rows, cols], axis=1)
         return np.split(coords, self._offsets[1:-1])
 

@@ -42,11 +42,12 @@ fn branch_graph<'py>(
         ("image_coord_src_1", t.src_col),
         ("image_coord_dst_0", t.dst_row),
         ("image_coord_dst_1", t.dst_col),
-        ("path_pixels", t.path_pixels),
     ];
     for (name, values) in ints {
         out.set_item(name, widen(values).into_pyarray(py))?;
     }
+    // One entry per path pixel: moved as it is (`BranchGraph.paths` widens it on demand).
+    out.set_item("path_pixels", t.path_pixels.into_pyarray(py))?;
     let offsets: Vec<i64> = t.path_offsets.into_iter().map(|o| o as i64).collect();
     out.set_item("path_offsets", offsets.into_pyarray(py))?;
     let kinds: Vec<i64> = t.branch_type.into_iter().map(i64::from).collect();
