@@ -92,7 +92,10 @@ def test_the_core_reads_its_defaults_and_presets_from_the_contract() -> None:
     for name in branchfilter.LAYER_NAMES:
         assert np.array_equal(default_layers[name], given_layers[name]), name
     assert list(default_stats) == list(branchfilter.STAT_NAMES)
-    assert list(default_layers) == [*branchfilter.LAYER_NAMES, "column_runs"]
+    # With the graph's layers under medial clearance the core also hands back the skeleton's
+    # squared distances, which FilterResult.branches() reuses.
+    extra = ["skeleton_squared", "column_runs"]
+    assert list(default_layers) == [*branchfilter.LAYER_NAMES, *extra]
 
 
 def test_the_core_refuses_unknown_or_mistyped_parameters() -> None:

@@ -127,7 +127,10 @@ class Filter:
         layers, stats, timings = _core.filter_mask(
             as_mask(mask), layers=self.layers, threads=self.threads, **p.as_dict()
         )
-        return FilterResult(**layers, stats=stats, params=p, timings=timings)
+        squared = layers.pop("skeleton_squared", None)
+        return FilterResult(
+            **layers, stats=stats, params=p, timings=timings, _skeleton_squared=squared
+        )
 
     def __repr__(self) -> str:
         return f"Filter(layers={self.layers!r}, threads={self.threads!r}, params={self.params!r})"
