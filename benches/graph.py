@@ -4,16 +4,20 @@ For every Table-5 mask (``branchfilter.synthetic.table5_scene``, 720x1280) this 
 the mask with the default parameters at 1 thread and takes the stage-3 skeleton. It first checks
 that ``branchfilter.branch_graph`` finds skan's branches (``skan.summarize(skan.Skeleton(...),
 separator="_")``: end pixels, types, lengths), so that it never reports a wrong answer fast;
-then it times, in alternating rounds (one call of each per round, medians over the rounds):
+then it times, at 1 thread, medians over the calls:
 
 * ``branch_graph(skeleton)`` vs skan (``Skeleton`` + ``summarize``) vs sknw (``build_sknw``),
-  each warmed up first, so numba's first-call compilation is not counted;
+  each warmed up first, so numba's first-call compilation is not counted, in two ways:
+  **in a loop**, as a frame loop calls them (as ``table5.py`` times: passes in which each takes
+  its turn with a block of calls after 30 ms of untimed ones, the order reversed every other
+  pass), and **single calls** in alternating rounds (one call of each per round), where each
+  call starts with the caches the other two left behind;
 * the filter of a frame (default parameters, every layer, as a ``Pipeline`` frame) and then
   ``FilterResult.branches()`` of that result (the graph with widths and stable fraction, what
   the frame adds): the graph's median over the filter's median.
 
-It prints the ratios and writes ``graph.md`` and ``graph.json`` to ``--out``. The goals (issue
-31): at least 30x skan, 15x sknw, at most 15 % of the filter's time. ``--shape`` draws the
+It prints the ratios and writes ``graph.md`` and ``graph.json`` to ``--out``. The goals: at
+least 30x skan and 15x sknw (in a loop), at most 15 % of the filter's time. ``--shape`` draws the
 scenes at another size (the Table-5 densities and branch counts), for quick runs.
 """
 
@@ -33,7 +37,17 @@ import sknw
 
 import branchfilter as bf
 from branchfilter import synthetic
-from table5 import alternating_ms, busy_shares, cpu_ticks, machine_info, positive_int
+from table5 import (
+    PASSES,
+    Timing,
+    alternating_ms,
+    busy_shares,
+    cpu_ticks,
+    machine_info,
+    median_ms,
+    positive_int,
+    share,
+)
 
 ROWS = range(5)
 GOALS = {"skan": 30.0, "sknw": 15.0, "frame_share": 0.15}
@@ -65,6 +79,17 @@ def check_against_skan(skeleton: np.ndarray) -> int:
     return len(ours["node_id_src"])
 
 
+def looped_ms(fns: list[Any], repeats: int) -> list[Timing]:
+    """``repeats`` timed calls of each of ``fns``, in :data:`PASSES` passes of one block each."""
+    timings = [Timing([]) for _ in fns]
+    for turn in range(min(PASSES, repeats)):
+        order = range(len(fns)) if turn % 2 == 0 else reversed(range(len(fns)))
+        calls = share(repeats, min(PASSES, repeats), turn)
+        for i in order:
+            timings[i].extend(median_ms(fns[i], calls, WARMUP_MS))
+    return timings
+
+
 def scene(row: int, shape: tuple[int, int] | None) -> np.ndarray:
     if shape is None:
         return synthetic.table5_scene(row)
@@ -84,7 +109,8 @@ def measure(row: int, shape: tuple[int, int] | None, repeats: int) -> dict[str, 
         lambda: skan_table(skeleton),
         lambda: sknw.build_sknw(skeleton),
     ]
-    ours, skan_ms, sknw_ms = alternating_ms(thunks, repeats, WARMUP_MS)
+    ours, skan_ms, sknw_ms = looped_ms(thunks, repeats)
+    single = alternating_ms(thunks, repeats, WARMUP_MS)
     # Each round filters the frame, then takes the graph of that round's result.
     frame: list[bf.FilterResult] = [result]
 
@@ -106,6 +132,11 @@ def measure(row: int, shape: tuple[int, int] | None, repeats: int) -> dict[str, 
         "sknw_ms": sknw_ms.ms,
         "vs_skan": skan_ms.ms / ours.ms,
         "vs_sknw": sknw_ms.ms / ours.ms,
+        "single_ms": dict(
+            zip(("branch_graph", "skan", "sknw"), (t.ms for t in single), strict=True)
+        ),
+        "single_vs_skan": single[1].ms / single[0].ms,
+        "single_vs_sknw": single[2].ms / single[0].ms,
         "filter_ms": alone.ms,
         "graph_added_ms": added,
         "frame_share": added / alone.ms,
@@ -122,17 +153,19 @@ def measure(row: int, shape: tuple[int, int] | None, repeats: int) -> dict[str, 
 
 def report(results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     lines = [
-        "## Branch graph at 1 thread (medians of alternating rounds, ms)",
+        "## Branch graph at 1 thread (medians, ms; in a loop unless it says single calls)",
         "",
         "| row | foreground | branches | branch_graph | skan | sknw | vs skan | vs sknw "
-        "| filter | + graph | share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| single calls: branch_graph, vs skan, vs sknw | filter | + graph | share |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['row']} | {r['foreground']:.1%} | {r['branches']} "
             f"| {r['branch_graph_ms']:.3f} | {r['skan_ms']:.2f} | {r['sknw_ms']:.2f} "
-            f"| {r['vs_skan']:.1f}x | {r['vs_sknw']:.1f}x | {r['filter_ms']:.2f} "
+            f"| {r['vs_skan']:.1f}x | {r['vs_sknw']:.1f}x "
+            f"| {r['single_ms']['branch_graph']:.3f}, {r['single_vs_skan']:.1f}x, "
+            f"{r['single_vs_sknw']:.1f}x | {r['filter_ms']:.2f} "
             f"| {r['graph_added_ms']:.3f} | {r['frame_share']:.1%} |"
         )
     worst = {

@@ -82,6 +82,7 @@ def test_graph_benchmark_reports_the_ratios(tmp_path: Path) -> None:
     rows = json.loads((tmp_path / "graph.json").read_text())["rows"]
     assert [r["row"] for r in rows] == [1, 4] and all(r["branches"] > 0 for r in rows)
     assert all(len(r["samples"]["skan"]) == 2 for r in rows)
+    assert all(r["single_vs_sknw"] > 0 for r in rows) and "single calls" in report
 
 
 def _table5(monkeypatch: pytest.MonkeyPatch) -> Any:
