@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 
 import e2e_quality as eq
 import quality
-from branchfilter import Pipeline
+from branchfilter import FilterResult, Pipeline
 from branchfilter.pipeline import default_model_path, library_versions, read_model_info
 from branchfilter.temporal import REQUIRED_LAYERS, TemporalFilter, TemporalParams
 
@@ -75,8 +75,18 @@ EVENTS = (("leaves", 0.2, 3), ("blackout", 0.4, 1), ("blur", 0.55, 2), ("hidden"
 FAILURES = ("blackout", "blur", "hidden")
 TUNE_OFFSET = eq.TUNE_OFFSET
 #: The temporal settings compared on the tune seeds: (keep_radius, confirm_radius,
-#: release_frames).
-GRID = ((1, 3, 1), (1, 8, 1), (1, 15, 1), (2, 15, 1), (3, 15, 1), (1, 15, 2), (1, 3, 2), (1, 3, 4))
+#: release_frames, clearance_relief).
+GRID = (
+    (3, 15, 1, 0),
+    (3, 15, 1, 2),
+    (3, 15, 1, 4),
+    (3, 15, 1, 6),
+    (3, 15, 1, 8),
+    (1, 15, 1, 4),
+    (2, 15, 1, 4),
+    (1, 3, 1, 4),
+    (3, 15, 2, 4),
+)
 PER_FRAME = "per-frame"
 #: Retention may drop this much below the per-frame one (the goal).
 RETENTION_SLACK = 0.01
@@ -88,7 +98,7 @@ Mask = NDArray[np.bool_]
 def setting_name(params: TemporalParams) -> str:
     return (
         f"temporal keep {params.keep_radius}, confirm {params.confirm_radius}, "
-        f"release {params.release_frames}"
+        f"release {params.release_frames}, relief {params.clearance_relief}"
     )
 
 
@@ -280,6 +290,7 @@ class Tally:
     #: Changed pixels stable before and inside the current frame's buffers: the safety rule's.
     forced: int = 0
     union: int = 0
+    #: The temporal step, and the filter pass with the setting's hint less the plain one.
     time_ms: float = 0.0
     timed: int = 0
 
@@ -358,10 +369,23 @@ def evaluate(
                 run.filter_ms.append(out.timings["filter"])
                 per_frame = out.filtered.layer("mask_filtered")
                 masks = {PER_FRAME: per_frame}
+                buffers = {PER_FRAME: hazards(out.filtered)}
                 for number, (name, tracker) in enumerate(trackers.items()):
-                    result = tracker.update(frame.rgb, out.filtered)
+                    hint = tracker.hint(frame.rgb)
+                    filtered = out.filtered
+                    extra_ms = 0.0
+                    if hint is not None:
+                        # The setting's own filter pass, with the hysteresis hint.
+                        filtered = pipeline.filter(
+                            out.mask, stable_hint=hint, hint_relief=tracker.params.clearance_relief
+                        )
+                        extra_ms = sum(filtered.timings.values()) - sum(
+                            out.filtered.timings.values()
+                        )
+                    result = tracker.update(frame.rgb, filtered)
                     masks[name] = result.mask_stable
-                    run.tallies[name].time_ms += result.time_ms
+                    buffers[name] = hazards(filtered)
+                    run.tallies[name].time_ms += result.time_ms + extra_ms
                     run.tallies[name].timed += 1
                     if number == 0 and result.health.motion is not None and last is not None:
                         run.motion_errors.append(motion_error(result.health.motion, last, frame))
@@ -376,9 +400,6 @@ def evaluate(
                 failed = frame.event in FAILURES
                 pair = last is not None and last.event not in FAILURES and not failed
                 leaked_now = per_frame[frame.truth.ys, frame.truth.xs] & frame.truth.hazard
-                buffers = out.filtered.layer("junction_buffer") | out.filtered.layer(
-                    "overlap_buffer"
-                )
                 for name, stable in masks.items():
                     tally = run.tallies[name]
                     if pair:
@@ -386,7 +407,7 @@ def evaluate(
                         moved = true_move(previous[name], last, frame)
                         tally.pairs += 1
                         tally.changed += int(np.count_nonzero(stable ^ moved))
-                        tally.forced += int(np.count_nonzero(moved & buffers))
+                        tally.forced += int(np.count_nonzero(moved & buffers[name]))
                         tally.union += int(np.count_nonzero(stable | moved))
                     previous[name] = stable
                     if failed:
@@ -406,6 +427,11 @@ def evaluate(
                 f"{label}: {done}/{videos} videos ({kind}, seed {seed}), {rate * 60:.1f} videos/min"
             )
     return run
+
+
+def hazards(filtered: FilterResult) -> Mask:
+    """The union of a filter result's junction and overlap buffers."""
+    return filtered.layer("junction_buffer") | filtered.layer("overlap_buffer")
 
 
 def flag_scores(health: list[dict[str, Any]]) -> dict[str, Any]:
@@ -582,8 +608,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     pipeline = Pipeline(model, threads=options.threads, layers=REQUIRED_LAYERS)
     defaults = TemporalParams()
     grid = {setting_name(defaults): defaults}
-    for keep, confirm, release in GRID:
-        params = TemporalParams(keep_radius=keep, confirm_radius=confirm, release_frames=release)
+    for keep, confirm, release, relief in GRID:
+        params = TemporalParams(
+            keep_radius=keep,
+            confirm_radius=confirm,
+            release_frames=release,
+            clearance_relief=relief,
+        )
         grid.setdefault(setting_name(params), params)
     tune = evaluate(
         pipeline,

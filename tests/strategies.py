@@ -161,3 +161,23 @@ def width_params(draw: st.DrawFn) -> dict[str, int | str]:
             st.one_of(st.just(0), st.integers(1, 60), st.integers(0, 300), st.just(1000))
         )
     return params
+
+
+@st.composite
+def stable_hints(draw: st.DrawFn, mask: np.ndarray) -> np.ndarray:
+    """A hysteresis hint for ``mask`` (``docs/temporal.md``): a bool image of its shape, mostly
+    the mask moved by a few px and cut by a half-plane, as a moved stable mask is."""
+    h, w = mask.shape
+    kind = draw(st.sampled_from(["moved"] * 6 + ["all", "none", "noise"]))
+    if kind == "all":
+        return np.ones((h, w), bool)
+    if kind == "none":
+        return np.zeros((h, w), bool)
+    if kind == "noise":
+        seed = draw(st.integers(0, 2**32 - 1))
+        return np.random.default_rng(seed).random((h, w)) < draw(st.floats(0.0, 1.0))
+    dy, dx = draw(st.integers(-3, 3)), draw(st.integers(-3, 3))
+    moved = np.roll(mask != 0, (dy, dx), axis=(0, 1))
+    ys, xs = np.mgrid[0:h, 0:w]
+    a, b = draw(st.integers(-3, 3)), draw(st.integers(-3, 3))
+    return moved & (a * ys + b * xs >= draw(st.integers(-3 * (h + w), 3 * (h + w))))

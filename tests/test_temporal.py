@@ -17,12 +17,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 import branchfilter as bf
-from branchfilter import FilterParams, FilterResult, Pipeline
+from branchfilter import FilterParams, FilterResult, Pipeline, reference
 from branchfilter.cli import main
 from branchfilter.io import VideoReader
 from branchfilter.temporal import (
@@ -32,6 +32,9 @@ from branchfilter.temporal import (
     TemporalParams,
     shift_mask,
 )
+
+from strategies import clearance_params, masks, stable_hints
+from test_parity import assert_same_result
 
 SHAPE = (96, 128)
 BENCHES = Path(__file__).resolve().parents[1] / "benches"
@@ -352,3 +355,112 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
     assert {"flicker", "safe_retention", "hazard_leakage", "extra_leaks", "time_ms"} <= set(
         payload["report"][payload["chosen"]]
     )
+
+
+# --------------------------------------------------------------------------------------------
+# The hysteresis hint: the filter's clearance test at D - delta where the sequence was stable.
+
+
+def test_the_hinted_filter_matches_the_reference_at_every_thread_count() -> None:
+    changed = 0
+
+    @settings(max_examples=max(150, settings().max_examples))
+    @given(data=st.data(), params=clearance_params(), threads=st.sampled_from([1, 2, 4]))
+    def check(data: st.DataObject, params: dict[str, int | str], threads: int) -> None:
+        nonlocal changed
+        mask = data.draw(masks())
+        hint = data.draw(stable_hints(mask))
+        relief = data.draw(st.one_of(st.integers(0, 8), st.integers(0, 40), st.just(65535)))
+        fast = bf.filter_mask(mask, threads=threads, stable_hint=hint, hint_relief=relief, **params)
+        assert_same_result(
+            fast, reference.filter_mask(mask, stable_hint=hint, hint_relief=relief, **params)
+        )
+        plain = bf.filter_mask(mask, threads=threads, **params)
+        changed += int(fast.stats["clearance_conflicts"] != plain.stats["clearance_conflicts"])
+        # Relief only takes conflicts away.
+        assert fast.stats["clearance_conflicts"] <= plain.stats["clearance_conflicts"]
+
+    check()
+    assert changed >= 5  # the hint is seen to matter (measured: 15-30 of 150)
+
+
+def two_bars(gap: int, shape: tuple[int, int] = SHAPE) -> Mask:
+    """Two horizontal bars 7 px thick, ``gap`` background rows apart: their centre lines are
+    ``gap + 7`` apart and their radius is 4 (k = 16), so at clearance ``D`` they conflict when
+    ``gap + 7 <= D + 4``."""
+    mask = np.zeros(shape, bool)
+    mask[20:27, 10:118] = True
+    mask[27 + gap : 34 + gap, 10:118] = True
+    return mask
+
+
+def clean(mask: Mask) -> Mask:
+    """The filter's clean mask (the opening rounds the bars' corners)."""
+    return bf.filter_mask(mask).mask_clean
+
+
+def test_a_hint_relieves_only_its_own_pixels() -> None:
+    # 25 + 7 = 32: a conflict at D = 30 (<= 34), none at D - 4 = 26 (> 30).
+    mask = two_bars(25)
+    assert bf.filter_mask(mask).stats["refined_length"] == 0
+    top = np.zeros(SHAPE, bool)
+    top[:35] = True
+    out = bf.filter_mask(mask, stable_hint=top, hint_relief=4)
+    np.testing.assert_array_equal(out.mask_filtered[:35], clean(mask)[:35])
+    assert not out.mask_filtered[35:].any()
+    assert_same_result(out, reference.filter_mask(mask, stable_hint=top, hint_relief=4))
+    assert not bf.filter_mask(mask, stable_hint=top).mask_filtered.any()
+    with pytest.raises(bf.BranchfilterValueError, match="stable_hint must have the mask's shape"):
+        bf.filter_mask(mask, stable_hint=top[:10], hint_relief=4)
+    with pytest.raises(bf.BranchfilterValueError, match="hint_relief"):
+        bf.filter_mask(mask, stable_hint=top, hint_relief=-1)
+    with pytest.raises(bf.BranchfilterTypeError, match="stable_hint"):
+        bf.filter_mask(mask, stable_hint="top", hint_relief=1)
+
+
+def hinted_step(tracker: TemporalFilter, frame: NDArray[np.uint8], mask: Mask) -> Mask:
+    """One frame as ``Pipeline(temporal=True)`` runs it: hint, filter, update."""
+    hint = tracker.hint(frame)
+    filtered = bf.filter_mask(mask, stable_hint=hint, hint_relief=tracker.params.clearance_relief)
+    stable = tracker.update(frame, filtered).mask_stable
+    assert not (stable & (filtered.junction_buffer | filtered.overlap_buffer)).any()
+    return stable
+
+
+def test_hysteresis_keeps_a_stable_pair_until_the_relaxed_clearance_is_crossed() -> None:
+    tracker = TemporalFilter(TemporalParams(clearance_relief=4, keep_radius=0))
+    frame = texture()
+    assert tracker.hint(frame) is None  # nothing stable yet
+    # The bars close in by a few px a frame, so that each frame's centre lines lie inside the
+    # previous frame's stable bars (the hint).
+    far, near = two_bars(28), two_bars(25)
+    np.testing.assert_array_equal(hinted_step(tracker, frame, far), clean(far))  # 35 > 34
+    # 25 + 7 = 32 <= 34: a hazard at D, but not at D - 4 where the pair was stable (> 30) ...
+    assert bf.filter_mask(near).stats["refined_length"] == 0
+    np.testing.assert_array_equal(hinted_step(tracker, frame, near), clean(near))
+    np.testing.assert_array_equal(hinted_step(tracker, frame, two_bars(24)), clean(two_bars(24)))
+    # ... until 22 + 7 = 29 <= 30: that hazard is seen at once.
+    assert not hinted_step(tracker, frame, two_bars(22)).any()
+    # Once unstable, the pair needs the full D again.
+    assert not hinted_step(tracker, frame, near).any()
+    # A reset forgets a stable pair: the strict threshold decides.
+    hinted_step(tracker, frame, far)
+    tracker.reset()
+    assert tracker.hint(frame) is None
+    assert not hinted_step(tracker, frame, near).any()
+
+
+def test_a_new_piece_near_a_stable_one_needs_the_full_clearance() -> None:
+    # The top bar was stable alone; a bottom bar appears 25 px below it (32 <= 34: a hazard).
+    tracker = TemporalFilter(TemporalParams(clearance_relief=4, keep_radius=0))
+    frame = texture()
+    pair = two_bars(25)
+    top = pair.copy()
+    top[35:] = False
+    np.testing.assert_array_equal(hinted_step(tracker, frame, top), clean(top))
+    # The stable bar stays (32 > 30); the new one is a hazard at the strict threshold.
+    np.testing.assert_array_equal(hinted_step(tracker, frame, pair), clean(top))
+    no_relief = TemporalFilter(TemporalParams(clearance_relief=0))
+    hinted_step(no_relief, frame, top)
+    assert no_relief.hint(frame) is None
+    assert not hinted_step(no_relief, frame, pair).any()

@@ -9,7 +9,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _core
 from ._types import BRANCH_LAYERS, LAYER_NAMES, FilterParams, FilterResult
-from ._validation import as_mask, check_max_num_iter, check_threads
+from ._validation import as_mask, check_hint, check_max_num_iter, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError
 
 SKELETONIZE_METHODS = (None, "zhang", "opencv")
@@ -22,6 +22,8 @@ def filter_mask(
     preset: str | None = None,
     layers: Iterable[str] | None = None,
     threads: int | None = None,
+    stable_hint: ArrayLike | None = None,
+    hint_relief: int = 0,
     **params: int | str,
 ) -> FilterResult:
     """Run the topology-guided structural filter (the paper's Algorithm A1) on a binary mask.
@@ -48,6 +50,13 @@ def filter_mask(
         ``overlap_min_runs``, ``overlap_radius``, ``junction_box``, ``min_spur_area``,
         ``overlap_rule``, ``clearance``, ``clearance_spur_length``, ``junction_source``,
         ``clearance_width_percent``, ``junction_width_percent``, ``spur_width_percent``).
+    stable_hint : array_like, shape (H, W), optional
+        Hysteresis across video frames (``docs/temporal.md``): under medial clearance, the
+        skeleton pixels where it is non-zero (the previous frame's stable mask, moved) pass the
+        clearance test at ``clearance - hint_relief`` instead of ``clearance``. Ignored under
+        the paper's columns.
+    hint_relief : int, default 0
+        ``delta`` of the hint, px (0..65535; 0: the hint changes nothing).
 
     Returns
     -------
@@ -89,7 +98,9 @@ def filter_mask(
     >>> filter_mask(bars, clearance=40).stats["safe_ratio"]
     0.0
     """
-    return Filter(preset=preset, layers=layers, threads=threads, **params)(mask)
+    return Filter(preset=preset, layers=layers, threads=threads, **params)(
+        mask, stable_hint=stable_hint, hint_relief=hint_relief
+    )
 
 
 class Filter:
@@ -125,10 +136,15 @@ class Filter:
         self.layers = None if layers is None else _check_layers(layers)
         self.threads = check_threads(threads)
 
-    def __call__(self, mask: ArrayLike) -> FilterResult:
+    def __call__(
+        self, mask: ArrayLike, *, stable_hint: ArrayLike | None = None, hint_relief: int = 0
+    ) -> FilterResult:
+        """Filter ``mask``; ``stable_hint`` and ``hint_relief`` as for :func:`filter_mask`."""
         p = self.params
+        image = as_mask(mask)
+        hint, relief = check_hint(image.shape, stable_hint, hint_relief)
         layers, stats, timings = _core.filter_mask(
-            as_mask(mask),
+            image,
             p.min_area,
             p.junction_threshold,
             p.overlap_min_runs,
@@ -145,6 +161,8 @@ class Filter:
             spur_width_percent=p.spur_width_percent,
             layers=self.layers,
             threads=self.threads,
+            stable_hint=hint,
+            hint_relief=relief,
         )
         return FilterResult(**layers, stats=stats, params=p, timings=timings)
 

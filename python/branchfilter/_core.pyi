@@ -50,6 +50,8 @@ def filter_mask(
     spur_width_percent: int = 0,
     layers: list[str] | None = None,
     threads: int | None = None,
+    stable_hint: NDArray[np.uint8] | None = None,
+    hint_relief: int = 0,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...
 def default_threads() -> int: ...
 def branch_scene(

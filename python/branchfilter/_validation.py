@@ -91,3 +91,19 @@ def check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise BranchfilterValueError(f"{name} must be one of {choices}, got {value!r}")
     return str(value)
+
+
+def check_hint(
+    shape: tuple[int, ...], stable_hint: object, hint_relief: object
+) -> tuple[NDArray[np.uint8] | None, int]:
+    """The hysteresis hint (``docs/temporal.md``): None or a mask of ``shape``, and its relief
+    in px (an integer in 0..65535)."""
+    relief = check_int("hint_relief", hint_relief, 0, 65535)
+    if stable_hint is None:
+        return None, relief
+    hint = as_mask(stable_hint, "stable_hint")
+    if hint.shape != shape:
+        raise BranchfilterValueError(
+            f"stable_hint must have the mask's shape {shape}, got {hint.shape}"
+        )
+    return hint, relief

@@ -798,9 +798,12 @@ class Pipeline:
         """
         return self.segment_timed(image)[0]
 
-    def filter(self, mask: NDArray[Any]) -> FilterResult:
-        """Run the pipeline's :class:`branchfilter.Filter` on a mask (as ``filter_mask``)."""
-        return self._filter(mask)
+    def filter(
+        self, mask: NDArray[Any], *, stable_hint: NDArray[Any] | None = None, hint_relief: int = 0
+    ) -> FilterResult:
+        """Run the pipeline's :class:`branchfilter.Filter` on a mask (as ``filter_mask``, with
+        its hysteresis hint)."""
+        return self._filter(mask, stable_hint=stable_hint, hint_relief=hint_relief)
 
     def __call__(self, image: NDArray[np.uint8]) -> PipelineResult:
         """Segment one RGB frame and filter its mask.
@@ -817,8 +820,12 @@ class Pipeline:
         """
         start = time.perf_counter()
         mask, timings = self.segment_timed(image)
+        hint, relief = None, 0
+        if self.temporal is not None:
+            # The previous stable mask, moved: hysteresis of the frame's clearance test.
+            hint, relief = self.temporal.hint(image), self.temporal.params.clearance_relief
         filter_start = time.perf_counter()
-        filtered = self._filter(mask)
+        filtered = self._filter(mask, stable_hint=hint, hint_relief=relief)
         end = time.perf_counter()
         timings["filter"] = (end - filter_start) * 1e3
         temporal = None

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._types import FilterParams, FilterResult
-from ._validation import as_mask, check_max_num_iter
+from ._validation import as_mask, check_hint, check_max_num_iter
 from .errors import BranchfilterValueError
 
 try:
@@ -137,11 +137,19 @@ def refine_mask(safe_mask: Mask, skeleton_refined: Mask) -> Mask:
     return keep[labels].astype(np.uint8)
 
 
-def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | str) -> FilterResult:
+def filter_mask(
+    mask: ArrayLike,
+    *,
+    preset: str | None = None,
+    stable_hint: ArrayLike | None = None,
+    hint_relief: int = 0,
+    **params: int | str,
+) -> FilterResult:
     """The whole filter, stage by stage; the same signature and result as the fast one."""
     p = FilterParams.from_preset(preset, **params)
-    laps = _Laps()
     m = (as_mask(mask) != 0).astype(np.uint8)
+    hint, relief = check_hint(m.shape, stable_hint, hint_relief)
+    laps = _Laps()
     mask_clean = fill_small_holes(
         remove_small_components(open_mask(m), p.min_area), p.max_hole_area
     )
@@ -165,6 +173,8 @@ def filter_mask(mask: ArrayLike, *, preset: str | None = None, **params: int | s
             spur_length=p.clearance_spur_length,
             clearance_width=p.clearance_width_percent,
             spur_width=p.spur_width_percent,
+            relieved=hint,
+            relief=relief,
         )
         b_overlap, b_skeleton = clearance.disks, clearance.buffer
     laps.lap("overlap")
@@ -360,7 +370,11 @@ def squared_distance_to_background(
 
 
 def clearance_conflicts(
-    segments: Mask, k: NDArray[np.int64] | None, clearance: int
+    segments: Mask,
+    k: NDArray[np.int64] | None,
+    clearance: int,
+    relieved: Mask | None = None,
+    relief: int = 0,
 ) -> NDArray[np.bool_]:
     """Step 4: the segment pixels in conflict, ``(H, W)`` bool.
 
@@ -368,10 +382,15 @@ def clearance_conflicts(
     of ``K*``, :func:`widened`) that holds it at least at the segment pixels (None: ``+inf``).
     ``p`` conflicts when a pixel ``q``
     of another segment has, with ``m = |p - q|^2 - D^2 - k(q)``, ``m <= 0`` or
-    ``m^2 <= 4 D^2 k(q)``. Every pair is tested.
+    ``m^2 <= 4 D^2 k(q)``. Every pair is tested. At the non-zero pixels ``p`` of ``relieved``
+    (the hysteresis hint, ``docs/temporal.md``) ``D`` is ``max(D - relief, 0)``.
     """
     ys, xs = np.nonzero(segments)
     labels = segments[ys, xs]
+    relaxed = max(clearance - relief, 0)
+    dd_p = np.full(ys.size, clearance * clearance, np.int64)
+    if relieved is not None:
+        dd_p[relieved[ys, xs] != 0] = relaxed * relaxed
     out = np.zeros(segments.shape, np.bool_)
     if k is None:
         # k = +inf: every pair of pixels of different segments conflicts.
@@ -385,10 +404,10 @@ def clearance_conflicts(
     small = (rows**2 + cols**2 + clearance**2 + largest) < 2**30
     dtype: Any = np.int64 if small else object
     qy, qx, qk = ys.astype(dtype), xs.astype(dtype), k[ys, xs].astype(dtype)
-    dd = clearance * clearance
     step = max(1, 2**22 // max(1, ys.size))
     for lo in range(0, ys.size, step):
         py, px, pl = qy[lo : lo + step, None], qx[lo : lo + step, None], labels[lo : lo + step]
+        dd = dd_p[lo : lo + step, None].astype(dtype)
         d2 = (py - qy) ** 2 + (px - qx) ** 2
         m = d2 - dd - qk
         hit = ((m <= 0) | (m * m <= 4 * dd * qk)) & (labels != pl[:, None])
@@ -468,8 +487,11 @@ def medial_clearance(
     spur_length: int,
     clearance_width: int = 0,
     spur_width: int = 0,
+    relieved: Mask | None = None,
+    relief: int = 0,
 ) -> Clearance:
-    """Stage 5 by medial clearance, on ``M_clean``, ``S`` and ``J`` (0/1 ``uint8`` images)."""
+    """Stage 5 by medial clearance, on ``M_clean``, ``S`` and ``J`` (0/1 ``uint8`` images);
+    the conflict test uses ``D - relief`` at the pixels of ``relieved`` (the hysteresis hint)."""
     k, pruned, pruned_junctions, spurs = spur_pruning(
         mask_clean,
         skeleton,
@@ -480,7 +502,9 @@ def medial_clearance(
     )
     segment_pixels = (pruned & ~pruned_junctions).astype(np.uint8)
     _, segments = cv2.connectedComponents(segment_pixels, connectivity=8)
-    conflicted = clearance_conflicts(segments, widened(k, clearance_width), clearance)
+    conflicted = clearance_conflicts(
+        segments, widened(k, clearance_width), clearance, relieved, relief
+    )
     buffer = (skeleton & ~pruned) | pruned_junctions | conflicted.astype(np.uint8)
     return Clearance(
         pruned=pruned,

@@ -74,6 +74,9 @@ class TemporalParams:
     release_frames : int, default 1
         A pixel of a junction or overlap buffer becomes stable again only after this many
         frames in a row outside the buffers, the current one included (1: at once; 1..255).
+    clearance_relief : int, default 4
+        ``delta``, px: where the previous frame was stable (moved by the motion), the filter's
+        clearance test needs only ``D - delta`` (:meth:`TemporalFilter.hint`; 0..255, 0: off).
     min_confidence : float, default 0.06
         A motion estimate whose phase-correlation response is below this failed (0..1).
     dark_level : float, default 16
@@ -103,6 +106,7 @@ class TemporalParams:
     keep_radius: int = 3
     confirm_radius: int = 15
     release_frames: int = 1
+    clearance_relief: int = 4
     min_confidence: float = 0.06
     dark_level: float = 16.0
     blur_ratio: float = 0.25
@@ -116,6 +120,7 @@ class TemporalParams:
             ("keep_radius", 0, 15),
             ("confirm_radius", 0, 15),
             ("release_frames", 1, 255),
+            ("clearance_relief", 0, 255),
             ("rebase_after", 1, 1 << 30),
         ):
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
@@ -218,6 +223,18 @@ class TemporalResult:
     time_ms: float
 
 
+@dataclass(frozen=True)
+class _Look:
+    """What the image alone says about a frame: the small grey image and its signals."""
+
+    image: NDArray[np.uint8]
+    grey: NDArray[np.float32]
+    brightness: float
+    sharpness: float
+    motion: tuple[tuple[float, float], float] | None
+    ms: float
+
+
 def _sharpness(grey: NDArray[np.float32]) -> float:
     """Variance of the Laplacian of ``grey`` halved again (sensor noise averages out there)."""
     height, width = grey.shape
@@ -272,6 +289,19 @@ def shift_mask(mask: NDArray[Any], dx: int, dy: int, fill: int = 0) -> NDArray[A
     dst_x = slice(max(0, dx), width - max(0, -dx))
     out[dst_y, dst_x] = mask[src_y, src_x]
     return out
+
+
+def _check_image(image: object, shape: tuple[int, ...] | None) -> None:
+    """``image`` is a uint8 grey or RGB frame of ``shape`` (H, W) (any size for None)."""
+    if not isinstance(image, np.ndarray):
+        raise BranchfilterTypeError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise BranchfilterTypeError(f"image must have dtype uint8, got {image.dtype}")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or (
+        shape is not None and image.shape[:2] != shape
+    ):
+        size = "(H, W)" if shape is None else f"{shape} or {(*shape, 3)} (the filter's layers)"
+        raise BranchfilterValueError(f"image must have shape {size}, got {image.shape}")
 
 
 class TemporalFilter:
@@ -331,6 +361,8 @@ class TemporalFilter:
         self._sharpness: float | None = None
         self._stable_area: int | None = None
         self._degraded_run = 0
+        #: The frame :meth:`hint` looked at, for :meth:`update` to reuse.
+        self._look: _Look | None = None
 
     def _small_grey(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """The green channel (or the grey image) downscaled by ``motion_scale``, float32."""
@@ -360,6 +392,68 @@ class TemporalFilter:
             return (0.0, 0.0), 0.0
         return (float(dx) * scale, float(dy) * scale), float(min(max(response, 0.0), 1.0))
 
+    def _see(self, image: NDArray[np.uint8]) -> _Look:
+        """The image's signals and the motion since the previous sound frame."""
+        start = time.perf_counter()
+        grey = self._small_grey(image)
+        brightness = float(grey.mean())
+        sharpness = _sharpness(grey)
+        motion = self._motion(grey)
+        ms = (time.perf_counter() - start) * 1e3
+        return _Look(image, grey, brightness, sharpness, motion, ms)
+
+    def _image_reasons(self, look: _Look) -> list[str]:
+        """The reasons to degrade the frame that its image alone gives."""
+        p = self.params
+        reasons = []
+        if look.brightness < p.dark_level:
+            reasons.append("too_dark")
+        ratio = _ratio(look.sharpness, self._sharpness)
+        if ratio is not None and ratio < p.blur_ratio:
+            reasons.append("too_blurred")
+        if look.motion is not None and look.motion[1] < p.min_confidence:
+            reasons.append("motion_failed")
+        return reasons
+
+    def hint(self, image: NDArray[np.uint8]) -> Mask | None:
+        """The filter's ``stable_hint`` for the next frame: the previous stable mask moved by
+        the motion, so that the frame's clearance test needs only ``D - clearance_relief``
+        where the sequence was stable (``docs/temporal.md``, rule 0).
+
+        Call it before filtering the frame, then :meth:`update` with the same image and the
+        filter's result; the motion is estimated once.
+
+        Parameters
+        ----------
+        image : ndarray of uint8, shape (H, W, 3) or (H, W)
+            The frame, as for :meth:`update`.
+
+        Returns
+        -------
+        ndarray of bool, shape (H, W), or None
+            None when there is nothing to hint: ``clearance_relief`` is 0, the filter does not
+            stabilize, there is no previous sound frame, or the frame is degraded by what its
+            image shows (too dark, too blurred, a failed motion estimate).
+
+        Raises
+        ------
+        TypeError, ValueError
+            As :meth:`update`, for the image.
+        """
+        _check_image(image, self._shape)
+        look = self._see(image)
+        self._look = look
+        if (
+            not self.stabilize
+            or self.params.clearance_relief == 0
+            or look.motion is None
+            or self._stable is None
+            or self._image_reasons(look)
+        ):
+            return None
+        (dx, dy), _ = look.motion
+        return shift_mask(self._stable, round(dx), round(dy)).view(np.bool_)
+
     def update(self, image: NDArray[np.uint8], result: FilterResult) -> TemporalResult:
         """Decide the stable mask of the next frame of the sequence and record its health.
 
@@ -386,19 +480,23 @@ class TemporalFilter:
         start = time.perf_counter()
         clean, stable_now, junction, overlap = (_bytes(m) for m in self._check(image, result))
         p = self.params
-        grey = self._small_grey(image)
-        brightness = float(grey.mean())
-        sharpness = _sharpness(grey)
+        look, self._look = self._look, None
+        if look is None or look.image is not image:
+            look = self._see(image)
+            hint_ms = 0.0
+        else:
+            hint_ms = look.ms
+        grey, brightness, sharpness, motion = (
+            look.grey,
+            look.brightness,
+            look.sharpness,
+            look.motion,
+        )
         area = cv2.countNonZero(clean)
-        motion = self._motion(grey)
 
-        reasons = []
+        reasons = self._image_reasons(look)
         sharpness_ratio = _ratio(sharpness, self._sharpness)
         continuity = _ratio(area, self._area)
-        if brightness < p.dark_level:
-            reasons.append("too_dark")
-        if sharpness_ratio is not None and sharpness_ratio < p.blur_ratio:
-            reasons.append("too_blurred")
         if (
             continuity is not None
             and self._area is not None
@@ -406,8 +504,6 @@ class TemporalFilter:
             and continuity < p.area_loss
         ):
             reasons.append("branch_area_loss")
-        if motion is not None and motion[1] < p.min_confidence:
-            reasons.append("motion_failed")
         degraded = bool(reasons)
 
         # Masks are 0/1 bytes here: cv2's byte operations, then views as bool.
@@ -463,7 +559,7 @@ class TemporalFilter:
         )
         self._remember(grey, stable, stable_now, clear, area, sharpness, reasons)
         mask = stable.view(np.bool_)
-        return TemporalResult(mask, health, (time.perf_counter() - start) * 1e3)
+        return TemporalResult(mask, health, (time.perf_counter() - start) * 1e3 + hint_ms)
 
     def _check(self, image: object, result: object) -> tuple[Mask, Mask, Mask, Mask]:
         if not isinstance(result, FilterResult):
@@ -472,17 +568,7 @@ class TemporalFilter:
             )
         layers = tuple(result.layer(name) for name in REQUIRED_LAYERS)
         shape = layers[0].shape
-        if not isinstance(image, np.ndarray):
-            raise BranchfilterTypeError(f"image must be a numpy array, got {type(image).__name__}")
-        if image.dtype != np.uint8:
-            raise BranchfilterTypeError(f"image must have dtype uint8, got {image.dtype}")
-        if image.shape[:2] != shape or not (
-            image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)
-        ):
-            raise BranchfilterValueError(
-                f"image must have shape {shape} or {(*shape, 3)} (the filter's layers), "
-                f"got {image.shape}"
-            )
+        _check_image(image, shape)
         if self._shape is not None and self._shape != shape:
             raise BranchfilterValueError(
                 f"the frame size changed from {self._shape} to {shape}; call reset() to start "

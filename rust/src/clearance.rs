@@ -63,6 +63,17 @@ pub(crate) struct Clearance {
     pub distances: ColumnDistances,
 }
 
+/// Hysteresis of the conflict test (`docs/temporal.md`): a segment pixel of `pixels` is in
+/// conflict only within `D - relief` (saturating at 0) of another branch's body, the others
+/// within `D`.
+#[derive(Clone, Copy)]
+pub(crate) struct Relief<'a> {
+    /// The relieved pixels (a mask of the image's size).
+    pub pixels: &'a BinaryImage,
+    /// `delta`, px.
+    pub relief: u32,
+}
+
 /// The medial-clearance stage on `mask` (`M_clean`), its `skeleton` (`S`) and the skeleton's
 /// `junction` pixels (`J`, stage 4 with `rule.threshold`); also returns the union of the
 /// inscribed disks of the `B_clear` pixels (the `overlap_buffer` layer).
@@ -71,6 +82,17 @@ pub(crate) fn medial_clearance(
     skeleton: &BinaryImage,
     junction: &BinaryImage,
     rule: &Rule,
+) -> (Clearance, BinaryImage) {
+    relieved_clearance(mask, skeleton, junction, rule, None)
+}
+
+/// [`medial_clearance`] whose conflict test uses `D - relief` at the pixels of `relief`.
+pub(crate) fn relieved_clearance(
+    mask: &BinaryImage,
+    skeleton: &BinaryImage,
+    junction: &BinaryImage,
+    rule: &Rule,
+    relief: Option<&Relief<'_>>,
 ) -> (Clearance, BinaryImage) {
     let threshold = rule.threshold;
     // The steps run one after the other, each parallel inside: run side by side, the distances
@@ -105,12 +127,25 @@ pub(crate) fn medial_clearance(
                 x,
                 segment,
                 reach: 0,
+                relaxed: 0,
+                relieved: false,
             });
         }
     }
     let radii = chunked_map(&points, |p| distances.squared(p.y as usize, p.x as usize));
+    let relaxed = rule
+        .clearance
+        .saturating_sub(relief.map_or(0, |r| r.relief));
     for (p, &k) in points.iter_mut().zip(&radii) {
-        p.reach = reach(rule.clearance, widened(k, rule.clearance_width));
+        let k = widened(k, rule.clearance_width);
+        p.reach = reach(rule.clearance, k);
+        p.relaxed = p.reach;
+        if let Some(r) = relief {
+            p.relieved = r.pixels.data[r.pixels.index(p.y as usize, p.x as usize)] != 0;
+            if relaxed != rule.clearance {
+                p.relaxed = reach(relaxed, k);
+            }
+        }
     }
     let conflicted = conflicts(&points, mask.rows, mask.cols);
 
@@ -524,13 +559,17 @@ pub(crate) fn width_boxes(
     out
 }
 
-/// A segment pixel: position, segment label and [`reach`] of its radius.
+/// A segment pixel: position, segment label and [`reach`] of its radius, at `D` and at the
+/// relieved `D - relief` ([`Relief`]); `relieved` pixels are tested against the others'
+/// `relaxed` reach.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Point {
     pub y: u32,
     pub x: u32,
     pub segment: u32,
     pub reach: u64,
+    pub relaxed: u64,
+    pub relieved: bool,
 }
 
 /// Side of the grid cells of the pair search.
@@ -542,7 +581,8 @@ fn square_gap(a: u64, b: u64) -> u64 {
     a.abs_diff(b).pow(2)
 }
 
-/// For each point, whether a point of another segment is within that point's reach of it.
+/// For each point, whether a point of another segment is within that point's reach of it (its
+/// `relaxed` reach when the first point is `relieved`; `relaxed <= reach`).
 ///
 /// Points are bucketed in `CELL` x `CELL` cells. Each cell keeps the largest reach of its points
 /// and its segment (or `MIXED`); a cell `B` is a candidate for cell `A` when their boxes come
@@ -626,9 +666,10 @@ pub(crate) fn conflicts(points: &[Point], rows: usize, cols: usize) -> Vec<bool>
                 return false;
             }
             cell(b).iter().any(|q| {
+                let limit = if p.relieved { q.relaxed } else { q.reach };
                 q.segment != p.segment
                     && square_gap(p.x.into(), q.x.into()) + square_gap(p.y.into(), q.y.into())
-                        <= q.reach
+                        <= limit
             })
         })
     };
@@ -987,6 +1028,8 @@ mod tests {
             x,
             segment,
             reach: reach(clearance, Some(k)),
+            relaxed: reach(clearance, Some(k)),
+            relieved: false,
         }
     }
 
@@ -1262,6 +1305,55 @@ mod tests {
             }],
         );
         assert_eq!(render(&all), "###\n###");
+    }
+
+    #[test]
+    fn relieved_pixels_pass_at_the_lower_clearance() {
+        let mut art = vec![".".repeat(60); 30];
+        for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
+            art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
+        }
+        let mask = parse(&art.join("\n"));
+        let top = parse(
+            &(0..30)
+                .map(|y| if y < 12 { "#" } else { "." }.repeat(60))
+                .collect::<Vec<_>>()
+                .join("\n"),
+        );
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        let junction = junctions(&skeleton, 13);
+        // Centre lines 10 apart, radius 3: D = 7 is a conflict (10 <= 7 + 3), D = 6 is not.
+        let rule = Rule {
+            threshold: 13,
+            clearance: 7,
+            spur_length: 20,
+            clearance_width: 0,
+            spur_width: 0,
+        };
+        let in_row = |c: &Clearance, y: usize| {
+            let row = mask.index(y, 0)..mask.index(y, mask.cols);
+            c.buffer.iter().filter(|p| row.contains(p)).count() as u64
+        };
+        let row = |y: usize| skeleton.row(y).iter().filter(|&&v| v != 0).count() as u64;
+        let relieve = |relief| {
+            let hint = Relief {
+                pixels: &top,
+                relief,
+            };
+            relieved_clearance(&mask, &skeleton, &junction, &rule, Some(&hint))
+        };
+        let (plain, plain_disks) = medial_clearance(&mask, &skeleton, &junction, &rule);
+        assert!(row(7) > 40 && in_row(&plain, 7) == row(7) && in_row(&plain, 17) == row(17));
+        // Relief 0 changes nothing; relief 1 frees the top bar's centre line only.
+        let (same, same_disks) = relieve(0);
+        assert_eq!(same.buffer, plain.buffer);
+        assert_eq!(render(&same_disks), render(&plain_disks));
+        let (relieved, _) = relieve(1);
+        assert_eq!(in_row(&relieved, 7), 0);
+        assert_eq!(in_row(&relieved, 17), row(17));
+        // A relief beyond D saturates at D = 0: the radius alone (3 < 10) is no conflict.
+        assert_eq!(in_row(&relieve(100).0, 7), 0);
     }
 
     #[test]

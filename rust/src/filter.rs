@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::{medial_clearance, width_boxes, Rule};
+use crate::clearance::{relieved_clearance, width_boxes, Relief, Rule};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
 use crate::label::{
@@ -393,7 +393,40 @@ pub fn filter_mask_layers(
     params: &FilterParams,
     layers: Layers,
 ) -> Result<FilterOutput> {
+    filter_mask_hinted(mask, params, layers, None)
+}
+
+/// The hysteresis hint of [`filter_mask_hinted`] (`docs/temporal.md`): under medial clearance,
+/// the skeleton pixels where `stable` is non-zero pass the clearance test at `D - relief`
+/// (saturating at 0) instead of `D`.
+#[derive(Clone, Copy, Debug)]
+pub struct Hint<'a> {
+    /// Where the previous frame was stable, moved to this frame; the mask's shape.
+    pub stable: ArrayView2<'a, u8>,
+    /// `delta`, px.
+    pub relief: u32,
+}
+
+/// [`filter_mask_layers`] with an optional hysteresis [`Hint`] (ignored under the paper's
+/// overlap columns).
+pub fn filter_mask_hinted(
+    mask: ArrayView2<'_, u8>,
+    params: &FilterParams,
+    layers: Layers,
+    hint: Option<Hint<'_>>,
+) -> Result<FilterOutput> {
     params.validate()?;
+    let hint_image = match hint {
+        Some(h) if h.stable.dim() != mask.dim() => {
+            return Err(Error::ShapeMismatch {
+                name: "stable_hint",
+                expected: mask.dim(),
+                got: h.stable.dim(),
+            })
+        }
+        Some(h) => Some((BinaryImage::from_view(h.stable)?, h.relief)),
+        None => None,
+    };
     let mut timings = StageTimings::default();
     let mut clock = Instant::now();
     let mut lap = |slot: &mut f64| {
@@ -428,7 +461,12 @@ pub fn filter_mask_layers(
                 clearance_width: params.clearance_width_percent,
                 spur_width: params.spur_width_percent,
             };
-            let (c, disks) = medial_clearance(&mask_clean, &skeleton, &junction, &rule);
+            let relief = hint_image.as_ref().map(|(pixels, relief)| Relief {
+                pixels,
+                relief: *relief,
+            });
+            let (c, disks) =
+                relieved_clearance(&mask_clean, &skeleton, &junction, &rule, relief.as_ref());
             (disks, Some(c))
         }
     };

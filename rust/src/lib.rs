@@ -25,7 +25,7 @@ mod python;
 
 pub use error::{Error, Result};
 pub use filter::{
-    filter_mask, filter_mask_layers, FilterOutput, FilterParams, FilterStats, JunctionSource,
-    Layers, OverlapRule, StageTimings,
+    filter_mask, filter_mask_hinted, filter_mask_layers, FilterOutput, FilterParams, FilterStats,
+    Hint, JunctionSource, Layers, OverlapRule, StageTimings,
 };
 pub use thinning::{skeletonize, thin};

@@ -15,7 +15,7 @@ use ndarray::Array2;
 
 use crate::error::Error;
 use crate::filter::{
-    filter_mask_layers, FilterParams, FilterStats, JunctionSource, Layers, OverlapRule,
+    filter_mask_hinted, FilterParams, FilterStats, Hint, JunctionSource, Layers, OverlapRule,
 };
 use crate::image::buffers;
 use crate::parallel;
@@ -146,7 +146,7 @@ fn layer_array(py: Python<'_>, layer: Array2<bool>) -> PyResult<Bound<'_, PyArra
     mask, min_area, junction_threshold, overlap_min_runs, overlap_radius, junction_box,
     min_spur_area, *, overlap_rule = "clearance", clearance = 30, clearance_spur_length = 20,
     junction_source = "pruned", max_hole_area = 0, clearance_width_percent = 0, junction_width_percent = 0,
-    spur_width_percent = 0, layers = None, threads = None
+    spur_width_percent = 0, layers = None, threads = None, stable_hint = None, hint_relief = 0
 ))]
 #[allow(clippy::too_many_arguments)]
 fn filter_mask<'py>(
@@ -168,6 +168,8 @@ fn filter_mask<'py>(
     spur_width_percent: u32,
     layers: Option<Vec<String>>,
     threads: Option<usize>,
+    stable_hint: Option<PyReadonlyArray2<'py, u8>>,
+    hint_relief: u32,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let params = FilterParams {
         min_area,
@@ -205,7 +207,13 @@ fn filter_mask<'py>(
         })?,
     };
     let view = mask.as_array();
-    let mut out = compute(py, threads, || filter_mask_layers(view, &params, wanted))?;
+    let hint = stable_hint.as_ref().map(|stable| Hint {
+        stable: stable.as_array(),
+        relief: hint_relief,
+    });
+    let mut out = compute(py, threads, || {
+        filter_mask_hinted(view, &params, wanted, hint)
+    })?;
     let layers = PyDict::new(py);
     for (name, array) in out.take_layers() {
         layers.set_item(name, layer_array(py, array)?)?;
