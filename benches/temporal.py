@@ -80,10 +80,7 @@ GRID = (
     (3, 15, 1, 0),
     (3, 15, 1, 2),
     (3, 15, 1, 4),
-    (3, 15, 1, 6),
     (3, 15, 1, 8),
-    (1, 15, 1, 4),
-    (2, 15, 1, 4),
     (1, 3, 1, 4),
     (3, 15, 2, 4),
 )
@@ -346,6 +343,23 @@ class Run:
     filter_ms: list[float] = field(default_factory=list)
     #: px between the estimated motion and the far layer's true motion at the frame's centre.
     motion_errors: list[float] = field(default_factory=list)
+    #: Per-frame flicker by its source (``--sources``): changed pixels, by SOURCES.
+    sources: dict[str, int] = field(default_factory=dict)
+
+
+#: The sources of per-frame flicker, in the order a changed pixel is assigned to the first that
+#: holds it in the current frame or the previous one (moved): a junction box, a disk of a
+#: clearance conflict that D = 0 would not have, the other disks (pruned spurs, the pruned
+#: skeleton's junctions), the clean mask's 1 px edge band, the clean mask itself (a part the
+#: network sees in one frame only); the rest is the refinement (a piece kept or dropped by
+#: whether it touches refined skeleton).
+SOURCES = (
+    "junction boxes",
+    "clearance conflicts",
+    "spurs and junction disks",
+    "mask edge",
+    "network mask",
+)
 
 
 def evaluate(
@@ -358,6 +372,8 @@ def evaluate(
 ) -> Run:
     """Run every video through the pipeline once and every temporal setting, and tally."""
     run = Run({name: Tally() for name in (PER_FRAME, *settings)})
+    everywhere = np.ones(SHAPE, bool)
+    before: dict[str, Mask] = {}
     videos, done, started = len(kinds) * len(seeds), 0, time.perf_counter()
     for kind in kinds:
         for seed in seeds:
@@ -400,6 +416,26 @@ def evaluate(
                 failed = frame.event in FAILURES
                 pair = last is not None and last.event not in FAILURES and not failed
                 leaked_now = per_frame[frame.truth.ys, frame.truth.xs] & frame.truth.hazard
+                if options.sources:
+                    # D = 0 everywhere: the disks that are not there come from D's conflicts.
+                    zero = pipeline.filter(out.mask, stable_hint=everywhere, hint_relief=65535)
+                    now = source_layers(out.filtered, zero)
+                    if pair and last is not None:
+                        moved = true_move(previous[PER_FRAME], last, frame)
+                        changed = per_frame ^ moved
+                        for name, layer in now.items():
+                            moved_layer = true_move(before[name], last, frame)
+                            # The clean mask changed where it is in one frame only.
+                            either = (
+                                layer ^ moved_layer if name == SOURCES[-1] else layer | moved_layer
+                            )
+                            part = changed & either
+                            run.sources[name] = run.sources.get(name, 0) + int(part.sum())
+                            changed &= ~part
+                        run.sources["refinement"] = run.sources.get("refinement", 0) + int(
+                            changed.sum()
+                        )
+                    before = now
                 for name, stable in masks.items():
                     tally = run.tallies[name]
                     if pair:
@@ -427,6 +463,21 @@ def evaluate(
                 f"{label}: {done}/{videos} videos ({kind}, seed {seed}), {rate * 60:.1f} videos/min"
             )
     return run
+
+
+def source_layers(filtered: FilterResult, zero: FilterResult) -> dict[str, Mask]:
+    """The layers of :data:`SOURCES` of one frame; ``zero`` is its filter at D = 0."""
+    clean = filtered.layer("mask_clean")
+    edge = clean ^ cv2.erode(clean.view(np.uint8), np.ones((3, 3), np.uint8)).view(np.bool_)
+    overlap, fixed = filtered.layer("overlap_buffer"), zero.layer("overlap_buffer")
+    layers = (filtered.layer("junction_buffer"), overlap & ~fixed, fixed, edge, clean)
+    return dict(zip(SOURCES, layers, strict=True))
+
+
+def sources_table(sources: dict[str, int]) -> str:
+    total = sum(sources.values())
+    rows = [[name, str(count), eq.fmt(eq.ratio(count, total))] for name, count in sources.items()]
+    return eq.markdown_table(["source", "changed px", "share"], rows)
 
 
 def hazards(filtered: FilterResult) -> Mask:
@@ -595,6 +646,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--model", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=Path("bench-results"))
+    parser.add_argument(
+        "--sources",
+        action="store_true",
+        help="also split the per-frame flicker by its source (one more filter pass per frame)",
+    )
     options = parser.parse_args(argv)
     if options.frames < 8:
         parser.error("--frames must be at least 8 (the events need room)")
@@ -667,6 +723,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             ranges,
             "",
+            *(
+                [
+                    "Per-frame flicker by source (changed pixels of the frame's own decision, "
+                    "each assigned to the first source that holds it now or in the previous "
+                    "frame):",
+                    "",
+                    sources_table(tune.sources),
+                    "",
+                ]
+                if options.sources
+                else []
+            ),
         ]
     )
     options.out.mkdir(parents=True, exist_ok=True)
@@ -684,6 +752,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "health": report.health,
         "filter_ms": float(np.mean(report.filter_ms)),
         "motion_errors": report.motion_errors,
+        "flicker_sources": tune.sources,
     }
     (options.out / "temporal.json").write_text(json.dumps(payload, indent=1, default=float) + "\n")
     print(markdown)

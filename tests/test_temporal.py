@@ -340,6 +340,7 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
             "2",
             "--out",
             str(tmp_path),
+            "--sources",
         ],
         capture_output=True,
         text=True,
@@ -355,6 +356,9 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
     assert {"flicker", "safe_retention", "hazard_leakage", "extra_leaks", "time_ms"} <= set(
         payload["report"][payload["chosen"]]
     )
+    sources = payload["flicker_sources"]
+    assert "flicker by source" in report and "clearance conflicts" in sources
+    assert sum(sources.values()) > 0
 
 
 # --------------------------------------------------------------------------------------------

@@ -493,7 +493,9 @@ class PipelineResult:
 
     @property
     def mask_filtered_frame(self) -> NDArray[np.bool_]:
-        """The per-frame refined mask: the filter's decision on this frame alone."""
+        """The per-frame refined mask: the filter's decision on this frame (with ``temporal=True``
+        its clearance test had the hysteresis hint of
+        :meth:`branchfilter.temporal.TemporalFilter.hint`)."""
         return self.filtered.layer("mask_filtered")
 
     @property
@@ -539,8 +541,9 @@ class Pipeline:
     temporal : bool or TemporalParams
         True (or the parameters to use): the frames are one video, in order, and
         :attr:`PipelineResult.mask_filtered` is decided from the current frame and the recent
-        past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame.
-        Call :meth:`reset` before another video. Default False: every frame on its own.
+        past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame;
+        the filter's clearance test gets hysteresis (``docs/temporal.md``). Call :meth:`reset`
+        before another video. Default False: every frame on its own.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 

@@ -9,6 +9,9 @@ image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean`
 * the global motion since the previous frame is estimated by phase correlation on a grey image
   downscaled by ``motion_scale``, and the previous decisions are moved by it (whole pixels,
   nearest neighbour: only boolean masks are moved);
+* **hysteresis of the clearance:** :meth:`TemporalFilter.hint` gives the filter the previous
+  stable mask, moved, as its ``stable_hint``: there the clearance test needs only
+  ``D - clearance_relief``, elsewhere ``D`` (call it before filtering the frame);
 * **safety:** no pixel of the current frame's junction or overlap buffers is ever stable;
 * **hysteresis:** a stable pixel stays stable while the current clean mask is within
   ``keep_radius`` px of it and no buffer is, even when the per-frame rule drops its piece (a

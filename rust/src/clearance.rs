@@ -13,7 +13,7 @@
 //!    only skeleton pixels need `k`, so no full second pass is made);
 //! 4. a segment pixel `p` is in conflict when a pixel `q` of another segment has
 //!    `|p - q| <= D + sqrt(k(q))`, found with a grid of cells stopping at the first conflict
-//!    ([`conflicts`]);
+//!    ([`conflicts`]); on video, `D - relief` where the previous frame was stable ([`Relief`]);
 //! 5. the buffer is the pruned pixels, the pruned skeleton's junctions and the conflicted
 //!    pixels; the mask loses the inscribed disk of every buffer pixel ([`inscribed_disks`]).
 //!
@@ -74,9 +74,8 @@ pub(crate) struct Relief<'a> {
     pub relief: u32,
 }
 
-/// The medial-clearance stage on `mask` (`M_clean`), its `skeleton` (`S`) and the skeleton's
-/// `junction` pixels (`J`, stage 4 with `rule.threshold`); also returns the union of the
-/// inscribed disks of the `B_clear` pixels (the `overlap_buffer` layer).
+/// [`relieved_clearance`] without a relief.
+#[cfg(test)]
 pub(crate) fn medial_clearance(
     mask: &BinaryImage,
     skeleton: &BinaryImage,
@@ -86,7 +85,10 @@ pub(crate) fn medial_clearance(
     relieved_clearance(mask, skeleton, junction, rule, None)
 }
 
-/// [`medial_clearance`] whose conflict test uses `D - relief` at the pixels of `relief`.
+/// The medial-clearance stage on `mask` (`M_clean`), its `skeleton` (`S`) and the skeleton's
+/// `junction` pixels (`J`, stage 4 with `rule.threshold`), the conflict test at `D - relief`
+/// on the pixels of `relief` ([`Relief`]); also returns the union of the inscribed disks of the
+/// `B_clear` pixels (the `overlap_buffer` layer).
 pub(crate) fn relieved_clearance(
     mask: &BinaryImage,
     skeleton: &BinaryImage,
