@@ -76,12 +76,13 @@ FAILURES = ("blackout", "blur", "hidden")
 TUNE_OFFSET = eq.TUNE_OFFSET
 #: The temporal settings compared on the tune seeds: (keep_radius, confirm_radius,
 #: release_frames, clearance_relief).
-GRID = (
+GRID: tuple[tuple[int, int | None, int, int], ...] = (
     (3, 15, 1, 0),
     (3, 15, 1, 2),
-    (3, 15, 1, 4),
     (3, 15, 1, 8),
-    (1, 3, 1, 4),
+    (3, None, 1, 0),
+    (3, None, 1, 4),
+    (1, None, 1, 4),
     (3, 15, 2, 4),
 )
 PER_FRAME = "per-frame"
@@ -94,7 +95,8 @@ Mask = NDArray[np.bool_]
 
 def setting_name(params: TemporalParams) -> str:
     return (
-        f"temporal keep {params.keep_radius}, confirm {params.confirm_radius}, "
+        f"temporal keep {params.keep_radius}, "
+        f"confirm {'off' if params.confirm_radius is None else params.confirm_radius}, "
         f"release {params.release_frames}, relief {params.clearance_relief}"
     )
 
@@ -343,8 +345,9 @@ class Run:
     filter_ms: list[float] = field(default_factory=list)
     #: px between the estimated motion and the far layer's true motion at the frame's centre.
     motion_errors: list[float] = field(default_factory=list)
-    #: Per-frame flicker by its source (``--sources``): changed pixels, by SOURCES.
-    sources: dict[str, int] = field(default_factory=dict)
+    #: Flicker by its source (``--sources``): changed pixels, by SOURCES, of the per-frame
+    #: decision and of the first temporal setting.
+    sources: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 #: The sources of per-frame flicker, in the order a changed pixel is assigned to the first that
@@ -421,20 +424,20 @@ def evaluate(
                     zero = pipeline.filter(out.mask, stable_hint=everywhere, hint_relief=65535)
                     now = source_layers(out.filtered, zero)
                     if pair and last is not None:
-                        moved = true_move(previous[PER_FRAME], last, frame)
-                        changed = per_frame ^ moved
-                        for name, layer in now.items():
-                            moved_layer = true_move(before[name], last, frame)
-                            # The clean mask changed where it is in one frame only.
-                            either = (
-                                layer ^ moved_layer if name == SOURCES[-1] else layer | moved_layer
-                            )
-                            part = changed & either
-                            run.sources[name] = run.sources.get(name, 0) + int(part.sum())
-                            changed &= ~part
-                        run.sources["refinement"] = run.sources.get("refinement", 0) + int(
-                            changed.sum()
-                        )
+                        # The clean mask changed where it is in one frame only.
+                        either = {
+                            source: layer ^ moved if source == SOURCES[-1] else layer | moved
+                            for source, layer in now.items()
+                            for moved in [true_move(before[source], last, frame)]
+                        }
+                        for name in list(masks)[:2]:
+                            changed = masks[name] ^ true_move(previous[name], last, frame)
+                            counts = run.sources.setdefault(name, {})
+                            for source, layer in either.items():
+                                part = changed & layer
+                                counts[source] = counts.get(source, 0) + int(part.sum())
+                                changed &= ~part
+                            counts["refinement"] = counts.get("refinement", 0) + int(changed.sum())
                     before = now
                 for name, stable in masks.items():
                     tally = run.tallies[name]
@@ -474,10 +477,18 @@ def source_layers(filtered: FilterResult, zero: FilterResult) -> dict[str, Mask]
     return dict(zip(SOURCES, layers, strict=True))
 
 
-def sources_table(sources: dict[str, int]) -> str:
-    total = sum(sources.values())
-    rows = [[name, str(count), eq.fmt(eq.ratio(count, total))] for name, count in sources.items()]
-    return eq.markdown_table(["source", "changed px", "share"], rows)
+def sources_table(sources: dict[str, dict[str, int]]) -> str:
+    """Changed pixels by source (rows), for each setting measured (columns)."""
+    names = list(sources)
+    rows = []
+    for source in (*SOURCES, "refinement"):
+        row = [source]
+        for name in names:
+            counts = sources[name]
+            count = counts.get(source, 0)
+            row.append(f"{count} ({eq.fmt(eq.ratio(count, sum(counts.values())))})")
+        rows.append(row)
+    return eq.markdown_table(["source", *names], rows)
 
 
 def hazards(filtered: FilterResult) -> Mask:
@@ -725,9 +736,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             *(
                 [
-                    "Per-frame flicker by source (changed pixels of the frame's own decision, "
-                    "each assigned to the first source that holds it now or in the previous "
-                    "frame):",
+                    "Flicker by source: changed pixels (and their share) of the frame's own "
+                    "decision and of the first temporal setting, each assigned to the first "
+                    "source of the frame's own filter that holds it now or in the previous "
+                    "frame:",
                     "",
                     sources_table(tune.sources),
                     "",

@@ -114,6 +114,15 @@ def test_a_new_stable_piece_waits_one_frame_for_support() -> None:
     np.testing.assert_array_equal(tracker.update(frame, result(grown)).mask_stable, grown)
 
 
+def test_without_confirmation_every_per_frame_stable_pixel_is_stable() -> None:
+    tracker = TemporalFilter(TemporalParams(confirm_radius=None))
+    frame = texture()
+    tracker.update(frame, result(bar(20, 30)))
+    both = bar(20, 30) | bar(80, 90)
+    np.testing.assert_array_equal(tracker.update(frame, result(both)).mask_stable, both)
+    assert tracker.params.as_dict()["confirm_radius"] is None
+
+
 def test_hazards_of_the_current_frame_are_never_delayed() -> None:
     tracker = TemporalFilter(TemporalParams(keep_radius=1))
     frame = texture()
@@ -357,8 +366,10 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
         payload["report"][payload["chosen"]]
     )
     sources = payload["flicker_sources"]
-    assert "flicker by source" in report and "clearance conflicts" in sources
-    assert sum(sources.values()) > 0
+    assert "Flicker by source" in report
+    assert set(sources) == {"per-frame", next(iter(payload["settings"]))}
+    assert all("clearance conflicts" in counts for counts in sources.values())
+    assert sum(sources["per-frame"].values()) > 0
 
 
 # --------------------------------------------------------------------------------------------

@@ -71,9 +71,9 @@ class TemporalParams:
     keep_radius : int, default 3
         A stable pixel stays stable while a pixel of the current clean mask is this close (px,
         square) and no pixel of the current buffers is (0..15).
-    confirm_radius : int, default 15
+    confirm_radius : int or None, default 15
         A newly stable pixel needs a stable or per-frame stable pixel of the previous frame
-        this close, after the motion (px, square; 0..15).
+        this close, after the motion (px, square; 0..15; None: no such need).
     release_frames : int, default 1
         A pixel of a junction or overlap buffer becomes stable again only after this many
         frames in a row outside the buffers, the current one included (1: at once; 1..255).
@@ -107,7 +107,7 @@ class TemporalParams:
 
     motion_scale: int = 4
     keep_radius: int = 3
-    confirm_radius: int = 15
+    confirm_radius: int | None = 15
     release_frames: int = 1
     clearance_relief: int = 4
     min_confidence: float = 0.06
@@ -121,12 +121,15 @@ class TemporalParams:
         for name, low, high in (
             ("motion_scale", 1, 16),
             ("keep_radius", 0, 15),
-            ("confirm_radius", 0, 15),
             ("release_frames", 1, 255),
             ("clearance_relief", 0, 255),
             ("rebase_after", 1, 1 << 30),
         ):
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
+        if self.confirm_radius is not None:
+            object.__setattr__(
+                self, "confirm_radius", check_int("confirm_radius", self.confirm_radius, 0, 15)
+            )
         for name, top in (
             ("min_confidence", 1.0),
             ("dark_level", 255.0),
@@ -346,7 +349,9 @@ class TemporalFilter:
         self.params = params
         self.stabilize = bool(stabilize)
         self._keep_kernel = _square(params.keep_radius)
-        self._confirm_kernel = _square(params.confirm_radius)
+        self._confirm_kernel = (
+            None if params.confirm_radius is None else _square(params.confirm_radius)
+        )
         self._window: NDArray[Any] | None = None
         self.reset()
 
@@ -532,11 +537,14 @@ class TemporalFilter:
                 near_hazard = _dilate(hazard, self._keep_kernel)
                 near = _dilate(clean, self._keep_kernel)
                 keep = cv2.subtract(cv2.bitwise_and(before, near), near_hazard)
-                support = _dilate(cv2.bitwise_or(before, before_now), self._confirm_kernel)
+                admitted = stable_now
+                if self._confirm_kernel is not None:
+                    support = _dilate(cv2.bitwise_or(before, before_now), self._confirm_kernel)
+                    admitted = cv2.bitwise_and(admitted, support)
                 if clear is not None:
                     released = (clear >= p.release_frames).view(np.uint8)
-                    support = cv2.bitwise_and(support, released)
-                stable = cv2.bitwise_or(keep, cv2.bitwise_and(stable_now, support))
+                    admitted = cv2.bitwise_and(admitted, released)
+                stable = cv2.bitwise_or(keep, admitted)
         # The filter's own decision never meets its buffers; a hand-made result might.
         stable = cv2.subtract(stable, hazard)
         stable_area = cv2.countNonZero(stable)
