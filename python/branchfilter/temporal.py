@@ -13,7 +13,7 @@ image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean`
   stable mask, moved, as its ``stable_hint``: there the clearance test needs only
   ``D - clearance_relief``, elsewhere ``D`` (call it before filtering the frame);
 * **safety:** no pixel of the current frame's junction or overlap buffers is ever stable;
-* **hysteresis:** a stable pixel stays stable while the current clean mask is within
+* **keep and admit:** a stable pixel stays stable while the current clean mask is within
   ``keep_radius`` px of it and no buffer is, even when the per-frame rule drops its piece (a
   spur near its length limit, a piece left without refined skeleton) or the mask's edge moves;
   a pixel the per-frame filter newly calls stable needs support from the previous frame (a
@@ -426,7 +426,7 @@ class TemporalFilter:
     def hint(self, image: NDArray[np.uint8]) -> Mask | None:
         """The filter's ``stable_hint`` for the next frame: the previous stable mask moved by
         the motion, so that the frame's clearance test needs only ``D - clearance_relief``
-        where the sequence was stable (``docs/temporal.md``, rule 0).
+        where the sequence was stable (``docs/temporal.md``, rule 2).
 
         Call it before filtering the frame, then :meth:`update` with the same image and the
         filter's result; the motion is estimated once.

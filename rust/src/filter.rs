@@ -416,17 +416,13 @@ pub fn filter_mask_hinted(
     hint: Option<Hint<'_>>,
 ) -> Result<FilterOutput> {
     params.validate()?;
-    let hint_image = match hint {
-        Some(h) if h.stable.dim() != mask.dim() => {
-            return Err(Error::ShapeMismatch {
-                name: "stable_hint",
-                expected: mask.dim(),
-                got: h.stable.dim(),
-            })
-        }
-        Some(h) => Some((BinaryImage::from_view(h.stable)?, h.relief)),
-        None => None,
-    };
+    if let Some(h) = hint.filter(|h| h.stable.dim() != mask.dim()) {
+        return Err(Error::ShapeMismatch {
+            name: "stable_hint",
+            expected: mask.dim(),
+            got: h.stable.dim(),
+        });
+    }
     let mut timings = StageTimings::default();
     let mut clock = Instant::now();
     let mut lap = |slot: &mut f64| {
@@ -435,6 +431,10 @@ pub fn filter_mask_hinted(
         clock = now;
     };
     let mask = BinaryImage::from_view(mask)?;
+    let hint_image = match hint {
+        Some(h) => Some((BinaryImage::from_view(h.stable)?, h.relief)),
+        None => None,
+    };
     let mask_clean = fill_small_holes(
         remove_small_components(open_cross(&mask), params.min_area),
         params.max_hole_area,
@@ -682,6 +682,29 @@ mod tests {
         assert_eq!(out.stats.skeleton_length, 0);
         assert_eq!(out.stats.safe_ratio, 0.0);
         assert!(!out.mask_filtered.unwrap().iter().any(|&v| v));
+    }
+
+    #[test]
+    fn a_hint_of_another_shape_is_refused_and_no_relief_changes_nothing() {
+        let img = parse("......\n.####.\n.####.\n.####.\n......");
+        let mask = img_view(&img);
+        let params = FilterParams::default();
+        let small = Array2::<u8>::ones((2, 2));
+        let wrong = Hint {
+            stable: small.view(),
+            relief: 4,
+        };
+        let refused = filter_mask_hinted(mask.view(), &params, Layers::ALL, Some(wrong));
+        assert!(matches!(refused, Err(Error::ShapeMismatch { .. })));
+        let everywhere = Array2::<u8>::ones(mask.dim());
+        let none = Hint {
+            stable: everywhere.view(),
+            relief: 0,
+        };
+        let hinted = filter_mask_hinted(mask.view(), &params, Layers::ALL, Some(none)).unwrap();
+        let plain = filter_mask(mask.view(), &params).unwrap();
+        assert_eq!(hinted.mask_filtered, plain.mask_filtered);
+        assert_eq!(hinted.stats, plain.stats);
     }
 
     #[test]
