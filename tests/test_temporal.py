@@ -436,6 +436,7 @@ def test_a_hint_relieves_only_its_own_pixels() -> None:
 def hinted_step(tracker: TemporalFilter, frame: NDArray[np.uint8], mask: Mask) -> Mask:
     """One frame as ``Pipeline(temporal=True)`` runs it: hint, filter, update."""
     hint = tracker.hint(frame)
+    assert hint is None or not hint.flags.writeable  # update() reuses it
     filtered = bf.filter_mask(mask, stable_hint=hint, hint_relief=tracker.params.clearance_relief)
     stable = tracker.update(frame, filtered).mask_stable
     assert not (stable & (filtered.junction_buffer | filtered.overlap_buffer)).any()

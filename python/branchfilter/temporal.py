@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import cv2
@@ -239,6 +239,8 @@ class _Look:
     sharpness: float
     motion: tuple[tuple[float, float], float] | None
     ms: float
+    #: The previous stable mask moved by the motion, when :meth:`TemporalFilter.hint` made it.
+    before: Bytes | None = None
 
 
 def _sharpness(grey: NDArray[np.float32]) -> float:
@@ -460,7 +462,11 @@ class TemporalFilter:
         ):
             return None
         (dx, dy), _ = look.motion
-        return shift_mask(self._stable, round(dx), round(dy)).view(np.bool_)
+        before = shift_mask(self._stable, round(dx), round(dy))
+        self._look = replace(look, before=before)
+        hint = before.view(np.bool_)
+        hint.flags.writeable = False  # update() reuses it
+        return hint
 
     def update(self, image: NDArray[np.uint8], result: FilterResult) -> TemporalResult:
         """Decide the stable mask of the next frame of the sequence and record its health.
@@ -531,7 +537,7 @@ class TemporalFilter:
             clear[hazard.view(np.bool_)] = 0
         before: Bytes | None = None
         if shift is not None and self._stable is not None and self._stable_now is not None:
-            before = shift_mask(self._stable, *shift)
+            before = look.before if look.before is not None else shift_mask(self._stable, *shift)
             if self.stabilize and not degraded:
                 before_now = shift_mask(self._stable_now, *shift)
                 near_hazard = _dilate(hazard, self._keep_kernel)
@@ -568,7 +574,7 @@ class TemporalFilter:
             degraded=degraded,
             reasons=tuple(r for r in REASONS if r in reasons),
         )
-        self._remember(grey, stable, stable_now, clear, area, sharpness, reasons)
+        self._remember(grey, stable, stable_now, stable_area, clear, area, sharpness, reasons)
         mask = stable.view(np.bool_)
         return TemporalResult(mask, health, (time.perf_counter() - start) * 1e3 + hint_ms)
 
@@ -593,6 +599,7 @@ class TemporalFilter:
         grey: NDArray[np.float32],
         stable: Bytes,
         stable_now: Bytes,
+        stable_area: int,
         clear: NDArray[np.uint8] | None,
         area: int,
         sharpness: float,
@@ -600,7 +607,7 @@ class TemporalFilter:
     ) -> None:
         self._frame += 1
         self._shape = stable.shape
-        self._stable_area = cv2.countNonZero(stable)
+        self._stable_area = stable_area
         unsound = [r for r in reasons if r != "motion_failed"]
         if unsound:
             # Nothing of this frame is a reference: the next one starts afresh, with no motion.
