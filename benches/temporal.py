@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 
 import e2e_quality as eq
 import quality
-from branchfilter import Pipeline
+from branchfilter import FilterResult, Pipeline
 from branchfilter.pipeline import default_model_path, library_versions, read_model_info
 from branchfilter.temporal import REQUIRED_LAYERS, TemporalFilter, TemporalParams
 
@@ -75,8 +75,18 @@ EVENTS = (("leaves", 0.2, 3), ("blackout", 0.4, 1), ("blur", 0.55, 2), ("hidden"
 FAILURES = ("blackout", "blur", "hidden")
 TUNE_OFFSET = eq.TUNE_OFFSET
 #: The temporal settings compared on the tune seeds: (keep_radius, confirm_radius,
-#: release_frames).
-GRID = ((1, 3, 1), (1, 8, 1), (1, 15, 1), (2, 15, 1), (3, 15, 1), (1, 15, 2), (1, 3, 2), (1, 3, 4))
+#: release_frames, clearance_relief).
+GRID: tuple[tuple[int, int | None, int, int], ...] = (
+    (3, 15, 1, 0),
+    (3, 15, 1, 2),
+    (3, 15, 1, 8),
+    (0, 15, 1, 4),
+    (1, 15, 1, 4),
+    (3, None, 1, 0),
+    (3, None, 1, 4),
+    (1, None, 1, 4),
+    (3, 15, 2, 4),
+)
 PER_FRAME = "per-frame"
 #: Retention may drop this much below the per-frame one (the goal).
 RETENTION_SLACK = 0.01
@@ -87,8 +97,9 @@ Mask = NDArray[np.bool_]
 
 def setting_name(params: TemporalParams) -> str:
     return (
-        f"temporal keep {params.keep_radius}, confirm {params.confirm_radius}, "
-        f"release {params.release_frames}"
+        f"temporal keep {params.keep_radius}, "
+        f"confirm {'off' if params.confirm_radius is None else params.confirm_radius}, "
+        f"release {params.release_frames}, relief {params.clearance_relief}"
     )
 
 
@@ -280,6 +291,7 @@ class Tally:
     #: Changed pixels stable before and inside the current frame's buffers: the safety rule's.
     forced: int = 0
     union: int = 0
+    #: The temporal step, and the filter pass with the setting's hint less the plain one.
     time_ms: float = 0.0
     timed: int = 0
 
@@ -335,6 +347,24 @@ class Run:
     filter_ms: list[float] = field(default_factory=list)
     #: px between the estimated motion and the far layer's true motion at the frame's centre.
     motion_errors: list[float] = field(default_factory=list)
+    #: Flicker by its source (``--sources``): changed pixels, by SOURCES, of the per-frame
+    #: decision and of the first temporal setting.
+    sources: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+#: The sources of per-frame flicker, in the order a changed pixel is assigned to the first that
+#: holds it in the current frame or the previous one (moved): a junction box, a disk of a
+#: clearance conflict that D = 0 would not have, the other disks (pruned spurs, the pruned
+#: skeleton's junctions), the clean mask's 1 px edge band, the clean mask itself (a part the
+#: network sees in one frame only); the rest is the refinement (a piece kept or dropped by
+#: whether it touches refined skeleton).
+SOURCES = (
+    "junction boxes",
+    "clearance conflicts",
+    "spurs and junction disks",
+    "mask edge",
+    "network mask",
+)
 
 
 def evaluate(
@@ -347,6 +377,8 @@ def evaluate(
 ) -> Run:
     """Run every video through the pipeline once and every temporal setting, and tally."""
     run = Run({name: Tally() for name in (PER_FRAME, *settings)})
+    everywhere = np.ones(SHAPE, bool)
+    before: dict[str, Mask] = {}
     videos, done, started = len(kinds) * len(seeds), 0, time.perf_counter()
     for kind in kinds:
         for seed in seeds:
@@ -358,10 +390,23 @@ def evaluate(
                 run.filter_ms.append(out.timings["filter"])
                 per_frame = out.filtered.layer("mask_filtered")
                 masks = {PER_FRAME: per_frame}
+                buffers = {PER_FRAME: hazards(out.filtered)}
                 for number, (name, tracker) in enumerate(trackers.items()):
-                    result = tracker.update(frame.rgb, out.filtered)
+                    hint = tracker.hint(frame.rgb)
+                    filtered = out.filtered
+                    extra_ms = 0.0
+                    if hint is not None:
+                        # The setting's own filter pass, with the hysteresis hint.
+                        filtered = pipeline.filter(
+                            out.mask, stable_hint=hint, hint_relief=tracker.params.clearance_relief
+                        )
+                        extra_ms = sum(filtered.timings.values()) - sum(
+                            out.filtered.timings.values()
+                        )
+                    result = tracker.update(frame.rgb, filtered)
                     masks[name] = result.mask_stable
-                    run.tallies[name].time_ms += result.time_ms
+                    buffers[name] = hazards(filtered)
+                    run.tallies[name].time_ms += result.time_ms + extra_ms
                     run.tallies[name].timed += 1
                     if number == 0 and result.health.motion is not None and last is not None:
                         run.motion_errors.append(motion_error(result.health.motion, last, frame))
@@ -376,9 +421,26 @@ def evaluate(
                 failed = frame.event in FAILURES
                 pair = last is not None and last.event not in FAILURES and not failed
                 leaked_now = per_frame[frame.truth.ys, frame.truth.xs] & frame.truth.hazard
-                buffers = out.filtered.layer("junction_buffer") | out.filtered.layer(
-                    "overlap_buffer"
-                )
+                if options.sources:
+                    # D = 0 everywhere: the disks that are not there come from D's conflicts.
+                    zero = pipeline.filter(out.mask, stable_hint=everywhere, hint_relief=65535)
+                    now = source_layers(out.filtered, zero)
+                    if pair and last is not None:
+                        # The clean mask changed where it is in one frame only.
+                        either = {
+                            source: layer ^ moved if source == SOURCES[-1] else layer | moved
+                            for source, layer in now.items()
+                            for moved in [true_move(before[source], last, frame)]
+                        }
+                        for name in list(masks)[:2]:
+                            changed = masks[name] ^ true_move(previous[name], last, frame)
+                            counts = run.sources.setdefault(name, {})
+                            for source, layer in either.items():
+                                part = changed & layer
+                                counts[source] = counts.get(source, 0) + int(part.sum())
+                                changed &= ~part
+                            counts["refinement"] = counts.get("refinement", 0) + int(changed.sum())
+                    before = now
                 for name, stable in masks.items():
                     tally = run.tallies[name]
                     if pair:
@@ -386,7 +448,7 @@ def evaluate(
                         moved = true_move(previous[name], last, frame)
                         tally.pairs += 1
                         tally.changed += int(np.count_nonzero(stable ^ moved))
-                        tally.forced += int(np.count_nonzero(moved & buffers))
+                        tally.forced += int(np.count_nonzero(moved & buffers[name]))
                         tally.union += int(np.count_nonzero(stable | moved))
                     previous[name] = stable
                     if failed:
@@ -406,6 +468,34 @@ def evaluate(
                 f"{label}: {done}/{videos} videos ({kind}, seed {seed}), {rate * 60:.1f} videos/min"
             )
     return run
+
+
+def source_layers(filtered: FilterResult, zero: FilterResult) -> dict[str, Mask]:
+    """The layers of :data:`SOURCES` of one frame; ``zero`` is its filter at D = 0."""
+    clean = filtered.layer("mask_clean")
+    edge = clean ^ cv2.erode(clean.view(np.uint8), np.ones((3, 3), np.uint8)).view(np.bool_)
+    overlap, fixed = filtered.layer("overlap_buffer"), zero.layer("overlap_buffer")
+    layers = (filtered.layer("junction_buffer"), overlap & ~fixed, fixed, edge, clean)
+    return dict(zip(SOURCES, layers, strict=True))
+
+
+def sources_table(sources: dict[str, dict[str, int]]) -> str:
+    """Changed pixels by source (rows), for each setting measured (columns)."""
+    names = list(sources)
+    rows = []
+    for source in (*SOURCES, "refinement"):
+        row = [source]
+        for name in names:
+            counts = sources[name]
+            count = counts.get(source, 0)
+            row.append(f"{count} ({eq.fmt(eq.ratio(count, sum(counts.values())))})")
+        rows.append(row)
+    return eq.markdown_table(["source", *names], rows)
+
+
+def hazards(filtered: FilterResult) -> Mask:
+    """The union of a filter result's junction and overlap buffers."""
+    return filtered.layer("junction_buffer") | filtered.layer("overlap_buffer")
 
 
 def flag_scores(health: list[dict[str, Any]]) -> dict[str, Any]:
@@ -569,6 +659,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--model", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=Path("bench-results"))
+    parser.add_argument(
+        "--sources",
+        action="store_true",
+        help="also split the per-frame flicker by its source (one more filter pass per frame)",
+    )
     options = parser.parse_args(argv)
     if options.frames < 8:
         parser.error("--frames must be at least 8 (the events need room)")
@@ -582,8 +677,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     pipeline = Pipeline(model, threads=options.threads, layers=REQUIRED_LAYERS)
     defaults = TemporalParams()
     grid = {setting_name(defaults): defaults}
-    for keep, confirm, release in GRID:
-        params = TemporalParams(keep_radius=keep, confirm_radius=confirm, release_frames=release)
+    for keep, confirm, release, relief in GRID:
+        params = TemporalParams(
+            keep_radius=keep,
+            confirm_radius=confirm,
+            release_frames=release,
+            clearance_relief=relief,
+        )
         grid.setdefault(setting_name(params), params)
     tune = evaluate(
         pipeline,
@@ -636,6 +736,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             ranges,
             "",
+            *(
+                [
+                    "Flicker by source: changed pixels (and their share) of the frame's own "
+                    "decision and of the first temporal setting, each assigned to the first "
+                    "source of the frame's own filter that holds it now or in the previous "
+                    "frame:",
+                    "",
+                    sources_table(tune.sources),
+                    "",
+                ]
+                if options.sources
+                else []
+            ),
         ]
     )
     options.out.mkdir(parents=True, exist_ok=True)
@@ -653,6 +766,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "health": report.health,
         "filter_ms": float(np.mean(report.filter_ms)),
         "motion_errors": report.motion_errors,
+        "flicker_sources": tune.sources,
     }
     (options.out / "temporal.json").write_text(json.dumps(payload, indent=1, default=float) + "\n")
     print(markdown)

@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from ._contract import LAYER_NAMES
 from ._types import BRANCH_LAYERS, FilterParams, FilterResult
-from ._validation import as_mask, check_max_num_iter, check_threads
+from ._validation import as_mask, check_hint, check_max_num_iter, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError
 
 SKELETONIZE_METHODS = (None, "zhang", "opencv")
@@ -23,6 +23,8 @@ def filter_mask(
     preset: str | None = None,
     layers: Iterable[str] | None = None,
     threads: int | None = None,
+    stable_hint: ArrayLike | None = None,
+    hint_relief: int = 0,
     **params: int | str,
 ) -> FilterResult:
     """Run the topology-guided structural filter (the paper's Algorithm A1) on a binary mask.
@@ -45,6 +47,13 @@ def filter_mask(
         environment variable, else the available cores). The result does not depend on it.
     **params : int or str
         Any of :class:`FilterParams`' fields, by name.
+    stable_hint : array_like, shape (H, W), optional
+        Hysteresis across video frames (``docs/temporal.md``): under medial clearance, the
+        skeleton pixels where it is non-zero (the previous frame's stable mask, moved) pass the
+        clearance test at ``clearance - hint_relief`` instead of ``clearance``. Ignored under
+        the paper's columns.
+    hint_relief : int, default 0
+        ``delta`` of the hint, px (0..65535; 0: the hint changes nothing).
 
     Returns
     -------
@@ -86,7 +95,9 @@ def filter_mask(
     >>> filter_mask(bars, clearance=40).stats["safe_ratio"]
     0.0
     """
-    return Filter(preset=preset, layers=layers, threads=threads, **params)(mask)
+    return Filter(preset=preset, layers=layers, threads=threads, **params)(
+        mask, stable_hint=stable_hint, hint_relief=hint_relief
+    )
 
 
 class Filter:
@@ -122,10 +133,20 @@ class Filter:
         self.layers = None if layers is None else _check_layers(layers)
         self.threads = check_threads(threads)
 
-    def __call__(self, mask: ArrayLike) -> FilterResult:
+    def __call__(
+        self, mask: ArrayLike, *, stable_hint: ArrayLike | None = None, hint_relief: int = 0
+    ) -> FilterResult:
+        """Filter ``mask``; ``stable_hint`` and ``hint_relief`` as for :func:`filter_mask`."""
         p = self.params
+        image = as_mask(mask)
+        hint, relief = check_hint(image.shape, stable_hint, hint_relief)
         layers, stats, timings = _core.filter_mask(
-            as_mask(mask), layers=self.layers, threads=self.threads, **p.as_dict()
+            image,
+            layers=self.layers,
+            threads=self.threads,
+            stable_hint=hint,
+            hint_relief=relief,
+            **p.as_dict(),
         )
         squared = layers.pop("skeleton_squared", None)
         return FilterResult(

@@ -59,6 +59,8 @@ def filter_mask(
     *,
     layers: list[str] | None = None,
     threads: int | None = None,
+    stable_hint: NDArray[np.uint8] | None = None,
+    hint_relief: int = 0,
     **params: int | str,
 ) -> tuple[dict[str, NDArray[Any]], dict[str, int | float], dict[str, float]]: ...
 def resolve_params(**params: int | str) -> dict[str, int | str]: ...

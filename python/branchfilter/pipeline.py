@@ -493,7 +493,9 @@ class PipelineResult:
 
     @property
     def mask_filtered_frame(self) -> NDArray[np.bool_]:
-        """The per-frame refined mask: the filter's decision on this frame alone."""
+        """The per-frame refined mask: the filter's decision on this frame (with ``temporal=True``
+        its clearance test had the hysteresis hint of
+        :meth:`branchfilter.temporal.TemporalFilter.hint`)."""
         return self.filtered.layer("mask_filtered")
 
     @property
@@ -539,8 +541,9 @@ class Pipeline:
     temporal : bool or TemporalParams
         True (or the parameters to use): the frames are one video, in order, and
         :attr:`PipelineResult.mask_filtered` is decided from the current frame and the recent
-        past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame.
-        Call :meth:`reset` before another video. Default False: every frame on its own.
+        past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame;
+        the filter's clearance test gets hysteresis (``docs/temporal.md``). Call :meth:`reset`
+        before another video. Default False: every frame on its own.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
@@ -798,9 +801,12 @@ class Pipeline:
         """
         return self.segment_timed(image)[0]
 
-    def filter(self, mask: NDArray[Any]) -> FilterResult:
-        """Run the pipeline's :class:`branchfilter.Filter` on a mask (as ``filter_mask``)."""
-        return self._filter(mask)
+    def filter(
+        self, mask: NDArray[Any], *, stable_hint: NDArray[Any] | None = None, hint_relief: int = 0
+    ) -> FilterResult:
+        """Run the pipeline's :class:`branchfilter.Filter` on a mask (as ``filter_mask``, with
+        its hysteresis hint)."""
+        return self._filter(mask, stable_hint=stable_hint, hint_relief=hint_relief)
 
     def __call__(self, image: NDArray[np.uint8]) -> PipelineResult:
         """Segment one RGB frame and filter its mask.
@@ -817,8 +823,12 @@ class Pipeline:
         """
         start = time.perf_counter()
         mask, timings = self.segment_timed(image)
+        hint, relief = None, 0
+        if self.temporal is not None:
+            # The previous stable mask, moved: hysteresis of the frame's clearance test.
+            hint, relief = self.temporal.hint(image), self.temporal.params.clearance_relief
         filter_start = time.perf_counter()
-        filtered = self._filter(mask)
+        filtered = self._filter(mask, stable_hint=hint, hint_relief=relief)
         end = time.perf_counter()
         timings["filter"] = (end - filter_start) * 1e3
         temporal = None

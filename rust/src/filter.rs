@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::{medial_clearance, merge_junctions, width_boxes, Rule};
+use crate::clearance::{merge_junctions, relieved_clearance, width_boxes, Relief, Rule};
 use crate::contract::{self, Value};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
@@ -451,7 +451,36 @@ pub fn filter_mask_layers(
     params: &FilterParams,
     layers: Layers,
 ) -> Result<FilterOutput> {
+    filter_mask_hinted(mask, params, layers, None)
+}
+
+/// The hysteresis hint of [`filter_mask_hinted`] (`docs/temporal.md`): under medial clearance,
+/// the skeleton pixels where `stable` is non-zero pass the clearance test at `D - relief`
+/// (saturating at 0) instead of `D`.
+#[derive(Clone, Copy, Debug)]
+pub struct Hint<'a> {
+    /// Where the previous frame was stable, moved to this frame; the mask's shape.
+    pub stable: ArrayView2<'a, u8>,
+    /// `delta`, px.
+    pub relief: u32,
+}
+
+/// [`filter_mask_layers`] with an optional hysteresis [`Hint`] (ignored under the paper's
+/// overlap columns).
+pub fn filter_mask_hinted(
+    mask: ArrayView2<'_, u8>,
+    params: &FilterParams,
+    layers: Layers,
+    hint: Option<Hint<'_>>,
+) -> Result<FilterOutput> {
     params.validate()?;
+    if let Some(h) = hint.filter(|h| h.stable.dim() != mask.dim()) {
+        return Err(Error::ShapeMismatch {
+            name: "stable_hint",
+            expected: mask.dim(),
+            got: h.stable.dim(),
+        });
+    }
     let mut timings = StageTimings::default();
     let mut clock = Instant::now();
     let mut lap = |slot: &mut f64| {
@@ -460,6 +489,10 @@ pub fn filter_mask_layers(
         clock = now;
     };
     let mask = BinaryImage::from_view(mask)?;
+    let hint_image = match hint {
+        Some(h) => Some((BinaryImage::from_view(h.stable)?, h.relief)),
+        None => None,
+    };
     let mask_clean = fill_small_holes(
         remove_small_components(open_cross(&mask), params.min_area),
         params.max_hole_area,
@@ -487,7 +520,12 @@ pub fn filter_mask_layers(
                 spur_width: params.spur_width_percent,
                 skeleton_squared: layers.contains(Layers::BRANCHES),
             };
-            let (c, disks) = medial_clearance(&mask_clean, &skeleton, &junction, &rule);
+            let relief = hint_image.as_ref().map(|(pixels, relief)| Relief {
+                pixels,
+                relief: *relief,
+            });
+            let (c, disks) =
+                relieved_clearance(&mask_clean, &skeleton, &junction, &rule, relief.as_ref());
             (disks, Some(c))
         }
     };
@@ -721,6 +759,29 @@ mod tests {
         assert_eq!(out.stats.skeleton_length, 0);
         assert_eq!(out.stats.safe_ratio, 0.0);
         assert!(!out.mask_filtered.unwrap().iter().any(|&v| v));
+    }
+
+    #[test]
+    fn a_hint_of_another_shape_is_refused_and_no_relief_changes_nothing() {
+        let img = parse("......\n.####.\n.####.\n.####.\n......");
+        let mask = img_view(&img);
+        let params = FilterParams::default();
+        let small = Array2::<u8>::ones((2, 2));
+        let wrong = Hint {
+            stable: small.view(),
+            relief: 4,
+        };
+        let refused = filter_mask_hinted(mask.view(), &params, Layers::ALL, Some(wrong));
+        assert!(matches!(refused, Err(Error::ShapeMismatch { .. })));
+        let everywhere = Array2::<u8>::ones(mask.dim());
+        let none = Hint {
+            stable: everywhere.view(),
+            relief: 0,
+        };
+        let hinted = filter_mask_hinted(mask.view(), &params, Layers::ALL, Some(none)).unwrap();
+        let plain = filter_mask(mask.view(), &params).unwrap();
+        assert_eq!(hinted.mask_filtered, plain.mask_filtered);
+        assert_eq!(hinted.stats, plain.stats);
     }
 
     #[test]

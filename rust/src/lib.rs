@@ -26,7 +26,7 @@ mod python;
 
 pub use error::{Error, Result};
 pub use filter::{
-    filter_mask, filter_mask_layers, FilterOutput, FilterParams, FilterStats, JunctionSource,
-    Layers, OverlapRule, StageTimings, Stat,
+    filter_mask, filter_mask_hinted, filter_mask_layers, FilterOutput, FilterParams, FilterStats,
+    Hint, JunctionSource, Layers, OverlapRule, StageTimings, Stat,
 };
 pub use thinning::{skeletonize, thin};

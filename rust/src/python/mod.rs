@@ -15,7 +15,7 @@ use ndarray::Array2;
 
 use crate::contract::{self, Kind, Value};
 use crate::error::Error;
-use crate::filter::{filter_mask_layers, FilterParams, Layers, StageTimings, Stat};
+use crate::filter::{filter_mask_hinted, FilterParams, Hint, Layers, StageTimings, Stat};
 use crate::image::buffers;
 use crate::parallel;
 use crate::synth;
@@ -166,12 +166,14 @@ fn filter_params(params: Option<&Bound<'_, PyDict>>) -> PyResult<FilterParams> {
 }
 
 #[pyfunction]
-#[pyo3(signature = (mask, *, layers = None, threads = None, **params))]
+#[pyo3(signature = (mask, *, layers = None, threads = None, stable_hint = None, hint_relief = 0, **params))]
 fn filter_mask<'py>(
     py: Python<'py>,
     mask: PyReadonlyArray2<'py, u8>,
     layers: Option<Vec<String>>,
     threads: Option<usize>,
+    stable_hint: Option<PyReadonlyArray2<'py, u8>>,
+    hint_relief: u32,
     params: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>)> {
     let params = filter_params(params)?;
@@ -185,7 +187,13 @@ fn filter_mask<'py>(
         })?,
     };
     let view = mask.as_array();
-    let mut out = compute(py, threads, || filter_mask_layers(view, &params, wanted))?;
+    let hint = stable_hint.as_ref().map(|stable| Hint {
+        stable: stable.as_array(),
+        relief: hint_relief,
+    });
+    let mut out = compute(py, threads, || {
+        filter_mask_hinted(view, &params, wanted, hint)
+    })?;
     let layers = PyDict::new(py);
     for (name, array) in out.take_layers() {
         layers.set_item(name, layer_array(py, array)?)?;
