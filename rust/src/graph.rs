@@ -15,10 +15,11 @@
 //!   the rank of a connected component's smallest node id.
 //!
 //! One pass over the image, 64 bytes at a time without a branch, finds the pixels and a bitmap
-//! of them. Each pixel's neighbourhood is then a byte of direction bits read off the bitmap,
-//! plus the ids of its first neighbours above and below (the others follow from the bits), so
-//! the graph needs no adjacency lists: spanning trees clear bits, and walks step by direction,
-//! with each step's length known from its direction.
+//! row of each image row; a window of three such rows gives each pixel of the middle one its
+//! neighbourhood, a byte of direction bits, plus the ids of its first neighbours above and
+//! below (the others follow from the bits). Nothing image-sized is written, and the graph needs
+//! no adjacency lists: spanning trees clear bits, and walks step by direction, with each step's
+//! length known from its direction.
 
 use ndarray::ArrayView2;
 
@@ -117,7 +118,8 @@ pub fn branch_graph(
         }
     }
     let skeleton = skeleton.as_standard_layout();
-    let pixels = Pixels::collect(skeleton.as_slice().expect("standard layout"), rows, cols);
+    let (pixels, mut graph) =
+        PixelGraph::scan(skeleton.as_slice().expect("standard layout"), rows, cols);
     if let Some(WidthSource::Squared(squared)) = widths {
         if squared.len() != pixels.len() {
             return Err(Error::LengthMismatch {
@@ -127,7 +129,6 @@ pub fn branch_graph(
             });
         }
     }
-    let mut graph = PixelGraph::build(&pixels);
     graph.keep_junction_spanning_trees();
     // The paths hold node ids until the end.
     let mut table = graph.walk_branches(&pixels);
@@ -166,52 +167,13 @@ pub fn branch_graph(
     Ok(table)
 }
 
-/// The skeleton's pixels in raster order (a pixel's index here is its node id), and its bitmap.
+/// The skeleton's pixels in raster order (a pixel's index here is its node id).
 struct Pixels {
     row: Vec<u32>,
     col: Vec<u32>,
-    /// Pixels of image row `r` are `row_start[r]..row_start[r + 1]`.
-    row_start: Vec<u32>,
-    /// Bit `c % 64` of `bits[r * words + c / 64]` is set for a skeleton pixel `(r, c)`; a row
-    /// has a word more than its columns need, so the column right of the last reads 0.
-    bits: Vec<u64>,
-    words: usize,
 }
 
 impl Pixels {
-    fn collect(data: &[u8], rows: usize, cols: usize) -> Self {
-        // Room for a sparse skeleton's pixels, which are a few per 64 image pixels.
-        let guess = rows * cols / 64;
-        let words = cols / 64 + 1;
-        let mut pixels = Pixels {
-            row: Vec::with_capacity(guess),
-            col: Vec::with_capacity(guess),
-            row_start: Vec::with_capacity(rows + 1),
-            bits: vec![0; rows * words],
-            words,
-        };
-        pixels.row_start.push(0);
-        for (r, line) in data.chunks_exact(cols).enumerate() {
-            let chunks = line.chunks_exact(64);
-            let rest = cols - chunks.remainder().len();
-            for (k, chunk) in chunks.enumerate() {
-                let set = nonzero_bytes(chunk.try_into().expect("64 bytes"));
-                if set != 0 {
-                    pixels.bits[r * words + k] = set;
-                    pixels.push_set(r, k * 64, set);
-                }
-            }
-            let tail = line[rest..]
-                .iter()
-                .enumerate()
-                .fold(0u64, |set, (k, &v)| set | u64::from(v != 0) << k);
-            pixels.bits[r * words + rest / 64] = tail;
-            pixels.push_set(r, rest, tail);
-            pixels.row_start.push(pixels.col.len() as u32);
-        }
-        pixels
-    }
-
     /// Pushes the pixels of row `r` at columns `first + k` for the set bits `k` of `set`.
     fn push_set(&mut self, r: usize, first: usize, mut set: u64) {
         while set != 0 {
@@ -220,6 +182,27 @@ impl Pixels {
                 .push((first + set.trailing_zeros() as usize) as u32);
             set &= set - 1;
         }
+    }
+
+    /// Pushes the pixels of `line`, image row `r`, and writes its bitmap row: bit `c % 64` of
+    /// `bits[c / 64]` set for a skeleton pixel at column `c`. `bits` has a word more than the
+    /// columns need, so the column right of the last reads 0.
+    fn push_row(&mut self, r: usize, line: &[u8], bits: &mut [u64]) {
+        let chunks = line.chunks_exact(64);
+        let rest = line.len() - chunks.remainder().len();
+        for (k, chunk) in chunks.enumerate() {
+            let set = nonzero_bytes(chunk.try_into().expect("64 bytes"));
+            bits[k] = set;
+            if set != 0 {
+                self.push_set(r, k * 64, set);
+            }
+        }
+        let tail = line[rest..]
+            .iter()
+            .enumerate()
+            .fold(0u64, |set, (k, &v)| set | u64::from(v != 0) << k);
+        bits[rest / 64] = tail;
+        self.push_set(r, rest, tail);
     }
 
     fn len(&self) -> usize {
@@ -231,7 +214,7 @@ impl Pixels {
     }
 }
 
-/// Bits 0, 1, 2 for columns `c - 1`, `c`, `c + 1` of a bitmap row of [`Pixels::bits`] (0
+/// Bits 0, 1, 2 for columns `c - 1`, `c`, `c + 1` of a bitmap row of [`Pixels::push_row`] (0
 /// outside the image).
 fn three(row: &[u64], c: usize) -> u8 {
     if c == 0 {
@@ -354,60 +337,70 @@ struct PixelGraph {
 }
 
 impl PixelGraph {
-    fn build(pixels: &Pixels) -> Self {
-        let rows = pixels.row_start.len() - 1;
-        let cols = pixels.words * 64;
-        // The ids of rows r - 1, r and r + 1 by column, where they have pixels (the other
-        // entries are stale and only read for an empty row of three, whose id is not used).
-        let mut ids = vec![0u32; 3 * cols];
-        let fill = |ids: &mut [u32], r: usize| {
-            let line = &mut ids[(r % 3) * cols..(r % 3 + 1) * cols];
-            for i in pixels.row_start[r]..pixels.row_start[r + 1] {
-                line[pixels.col[i as usize] as usize] = i;
-            }
+    /// One pass over `data` (`rows` × `cols` bytes, row-major): its pixels and their graph.
+    /// Row `r`'s nodes are built as soon as row `r + 1` is read, from a window of the bitmap
+    /// rows and the ids by column of rows `r - 1`, `r` and `r + 1`, so the image is read once
+    /// and nothing image-sized is written.
+    fn scan(data: &[u8], rows: usize, cols: usize) -> (Pixels, Self) {
+        // Room for a sparse skeleton's pixels, which are a few per 64 image pixels.
+        let guess = rows * cols / 64;
+        let mut pixels = Pixels {
+            row: Vec::with_capacity(guess),
+            col: Vec::with_capacity(guess),
         };
+        let mut graph = PixelGraph {
+            nodes: Vec::with_capacity(guess),
+        };
+        let words = cols / 64 + 1;
+        let width = words * 64;
+        // Row `r` of the window is slot `r % 3`. Ids are set where the row has pixels; the
+        // other entries are stale and only read for an empty row of three, whose id is not used.
+        let mut bits = vec![0u64; 3 * words];
+        let mut ids = vec![0u32; 3 * width];
+        // The first node of rows r - 1 and r.
+        let mut starts = [0usize; 2];
+        for (r, line) in data.chunks_exact(cols).enumerate() {
+            let slot = r % 3;
+            let first = pixels.len();
+            pixels.push_row(r, line, &mut bits[slot * words..(slot + 1) * words]);
+            let row_ids = &mut ids[slot * width..(slot + 1) * width];
+            for i in first..pixels.len() {
+                row_ids[pixels.col[i] as usize] = i as u32;
+            }
+            starts = [starts[1], first];
+            if r > 0 {
+                let window = Window::new(&bits, &ids, r - 1, rows);
+                graph.push_row(&window, &pixels.col[starts[0]..first]);
+            }
+        }
+        let window = Window::new(&bits, &ids, rows - 1, rows);
+        graph.push_row(&window, &pixels.col[starts[1]..]);
+        (pixels, graph)
+    }
+
+    /// Pushes the nodes of the window's middle row, at columns `cols`.
+    fn push_row(&mut self, window: &Window<'_>, cols: &[u32]) {
         // The first set pixel of a row of three, as a column offset from c - 1.
         const FIRST: [usize; 8] = [0, 0, 1, 0, 2, 0, 1, 0];
         let first_id = |ids: &[u32], bits: u8, c: usize| ids[(c + FIRST[bits as usize]).max(1) - 1];
-        let mut nodes = Vec::with_capacity(pixels.len());
-        fill(&mut ids, 0);
-        for r in 0..rows {
-            if r + 1 < rows {
-                fill(&mut ids, r + 1);
+        for &c in cols {
+            let c = c as usize;
+            let mut node = Node::default();
+            if let Some((bits, ids)) = window.above {
+                let up = three(bits, c);
+                node.up = first_id(ids, up, c);
+                node.full = up;
             }
-            let (first, end) = (
-                pixels.row_start[r] as usize,
-                pixels.row_start[r + 1] as usize,
-            );
-            if first == end {
-                continue;
+            let side = three(window.here, c);
+            node.full |= (side & 1) << 3 | (side & 4) << 2;
+            if let Some((bits, ids)) = window.below {
+                let down = three(bits, c);
+                node.down = first_id(ids, down, c);
+                node.full |= down << 5;
             }
-            let words = pixels.words;
-            let bits = |r: usize| &pixels.bits[r * words..(r + 1) * words];
-            let line = |r: usize| &ids[(r % 3) * cols..(r % 3 + 1) * cols];
-            let above = (r > 0).then(|| (bits(r - 1), line(r - 1)));
-            let below = (r + 1 < rows).then(|| (bits(r + 1), line(r + 1)));
-            let here = bits(r);
-            for &c in &pixels.col[first..end] {
-                let c = c as usize;
-                let mut node = Node::default();
-                if let Some((bits, ids)) = above {
-                    let up = three(bits, c);
-                    node.up = first_id(ids, up, c);
-                    node.full = up;
-                }
-                let side = three(here, c);
-                node.full |= (side & 1) << 3 | (side & 4) << 2;
-                if let Some((bits, ids)) = below {
-                    let down = three(bits, c);
-                    node.down = first_id(ids, down, c);
-                    node.full |= down << 5;
-                }
-                node.live = node.full;
-                nodes.push(node);
-            }
+            node.live = node.full;
+            self.nodes.push(node);
         }
-        PixelGraph { nodes }
     }
 
     fn len(&self) -> usize {
@@ -550,6 +543,33 @@ impl PixelGraph {
             .iter()
             .map(|&root| keys.partition_point(|&k| k < component_low[root as usize]) as u32)
             .collect()
+    }
+}
+
+/// Rows `r - 1`, `r` and `r + 1` of [`PixelGraph::scan`]'s window, each as its bitmap row and
+/// its ids by column (none above the first row or below the last).
+struct Window<'a> {
+    above: Option<(&'a [u64], &'a [u32])>,
+    here: &'a [u64],
+    below: Option<(&'a [u64], &'a [u32])>,
+}
+
+impl<'a> Window<'a> {
+    /// The window around row `r` of `rows`, from the slots `r % 3` of `bits` and `ids`.
+    fn new(bits: &'a [u64], ids: &'a [u32], r: usize, rows: usize) -> Self {
+        let (words, width) = (bits.len() / 3, ids.len() / 3);
+        let row = |r: usize| {
+            let slot = r % 3;
+            (
+                &bits[slot * words..(slot + 1) * words],
+                &ids[slot * width..(slot + 1) * width],
+            )
+        };
+        Window {
+            above: (r > 0).then(|| row(r - 1)),
+            here: row(r).0,
+            below: (r + 1 < rows).then(|| row(r + 1)),
+        }
     }
 }
 
@@ -1162,7 +1182,7 @@ mod tests {
         for &(r, c) in &set {
             data[r * cols + c] = 7;
         }
-        let pixels = Pixels::collect(&data, rows, cols);
+        let (pixels, graph) = PixelGraph::scan(&data, rows, cols);
         let found: Vec<(u32, u32)> = pixels
             .row
             .iter()
@@ -1171,7 +1191,71 @@ mod tests {
             .collect();
         let expected: Vec<(u32, u32)> = set.iter().map(|&(r, c)| (r as u32, c as u32)).collect();
         assert_eq!(found, expected);
-        assert_eq!(pixels.row_start, vec![0, 3, 5, 8]);
+        assert_eq!(graph.len(), set.len());
+    }
+
+    #[test]
+    fn the_window_gives_every_pixel_its_neighbours() {
+        // Every direction, seen from the pixel: (row, column) offsets.
+        const OFFSET: [(isize, isize); 8] = [
+            (-1, -1),
+            (-1, 0),
+            (-1, 1),
+            (0, -1),
+            (0, 1),
+            (1, -1),
+            (1, 0),
+            (1, 1),
+        ];
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        for (rows, cols) in [
+            (1, 1),
+            (1, 70),
+            (5, 1),
+            (4, 63),
+            (7, 64),
+            (6, 129),
+            (9, 200),
+        ] {
+            for density in [2u64, 5, 9] {
+                let data: Vec<u8> = (0..rows * cols)
+                    .map(|_| {
+                        state ^= state << 13;
+                        state ^= state >> 7;
+                        state ^= state << 17;
+                        u8::from(state % 10 < density)
+                    })
+                    .collect();
+                let (pixels, graph) = PixelGraph::scan(&data, rows, cols);
+                let mut id = vec![u32::MAX; rows * cols];
+                for v in 0..pixels.len() as u32 {
+                    id[pixels.raster(v, cols) as usize] = v;
+                }
+                assert_eq!(pixels.len(), data.iter().filter(|&&b| b != 0).count());
+                for v in 0..pixels.len() as u32 {
+                    let (r, c) = (pixels.row[v as usize], pixels.col[v as usize]);
+                    for (d, &(dr, dc)) in OFFSET.iter().enumerate() {
+                        let (nr, nc) = (r as isize + dr, c as isize + dc);
+                        let inside =
+                            (0..rows as isize).contains(&nr) && (0..cols as isize).contains(&nc);
+                        let other = if inside {
+                            id[nr as usize * cols + nc as usize]
+                        } else {
+                            u32::MAX
+                        };
+                        let full = graph.nodes[v as usize].full & (1 << d) != 0;
+                        assert_eq!(
+                            full,
+                            other != u32::MAX,
+                            "{rows}x{cols} pixel {v} direction {d}"
+                        );
+                        if full {
+                            assert_eq!(graph.neighbor(v, d as u32), other);
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]
