@@ -228,24 +228,35 @@ fn three(row: &[u64], c: usize) -> u8 {
     v as u8 & 7
 }
 
-/// Bit `k` set for each non-zero byte `k` of `chunk`: four SSE2 compares and byte-mask moves
-/// (SSE2 is part of the x86-64 baseline).
+/// Bit `k` set for each non-zero byte `k` of `chunk`: the OR of its four 16-byte lanes tells
+/// an empty chunk (most of a sparse skeleton) with one compare; otherwise four SSE2 compares
+/// and byte-mask moves (SSE2 is part of the x86-64 baseline).
 #[cfg(target_arch = "x86_64")]
 fn nonzero_bytes(chunk: &[u8; 64]) -> u64 {
     use std::arch::x86_64::{
-        __m128i, _mm_cmpeq_epi8, _mm_loadu_si128, _mm_movemask_epi8, _mm_setzero_si128,
+        __m128i, _mm_cmpeq_epi8, _mm_loadu_si128, _mm_movemask_epi8, _mm_or_si128,
+        _mm_setzero_si128,
     };
-    let mut zero = 0u64;
-    for k in 0..4 {
-        // SAFETY: SSE2 is enabled on every x86-64 target, and the unaligned load reads bytes
-        // 16k..16k + 16 of the 64-byte `chunk`.
-        let mask = unsafe {
-            let bytes = _mm_loadu_si128(chunk.as_ptr().add(16 * k).cast::<__m128i>());
-            _mm_movemask_epi8(_mm_cmpeq_epi8(bytes, _mm_setzero_si128()))
-        };
-        zero |= u64::from(mask as u16) << (16 * k);
+    // SAFETY: SSE2 is enabled on every x86-64 target, and the unaligned loads read bytes
+    // 16k..16k + 16 of the 64-byte `chunk` for k < 4.
+    unsafe {
+        let lanes: [__m128i; 4] =
+            std::array::from_fn(|k| _mm_loadu_si128(chunk.as_ptr().add(16 * k).cast::<__m128i>()));
+        let zero = _mm_setzero_si128();
+        let any = _mm_or_si128(
+            _mm_or_si128(lanes[0], lanes[1]),
+            _mm_or_si128(lanes[2], lanes[3]),
+        );
+        if _mm_movemask_epi8(_mm_cmpeq_epi8(any, zero)) == 0xffff {
+            return 0;
+        }
+        let mut zeros = 0u64;
+        for (k, &lane) in lanes.iter().enumerate() {
+            let mask = _mm_movemask_epi8(_mm_cmpeq_epi8(lane, zero));
+            zeros |= u64::from(mask as u16) << (16 * k);
+        }
+        !zeros
     }
-    !zero
 }
 
 /// [`nonzero_bytes`] in plain integer arithmetic, eight bytes at a time.
