@@ -140,7 +140,10 @@ pub fn branch_graph(
                 DistanceField::new(mask.as_slice().expect("standard layout"), rows, cols);
             // In node order, which is raster order, as the field's column cursors need.
             let widths: Vec<f64> = (0..pixels.len())
-                .map(|v| width(field.squared(pixels.row[v] as usize, pixels.col[v] as usize)))
+                .map(|v| {
+                    let (r, c) = pixels.coords(v as u32);
+                    width(field.squared(r as usize, c as usize))
+                })
                 .collect();
             table.widths = Some(branch_widths(&table, &widths));
         }
@@ -156,30 +159,30 @@ pub fn branch_graph(
         table.stable_fraction = Some(per_branch(&table, |nodes| {
             let set = nodes
                 .iter()
-                .filter(|&&v| stable[pixels.raster(v, cols) as usize] != 0)
+                .filter(|&&v| stable[pixels.raster(v) as usize] != 0)
                 .count();
             set as f64 / nodes.len() as f64
         }));
     }
     for p in &mut table.path_pixels {
-        *p = pixels.raster(*p, cols);
+        *p = pixels.raster(*p);
     }
     Ok(table)
 }
 
 /// The skeleton's pixels in raster order (a pixel's index here is its node id).
 struct Pixels {
-    row: Vec<u32>,
-    col: Vec<u32>,
+    /// Each pixel's raster index, `row · cols + col`.
+    raster: Vec<u32>,
+    cols: usize,
 }
 
 impl Pixels {
     /// Pushes the pixels of row `r` at columns `first + k` for the set bits `k` of `set`.
     fn push_set(&mut self, r: usize, first: usize, mut set: u64) {
+        let base = (r * self.cols + first) as u32;
         while set != 0 {
-            self.row.push(r as u32);
-            self.col
-                .push((first + set.trailing_zeros() as usize) as u32);
+            self.raster.push(base + set.trailing_zeros());
             set &= set - 1;
         }
     }
@@ -206,11 +209,17 @@ impl Pixels {
     }
 
     fn len(&self) -> usize {
-        self.col.len()
+        self.raster.len()
     }
 
-    fn raster(&self, node: u32, cols: usize) -> u32 {
-        self.row[node as usize] * cols as u32 + self.col[node as usize]
+    fn raster(&self, node: u32) -> u32 {
+        self.raster[node as usize]
+    }
+
+    /// The row and column of `node`.
+    fn coords(&self, node: u32) -> (u32, u32) {
+        let raster = self.raster(node);
+        (raster / self.cols as u32, raster % self.cols as u32)
     }
 }
 
@@ -356,8 +365,8 @@ impl PixelGraph {
         // Room for a sparse skeleton's pixels, which are a few per 64 image pixels.
         let guess = rows * cols / 64;
         let mut pixels = Pixels {
-            row: Vec::with_capacity(guess),
-            col: Vec::with_capacity(guess),
+            raster: Vec::with_capacity(guess),
+            cols,
         };
         let mut graph = PixelGraph {
             nodes: Vec::with_capacity(guess),
@@ -376,26 +385,27 @@ impl PixelGraph {
             pixels.push_row(r, line, &mut bits[slot * words..(slot + 1) * words]);
             let row_ids = &mut ids[slot * width..(slot + 1) * width];
             for i in first..pixels.len() {
-                row_ids[pixels.col[i] as usize] = i as u32;
+                row_ids[pixels.raster[i] as usize - r * cols] = i as u32;
             }
             starts = [starts[1], first];
             if r > 0 {
                 let window = Window::new(&bits, &ids, r - 1, rows);
-                graph.push_row(&window, &pixels.col[starts[0]..first]);
+                graph.push_row(&window, &pixels.raster[starts[0]..first], (r - 1) * cols);
             }
         }
         let window = Window::new(&bits, &ids, rows - 1, rows);
-        graph.push_row(&window, &pixels.col[starts[1]..]);
+        graph.push_row(&window, &pixels.raster[starts[1]..], (rows - 1) * cols);
         (pixels, graph)
     }
 
-    /// Pushes the nodes of the window's middle row, at columns `cols`.
-    fn push_row(&mut self, window: &Window<'_>, cols: &[u32]) {
+    /// Pushes the nodes of the window's middle row, at raster indices `raster`, `row_base` the
+    /// index of the row's first column.
+    fn push_row(&mut self, window: &Window<'_>, raster: &[u32], row_base: usize) {
         // The first set pixel of a row of three, as a column offset from c - 1.
         const FIRST: [usize; 8] = [0, 0, 1, 0, 2, 0, 1, 0];
         let first_id = |ids: &[u32], bits: u8, c: usize| ids[(c + FIRST[bits as usize]).max(1) - 1];
-        for &c in cols {
-            let c = c as usize;
+        for &i in raster {
+            let c = i as usize - row_base;
             let mut node = Node::default();
             if let Some((bits, ids)) = window.above {
                 let up = three(bits, c);
@@ -626,8 +636,7 @@ impl Walker<'_> {
         } else {
             JUNCTION_JUNCTION
         };
-        let (sr, sc) = (pixels.row[src as usize], pixels.col[src as usize]);
-        let (dr, dc) = (pixels.row[dst as usize], pixels.col[dst as usize]);
+        let ((sr, sc), (dr, dc)) = (pixels.coords(src), pixels.coords(dst));
         let rise = f64::from(dr) - f64::from(sr);
         let run = f64::from(dc) - f64::from(sc);
         t.node_id_src.push(src);
@@ -1194,12 +1203,7 @@ mod tests {
             data[r * cols + c] = 7;
         }
         let (pixels, graph) = PixelGraph::scan(&data, rows, cols);
-        let found: Vec<(u32, u32)> = pixels
-            .row
-            .iter()
-            .copied()
-            .zip(pixels.col.iter().copied())
-            .collect();
+        let found: Vec<(u32, u32)> = (0..pixels.len() as u32).map(|v| pixels.coords(v)).collect();
         let expected: Vec<(u32, u32)> = set.iter().map(|&(r, c)| (r as u32, c as u32)).collect();
         assert_eq!(found, expected);
         assert_eq!(graph.len(), set.len());
@@ -1240,11 +1244,11 @@ mod tests {
                 let (pixels, graph) = PixelGraph::scan(&data, rows, cols);
                 let mut id = vec![u32::MAX; rows * cols];
                 for v in 0..pixels.len() as u32 {
-                    id[pixels.raster(v, cols) as usize] = v;
+                    id[pixels.raster(v) as usize] = v;
                 }
                 assert_eq!(pixels.len(), data.iter().filter(|&&b| b != 0).count());
                 for v in 0..pixels.len() as u32 {
-                    let (r, c) = (pixels.row[v as usize], pixels.col[v as usize]);
+                    let (r, c) = pixels.coords(v);
                     for (d, &(dr, dc)) in OFFSET.iter().enumerate() {
                         let (nr, nc) = (r as isize + dr, c as isize + dc);
                         let inside =
