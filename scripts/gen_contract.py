@@ -138,6 +138,9 @@ STAT_NAMES = {_names(_core.STAT_NAMES)}
 #: The image layers of a :class:`FilterResult`, in pipeline order.
 LAYER_NAMES = {_names(_core.LAYER_NAMES)}
 
+#: The layers :meth:`FilterResult.branches` reads; ``layers=["branches", ...]`` asks for them.
+BRANCH_LAYERS = {_names(_core.BRANCH_LAYERS)}
+
 #: The entries of :attr:`FilterResult.timings`, the columns of the paper's Table 5.
 TIMING_NAMES = {_names(_core.TIMING_NAMES)}
 

@@ -92,6 +92,8 @@ def test_the_core_reads_its_defaults_and_presets_from_the_contract() -> None:
     for name in branchfilter.LAYER_NAMES:
         assert np.array_equal(default_layers[name], given_layers[name]), name
     assert list(default_stats) == list(branchfilter.STAT_NAMES)
+    # docs/graph.md: the graph reads the skeleton, its widths' mask and the refined skeleton.
+    assert set(_core.BRANCH_LAYERS) == {"skeleton", "mask_clean", "skeleton_refined"}
     # With the graph's layers under medial clearance the core also hands back the skeleton's
     # squared distances, which FilterResult.branches() reuses.
     extra = ["skeleton_squared", "column_runs"]

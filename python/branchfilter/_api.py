@@ -8,8 +8,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
-from ._contract import LAYER_NAMES
-from ._types import BRANCH_LAYERS, FilterParams, FilterResult
+from ._contract import BRANCH_LAYERS, LAYER_NAMES
+from ._types import FilterParams, FilterResult
 from ._validation import as_mask, check_hint, check_max_num_iter, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError
 

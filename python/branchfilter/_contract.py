@@ -123,6 +123,13 @@ LAYER_NAMES = (
     "mask_filtered",
 )
 
+#: The layers :meth:`FilterResult.branches` reads; ``layers=["branches", ...]`` asks for them.
+BRANCH_LAYERS = (
+    "mask_clean",
+    "skeleton",
+    "skeleton_refined",
+)
+
 #: The entries of :attr:`FilterResult.timings`, the columns of the paper's Table 5.
 TIMING_NAMES = (
     "preprocess",

@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "BRANCH_LAYERS",
     "LAYER_NAMES",
     "PARAMS",
     "PRESETS",
@@ -39,6 +40,7 @@ PARAMS: tuple[tuple[str, str, int | str, tuple[int, int] | tuple[str, ...], str,
 PRESETS: dict[str, dict[str, int | str]]
 STAT_NAMES: tuple[str, ...]
 LAYER_NAMES: tuple[str, ...]
+BRANCH_LAYERS: tuple[str, ...]
 TIMING_NAMES: tuple[str, ...]
 #: ``(foreground share, branches)`` of the rows of the paper's Table 5.
 TABLE5: tuple[tuple[float, int], ...]

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from . import _core
 from ._contract import (
+    BRANCH_LAYERS,
     LAYER_NAMES,
     PARAM_CHOICES,
     PARAM_RANGES,
@@ -20,10 +21,6 @@ from ._contract import (
 from ._validation import check_choice, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
 from .graph import BranchGraph, graph_of_layers
-
-#: The layers :meth:`FilterResult.branches` reads; ``layers=["branches", ...]`` asks for them.
-BRANCH_LAYERS = ("skeleton", "mask_clean", "skeleton_refined")
-
 
 _DOC_HEAD = """Parameters of the topology-guided structural filter.
 

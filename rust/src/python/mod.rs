@@ -319,6 +319,17 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "LAYER_NAMES",
         PyTuple::new(py, Layers::NAMED.iter().map(|(n, _)| *n))?,
     )?;
+    m.add(
+        "BRANCH_LAYERS",
+        PyTuple::new(
+            py,
+            Layers::NAMED
+                .iter()
+                .filter(|(_, l)| Layers::BRANCHES.contains(*l))
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>(),
+        )?,
+    )?;
     m.add("TIMING_NAMES", PyTuple::new(py, StageTimings::NAMES)?)?;
     m.add("TABLE5", PyTuple::new(py, synth::TABLE5)?)?;
     m.add("TABLE5_REPORTED", PyTuple::new(py, synth::TABLE5_REPORTED)?)?;
