@@ -22,17 +22,19 @@ and the per-frame decision (``mask_filtered`` of the filter) is the baseline. Me
   with e2e_quality's matching (a safe centre-line pixel is kept with a stable pixel within 2 px,
   a hazard pixel leaks where the stable mask covers it); ``extra leaks`` counts hazard pixels
   the temporal mask covers and the frame's own decision does not;
-* **time added** per frame (the ``TemporalFilter.update`` call), and its ratio to the filter's;
+* **time added** per frame (the weak mask, ``TemporalFilter.hint``, ``steady_mask`` and
+  ``update``, and the setting's filter pass less the plain one), and its ratio to the filter's;
 * **the health flag**: a failure is caught when the flag is up on its first frame or the next;
   a false alarm is a flag on a clean frame (leaves included).
 
 The temporal setting is chosen on the tune seeds (scene seeds from 1000): among the settings
-that leak no more than per-frame filtering, the lowest flicker with safe retention within 0.01
-of the per-frame one, or else the highest safe retention; the report is on the other seeds.
+that leak no more than per-frame filtering, pooled and in every scene type, the lowest flicker
+with safe retention within 0.01 of the per-frame one, or else the highest safe retention; the
+report is on the other seeds.
 The tune seeds also print the range of each health signal on clean and on failed frames, from
 which the flag's thresholds (``TemporalParams``' defaults) were set.
 
-``python benches/temporal.py`` (14 videos of 24 frames, a few minutes on two cores) writes
+``python benches/temporal.py`` (35 videos of 24 frames, about 12 minutes on two cores) writes
 ``temporal.md`` and ``temporal.json`` to ``--out`` (default bench-results) and prints the
 report. ``--frames 8 --kinds crossings`` is a quick check.
 """
@@ -75,17 +77,21 @@ EVENTS = (("leaves", 0.2, 3), ("blackout", 0.4, 1), ("blur", 0.55, 2), ("hidden"
 FAILURES = ("blackout", "blur", "hidden")
 TUNE_OFFSET = eq.TUNE_OFFSET
 #: The temporal settings compared on the tune seeds: (keep_radius, confirm_radius,
-#: release_frames, clearance_relief).
-GRID: tuple[tuple[int, int | None, int, int], ...] = (
-    (3, 15, 1, 0),
-    (3, 15, 1, 2),
-    (3, 15, 1, 8),
-    (0, 15, 1, 4),
-    (1, 15, 1, 4),
-    (3, None, 1, 0),
-    (3, None, 1, 4),
-    (1, None, 1, 4),
-    (3, 15, 2, 4),
+#: release_frames, clearance_relief, mask_relief).
+GRID: tuple[tuple[int, int | None, int, int, float], ...] = (
+    (3, 15, 1, 0, 0),
+    (3, 15, 1, 2, 0),
+    (3, 15, 1, 4, 0),
+    (3, 15, 1, 8, 0),
+    (0, 15, 1, 4, 0),
+    (1, 15, 1, 4, 0),
+    (3, None, 1, 0, 0),
+    (3, None, 1, 4, 0),
+    (1, None, 1, 4, 0),
+    (3, 15, 2, 4, 0),
+    (3, 15, 1, 4, 1),
+    (3, 15, 1, 4, 2),
+    (3, 15, 1, 4, 3),
 )
 PER_FRAME = "per-frame"
 #: Retention may drop this much below the per-frame one (the goal).
@@ -99,7 +105,8 @@ def setting_name(params: TemporalParams) -> str:
     return (
         f"temporal keep {params.keep_radius}, "
         f"confirm {'off' if params.confirm_radius is None else params.confirm_radius}, "
-        f"release {params.release_frames}, relief {params.clearance_relief}"
+        f"release {params.release_frames}, relief {params.clearance_relief}, "
+        f"mask relief {params.mask_relief:g}"
     )
 
 
@@ -295,6 +302,12 @@ class Tally:
     time_ms: float = 0.0
     timed: int = 0
 
+    #: Per scene type: (hazard pixels, leaked ones).
+    kinds: dict[str, list[int]] = field(default_factory=dict)
+
+    def kind_leakage(self) -> dict[str, float]:
+        return {kind: eq.ratio(leaked, total) for kind, (total, leaked) in self.kinds.items()}
+
     def metrics(self) -> dict[str, float]:
         return {
             "flicker": eq.ratio(self.changed, self.union),
@@ -386,23 +399,31 @@ def evaluate(
             previous: dict[str, Mask] = {}
             last: Frame | None = None
             for frame in render_video(kind, seed, options.frames, options.clearance):
-                out = pipeline(frame.rgb)
-                run.filter_ms.append(out.timings["filter"])
-                per_frame = out.filtered.layer("mask_filtered")
+                logits = pipeline.logits(frame.rgb)
+                network = pipeline.branch_mask(logits)
+                start = time.perf_counter()
+                plain = pipeline.filter(network)
+                run.filter_ms.append((time.perf_counter() - start) * 1e3)
+                per_frame = plain.layer("mask_filtered")
                 masks = {PER_FRAME: per_frame}
-                buffers = {PER_FRAME: hazards(out.filtered)}
+                buffers = {PER_FRAME: hazards(plain)}
                 for number, (name, tracker) in enumerate(trackers.items()):
-                    hint = tracker.hint(frame.rgb)
-                    filtered = out.filtered
+                    params = tracker.params
                     extra_ms = 0.0
-                    if hint is not None:
-                        # The setting's own filter pass, with the hysteresis hint.
+                    weak = None
+                    if params.mask_relief > 0:
+                        start = time.perf_counter()
+                        weak = pipeline.branch_mask(logits, relief=params.mask_relief)
+                        extra_ms += (time.perf_counter() - start) * 1e3
+                    hint = tracker.hint(frame.rgb)
+                    mask = network if weak is None else tracker.steady_mask(network, weak)
+                    filtered = plain
+                    if hint is not None or mask is not network:
+                        # The setting's own filter pass: its steady mask and its hint.
                         filtered = pipeline.filter(
-                            out.mask, stable_hint=hint, hint_relief=tracker.params.clearance_relief
+                            mask, stable_hint=hint, hint_relief=params.clearance_relief
                         )
-                        extra_ms = sum(filtered.timings.values()) - sum(
-                            out.filtered.timings.values()
-                        )
+                        extra_ms += sum(filtered.timings.values()) - sum(plain.timings.values())
                     result = tracker.update(frame.rgb, filtered)
                     masks[name] = result.mask_stable
                     buffers[name] = hazards(filtered)
@@ -423,8 +444,8 @@ def evaluate(
                 leaked_now = per_frame[frame.truth.ys, frame.truth.xs] & frame.truth.hazard
                 if options.sources:
                     # D = 0 everywhere: the disks that are not there come from D's conflicts.
-                    zero = pipeline.filter(out.mask, stable_hint=everywhere, hint_relief=65535)
-                    now = source_layers(out.filtered, zero)
+                    zero = pipeline.filter(network, stable_hint=everywhere, hint_relief=65535)
+                    now = source_layers(plain, zero)
                     if pair and last is not None:
                         # The clean mask changed where it is in one frame only.
                         either = {
@@ -460,6 +481,9 @@ def evaluate(
                     tally.safe_kept += int((codes == 0).sum())
                     tally.hazard += int(frame.truth.hazard.sum())
                     tally.hazard_leaked += int(leaked.sum())
+                    per_kind = tally.kinds.setdefault(kind, [0, 0])
+                    per_kind[0] += int(frame.truth.hazard.sum())
+                    per_kind[1] += int(leaked.sum())
                     tally.extra_leaks += int((leaked & ~leaked_now).sum())
                 last = frame
             done += 1
@@ -546,15 +570,28 @@ def signal_ranges(health: list[dict[str, Any]]) -> list[list[str]]:
     return rows
 
 
+def leaks_more(run: Run, name: str) -> list[str]:
+    """The scene types in which setting ``name`` leaks more than per-frame filtering, and
+    "pooled" when it does over all of them."""
+    base, tally = run.tallies[PER_FRAME], run.tallies[name]
+    worse = [
+        kind
+        for kind, leakage in tally.kind_leakage().items()
+        if leakage > base.kind_leakage()[kind]
+    ]
+    if tally.metrics()["hazard_leakage"] > base.metrics()["hazard_leakage"]:
+        worse.append("pooled")
+    return worse
+
+
 def choose(run: Run) -> str:
     """The tune seeds' choice: the goals on safety come first. Among the settings that leak no
-    more than per-frame filtering, the lowest flicker of those whose safe retention is within
-    ``RETENTION_SLACK`` of per-frame filtering's; when none is, the highest safe retention."""
+    more than per-frame filtering, pooled and in every scene type, the lowest flicker of those
+    whose safe retention is within ``RETENTION_SLACK`` of per-frame filtering's; when none is,
+    the highest safe retention."""
     base = run.tallies[PER_FRAME].metrics()
     names = [n for n in run.tallies if n != PER_FRAME]
-    safe = [
-        n for n in names if run.tallies[n].metrics()["hazard_leakage"] <= base["hazard_leakage"]
-    ]
+    safe = [n for n in names if not leaks_more(run, n)]
     pool = safe or names
     close = [
         n
@@ -580,6 +617,7 @@ def results_table(run: Run) -> str:
                 eq.fmt(m["safe_retention"]),
                 eq.fmt(m["hazard_leakage"]),
                 str(tally.extra_leaks),
+                "–" if name == PER_FRAME else ", ".join(leaks_more(run, name)) or "none",
                 "–" if name == PER_FRAME else f"{m['time_ms']:.2f}",
             ]
         )
@@ -591,6 +629,7 @@ def results_table(run: Run) -> str:
         "safe retention",
         "hazard leakage",
         "extra leaks",
+        "leaks more in",
         "ms added",
     ]
     return eq.markdown_table(headers, rows)
@@ -648,8 +687,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--tune-seeds",
         type=int,
-        default=1,
-        help=f"tune videos per scene type (seeds {TUNE_OFFSET}..)",
+        default=4,
+        help=f"tune videos per scene type (seeds {TUNE_OFFSET}..; default 4, enough for the "
+        "choice's leakage per scene type)",
     )
     parser.add_argument("--frames", type=int, default=24, help="frames per video (>= 8)")
     parser.add_argument(
@@ -677,12 +717,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     pipeline = Pipeline(model, threads=options.threads, layers=REQUIRED_LAYERS)
     defaults = TemporalParams()
     grid = {setting_name(defaults): defaults}
-    for keep, confirm, release, relief in GRID:
+    for keep, confirm, release, relief, mask_relief in GRID:
         params = TemporalParams(
             keep_radius=keep,
             confirm_radius=confirm,
             release_frames=release,
             clearance_relief=relief,
+            mask_relief=mask_relief,
         )
         grid.setdefault(setting_name(params), params)
     tune = evaluate(
@@ -729,8 +770,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             results_table(tune),
             "",
             f"Chosen: `{chosen}` (among the settings that leak no more than per-frame "
-            f"filtering, the lowest flicker with safe retention within {RETENTION_SLACK} of "
-            "per-frame filtering's, or else the highest safe retention).",
+            "filtering, pooled and in every scene type, the lowest flicker with safe retention "
+            f"within {RETENTION_SLACK} of per-frame filtering's, or else the highest safe "
+            "retention).",
             "",
             "Health signals (the first setting's records), clean frames against each failure:",
             "",

@@ -234,6 +234,41 @@ def test_mask_is_argmax_with_first_index_on_ties(
     assert mask.any() == branch_wins_ties
 
 
+def test_logits_and_branch_mask_compose_into_segment(tmp_path: Path) -> None:
+    # Three classes, so that the weak mask must beat each other class by less than the relief.
+    path = build_model(
+        tmp_path / "three.onnx",
+        weights=[(0.0, 0.0, 0.0), RED_MINUS_BLUE, (0.0, 1.0, 0.0)],
+        metadata={"branchfilter.classes": json.dumps(["background", "branch", "leaf"])},
+    )
+    pipeline = Pipeline(path, threads=1)
+    image = random_rgb((37, 53), seed=4)
+    logits = pipeline.logits(image)
+    assert logits.shape == (3, 37, 53) and logits.dtype == np.float32
+    np.testing.assert_array_equal(pipeline.branch_mask(logits), pipeline.segment(image))
+    margin = logits[1].astype(np.float64) - np.maximum(logits[0], logits[2])
+    previous = pipeline.segment(image)
+    for relief in (0.5, 2.0, 8.0):
+        weak = pipeline.branch_mask(logits, relief=relief)
+        np.testing.assert_array_equal(weak, margin > -relief)
+        assert not (previous & ~weak).any()  # a larger relief only adds pixels
+        previous = weak
+    for bad, error, match in (
+        (logits.astype(np.float64), branchfilter.BranchfilterTypeError, "float32"),
+        (logits[:2], branchfilter.BranchfilterValueError, "3, H, W"),
+        (logits[0], branchfilter.BranchfilterValueError, "3, H, W"),
+    ):
+        with pytest.raises(error, match=match):
+            pipeline.branch_mask(bad)  # type: ignore[arg-type]
+    for relief, error in (
+        (-1.0, branchfilter.BranchfilterValueError),
+        (float("nan"), branchfilter.BranchfilterValueError),
+        ("2", branchfilter.BranchfilterTypeError),
+    ):
+        with pytest.raises(error, match="relief"):
+            pipeline.branch_mask(logits, relief=relief)  # type: ignore[arg-type]
+
+
 def test_call_returns_mask_filter_result_and_timings(model_path: Path) -> None:
     pipeline = Pipeline(model_path, threads=2, min_area=5, junction_box=11)
     image = two_colour_scene((96, 128))

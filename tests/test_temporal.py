@@ -175,6 +175,65 @@ def test_moved_decisions_follow_the_image_and_buffers_always_win(
     assert out.health.stable_changed is not None and out.health.stable_changed < 0.5
 
 
+def test_the_steady_mask_grows_into_the_weak_mask_only_where_the_past_was_branch() -> None:
+    tracker = TemporalFilter(TemporalParams(motion_scale=1))  # exact on so small a frame
+    frames = [texture(3), np.roll(texture(3), (4, 8), axis=(0, 1))]
+    first, weak_first = bar(20, 30), bar(10, 40)
+    tracker.hint(frames[0])
+    # No past: the network's own mask.
+    steady = tracker.steady_mask(first, weak_first)
+    np.testing.assert_array_equal(steady, first)
+    tracker.update(frames[0], result(steady))
+    # The bar moved by (8, 4) and the network now marks only part of it; the weak mask holds it
+    # all, and a weak blob far from the past.
+    mask, weak = bar(28, 33, 12, 60), bar(28, 38, 12, 92) | bar(90, 100)
+    tracker.hint(frames[1])
+    steady = tracker.steady_mask(mask, weak)
+    expected = mask | (shift_mask(first, 8, 4) & weak)
+    np.testing.assert_array_equal(steady, expected)
+    assert steady[80, 35] and not steady[50, 95]  # held where it was branch, nowhere else
+    assert not (mask & ~steady).any()  # it only grows
+    assert not steady.flags.writeable and not np.shares_memory(steady, mask)
+
+
+def test_the_steady_mask_forgets_the_past_on_a_degraded_frame() -> None:
+    tracker = TemporalFilter()
+    frame = texture(3)
+    tracker.hint(frame)
+    tracker.update(frame, result(tracker.steady_mask(bar(20, 30), bar(20, 30))))
+    dark = (frame // 20).astype(np.uint8)
+    tracker.hint(dark)
+    np.testing.assert_array_equal(tracker.steady_mask(empty(), bar(0, 60)), empty())
+    tracker.update(dark, result(empty()))
+    # The dark frame was no reference: the next one starts afresh.
+    tracker.hint(frame)
+    np.testing.assert_array_equal(tracker.steady_mask(empty(), bar(0, 60)), empty())
+    # Without stabilizing, the mask is the network's.
+    health_only = TemporalFilter(stabilize=False)
+    for _ in range(2):
+        health_only.hint(frame)
+        out = health_only.steady_mask(bar(20, 30), bar(0, 60))
+        np.testing.assert_array_equal(out, bar(20, 30))
+        health_only.update(frame, result(out))
+
+
+def test_the_steady_mask_checks_its_input() -> None:
+    tracker = TemporalFilter()
+    with pytest.raises(bf.BranchfilterValueError, match="hint"):
+        tracker.steady_mask(bar(20, 30), bar(20, 30))
+    tracker.hint(texture())
+    with pytest.raises(bf.BranchfilterTypeError, match="weak must be a numpy bool"):
+        tracker.steady_mask(bar(20, 30), bar(20, 30).astype(np.uint8))
+    with pytest.raises(bf.BranchfilterTypeError, match="mask must be a numpy bool"):
+        tracker.steady_mask([[True]], bar(20, 30))  # type: ignore[arg-type]
+    with pytest.raises(bf.BranchfilterValueError, match="shape"):
+        tracker.steady_mask(bar(20, 30)[:10], bar(20, 30))
+    with pytest.raises(bf.BranchfilterValueError, match="mask_relief"):
+        TemporalParams(mask_relief=-1)
+    with pytest.raises(bf.BranchfilterTypeError, match="mask_relief"):
+        TemporalParams(mask_relief="2")  # type: ignore[arg-type]
+
+
 def test_shift_mask_moves_and_fills() -> None:
     mask = np.arange(12, dtype=np.uint8).reshape(3, 4)
     np.testing.assert_array_equal(shift_mask(mask, 1, 0)[:, 1:], mask[:, :-1])
@@ -286,14 +345,34 @@ def moving_frames(count: int, shape: tuple[int, int] = (96, 160)) -> list[NDArra
 def test_shipped_pipeline_temporal_keeps_the_per_frame_result_beside_it() -> None:
     frames = moving_frames(3)
     plain = Pipeline(threads=1)
-    temporal = Pipeline(threads=1, temporal=True, layers=["mask_filtered"])
+    params = TemporalParams(mask_relief=2.0)
+    temporal = Pipeline(threads=1, temporal=params, layers=["mask_filtered"])
+    tracker = TemporalFilter(params)
     for index, frame in enumerate(frames):
         out, expected = temporal(frame), plain(frame)
         assert out.health is not None and out.health.frame == index
         assert out.temporal is not None and "temporal" in out.timings
-        np.testing.assert_array_equal(out.mask_filtered_frame, expected.mask_filtered)
+        # The same steps by hand: the steady mask of the network's logits, filtered with the
+        # hint, then the update.
+        logits = plain.logits(frame)
+        hint = tracker.hint(frame)
+        mask = tracker.steady_mask(plain.branch_mask(logits), plain.branch_mask(logits, relief=2.0))
+        np.testing.assert_array_equal(out.mask, mask)
+        assert not (expected.mask & ~out.mask).any()
+        filtered = plain.filter(mask, stable_hint=hint, hint_relief=params.clearance_relief)
+        np.testing.assert_array_equal(out.mask_filtered_frame, filtered.mask_filtered)
+        stable = tracker.update(frame, filtered).mask_stable
+        np.testing.assert_array_equal(out.mask_filtered, stable)
         assert out.mask_filtered is out.temporal.mask_stable
         assert expected.health is None and expected.mask_filtered is expected.mask_filtered_frame
+    # By default the network's mask is the filter's; without the clearance relief either, the
+    # frame's own decision is the per-frame pipeline's.
+    default = Pipeline(threads=1, temporal=True)
+    off = Pipeline(threads=1, temporal=TemporalParams(clearance_relief=0))
+    for frame in frames:
+        expected = plain(frame)
+        np.testing.assert_array_equal(default(frame).mask, expected.mask)
+        np.testing.assert_array_equal(off(frame).mask_filtered_frame, expected.mask_filtered)
     temporal.reset()
     assert temporal(frames[0]).health.frame == 0  # type: ignore[union-attr]
     custom = Pipeline(threads=1, temporal=TemporalParams(keep_radius=0))
@@ -345,6 +424,8 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
             "8",
             "--kinds",
             "crossings",
+            "--tune-seeds",
+            "1",
             "--threads",
             "2",
             "--out",

@@ -466,13 +466,17 @@ class PipelineResult:
     Attributes
     ----------
     mask : ndarray of bool, shape (H, W)
-        The network's branch mask (``argmax == branch``), at the frame's size.
+        The network's branch mask (``argmax == branch``), at the frame's size: the filter's
+        input. With ``temporal=True``, with the hysteresis of
+        :meth:`branchfilter.temporal.TemporalFilter.steady_mask` (it holds every pixel of the
+        frame's own network mask).
     filtered : FilterResult
         The filter's layers and statistics for ``mask``; ``filtered.timings`` has its stages.
     timings : dict
         Milliseconds: ``preprocess`` (normalization, padding), ``inference`` (ONNX Runtime),
         ``postprocess`` (argmax, crop), ``segment`` (the three), ``filter``, ``temporal``
-        (with ``temporal=True``) and ``total``.
+        (with ``temporal=True``: the weak mask, the steady mask, the hint and the update) and
+        ``total``.
     temporal : TemporalResult or None
         With ``Pipeline(temporal=True)``: the stable mask of the sequence and the frame's
         health record (:mod:`branchfilter.temporal`); None otherwise.
@@ -726,16 +730,41 @@ class Pipeline:
             Milliseconds: ``preprocess``, ``inference``, ``postprocess`` and ``segment``
             (the three).
         """
+        mask, _, timings = self._segment(image, 0.0)
+        return mask, timings
+
+    def _segment(
+        self, image: NDArray[np.uint8], relief: float
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None, dict[str, float]]:
+        """The branch mask, the weak mask at ``relief`` (None at 0) and the timings; the weak
+        mask's time is ``timings["weak"]``, outside ``postprocess``."""
         start = time.perf_counter()
         batch, height, width = self._input(image)
         normalized = time.perf_counter()
+        scores = self._infer(batch)[0, :, :height, :width]
+        inferred = time.perf_counter()
+        mask = self._branch_mask(scores, 0.0)
+        done = time.perf_counter()
+        timings = {
+            "preprocess": (normalized - start) * 1e3,
+            "inference": (inferred - normalized) * 1e3,
+            "postprocess": (done - inferred) * 1e3,
+            "segment": (done - start) * 1e3,
+        }
+        weak = None
+        if relief > 0:
+            weak = self._branch_mask(scores, relief)
+            timings["weak"] = (time.perf_counter() - done) * 1e3
+        return mask, weak, timings
+
+    def _infer(self, batch: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The session's logits for the padded ``batch``, shape checked."""
         try:
             (logits,) = self._session.run([_OUTPUT], {_INPUT: batch})
         except Exception as exc:  # as in _start_session: ONNX Runtime's errors
             raise RuntimeError(
                 f"ONNX Runtime failed on an input of shape {batch.shape}: {_first_line(exc)}"
             ) from exc
-        inferred = time.perf_counter()
         expected = (1, len(self.model.classes), *batch.shape[2:])
         if logits.shape != expected:
             raise ModelError(
@@ -743,33 +772,84 @@ class Pipeline:
                 f"{batch.shape}; the format needs {expected} (one channel per class "
                 f"{self.model.classes}, at input resolution)"
             )
-        mask = self._branch_mask(logits, height, width)
-        done = time.perf_counter()
-        return mask, {
-            "preprocess": (normalized - start) * 1e3,
-            "inference": (inferred - normalized) * 1e3,
-            "postprocess": (done - inferred) * 1e3,
-            "segment": (done - start) * 1e3,
-        }
+        return logits
 
-    def _branch_mask(
-        self, logits: NDArray[np.float32], height: int, width: int
-    ) -> NDArray[np.bool_]:
-        """``argmax(logits, axis=1) == branch`` on the image area, without an index image.
+    def logits(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """The network's logits for one RGB frame, cropped to the frame.
 
-        argmax takes the first of equal maxima, so the branch class must beat the classes
+        Parameters
+        ----------
+        image : ndarray of uint8, shape (H, W, 3)
+            As :meth:`segment`.
+
+        Returns
+        -------
+        ndarray of float32, shape (classes, H, W)
+            One channel per class of ``model.classes``; :meth:`branch_mask` thresholds them.
+
+        Raises
+        ------
+        TypeError, ValueError, ModelError, RuntimeError
+            As :meth:`segment`.
+        """
+        batch, height, width = self._input(image)
+        return self._infer(batch)[0, :, :height, :width]
+
+    def branch_mask(self, logits: NDArray[np.float32], *, relief: float = 0.0) -> NDArray[np.bool_]:
+        """The branch mask of :meth:`logits`' output.
+
+        Parameters
+        ----------
+        logits : ndarray of float32, shape (classes, H, W)
+            As :meth:`logits` returns them.
+        relief : float
+            0: ``argmax == branch`` (:meth:`segment`'s mask). Above 0: the weak mask of the
+            temporal mode, the pixels whose branch logit is within ``relief`` of every other
+            class's (``docs/temporal.md``, rule 2).
+
+        Returns
+        -------
+        ndarray of bool, shape (H, W)
+
+        Raises
+        ------
+        TypeError
+            ``logits`` is not a float32 array, or ``relief`` not a number.
+        ValueError
+            ``logits`` has the wrong number of classes, or ``relief`` is negative or not finite.
+        """
+        if not isinstance(logits, np.ndarray) or logits.dtype != np.float32:
+            got = getattr(logits, "dtype", type(logits).__name__)
+            raise BranchfilterTypeError(f"logits must be a float32 array, got {got}")
+        classes = len(self.model.classes)
+        if logits.ndim != 3 or logits.shape[0] != classes:
+            raise BranchfilterValueError(
+                f"logits must have shape ({classes}, H, W) (one channel per class "
+                f"{self.model.classes}), got {logits.shape}"
+            )
+        if isinstance(relief, bool) or not isinstance(relief, (int, float, np.number)):
+            raise BranchfilterTypeError(f"relief must be a number, got {type(relief).__name__}")
+        if not (math.isfinite(relief) and relief >= 0):
+            raise BranchfilterValueError(f"relief must be finite and >= 0, got {relief}")
+        return self._branch_mask(logits, float(relief))
+
+    def _branch_mask(self, scores: NDArray[np.float32], relief: float) -> NDArray[np.bool_]:
+        """``argmax(scores, axis=0) == branch`` at ``relief`` 0, without an index image; above
+        0, the branch score plus ``relief`` beats every other class's.
+
+        argmax takes the first of equal maxima, so at 0 the branch class must beat the classes
         before it strictly and the ones after it at least equally.
         """
-        scores = logits[0, :, :height, :width]
         branch = self.model.branch_index
+        lifted = scores[branch] + np.float32(relief) if relief > 0 else scores[branch]
         mask: NDArray[np.bool_] | None = None
         for other in range(scores.shape[0]):
             if other == branch:
                 continue
-            if other < branch:
-                wins = scores[branch] > scores[other]
+            if other < branch or relief > 0:
+                wins = lifted > scores[other]
             else:
-                wins = scores[branch] >= scores[other]
+                wins = lifted >= scores[other]
             mask = wins if mask is None else np.logical_and(mask, wins, out=mask)
         assert mask is not None  # at least two classes, checked with the metadata
         return mask
@@ -822,22 +902,26 @@ class Pipeline:
             The mask, the filter's result and the time of each stage.
         """
         start = time.perf_counter()
-        mask, timings = self.segment_timed(image)
+        temporal = self.temporal
+        mask_relief = 0.0 if temporal is None else temporal.params.mask_relief
+        mask, weak, timings = self._segment(image, mask_relief)
         hint, relief = None, 0
-        if self.temporal is not None:
+        if temporal is not None:
             # The previous stable mask, moved: hysteresis of the frame's clearance test.
-            hint, relief = self.temporal.hint(image), self.temporal.params.clearance_relief
+            hint, relief = temporal.hint(image), temporal.params.clearance_relief
+            if weak is not None:
+                mask = temporal.steady_mask(mask, weak)
         filter_start = time.perf_counter()
         filtered = self._filter(mask, stable_hint=hint, hint_relief=relief)
         end = time.perf_counter()
         timings["filter"] = (end - filter_start) * 1e3
-        temporal = None
-        if self.temporal is not None:
-            temporal = self.temporal.update(image, filtered)
+        result = None
+        if temporal is not None:
+            result = temporal.update(image, filtered)
             end = time.perf_counter()
-            timings["temporal"] = temporal.time_ms
+            timings["temporal"] = result.time_ms + timings.pop("weak", 0.0)
         timings["total"] = (end - start) * 1e3
-        return PipelineResult(mask=mask, filtered=filtered, timings=timings, temporal=temporal)
+        return PipelineResult(mask=mask, filtered=filtered, timings=timings, temporal=result)
 
     def reset(self) -> None:
         """Start a new video: the temporal state forgets the past (nothing without it)."""

@@ -9,6 +9,11 @@ image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean`
 * the global motion since the previous frame is estimated by phase correlation on a grey image
   downscaled by ``motion_scale``, and the previous decisions are moved by it (whole pixels,
   nearest neighbour: only boolean masks are moved);
+* **hysteresis of the network mask** (with ``mask_relief`` > 0, off by default):
+  :meth:`TemporalFilter.steady_mask` grows the frame's branch mask into its weak mask (the
+  pixels whose branch logit is within ``mask_relief`` of the best other class's) where the
+  previous frame's mask, moved, was branch; the mask only grows, so every pixel the frame's
+  own network mask marks stays in it;
 * **hysteresis of the clearance:** :meth:`TemporalFilter.hint` gives the filter the previous
   stable mask, moved, as its ``stable_hint``: there the clearance test needs only
   ``D - clearance_relief``, elsewhere ``D`` (call it before filtering the frame);
@@ -77,9 +82,15 @@ class TemporalParams:
     release_frames : int, default 1
         A pixel of a junction or overlap buffer becomes stable again only after this many
         frames in a row outside the buffers, the current one included (1: at once; 1..255).
-    clearance_relief : int, default 4
+    clearance_relief : int, default 8
         ``delta``, px: where the previous frame was stable (moved by the motion), the filter's
         clearance test needs only ``D - delta`` (:meth:`TemporalFilter.hint`; 0..255, 0: off).
+    mask_relief : float, default 0
+        Logits: where the previous frame's network mask (moved) had branch, a pixel is branch
+        when its branch logit is within this of the best other class's
+        (:meth:`TemporalFilter.steady_mask`; ``Pipeline`` makes the weak mask; 0..1000, 0: off).
+        Off by default: it flickers less but can join branches that run close together, which
+        then leak (``docs/temporal.md``).
     min_confidence : float, default 0.06
         A motion estimate whose phase-correlation response is below this failed (0..1).
     dark_level : float, default 16
@@ -109,7 +120,8 @@ class TemporalParams:
     keep_radius: int = 3
     confirm_radius: int | None = 15
     release_frames: int = 1
-    clearance_relief: int = 4
+    clearance_relief: int = 8
+    mask_relief: float = 0.0
     min_confidence: float = 0.06
     dark_level: float = 16.0
     blur_ratio: float = 0.25
@@ -131,6 +143,7 @@ class TemporalParams:
                 self, "confirm_radius", check_int("confirm_radius", self.confirm_radius, 0, 15)
             )
         for name, top in (
+            ("mask_relief", 1000.0),
             ("min_confidence", 1.0),
             ("dark_level", 255.0),
             ("blur_ratio", 1.0),
@@ -241,6 +254,10 @@ class _Look:
     ms: float
     #: The previous stable mask moved by the motion, when :meth:`TemporalFilter.hint` made it.
     before: Bytes | None = None
+    #: Whether the image alone degrades the frame (too dark, too blurred, motion failed).
+    unsound: bool = False
+    #: The network mask :meth:`TemporalFilter.steady_mask` made, for the next frame.
+    steady: Bytes | None = None
 
 
 def _sharpness(grey: NDArray[np.float32]) -> float:
@@ -363,6 +380,8 @@ class TemporalFilter:
         self._grey: NDArray[np.float32] | None = None
         #: Previous frame's decisions as 0/1 bytes: stable, and per-frame stable.
         self._stable: Bytes | None = None
+        #: Previous frame's network mask after :meth:`steady_mask`, 0/1 bytes.
+        self._steady: Bytes | None = None
         self._stable_now: Bytes | None = None
         #: Frames in a row outside the buffers, up to 255.
         self._clear: NDArray[np.uint8] | None = None
@@ -428,7 +447,7 @@ class TemporalFilter:
     def hint(self, image: NDArray[np.uint8]) -> Mask | None:
         """The filter's ``stable_hint`` for the next frame: the previous stable mask moved by
         the motion, so that the frame's clearance test needs only ``D - clearance_relief``
-        where the sequence was stable (``docs/temporal.md``, rule 2).
+        where the sequence was stable (``docs/temporal.md``, rule 3).
 
         Call it before filtering the frame, then :meth:`update` with the same image and the
         filter's result; the motion is estimated once.
@@ -452,13 +471,14 @@ class TemporalFilter:
         """
         _check_image(image, self._shape)
         look = self._see(image)
+        look = replace(look, unsound=bool(self._image_reasons(look)))
         self._look = look
         if (
             not self.stabilize
             or self.params.clearance_relief == 0
             or look.motion is None
             or self._stable is None
-            or self._image_reasons(look)
+            or look.unsound
         ):
             return None
         (dx, dy), _ = look.motion
@@ -467,6 +487,74 @@ class TemporalFilter:
         hint = before.view(np.bool_)
         hint.flags.writeable = False  # update() reuses it
         return hint
+
+    def steady_mask(self, mask: NDArray[Any], weak: NDArray[Any]) -> Mask:
+        """The frame's network mask with hysteresis (``docs/temporal.md``, rule 2): ``mask``,
+        grown into ``weak`` where the previous frame's steady mask, moved, was branch.
+
+        Call it after :meth:`hint` for the frame and filter what it returns. A pixel the
+        network marks only weakly stays branch while it was branch in the previous frame; a new
+        one needs the network's own decision. The mask only grows: every pixel of ``mask`` is
+        in the result, so what the frame's network sees is never hidden by the past.
+
+        Parameters
+        ----------
+        mask : ndarray of bool, shape (H, W)
+            The frame's network mask (``argmax == branch``).
+        weak : ndarray of bool, shape (H, W)
+            The frame's weak mask: the pixels whose branch logit is within
+            ``params.mask_relief`` of the best other class's
+            (:meth:`branchfilter.Pipeline.branch_mask` with ``relief``); usually a superset of
+            ``mask``.
+
+        Returns
+        -------
+        ndarray of bool, shape (H, W)
+            ``mask`` itself when there is no previous steady mask (the first frame, after a
+            frame that is no reference, or a frame that did not call this), when the image
+            degrades the frame or its motion failed, or when the filter does not stabilize.
+
+        Raises
+        ------
+        TypeError
+            ``mask`` or ``weak`` is not a numpy bool array.
+        ValueError
+            Their shapes differ from each other or from the frame's, or :meth:`hint` was not
+            called for the frame.
+        """
+        look = self._look
+        if look is None:
+            raise BranchfilterValueError("call hint(image) for the frame before steady_mask()")
+        for name, value in (("mask", mask), ("weak", weak)):
+            if not isinstance(value, np.ndarray) or value.dtype != np.bool_:
+                raise BranchfilterTypeError(
+                    f"{name} must be a numpy bool array, got "
+                    f"{getattr(value, 'dtype', type(value).__name__)}"
+                )
+            if value.shape != look.image.shape[:2]:
+                raise BranchfilterValueError(
+                    f"{name} has shape {value.shape}; the frame is {look.image.shape[:2]}"
+                )
+        start = time.perf_counter()
+        previous = self._steady
+        if (
+            self.stabilize
+            and previous is not None
+            and look.motion is not None
+            and not look.unsound
+            and previous.shape == mask.shape
+        ):
+            (dx, dy), _ = look.motion
+            weak_bytes = np.ascontiguousarray(_bytes(weak))
+            held = cv2.bitwise_and(shift_mask(previous, round(dx), round(dy)), weak_bytes)
+            steady = cv2.bitwise_or(np.ascontiguousarray(_bytes(mask)), held)
+        else:
+            steady = mask.astype(np.uint8)  # remembered: never the caller's array
+        ms = (time.perf_counter() - start) * 1e3
+        self._look = replace(look, steady=steady, ms=look.ms + ms)
+        out = steady.view(np.bool_)
+        out.flags.writeable = False  # remembered for the next frame
+        return out
 
     def update(self, image: NDArray[np.uint8], result: FilterResult) -> TemporalResult:
         """Decide the stable mask of the next frame of the sequence and record its health.
@@ -574,7 +662,9 @@ class TemporalFilter:
             degraded=degraded,
             reasons=tuple(r for r in REASONS if r in reasons),
         )
-        self._remember(grey, stable, stable_now, stable_area, clear, area, sharpness, reasons)
+        self._remember(
+            grey, stable, stable_now, look.steady, stable_area, clear, area, sharpness, reasons
+        )
         mask = stable.view(np.bool_)
         return TemporalResult(mask, health, (time.perf_counter() - start) * 1e3 + hint_ms)
 
@@ -599,6 +689,7 @@ class TemporalFilter:
         grey: NDArray[np.float32],
         stable: Bytes,
         stable_now: Bytes,
+        steady: Bytes | None,
         stable_area: int,
         clear: NDArray[np.uint8] | None,
         area: int,
@@ -611,7 +702,7 @@ class TemporalFilter:
         unsound = [r for r in reasons if r != "motion_failed"]
         if unsound:
             # Nothing of this frame is a reference: the next one starts afresh, with no motion.
-            self._grey = self._stable = self._stable_now = self._clear = None
+            self._grey = self._stable = self._stable_now = self._steady = self._clear = None
             self._degraded_run += 1
             if self._degraded_run >= self.params.rebase_after:
                 self._area, self._sharpness, self._degraded_run = area, sharpness, 0
@@ -620,4 +711,5 @@ class TemporalFilter:
         self._degraded_run = 0
         self._grey = grey
         self._stable, self._stable_now, self._clear = stable, stable_now, clear
+        self._steady = steady
         self._area, self._sharpness = area, sharpness
