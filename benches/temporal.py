@@ -34,7 +34,7 @@ report is on the other seeds.
 The tune seeds also print the range of each health signal on clean and on failed frames, from
 which the flag's thresholds (``TemporalParams``' defaults) were set.
 
-``python benches/temporal.py`` (35 videos of 24 frames, about 12 minutes on two cores) writes
+``python benches/temporal.py`` (35 videos of 24 frames, about 10 minutes on two cores) writes
 ``temporal.md`` and ``temporal.json`` to ``--out`` (default bench-results) and prints the
 report. ``--frames 8 --kinds crossings`` is a quick check.
 """
