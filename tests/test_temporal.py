@@ -9,10 +9,12 @@ textured frames that phase correlation follows exactly (``np.roll``). The tests 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -412,6 +414,62 @@ def test_shipped_run_on_a_video_is_temporal_unless_told_not(tmp_path: Path) -> N
     assert summary["temporal"] == TemporalParams().as_dict()
     assert summary["degraded_frames"] == 0
     assert json.loads((tmp_path / "off" / "run.json").read_text())["temporal"] is None
+
+
+def test_shipped_run_takes_the_mask_relief(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    source = tmp_path / "clip.avi"
+    decoded = write_video(source, moving_frames(3))
+    options = ["--model", str(bf.pipeline.default_model_path()), "--threads", "1"]
+    out = tmp_path / "relief"
+    assert main(["run", str(source), "-o", str(out), "--mask-relief", "2", *options]) == 0
+    assert json.loads((out / "run.json").read_text())["temporal"]["mask_relief"] == 2.0
+    pipeline = Pipeline(threads=1, temporal=TemporalParams(mask_relief=2.0))
+    for index, frame in enumerate(decoded):
+        expected = pipeline(frame)
+        written = cv2.imread(str(out / f"frame_{index:06d}_mask.png"), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(written != 0, expected.mask)
+    # A bad value is refused for any input, before anything runs.
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), decoded[0])
+    assert main(["run", str(image), "-o", str(tmp_path / "bad"), "--mask-relief", "-1"]) == 2
+    assert "mask_relief must be in 0..1000" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_the_bench_chooses_no_setting_that_leaks_more_in_any_scene_type(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.syspath_prepend(str(BENCHES))  # for its own imports
+    spec = importlib.util.spec_from_file_location("temporal_bench", BENCHES / "temporal.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "temporal_bench", bench)  # its dataclasses look it up
+    spec.loader.exec_module(bench)
+
+    def tally(flicker: int, kept: int, kinds: dict[str, list[int]]) -> Any:
+        hazard = sum(total for total, _ in kinds.values())
+        leaked = sum(leak for _, leak in kinds.values())
+        return bench.Tally(
+            safe=1000, safe_kept=kept, hazard=hazard, hazard_leaked=leaked,
+            changed=flicker, union=1000, kinds=kinds,
+        )  # fmt: skip
+
+    run = bench.Run(
+        {
+            bench.PER_FRAME: tally(200, 800, {"a": [100, 10], "b": [100, 10]}),
+            # Less leakage pooled, and the lowest flicker, but more in scene type b.
+            "pooled only": tally(50, 800, {"a": [100, 2], "b": [100, 12]}),
+            "safe": tally(80, 795, {"a": [100, 9], "b": [100, 10]}),
+            "safe, slower to keep": tally(60, 780, {"a": [100, 9], "b": [100, 9]}),
+        }
+    )
+    assert bench.leaks_more(run, "pooled only") == ["b"]
+    assert bench.leaks_more(run, "safe") == []
+    assert bench.choose(run) == "safe"  # the lowest flicker within the retention slack
+    del run.tallies["safe"]
+    assert bench.choose(run) == "safe, slower to keep"  # else the highest retention
 
 
 @pytest.mark.timeout(600)

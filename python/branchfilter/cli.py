@@ -60,6 +60,7 @@ from .pipeline import (
     library_versions,
     overlay_on_image,
 )
+from .temporal import TemporalParams
 
 __all__ = [
     "OUTPUT_FILES",
@@ -417,6 +418,16 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         "decided from the current frame and the recent past, with a health record per frame "
         "(docs/temporal.md). Images are always filtered one by one",
     )
+    parser.add_argument(
+        "--mask-relief",
+        type=float,
+        default=TemporalParams().mask_relief,
+        metavar="LOGITS",
+        help="a video's network mask gets hysteresis: a pixel that was branch in the previous "
+        "frame stays branch while its branch logit is within this of the best other class's "
+        "(default: %(default)g, off: it flickers less, but can join branches that run close "
+        "together, which then leak; docs/temporal.md)",
+    )
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -426,6 +437,7 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         # Any: the parameters are checked by FilterParams, and none is a Pipeline keyword.
         filter_options: dict[str, Any] = _filter_params(args).as_dict()
+        temporal = TemporalParams(mask_relief=args.mask_relief)  # checked for any input
         frames, kind = _frame_source(args.input)
         # Provider fallbacks come as warnings: one line each, as the errors.
         with warnings.catch_warnings(record=True) as caught:
@@ -437,7 +449,7 @@ def run_command(args: argparse.Namespace) -> int:
                 layers=RUN_LAYERS,
                 trt_cache_dir=args.trt_cache,
                 precision=args.precision,
-                temporal=kind == "video" and args.temporal,
+                temporal=temporal if kind == "video" and args.temporal else False,
                 **filter_options,
             )
         for warning in caught:
