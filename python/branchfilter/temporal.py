@@ -510,9 +510,10 @@ class TemporalFilter:
         Returns
         -------
         ndarray of bool, shape (H, W)
-            ``mask`` itself when there is no previous steady mask (the first frame, after a
-            frame that is no reference, or a frame that did not call this), when the image
-            degrades the frame or its motion failed, or when the filter does not stabilize.
+            Read-only. Equal to ``mask`` (a copy) when there is no previous steady mask (the
+            first frame, after a frame that is no reference, or a frame that did not call
+            this), when the image degrades the frame or its motion failed, or when the filter
+            does not stabilize.
 
         Raises
         ------
