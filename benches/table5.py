@@ -300,6 +300,24 @@ class Kernel:
 
 #: Medial clearance (``docs/clearance.md``) with the junctions of the pruned skeleton.
 CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
+#: The width-adaptive options of medial clearance, each timed in alternation with the product
+#: default (medial clearance, pruned junctions, fixed sizes): label -> their values.
+WIDTH_OPTIONS: dict[str, dict[str, int]] = {
+    "merge 50 % w": {"junction_merge_percent": 50},
+    "widths": {
+        "spur_width_percent": 50,
+        "clearance_width_percent": 25,
+        "junction_width_percent": 50,
+        "max_hole_area": 200,
+    },
+    "widths, merge 50 % w": {
+        "spur_width_percent": 50,
+        "clearance_width_percent": 25,
+        "junction_width_percent": 50,
+        "max_hole_area": 200,
+        "junction_merge_percent": 50,
+    },
+}
 
 KERNELS = (
     Kernel(
@@ -444,6 +462,9 @@ class SceneResult:
     cases: dict[str, CaseResult]
     #: Per thread count: the default filter and medial clearance, timed in alternation.
     clearance_pairs: dict[int, tuple[Timing, Timing]]
+    #: Per label of :data:`WIDTH_OPTIONS` and thread count: medial clearance with fixed sizes
+    #: and with the options, timed in alternation.
+    option_pairs: dict[str, dict[int, tuple[Timing, Timing]]]
 
 
 @dataclass(frozen=True)
@@ -509,6 +530,14 @@ def default_and_clearance(mask: Mask, threads: int) -> tuple[Thunk, Thunk]:
     )
 
 
+def clearance_and_option(mask: Mask, extra: dict[str, int], threads: int) -> tuple[Thunk, Thunk]:
+    """Medial clearance with fixed sizes, and with the options ``extra``, timed in alternation."""
+    return (
+        KERNEL_BY_KEY["filter_mask_clearance"].fast(mask, threads),
+        partial(bf.filter_mask, mask, threads=threads, **CLEARANCE, **extra),
+    )
+
+
 def run_table5(options: Options) -> list[SceneResult]:
     """Every Table 5 mask checked, then timed: the baselines mask by mask, and branchfilter in
     :data:`PASSES` passes over all masks spread between them."""
@@ -517,6 +546,7 @@ def run_table5(options: Options) -> list[SceneResult]:
     spread = Spread(options.threads, options.repeats)
     fast: list[dict[str, dict[int, Timing]]] = []
     pairs = []
+    option_pairs: list[dict[str, dict[int, tuple[Timing, Timing]]]] = []
     for index, (scene, skip) in enumerate(zip(scenes, skips, strict=True), 1):
         log(f"[{index}/{len(scenes)}] {scene.label} foreground, {scene.branches} branches")
         started = time.perf_counter()
@@ -532,6 +562,14 @@ def run_table5(options: Options) -> list[SceneResult]:
             }
         )
         pairs.append(spread.add_pair(index, partial(default_and_clearance, scene.mask)))
+        option_pairs.append(
+            {
+                label: spread.add_pair(
+                    (index, label), partial(clearance_and_option, scene.mask, extra)
+                )
+                for label, extra in WIDTH_OPTIONS.items()
+            }
+        )
     baselines: list[dict[str, Timing]] = []
     done = 0
     for index, (scene, skip) in enumerate(zip(scenes, skips, strict=True)):
@@ -548,8 +586,8 @@ def run_table5(options: Options) -> list[SceneResult]:
             }
         )
     results = []
-    for scene, skip, by_kernel, slow, pair in zip(
-        scenes, skips, fast, baselines, pairs, strict=True
+    for scene, skip, by_kernel, slow, pair, options_timed in zip(
+        scenes, skips, fast, baselines, pairs, option_pairs, strict=True
     ):
         log(f"{scene.label}:")
         cases = {}
@@ -564,8 +602,13 @@ def run_table5(options: Options) -> list[SceneResult]:
             log(f"  {kernel.key:<19} branchfilter {timings}; baseline {fmt_ms(baseline.ms)} ms")
         costs = ", ".join(f"{added_ms(p):+.2f} ms @{count}" for count, p in pair.items())
         log(f"  clearance, alternating with the default: {costs}")
+        for label, timed_pair in options_timed.items():
+            ratios = ", ".join(
+                f"{both[1].ms / both[0].ms:.2f}x @{count}" for count, both in timed_pair.items()
+            )
+            log(f"  clearance + {label}, alternating with clearance: {ratios}")
         stats = bf.filter_mask(scene.mask, threads=options.threads[0], preset="paper").stats
-        results.append(SceneResult(scene, stats, cases, pair))
+        results.append(SceneResult(scene, stats, cases, pair, options_timed))
     return results
 
 
@@ -732,6 +775,23 @@ def clearance_section(results: Sequence[SceneResult], threads: Sequence[int]) ->
     return render_table(headers, rows)
 
 
+def options_section(results: Sequence[SceneResult], threads: Sequence[int]) -> str:
+    """Each width-adaptive option's time over medial clearance's with fixed sizes."""
+    headers = ["density", "clearance (fixed sizes) ms"]
+    headers += [f"{label}, {count} thr" for label in WIDTH_OPTIONS for count in threads]
+    rows = []
+    high = max(threads)
+    for result in results:
+        first = next(iter(result.option_pairs.values()))
+        row = [result.scene.label, fmt_ms(first[high][0].ms)]
+        for label in WIDTH_OPTIONS:
+            for count in threads:
+                base, option = result.option_pairs[label][count]
+                row.append(fmt_ratio(option.ms / base.ms))
+        rows.append(row)
+    return render_table(headers, rows)
+
+
 def kernel_sections(results: Sequence[SceneResult], threads: Sequence[int]) -> list[str]:
     """A titled table per kernel."""
     return [
@@ -891,6 +951,17 @@ def write_table5_report(
             + f"\n\nEach thread count: {options.repeats} calls of each, alternating (default,"
             " clearance, default, ...); the medians of each, and the median of the pairwise"
             " differences as the added cost.",
+            "## Width-adaptive options: time over medial clearance with fixed sizes\n\n"
+            + options_section(results, options.threads)
+            + f"\n\nEach option set, each thread count: {options.repeats} calls alternating with"
+            " medial clearance with fixed sizes (pruned junctions); the ratio of the medians."
+            " The column after the density is that clearance filter's median at"
+            f" {high} threads. "
+            + "; ".join(
+                f"{label}: " + ", ".join(f"`{k}={v}`" for k, v in extra.items())
+                for label, extra in WIDTH_OPTIONS.items()
+            )
+            + ".",
         ]
     )
     skipped = any(case.skipped for result in results for case in result.cases.values())
@@ -956,6 +1027,16 @@ def write_table5_report(
                             "added_median_ms": added_ms(pair),
                         }
                         for count, pair in result.clearance_pairs.items()
+                    },
+                    "options_alternating": {
+                        label: {
+                            str(count): {
+                                "clearance": pair[0].as_json(),
+                                "with_options": pair[1].as_json(),
+                            }
+                            for count, pair in timed.items()
+                        }
+                        for label, timed in result.option_pairs.items()
                     },
                 }
                 for result in results

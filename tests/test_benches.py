@@ -45,6 +45,7 @@ def test_table5_benchmark_checks_parity_and_writes_its_tables(tmp_path: Path) ->
     report = (tmp_path / "table5.md").read_text()
     assert "## Table 5" in report and "| 10%" in report
     assert "Medial clearance" in report
+    assert "## Width-adaptive options" in report and "merge 50 % w, 1 thr" in report
 
 
 @pytest.mark.timeout(300)
