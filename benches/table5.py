@@ -302,21 +302,17 @@ class Kernel:
 CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
 #: The width-adaptive options of medial clearance, each timed in alternation with the product
 #: default (medial clearance, pruned junctions, fixed sizes): label -> their values.
+_MERGE = {"junction_merge_percent": 50}
+_WIDTHS = {
+    "spur_width_percent": 50,
+    "clearance_width_percent": 25,
+    "junction_width_percent": 50,
+    "max_hole_area": 200,
+}
 WIDTH_OPTIONS: dict[str, dict[str, int]] = {
-    "merge 50 % w": {"junction_merge_percent": 50},
-    "widths": {
-        "spur_width_percent": 50,
-        "clearance_width_percent": 25,
-        "junction_width_percent": 50,
-        "max_hole_area": 200,
-    },
-    "widths, merge 50 % w": {
-        "spur_width_percent": 50,
-        "clearance_width_percent": 25,
-        "junction_width_percent": 50,
-        "max_hole_area": 200,
-        "junction_merge_percent": 50,
-    },
+    "merge 50 % w": _MERGE,
+    "widths": _WIDTHS,
+    "widths, merge 50 % w": {**_WIDTHS, **_MERGE},
 }
 
 KERNELS = (

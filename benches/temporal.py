@@ -574,11 +574,8 @@ def leaks_more(run: Run, name: str) -> list[str]:
     """The scene types in which setting ``name`` leaks more than per-frame filtering, and
     "pooled" when it does over all of them."""
     base, tally = run.tallies[PER_FRAME], run.tallies[name]
-    worse = [
-        kind
-        for kind, leakage in tally.kind_leakage().items()
-        if leakage > base.kind_leakage()[kind]
-    ]
+    limits = base.kind_leakage()
+    worse = [kind for kind, leakage in tally.kind_leakage().items() if leakage > limits[kind]]
     if tally.metrics()["hazard_leakage"] > base.metrics()["hazard_leakage"]:
         worse.append("pooled")
     return worse

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 from hypothesis import HealthCheck, settings
@@ -61,3 +65,21 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.timeout(TIMEOUTS[path.name]))
         elif PACKAGE in path.parents or path.parent == PACKAGE:
             item.add_marker(pytest.mark.timeout(DOCTEST_TIMEOUT))
+
+
+@pytest.fixture
+def load_script(monkeypatch: pytest.MonkeyPatch) -> Callable[[Path], ModuleType]:
+    """Import a script of the source tree (a bench, a generator) by its path, as a module named
+    by its stem. Its folder is on ``sys.path`` for its own imports, and the module is in
+    ``sys.modules`` while it loads (its dataclasses look it up); the test undoes both."""
+
+    def load(path: Path) -> ModuleType:
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        monkeypatch.syspath_prepend(str(path.parent))
+        monkeypatch.setitem(sys.modules, path.stem, module)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

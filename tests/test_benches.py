@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -86,20 +86,10 @@ def test_graph_benchmark_reports_the_ratios(tmp_path: Path) -> None:
     assert all(r["single_vs_sknw"] > 0 for r in rows) and "single calls" in report
 
 
-def _table5(monkeypatch: pytest.MonkeyPatch) -> Any:
-    spec = importlib.util.spec_from_file_location("table5", BENCHES / "table5.py")
-    assert spec is not None and spec.loader is not None
-    table5 = importlib.util.module_from_spec(spec)
-    # (Its dataclasses look their module up while it loads.)
-    monkeypatch.setitem(sys.modules, "table5", table5)
-    spec.loader.exec_module(table5)
-    return table5
-
-
 def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, load_script: Callable[[Path], Any]
 ) -> None:
-    table5 = _table5(monkeypatch)
+    table5 = load_script(BENCHES / "table5.py")
     monkeypatch.setattr(table5, "FAST_WARMUP_MS", 0.0)
     calls: list[int] = []
     spread = table5.Spread((1, 2), 7)
@@ -114,8 +104,8 @@ def test_calls_are_spread_over_passes_with_the_thread_counts_in_turns(
     assert runs == [(1, 2), (2, 2 + 2), (1, 2 + 1), (2, 1 + 1), (1, 1 + 1), (2, 1)]
 
 
-def test_warm_up_lasts_its_milliseconds(monkeypatch: pytest.MonkeyPatch) -> None:
-    table5 = _table5(monkeypatch)
+def test_warm_up_lasts_its_milliseconds(load_script: Callable[[Path], Any]) -> None:
+    table5 = load_script(BENCHES / "table5.py")
     calls: list[float] = []
 
     def call() -> None:
@@ -173,14 +163,12 @@ def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path)
     assert not (tmp_path / "none").exists()
 
 
-def test_real_photo_tally_counts_recall_with_the_tolerance(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_real_photo_tally_counts_recall_with_the_tolerance(
+    load_script: Callable[[Path], Any],
+) -> None:
     import numpy as np
 
-    spec = importlib.util.spec_from_file_location("real", BENCHES / "real.py")
-    assert spec is not None and spec.loader is not None
-    real = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "real", real)  # its dataclasses look their module up
-    spec.loader.exec_module(real)
+    real = load_script(BENCHES / "real.py")
     label = np.zeros((40, 40), bool)
     label[20, 5:35] = True  # a branch's centre line, 30 px
     trunk = np.zeros((40, 40), bool)

@@ -6,7 +6,6 @@ grey + alpha PNGs, which OpenCV cannot write, are assembled by hand with zlib.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import struct
 import subprocess
@@ -15,6 +14,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
+from types import ModuleType
 
 import cv2
 import numpy as np
@@ -339,11 +339,10 @@ def test_sample_mask_shows_every_stage_at_work(sample: NDArray[np.uint8]) -> Non
 
 
 @pytest.mark.skipif(not GENERATOR.is_file(), reason="needs the source tree's scripts/")
-def test_sample_mask_matches_its_generator(sample: NDArray[np.uint8]) -> None:
-    spec = importlib.util.spec_from_file_location("make_sample_mask", GENERATOR)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def test_sample_mask_matches_its_generator(
+    sample: NDArray[np.uint8], load_script: Callable[[Path], ModuleType]
+) -> None:
+    module = load_script(GENERATOR)
     drawn = module.make_sample_mask()
     assert drawn.dtype == np.uint8 and set(np.unique(drawn)) <= {0, 255}
     np.testing.assert_array_equal(drawn != 0, sample != 0)

@@ -3,9 +3,8 @@ docs and the core's own defaults follow it, and the reference's own statement ag
 
 from __future__ import annotations
 
-import importlib.util
 import re
-import sys
+from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
 from types import ModuleType
@@ -22,19 +21,10 @@ pytestmark = pytest.mark.timeout(60)
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _generator() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "gen_contract", ROOT / "scripts" / "gen_contract.py"
-    )
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("gen_contract", module)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_generated_contract_is_what_the_core_exports() -> None:
-    generator = _generator()
+def test_the_generated_contract_is_what_the_core_exports(
+    load_script: Callable[[Path], ModuleType],
+) -> None:
+    generator = load_script(ROOT / "scripts" / "gen_contract.py")
     path = Path(_contract.__file__)
     assert path.read_text(encoding="utf-8") == generator.render(), (
         f"{path} is out of date with branchfilter._core: run {generator.COMMAND}"

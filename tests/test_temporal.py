@@ -9,10 +9,10 @@ textured frames that phase correlation follows exactly (``np.roll``). The tests 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -439,14 +439,9 @@ def test_shipped_run_takes_the_mask_relief(
 
 
 def test_the_bench_chooses_no_setting_that_leaks_more_in_any_scene_type(
-    monkeypatch: pytest.MonkeyPatch,
+    load_script: Callable[[Path], Any],
 ) -> None:
-    monkeypatch.syspath_prepend(str(BENCHES))  # for its own imports
-    spec = importlib.util.spec_from_file_location("temporal_bench", BENCHES / "temporal.py")
-    assert spec is not None and spec.loader is not None
-    bench = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "temporal_bench", bench)  # its dataclasses look it up
-    spec.loader.exec_module(bench)
+    bench = load_script(BENCHES / "temporal.py")
 
     def tally(flicker: int, kept: int, kinds: dict[str, list[int]]) -> Any:
         hazard = sum(total for total, _ in kinds.values())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -67,6 +68,20 @@ def check_int(name: str, value: object, low: int, high: int = INT31_MAX) -> int:
     if not low <= value <= high:
         raise BranchfilterValueError(f"{name} must be an integer in {low}..{high}, got {value}")
     return value
+
+
+def check_float(name: str, value: object, low: float, high: float = math.inf) -> float:
+    """Return ``value`` as a float after checking that it is a number (not bool), finite, and
+    that ``low <= value <= high``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.number)):
+        raise BranchfilterTypeError(
+            f"{name} must be a number, got {type(value).__name__} {value!r}"
+        )
+    number = float(value)
+    if not (math.isfinite(number) and low <= number <= high):
+        bounds = f"finite and >= {low:g}" if math.isinf(high) else f"in {low:g}..{high:g}"
+        raise BranchfilterValueError(f"{name} must be {bounds}, got {value}")
+    return number
 
 
 def check_threads(threads: object) -> int | None:

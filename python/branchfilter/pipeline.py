@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from ._api import Filter, default_threads
 from ._core import __version__
 from ._types import FilterResult
-from ._validation import check_choice, check_int, check_threads
+from ._validation import check_choice, check_float, check_int, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError, ModelError
 from .graph import BranchGraph
 from .overlay import BACKGROUND, render_overlay
@@ -827,11 +827,7 @@ class Pipeline:
                 f"logits must have shape ({classes}, H, W) (one channel per class "
                 f"{self.model.classes}), got {logits.shape}"
             )
-        if isinstance(relief, bool) or not isinstance(relief, (int, float, np.number)):
-            raise BranchfilterTypeError(f"relief must be a number, got {type(relief).__name__}")
-        if not (math.isfinite(relief) and relief >= 0):
-            raise BranchfilterValueError(f"relief must be finite and >= 0, got {relief}")
-        return self._branch_mask(logits, float(relief))
+        return self._branch_mask(logits, check_float("relief", relief, 0.0))
 
     def _branch_mask(self, scores: NDArray[np.float32], relief: float) -> NDArray[np.bool_]:
         """``argmax(scores, axis=0) == branch`` at ``relief`` 0, without an index image; above

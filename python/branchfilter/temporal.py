@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._types import FilterResult
-from ._validation import check_int
+from ._validation import check_float, check_int
 from .errors import BranchfilterTypeError, BranchfilterValueError
 
 __all__ = [
@@ -150,14 +150,7 @@ class TemporalParams:
             ("area_loss", 1.0),
             ("min_area_share", 1.0),
         ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-                raise BranchfilterTypeError(
-                    f"{name} must be a number, got {type(value).__name__} {value!r}"
-                )
-            if not 0.0 <= float(value) <= top:
-                raise BranchfilterValueError(f"{name} must be in 0..{top:g}, got {value}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, check_float(name, getattr(self, name), 0.0, top))
 
     def as_dict(self) -> dict[str, int | float]:
         """The parameters as a plain, JSON-ready dict."""
