@@ -49,6 +49,8 @@ def assert_same_result(fast: branchfilter.FilterResult, ref: branchfilter.Filter
         assert np.array_equal(a, b), f"{name} differs in {np.count_nonzero(a != b)} pixels"
     assert fast.column_runs.dtype == np.int32
     assert np.array_equal(fast.column_runs, ref.column_runs), "column_runs differ"
+    assert fast.junction_points.dtype == np.int64 and fast.junction_points.shape[1:] == (2,)
+    assert np.array_equal(fast.junction_points, ref.junction_points), "junction_points differ"
     assert list(fast.stats) == list(STAT_NAMES)
     assert fast.stats == ref.stats
     for value in fast.stats.values():

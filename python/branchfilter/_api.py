@@ -39,9 +39,10 @@ def filter_mask(
         ``"paper"`` is the paper's filter exactly. Default: the product's defaults.
     layers : iterable of str, optional
         The image layers to return (names from ``LAYER_NAMES``); the others are None in the
-        result. Default: all seven. A frame loop that uses only ``mask_filtered`` saves six
-        full-size arrays per frame. ``"branches"`` stands for the layers that
-        :meth:`FilterResult.branches` reads.
+        result. Default: all seven, and ``"junction_points"``. A frame loop that uses only
+        ``mask_filtered`` saves six full-size arrays per frame. ``"branches"`` stands for the
+        layers that :meth:`FilterResult.branches` reads; ``"junction_points"`` asks for
+        :attr:`FilterResult.junction_points`, one point per junction.
     threads : int, optional
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.
@@ -161,10 +162,11 @@ def _check_layers(layers: object) -> list[str]:
     if isinstance(layers, str) or not isinstance(layers, Iterable):
         raise BranchfilterTypeError(f"layers must be a list of layer names, got {layers!r}")
     names = list(layers)
-    unknown = [n for n in names if n not in (*LAYER_NAMES, "branches")]
+    unknown = [n for n in names if n not in (*LAYER_NAMES, "branches", "junction_points")]
     if unknown:
         raise BranchfilterValueError(
-            f"unknown layers {unknown}; layers are {list(LAYER_NAMES)} and 'branches'"
+            f"unknown layers {unknown}; layers are {list(LAYER_NAMES)}, 'branches' and "
+            "'junction_points'"
         )
     if "branches" in names:  # the layers FilterResult.branches() reads
         names = [n for n in names if n != "branches"]

@@ -110,6 +110,9 @@ class FilterResult:
         Components of the safe mask that hold refined skeleton (stage 9).
     column_runs : ndarray of int32
         ``N(x)``, the number of vertical foreground runs of ``mask_clean`` in each column.
+    junction_points : ndarray of int64, shape (n, 2)
+        One ``(row, col)`` per junction that stage 6 boxes, where its branches meet
+        (``docs/filter.md``, "Junction points"), sorted; None unless asked for.
     stats : dict
         ``skeleton_length``, ``refined_length``, ``safe_ratio``, ``junction_pixels``,
         ``junction_count``, ``overlap_columns``, ``removed_overlap_area``, ``removed_area``,
@@ -130,6 +133,7 @@ class FilterResult:
     skeleton_refined: NDArray[np.bool_] | None = None
     mask_filtered: NDArray[np.bool_] | None = None
     column_runs: NDArray[np.int32]
+    junction_points: NDArray[np.int64] | None = None
     stats: dict[str, Any]
     params: FilterParams
     timings: dict[str, float] = field(default_factory=dict)

@@ -37,6 +37,7 @@ __all__ = [
     "DEFAULTS",
     "PRESETS",
     "Clearance",
+    "arm_line",
     "clearance_conflicts",
     "column_runs",
     "fill_small_holes",
@@ -45,6 +46,7 @@ __all__ = [
     "inscribed_disks",
     "junction_buffer",
     "junction_map",
+    "junction_points",
     "medial_clearance",
     "merge_junctions",
     "open_mask",
@@ -243,6 +245,8 @@ def filter_mask(
     if clearance and p.junction_merge_percent:
         bridged = clearance.pruned if p.junction_source == "pruned" else skeleton
         boxed = merge_junctions(bridged, boxed, clearance.k, p.junction_merge_percent)
+    boxed_on = clearance.pruned if clearance and p.junction_source == "pruned" else skeleton
+    points = junction_points(boxed_on, boxed, mask_clean)
     if clearance and p.junction_width_percent:
         b_junction = width_boxes(boxed, p.junction_box, clearance.k, p.junction_width_percent)
     else:
@@ -284,12 +288,104 @@ def filter_mask(
         skeleton_refined=as_bool(skeleton_refined, dtype=np.bool_),
         mask_filtered=as_bool(mask_filtered, dtype=np.bool_),
         column_runs=runs,
+        junction_points=points,
         stats=stats,
         params=p,
         timings=laps.times,
     )
     laps.lap("output")
     return result
+
+
+# --------------------------------------------------------------------------------------------
+# Junction points (docs/filter.md, "Junction points")
+
+
+def junction_points(skeleton: Mask, junctions: Mask, mask_clean: Mask) -> NDArray[np.int64]:
+    """One ``(row, col)`` per 8-connected cluster of ``junctions``, sorted: the least-squares
+    meeting point of the lines through the cluster's arms on ``skeleton``, or the cluster's
+    centroid, rounded, where the arms do not fix one.
+
+    The float steps are exactly those ``docs/filter.md`` lists, on exact integer sums, so that
+    the Rust core's points are the same.
+    """
+    count, clusters = cv2.connectedComponents(junctions.astype(np.uint8), connectivity=8)
+    rows, cols = skeleton.shape
+    arm_pixels = skeleton.astype(bool) & ~junctions.astype(bool)
+    points = []
+    for label in range(1, count):
+        ys, xs = (a.astype(np.int64) for a in np.nonzero(clusters == label))
+        oy, ox = int(ys[0]), int(xs[0])
+        n = float(ys.size)
+        centroid = (
+            oy + math.floor(float(int(ys.sum()) - oy * ys.size) / n + 0.5),
+            ox + math.floor(float(int(xs.sum()) - ox * xs.size) / n + 0.5),
+        )
+        k = squared_distance_to_background(mask_clean, (ys, xs))
+        if k is None:
+            points.append(centroid)
+            continue
+        r = math.isqrt(int(k.max()))
+        inner = r + 2
+        outer = inner + max(2 * r, 6)
+
+        def nearest(y: NDArray[np.int64], x: NDArray[np.int64]) -> NDArray[np.int64]:
+            return ((y[:, None] - ys) ** 2 + (x[:, None] - xs) ** 2).min(axis=1)  # noqa: B023
+
+        y0, y1 = max(int(ys.min()) - outer, 0), min(int(ys.max()) + outer, rows - 1)
+        x0, x1 = max(int(xs.min()) - outer, 0), min(int(xs.max()) + outer, cols - 1)
+        wy, wx = (a.astype(np.int64) for a in np.nonzero(arm_pixels[y0 : y1 + 1, x0 : x1 + 1]))
+        d2 = nearest(wy + y0, wx + x0)
+        ring = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
+        keep = (inner * inner <= d2) & (d2 <= outer * outer)
+        ring[wy[keep], wx[keep]] = 1
+        arms, arm_labels = cv2.connectedComponents(ring, connectivity=8)
+        first = [np.flatnonzero(arm_labels.ravel() == a)[0] for a in range(1, arms)]
+        a11 = a12 = a22 = b1 = b2 = 0.0
+        fitted = 0
+        for a in np.argsort(first, kind="stable") + 1:
+            ay, ax = np.nonzero(arm_labels == a)
+            line = arm_line([int(v) + y0 - oy for v in ay], [int(v) + x0 - ox for v in ax])
+            if line is None:
+                continue
+            m11, m12, m22, mx, my = line
+            a11 += m11
+            a12 += m12
+            a22 += m22
+            b1 += m11 * mx + m12 * my
+            b2 += m12 * mx + m22 * my
+            fitted += 1
+        det = a11 * a22 - a12 * a12
+        trace = a11 + a22
+        point = centroid
+        if fitted >= 2 and 40.0 * det >= trace * trace:
+            qx = (b1 * a22 - a12 * b2) / det
+            qy = (a11 * b2 - a12 * b1) / det
+            y, x = oy + math.floor(qy + 0.5), ox + math.floor(qx + 0.5)
+            inside = 0 <= y < rows and 0 <= x < cols
+            if inside and int(nearest(np.array([y]), np.array([x]))[0]) <= outer * outer:
+                point = (y, x)
+        points.append(point)
+    return np.array(sorted(points), np.int64).reshape(-1, 2)
+
+
+def arm_line(y: list[int], x: list[int]) -> tuple[float, float, float, float, float] | None:
+    """The principal line of one arm's pixels, as its normal projector ``m11, m12, m22`` and
+    its centroid ``mx, my``; None for fewer than 3 pixels or no principal direction."""
+    n = len(y)
+    if n < 3:
+        return None
+    sy, sx = sum(y), sum(x)
+    syy = sum(v * v for v in y)
+    sxy = sum(u * v for u, v in zip(x, y, strict=True))
+    sxx = sum(u * u for u in x)
+    a, b, c = float(n * sxx - sx * sx), float(n * sxy - sx * sy), float(n * syy - sy * sy)
+    d = a - c
+    s = math.sqrt(d * d + 4.0 * b * b)
+    if s == 0.0:
+        return None
+    centroid = float(sx) / float(n), float(sy) / float(n)
+    return (s - d) / (2.0 * s), -b / s, (s + d) / (2.0 * s), *centroid
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,10 +5,13 @@ use std::time::Instant;
 
 use ndarray::{Array1, Array2, ArrayView2};
 
-use crate::clearance::{merge_junctions, relieved_clearance, width_boxes, Relief, Rule};
+use crate::clearance::{
+    merge_junctions, relieved_clearance, width_boxes, ColumnDistances, Relief, Rule,
+};
 use crate::contract::{self, Value};
 use crate::error::{Error, Result};
 use crate::image::BinaryImage;
+use crate::junction_points::junction_points;
 use crate::label::{
     components_touching, fill_small_holes, keep_large, label8, label8_excluding,
     remove_small_components,
@@ -326,7 +329,9 @@ impl Layers {
     pub const JUNCTION_BUFFER: Self = Self(1 << 4);
     pub const SKELETON_REFINED: Self = Self(1 << 5);
     pub const MASK_FILTERED: Self = Self(1 << 6);
-    pub const ALL: Self = Self(127);
+    /// Not an image: one point per junction of stage 6 ([`FilterOutput::junction_points`]).
+    pub const JUNCTION_POINTS: Self = Self(1 << 7);
+    pub const ALL: Self = Self(255);
     /// The layers the branch graph of a result reads (`FilterResult.branches()`).
     pub const BRANCHES: Self = Self(1 | 1 << 1 | 1 << 5);
 
@@ -341,8 +346,11 @@ impl Layers {
         ("mask_filtered", Self::MASK_FILTERED),
     ];
 
-    /// The layer called `name`, if there is one.
+    /// The layer called `name` (an image layer or `"junction_points"`), if there is one.
     pub fn named(name: &str) -> Option<Self> {
+        if name == "junction_points" {
+            return Some(Self::JUNCTION_POINTS);
+        }
         Self::NAMED
             .iter()
             .find(|(n, _)| *n == name)
@@ -405,6 +413,9 @@ pub struct FilterOutput {
     /// distance from each `skeleton` pixel, in raster order, to the background of `mask_clean`
     /// (`docs/clearance.md`, step 3), from which the branch graph takes its widths.
     pub skeleton_squared: Option<Vec<u32>>,
+    /// With [`Layers::JUNCTION_POINTS`]: one `[row, col]` per cluster of the junctions stage 6
+    /// boxes, where its branches meet (`docs/filter.md`, "Junction points"), sorted.
+    pub junction_points: Option<Vec<[u32; 2]>>,
     pub stats: FilterStats,
     pub timings: StageTimings,
 }
@@ -550,6 +561,16 @@ pub fn filter_mask_hinted(
         _ => None,
     };
     let boxed = merged.as_ref().unwrap_or(boxed);
+    let junction_points = layers.contains(Layers::JUNCTION_POINTS).then(|| {
+        let boxed_on = match (&clearance, params.junction_source) {
+            (Some(c), JunctionSource::Pruned) => c.skeleton.as_ref().unwrap_or(&skeleton),
+            _ => &skeleton,
+        };
+        match &clearance {
+            Some(c) => junction_points(boxed_on, boxed, &c.distances),
+            None => junction_points(boxed_on, boxed, &ColumnDistances::new(&mask_clean)),
+        }
+    });
     let junction_buffer = match &clearance {
         Some(c) if params.junction_width_percent > 0 => width_boxes(
             boxed,
@@ -630,6 +651,7 @@ pub fn filter_mask_hinted(
         mask_filtered,
         column_runs: Array1::from(runs),
         skeleton_squared: clearance.and_then(|c| c.skeleton_squared),
+        junction_points,
         stats,
         timings,
     };

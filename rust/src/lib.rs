@@ -3,7 +3,8 @@
 //! The filter of the paper's Algorithm A1 (opening, small-component removal, Zhang–Suen
 //! skeleton, junction and overlap buffers, spur removal), bit-identical to the reference
 //! `branchfilter.reference` built from OpenCV and scikit-image, with rayon-parallel thinning;
-//! and medial clearance, an orientation-invariant stage 5 off by default (`clearance`).
+//! medial clearance, the orientation-invariant stage 5 of the product's defaults (`clearance`);
+//! and one point per junction, where its branches meet (`junction_points`).
 //!
 //! Modules are algorithm families; [`filter`] chains them. The Python bindings live in
 //! `python/` behind the `python` feature, so `cargo test` and `cargo bench` need no Python.
@@ -14,6 +15,7 @@ pub mod error;
 pub mod filter;
 pub mod graph;
 mod image;
+mod junction_points;
 mod label;
 mod morphology;
 pub mod parallel;

@@ -181,7 +181,8 @@ fn filter_mask<'py>(
         None => Layers::ALL,
         Some(names) => names.iter().try_fold(Layers::NONE, |set, name| {
             Layers::named(name).map(|l| set | l).ok_or_else(|| {
-                let known: Vec<_> = Layers::NAMED.iter().map(|(n, _)| *n).collect();
+                let mut known: Vec<_> = Layers::NAMED.iter().map(|(n, _)| *n).collect();
+                known.push("junction_points");
                 value_error(format!("unknown layer {name:?}; layers are {known:?}"))
             })
         })?,
@@ -200,6 +201,12 @@ fn filter_mask<'py>(
     }
     if let Some(squared) = out.skeleton_squared.take() {
         layers.set_item("skeleton_squared", squared.into_pyarray(py))?;
+    }
+    if let Some(points) = out.junction_points.take() {
+        let flat = points.iter().flat_map(|p| p.map(i64::from)).collect();
+        let points =
+            Array2::from_shape_vec((points.len(), 2), flat).expect("two coordinates per point");
+        layers.set_item("junction_points", points.into_pyarray(py))?;
     }
     let runs: Bound<'py, PyArray1<i32>> = out.column_runs.into_pyarray(py);
     layers.set_item("column_runs", runs)?;

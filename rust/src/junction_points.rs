@@ -1,0 +1,313 @@
+//! Junction points (`docs/filter.md`, "Junction points"): one point per junction, where its
+//! branches meet.
+//!
+//! A skeleton junction lies where the medial axes meet: at a shallow fork that is up to a
+//! branch width from the fork, and a crossing's skeleton forks twice. So each cluster of
+//! junction pixels is placed at the least-squares meeting point of the lines through its arms,
+//! the skeleton pieces in a ring one to three radii out. The floating-point steps are one fixed
+//! sequence of IEEE operations on exact integer sums, so the reference computes the same points
+//! bit for bit.
+
+use crate::clearance::{isqrt, ColumnDistances};
+use crate::image::BinaryImage;
+use crate::label::label8;
+
+/// Arms of fewer pixels are not fitted.
+const MIN_ARM: u64 = 3;
+
+/// One point `[row, col]` per 8-connected cluster of `junction`, sorted, fitted to the arms of
+/// the cluster on `skeleton`; `distances` gives `k`, the squared distance to the background.
+pub(crate) fn junction_points(
+    skeleton: &BinaryImage,
+    junction: &BinaryImage,
+    distances: &ColumnDistances,
+) -> Vec<[u32; 2]> {
+    let clusters = label8(junction);
+    let mut pixels: Vec<Vec<[i64; 2]>> = vec![Vec::new(); clusters.count()];
+    for (run, &label) in clusters.runs.iter().zip(&clusters.labels) {
+        for x in run.start..run.end {
+            pixels[label as usize].push([i64::from(run.row), i64::from(x)]);
+        }
+    }
+    let mut points: Vec<[u32; 2]> = pixels
+        .iter()
+        .map(|cluster| locate(cluster, skeleton, junction, distances))
+        .collect();
+    points.sort_unstable();
+    points
+}
+
+/// Integer moments of one arm, in coordinates relative to its cluster's first pixel.
+#[derive(Default)]
+struct Moments {
+    n: i128,
+    sy: i128,
+    sx: i128,
+    syy: i128,
+    sxy: i128,
+    sxx: i128,
+}
+
+impl Moments {
+    fn add(&mut self, y: i64, x: i64) {
+        let (y, x) = (i128::from(y), i128::from(x));
+        self.n += 1;
+        self.sy += y;
+        self.sx += x;
+        self.syy += y * y;
+        self.sxy += x * y;
+        self.sxx += x * x;
+    }
+}
+
+/// The normal equations `A q = B` of the point nearest, in squares, to the arms' lines.
+#[derive(Default)]
+struct Meeting {
+    a11: f64,
+    a12: f64,
+    a22: f64,
+    b1: f64,
+    b2: f64,
+    arms: u32,
+}
+
+impl Meeting {
+    /// Adds the principal line of `m`, as its normal projector `n n^T` through its centroid.
+    fn add(&mut self, m: &Moments) {
+        let a = (m.n * m.sxx - m.sx * m.sx) as f64;
+        let b = (m.n * m.sxy - m.sx * m.sy) as f64;
+        let c = (m.n * m.syy - m.sy * m.sy) as f64;
+        let d = a - c;
+        let s = (d * d + 4.0 * b * b).sqrt();
+        if s == 0.0 {
+            return; // no principal direction
+        }
+        let m11 = (s - d) / (2.0 * s);
+        let m12 = -b / s;
+        let m22 = (s + d) / (2.0 * s);
+        let (mx, my) = (m.sx as f64 / m.n as f64, m.sy as f64 / m.n as f64);
+        self.a11 += m11;
+        self.a12 += m12;
+        self.a22 += m22;
+        self.b1 += m11 * mx + m12 * my;
+        self.b2 += m12 * mx + m22 * my;
+        self.arms += 1;
+    }
+
+    /// `(x, y)`, when two or more lines meet at an angle (`40 det >= trace^2`).
+    fn solve(&self) -> Option<(f64, f64)> {
+        let det = self.a11 * self.a22 - self.a12 * self.a12;
+        let trace = self.a11 + self.a22;
+        (self.arms >= 2 && 40.0 * det >= trace * trace).then(|| {
+            let x = (self.b1 * self.a22 - self.a12 * self.b2) / det;
+            let y = (self.a11 * self.b2 - self.a12 * self.b1) / det;
+            (x, y)
+        })
+    }
+}
+
+fn round(v: f64) -> i64 {
+    (v + 0.5).floor() as i64
+}
+
+/// The point of one cluster (pixels `[row, col]` in raster order).
+fn locate(
+    cluster: &[[i64; 2]],
+    skeleton: &BinaryImage,
+    junction: &BinaryImage,
+    distances: &ColumnDistances,
+) -> [u32; 2] {
+    let [oy, ox] = cluster[0];
+    let n = cluster.len() as f64;
+    let (sy, sx) = cluster
+        .iter()
+        .fold((0i64, 0i64), |(sy, sx), &[y, x]| (sy + y - oy, sx + x - ox));
+    let centroid = [oy + round(sy as f64 / n), ox + round(sx as f64 / n)];
+    let to_u32 = |[y, x]: [i64; 2]| [y as u32, x as u32];
+    let widest = cluster.iter().try_fold(0u64, |widest, &[y, x]| {
+        distances
+            .squared(y as usize, x as usize)
+            .map(|k| widest.max(k))
+    });
+    let Some(k) = widest else {
+        return to_u32(centroid); // no background: no width
+    };
+    let r = isqrt(u128::from(k)) as i64;
+    let inner = r + 2;
+    let outer = inner + (2 * r).max(6);
+    let nearest = |y: i64, x: i64| {
+        cluster
+            .iter()
+            .map(|&[cy, cx]| (y - cy).pow(2) + (x - cx).pow(2))
+            .min()
+            .expect("a cluster has a pixel")
+    };
+    let (rows, cols) = (skeleton.rows as i64, skeleton.cols as i64);
+    let y0 = (cluster.iter().map(|p| p[0]).min().unwrap() - outer).max(0);
+    let y1 = (cluster.iter().map(|p| p[0]).max().unwrap() + outer).min(rows - 1);
+    let x0 = (cluster.iter().map(|p| p[1]).min().unwrap() - outer).max(0);
+    let x1 = (cluster.iter().map(|p| p[1]).max().unwrap() + outer).min(cols - 1);
+    let (h, w) = ((y1 - y0 + 1) as usize, (x1 - x0 + 1) as usize);
+    // The ring: skeleton pixels off every junction, `inner^2 <= d^2 <= outer^2` from the cluster.
+    let mut ring = vec![false; h * w];
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let p = skeleton.index(y as usize, x as usize);
+            if skeleton.data[p] != 0 && junction.data[p] == 0 {
+                let d2 = nearest(y, x);
+                ring[(y - y0) as usize * w + (x - x0) as usize] =
+                    inner * inner <= d2 && d2 <= outer * outer;
+            }
+        }
+    }
+    // Arms: 8-connected pieces of the ring, in raster order of their first pixel.
+    let mut meeting = Meeting::default();
+    let mut stack = Vec::new();
+    for start in 0..ring.len() {
+        if !ring[start] {
+            continue;
+        }
+        ring[start] = false;
+        stack.push(start);
+        let mut arm = Moments::default();
+        while let Some(i) = stack.pop() {
+            let (ly, lx) = ((i / w) as i64, (i % w) as i64);
+            arm.add(ly + y0 - oy, lx + x0 - ox);
+            for (dy, dx) in [
+                (-1, -1),
+                (-1, 0),
+                (-1, 1),
+                (0, -1),
+                (0, 1),
+                (1, -1),
+                (1, 0),
+                (1, 1),
+            ] {
+                let (ny, nx) = (ly + dy, lx + dx);
+                if (0..h as i64).contains(&ny) && (0..w as i64).contains(&nx) {
+                    let j = ny as usize * w + nx as usize;
+                    if ring[j] {
+                        ring[j] = false;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        if arm.n >= i128::from(MIN_ARM) {
+            meeting.add(&arm);
+        }
+    }
+    let Some((qx, qy)) = meeting.solve() else {
+        return to_u32(centroid);
+    };
+    let (y, x) = (oy + round(qy), ox + round(qx));
+    let inside = (0..rows).contains(&y) && (0..cols).contains(&x);
+    if inside && nearest(y, x) <= outer * outer {
+        [y as u32, x as u32]
+    } else {
+        to_u32(centroid)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::thinning::{thin_in_place, Method};
+    use crate::topology::junctions;
+
+    /// The junction points of the skeleton of `mask`.
+    fn points_of(mask: &BinaryImage) -> Vec<[u32; 2]> {
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        let junction = junctions(&skeleton, 13);
+        junction_points(&skeleton, &junction, &ColumnDistances::new(mask))
+    }
+
+    /// A bar of half-width `r` along the segment `a`–`b` (row, col), drawn into `mask`.
+    fn bar(mask: &mut BinaryImage, a: (f64, f64), b: (f64, f64), r: f64) {
+        for y in 0..mask.rows {
+            for x in 0..mask.cols {
+                let (py, px) = (y as f64 - a.0, x as f64 - a.1);
+                let (dy, dx) = (b.0 - a.0, b.1 - a.1);
+                let t = ((py * dy + px * dx) / (dy * dy + dx * dx)).clamp(0.0, 1.0);
+                if (py - t * dy).hypot(px - t * dx) <= r {
+                    let p = mask.index(y, x);
+                    mask.data[p] = 1;
+                }
+            }
+        }
+    }
+
+    fn near(point: [u32; 2], y: f64, x: f64, tolerance: f64) -> bool {
+        (point[0] as f64 - y).hypot(point[1] as f64 - x) <= tolerance
+    }
+
+    #[test]
+    fn both_forks_of_a_shallow_crossing_are_placed_at_the_crossing() {
+        // Bars crossing at 30 degrees: the skeleton forks twice, far from the crossing.
+        let mut mask = BinaryImage::zeros(160, 120).unwrap();
+        bar(&mut mask, (5.0, 60.0), (155.0, 60.0), 6.0);
+        let (dy, dx) = (
+            75.0 * 30f64.to_radians().cos(),
+            75.0 * 30f64.to_radians().sin(),
+        );
+        bar(
+            &mut mask,
+            (80.0 - dy, 60.0 - dx),
+            (80.0 + dy, 60.0 + dx),
+            6.0,
+        );
+        let points = points_of(&mask);
+        assert_eq!(points.len(), 2, "{points:?}");
+        assert!(
+            points.iter().all(|&p| near(p, 80.0, 60.0, 3.0)),
+            "{points:?}"
+        );
+    }
+
+    #[test]
+    fn a_shallow_fork_is_placed_at_the_fork() {
+        // A trunk with a child leaving at 25 degrees from (80, 60): the skeleton's junction is
+        // where the two bodies part, well above the fork.
+        let mut mask = BinaryImage::zeros(160, 120).unwrap();
+        bar(&mut mask, (150.0, 60.0), (5.0, 60.0), 7.0);
+        let angle = 25f64.to_radians();
+        let end = (80.0 - 70.0 * angle.cos(), 60.0 + 70.0 * angle.sin());
+        bar(&mut mask, (80.0, 60.0), end, 5.0);
+        let points = points_of(&mask);
+        assert_eq!(points.len(), 1, "{points:?}");
+        assert!(near(points[0], 80.0, 60.0, 4.0), "{points:?}");
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        let junction = junctions(&skeleton, 13);
+        let (mut n, mut sy, mut sx) = (0.0, 0.0, 0.0);
+        for y in 0..junction.rows {
+            for x in 0..junction.cols {
+                if junction.data[junction.index(y, x)] != 0 {
+                    (n, sy, sx) = (n + 1.0, sy + y as f64, sx + x as f64);
+                }
+            }
+        }
+        assert!(!near([(sy / n) as u32, (sx / n) as u32], 80.0, 60.0, 8.0));
+    }
+
+    #[test]
+    fn a_cluster_without_two_arms_stays_at_its_centroid() {
+        // Junction pixels with nothing around them in the ring: the centroid, rounded.
+        let skeleton = crate::image::parse(
+            "......\n\
+             .###..\n\
+             .###..\n\
+             ......",
+        );
+        let distances = ColumnDistances::new(&skeleton);
+        assert_eq!(junction_points(&skeleton, &skeleton, &distances), [[2, 2]]);
+    }
+
+    #[test]
+    fn no_junction_no_point() {
+        let mut mask = BinaryImage::zeros(40, 40).unwrap();
+        bar(&mut mask, (5.0, 20.0), (35.0, 20.0), 3.0);
+        assert!(points_of(&mask).is_empty());
+    }
+}
