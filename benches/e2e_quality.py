@@ -21,9 +21,9 @@ per setting (``branchfilter.filter_mask`` with every parameter passed explicitly
   and a true junction under a leaf is left out;
 * a safe pixel is **kept** when the refined mask (``mask_filtered``) covers a pixel within 2 px
   of it; a hazard pixel **leaks** when the refined mask covers that very pixel;
-* a detected junction (an 8-connected cluster of the junctions the filter boxes: ``J``, or
-  ``J_p`` for ``junction_source="pruned"``, with the bridges of ``junction_merge_percent``)
-  matches the nearest unmatched true junction within 15 px (quality.py's
+* a detected junction (a point of the filter's ``junction_points``: one per cluster of the
+  junctions it boxes, where the cluster's branches meet) matches the nearest unmatched true
+  junction within 15 px (quality.py's
   ``junction_detection``); true junctions within 15 px of each other are one (two children
   forking from one spot, a branch crossing another where it forks: one tangle in the image).
 
@@ -80,7 +80,7 @@ KINDS = tuple(quality.SCENE_TYPES)
 VERSIONS = ("clean", "leaves")
 #: A safe centre-line pixel is kept (found, for the network) with a mask pixel this close, px.
 KEEP_RADIUS = 2
-#: A detected junction cluster matches a true junction within this distance, px.
+#: A detected junction point matches a true junction within this distance, px.
 JUNCTION_RADIUS = 15.0
 #: Tune seeds start here, so that they never meet the report seeds (0, 1, ...).
 TUNE_OFFSET = 1000
@@ -684,9 +684,12 @@ def outcomes(truth: Truth, refined: Mask) -> NDArray[np.intp]:
     return np.where(truth.hazard, np.where(leaked, 2, 3), np.where(kept, 0, 1))
 
 
-def filter_counts(truth: Truth, network: Counts, refined: Mask, detected: Mask) -> Counts:
+def filter_counts(
+    truth: Truth, network: Counts, refined: Mask, detected: NDArray[np.int64]
+) -> Counts:
     """``network``'s counts with the filter's: safe pixels kept, hazard pixels leaked by the
-    refined mask, and the detected junction clusters matched against the true junctions."""
+    refined mask, and the detected junction points (row, col) matched against the true
+    junctions."""
     tally = np.bincount(outcomes(truth, refined), minlength=len(OUTCOMES))
     return dataclasses.replace(
         network,
@@ -819,11 +822,11 @@ def filter_frame(
     """One frame's counts (``base``'s with the filter's) and refined mask for one setting."""
     result = bf.filter_mask(
         mask,
-        layers=["mask_clean", "skeleton", "junctions", "mask_filtered"],
+        layers=["mask_filtered", "junction_points"],
         threads=options.threads,
         **params,
     )
-    detected = quality.boxed_junctions(result)
+    detected = result.junction_points
     return filter_counts(seen, base, result.mask_filtered, detected), result.mask_filtered
 
 
@@ -1058,16 +1061,18 @@ def write_report(
         f" {TUNE_OFFSET}-{TUNE_OFFSET + options.tune_seeds - 1} ({frames['tune']} frames),"
         f" where the setting was chosen.",
         f"- command: `{command}` ({seconds:.0f} s for {frames['tune'] + frames['report']}"
-        f" frames, ONNX Runtime provider {options.provider!r})\n"
+        f" frames, ONNX Runtime provider {options.provider!r}; the time depends on the machine"
+        " and on the mask cache, `--cache`, the counts on neither)\n"
         f"- model: `{info.path.name}` ({info.sha256[:12]}), sha256 `{info.sha256}`\n"
         f"- truth: a centre-line pixel is a hazard when another branch is within"
         f" D = {options.clearance} px, when it is in a true junction's 31 px box or when two"
         f" branches cover it (`quality.ground_truth`); centre line and junctions under leaves"
         f" are left out\n"
         f"- matching: a safe pixel is kept with a refined-mask pixel within {KEEP_RADIUS} px;"
-        f" a hazard pixel leaks when the refined mask covers it; a junction cluster matches a"
-        f" true junction within {JUNCTION_RADIUS:g} px (true junctions within"
-        f" {JUNCTION_RADIUS:g} px of each other count as one, `quality.distinct_junctions`)",
+        f" a hazard pixel leaks when the refined mask covers it; a junction point"
+        f" (`junction_points`) matches a true junction within {JUNCTION_RADIUS:g} px (true"
+        f" junctions within {JUNCTION_RADIUS:g} px of each other count as one,"
+        " `quality.distinct_junctions`)",
         "## Result",
         f"Chosen on the tune seeds (the highest pooled safe retention − {weight:g} × hazard"
         f" leakage): **{chosen}**. On the report seeds it keeps {fmt(best['safe_retention'])}"

@@ -23,9 +23,10 @@ summed over the masks):
 * kept safe: safe pixels / kept pixels of the refined skeleton;
 * safe ratio: the paper's ``refined_length / skeleton_length``, pooled;
 * empty: masks whose refined skeleton is empty;
-* junctions as Table 3 reports them: GT / Detected / False / Missed, where a detection is an
-  8-connected cluster of the junctions the filter boxes (``J``, or ``J_p`` for "pruned") and
-  it matches the nearest unmatched true junction within ``--match-radius`` px of its centroid
+* junctions as Table 3 reports them: GT / Detected / False / Missed, where a detection is a
+  point of the filter's ``junction_points`` (one per cluster of the junctions it boxes, ``J``
+  or ``J_p`` for "pruned", where the cluster's branches meet) and it matches the nearest
+  unmatched true junction within ``--match-radius`` px of it
   (true junctions that close to each other count as one);
 * the hazard pixels each rule keeps, by cause (covered by two branches; another branch within
   ``D``; in a junction box only), pooled.
@@ -53,7 +54,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 import branchfilter as bf
-from branchfilter import reference
 
 SHAPE = (720, 1280)
 #: Half-side of the true-junction box: offsets -15..+15, a 31 px box.
@@ -396,9 +396,10 @@ def distinct_junctions(points: NDArray[np.float64], radius: float) -> NDArray[np
 
 
 def junction_detection(
-    detected: NDArray[np.bool_], truth: NDArray[np.float64], radius: float
+    detected: NDArray[np.int64], truth: NDArray[np.float64], radius: float
 ) -> dict[str, int]:
-    """GT / Detected / False / Missed: clusters matched greedily to the nearest true junction.
+    """GT / Detected / False / Missed: the filter's ``junction_points`` (``(n, 2)`` row, col)
+    matched greedily to the nearest true junction (``(m, 2)`` x, y).
 
     The true junctions inside the image count as :func:`distinct_junctions` at ``radius``."""
     inside = distinct_junctions(
@@ -410,8 +411,7 @@ def junction_detection(
         ],
         radius,
     )
-    count, _, _, centroids = cv2.connectedComponentsWithStats(detected.astype(np.uint8), 8)
-    centroids = centroids[1:count]
+    centroids = detected[:, ::-1].astype(np.float64)
     pairs = sorted(
         (math.dist(c, t), i, j) for i, c in enumerate(centroids) for j, t in enumerate(inside)
     )
@@ -492,29 +492,6 @@ def score(result: bf.FilterResult, truth: Truth) -> tuple[Tally, NDArray[np.uint
     return tally, classes
 
 
-def boxed_junctions(result: bf.FilterResult) -> NDArray[np.bool_]:
-    """The junctions stage 6 boxes: ``J``, or ``J_p`` of the pruned skeleton, with the bridges
-    of junction merging (the result needs the layers ``mask_clean``, ``skeleton`` and
-    ``junctions``)."""
-    p = result.params
-    if p.overlap_rule != "clearance" or (
-        p.junction_source != "pruned" and not p.junction_merge_percent
-    ):
-        return result.junctions
-    skeleton, junctions = result.skeleton.astype(np.uint8), result.junctions.astype(np.uint8)
-    k, pruned, pruned_junctions, _ = reference.spur_pruning(
-        result.mask_clean.astype(np.uint8),
-        skeleton,
-        junctions,
-        junction_threshold=p.junction_threshold,
-        spur_length=p.clearance_spur_length,
-        spur_width=p.spur_width_percent,
-    )
-    if p.junction_source == "pruned":
-        skeleton, junctions = pruned, pruned_junctions
-    return reference.merge_junctions(skeleton, junctions, k, p.junction_merge_percent) > 0
-
-
 @dataclass
 class Case:
     """One scene in one version (clean or ragged), filtered by every rule."""
@@ -565,7 +542,7 @@ def run(options: argparse.Namespace) -> tuple[dict[tuple[str, str, str, str], Ta
                 classes = {}
                 for name, result in results.items():
                     detection = junction_detection(
-                        boxed_junctions(result), junctions, options.match_radius
+                        result.junction_points, junctions, options.match_radius
                     )
                     for g, t in truth.items():
                         tally, classes[(g, name)] = score(result, t)

@@ -56,11 +56,9 @@ def truth_of(eq: Any, scene: Any) -> Any:
 def counts_for(eq: Any, truth: Any, network: np.ndarray, name: str) -> Any:
     """One frame's counts for the setting ``name`` (the filter run as the benchmark runs it)."""
     params = eq.SETTINGS[name]
-    layers = ["mask_clean", "skeleton", "junctions", "mask_filtered"]
-    result = bf.filter_mask(network, layers=layers, **params)
-    detected = eq.quality.boxed_junctions(result)
+    result = bf.filter_mask(network, layers=["mask_filtered", "junction_points"], **params)
     return eq.filter_counts(
-        truth, eq.network_counts(truth, network), result.mask_filtered, detected
+        truth, eq.network_counts(truth, network), result.mask_filtered, result.junction_points
     )
 
 
@@ -130,11 +128,11 @@ def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
     seen = truth.hide(hidden)
     assert seen.junctions.tolist() == [[100.0, 100.0], [300.0, 100.0]]
     assert (seen.ys.size, seen.hidden) == (9, 11)
-    detected = np.zeros(eq.SHAPE, bool)
-    detected[99:102, 109:112] = True  # 10 px from the first junction: a match
-    detected[119:122, 299:302] = True  # 20 px from the second: false
-    detected[400, 700] = True  # far from everything: false
-    counts = eq.filter_counts(seen, eq.network_counts(seen, detected), detected, detected)
+    # Points (row, col): 10 px from the first junction (a match), 20 px from the second
+    # (false), far from everything (false).
+    detected = np.array([[100, 110], [120, 300], [400, 700]])
+    mask = np.zeros(eq.SHAPE, bool)
+    counts = eq.filter_counts(seen, eq.network_counts(seen, mask), mask, detected)
     assert counts.junctions == {"gt": 2, "detected": 3, "false": 2, "missed": 1}
     m = counts.metrics()
     assert m["junction_precision"] == pytest.approx(1 / 3)
@@ -148,8 +146,7 @@ def test_true_junctions_within_15_px_of_each_other_are_one(eq: Any) -> None:
     distinct = eq.quality.distinct_junctions(junctions, eq.JUNCTION_RADIUS)
     assert distinct.tolist() == [[110.0, 100.0], [136.0, 100.0]]
     assert eq.quality.distinct_junctions(np.zeros((0, 2)), 15.0).shape == (0, 2)
-    detected = np.zeros(eq.SHAPE, bool)
-    detected[100, 100] = True  # 10 px from the tangle's mean
+    detected = np.array([[100, 100]])  # row, col: 10 px from the tangle's mean
     counts = eq.quality.junction_detection(detected, junctions, eq.JUNCTION_RADIUS)
     assert counts == {"gt": 2, "detected": 1, "false": 0, "missed": 1}
 
