@@ -529,7 +529,12 @@ def run(options: argparse.Namespace) -> tuple[dict[tuple[str, str, str, str], Ta
             rough = ragged(clean, seed, options.raggedness)
             for version, mask in (("clean", clean), ("ragged", rough)):
                 results = {
-                    name: bf.filter_mask(mask, threads=options.threads, **params)
+                    name: bf.filter_mask(
+                        mask,
+                        layers=[*bf.LAYER_NAMES, "junction_points"],
+                        threads=options.threads,
+                        **params,
+                    )
                     for name, params in rules.items()
                 }
                 skeleton = next(iter(results.values())).skeleton

@@ -22,7 +22,7 @@ from branchfilter import reference
 from test_junctions import boxed
 
 from strategies import branch_masks, crossing_masks, merge_params, thick_and_thin_masks
-from test_parity import assert_coverage, assert_same_result, record_coverage
+from test_parity import EVERY, assert_coverage, assert_same_result, record_coverage
 
 # Minimum share of examples in which some point is fitted away from its cluster's centroid;
 # about half the lowest share measured over five random seeds.
@@ -49,8 +49,8 @@ def test_points_match_reference_at_every_thread_count_with_coverage() -> None:
     @settings(max_examples=max(150, settings().max_examples))
     @given(mask=point_masks(), params=merge_params(), threads=st.sampled_from([1, 2, 4]))
     def check(mask: np.ndarray, params: dict[str, int | str], threads: int) -> None:
-        fast = branchfilter.filter_mask(mask, threads=threads, **params)
-        assert_same_result(fast, reference.filter_mask(mask, **params))
+        fast = branchfilter.filter_mask(mask, threads=threads, layers=EVERY, **params)
+        assert_same_result(fast, reference.filter_mask(mask, layers=EVERY, **params))
         moved = not np.array_equal(fast.junction_points, centroids(boxed(fast)))
         record_coverage(seen, {"point moved off the centroid": moved})
 
@@ -63,7 +63,7 @@ def test_points_match_reference_at_every_thread_count_with_coverage() -> None:
 def test_one_point_per_boxed_cluster_inside_the_image(
     mask: np.ndarray, params: dict[str, int | str]
 ) -> None:
-    result = branchfilter.filter_mask(mask, **params)
+    result = branchfilter.filter_mask(mask, layers=EVERY, **params)
     points = result.junction_points
     assert len(points) == len(centroids(boxed(result)))
     assert ((points >= 0) & (points < mask.shape)).all()
@@ -80,7 +80,7 @@ def test_a_shallow_crossing_is_two_points_at_the_crossing() -> None:
     bar(mask, (10, 80), (190, 80), 13)
     dy, dx = 90 * math.cos(math.radians(30)), 90 * math.sin(math.radians(30))
     bar(mask, (100 - dy, 80 - dx), (100 + dy, 80 + dx), 13)
-    result = branchfilter.filter_mask(mask, clearance=5)
+    result = branchfilter.filter_mask(mask, layers=EVERY, clearance=5)
     forks = centroids(boxed(result))
     assert len(forks) == 2
     assert all(math.dist(f, (100, 80)) > 6 for f in forks), "the skeleton forks off the crossing"
@@ -94,7 +94,7 @@ def test_a_shallow_fork_is_placed_at_the_fork() -> None:
     bar(mask, (190, 80), (10, 80), 15)
     angle = math.radians(25)
     bar(mask, (110, 80), (110 - 90 * math.cos(angle), 80 + 90 * math.sin(angle)), 11)
-    result = branchfilter.filter_mask(mask, clearance=5)
+    result = branchfilter.filter_mask(mask, layers=EVERY, clearance=5)
     (fork,) = centroids(boxed(result))
     assert math.dist(fork, (110, 80)) > 8, "the skeleton's junction is where the bodies part"
     (point,) = result.junction_points
@@ -108,7 +108,7 @@ def test_points_are_asked_for_like_a_layer() -> None:
     assert branchfilter.filter_mask(mask, layers=["mask_filtered"]).junction_points is None
     only = branchfilter.filter_mask(mask, layers=["junction_points"])
     assert only.mask_filtered is None and only.junction_points.tolist() == [[60, 60]]
-    assert np.array_equal(branchfilter.filter_mask(mask).junction_points, only.junction_points)
+    assert branchfilter.filter_mask(mask).junction_points is None, "never in the default"
     paper = branchfilter.filter_mask(mask, preset="paper", layers=["junction_points"])
     assert paper.junction_points.tolist() == [[60, 60]]
     with pytest.raises(ValueError, match="junction_points"):
@@ -118,6 +118,6 @@ def test_points_are_asked_for_like_a_layer() -> None:
 def test_no_junction_no_point() -> None:
     mask = np.zeros((60, 40), np.uint8)
     mask[5:55, 17:24] = 1
-    points = branchfilter.filter_mask(mask).junction_points
+    points = branchfilter.filter_mask(mask, layers=["junction_points"]).junction_points
     assert points.shape == (0, 2) and points.dtype == np.int64
-    assert reference.filter_mask(mask).junction_points.shape == (0, 2)
+    assert reference.filter_mask(mask, layers=EVERY).junction_points.shape == (0, 2)

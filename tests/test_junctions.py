@@ -40,17 +40,23 @@ def merge_masks() -> st.SearchStrategy[np.ndarray]:
 
 
 def boxed(result: branchfilter.FilterResult) -> np.ndarray:
-    """The junctions stage 6 boxes, recomputed with the reference (0/1 uint8)."""
+    """The junctions stage 6 boxes, recomputed with the reference (0/1 uint8): ``J`` under the
+    paper's columns, else ``J_p`` or ``J`` (``junction_source``) with merging's bridges."""
     p = result.params
+    skeleton, junctions = result.skeleton.astype(np.uint8), result.junctions.astype(np.uint8)
+    if p.overlap_rule == "columns":
+        return junctions
     k, pruned, pruned_junctions, _ = reference.spur_pruning(
         result.mask_clean.astype(np.uint8),
-        result.skeleton.astype(np.uint8),
-        result.junctions.astype(np.uint8),
+        skeleton,
+        junctions,
         junction_threshold=p.junction_threshold,
         spur_length=p.clearance_spur_length,
         spur_width=p.spur_width_percent,
     )
-    return reference.merge_junctions(pruned, pruned_junctions, k, p.junction_merge_percent)
+    if p.junction_source == "pruned":
+        skeleton, junctions = pruned, pruned_junctions
+    return reference.merge_junctions(skeleton, junctions, k, p.junction_merge_percent)
 
 
 def clusters(junctions: np.ndarray) -> int:

@@ -41,6 +41,10 @@ def test_versions_that_define_bit_identity() -> None:
     assert cv2.__version__.startswith("5."), cv2.__version__
 
 
+#: Every image layer and the junction points.
+EVERY = [*LAYER_NAMES, "junction_points"]
+
+
 def assert_same_result(fast: branchfilter.FilterResult, ref: branchfilter.FilterResult) -> None:
     for name in LAYER_NAMES:
         a, b = getattr(fast, name), getattr(ref, name)
@@ -49,8 +53,10 @@ def assert_same_result(fast: branchfilter.FilterResult, ref: branchfilter.Filter
         assert np.array_equal(a, b), f"{name} differs in {np.count_nonzero(a != b)} pixels"
     assert fast.column_runs.dtype == np.int32
     assert np.array_equal(fast.column_runs, ref.column_runs), "column_runs differ"
-    assert fast.junction_points.dtype == np.int64 and fast.junction_points.shape[1:] == (2,)
-    assert np.array_equal(fast.junction_points, ref.junction_points), "junction_points differ"
+    assert (fast.junction_points is None) == (ref.junction_points is None)
+    if fast.junction_points is not None:
+        assert fast.junction_points.dtype == np.int64 and fast.junction_points.shape[1:] == (2,)
+        assert np.array_equal(fast.junction_points, ref.junction_points), "points differ"
     assert list(fast.stats) == list(STAT_NAMES)
     assert fast.stats == ref.stats
     for value in fast.stats.values():
@@ -90,8 +96,8 @@ def test_filter_matches_reference_with_coverage() -> None:
     @settings(max_examples=max(600, settings().max_examples))
     @given(mask=masks(), params=filter_params())
     def check(mask: np.ndarray, params: dict[str, int | str]) -> None:
-        fast = branchfilter.filter_mask(mask, **params)
-        assert_same_result(fast, reference.filter_mask(mask, **params))
+        fast = branchfilter.filter_mask(mask, layers=EVERY, **params)
+        assert_same_result(fast, reference.filter_mask(mask, layers=EVERY, **params))
         record_coverage(seen, coverage(fast))
 
     check()
@@ -105,11 +111,11 @@ def test_filter_matches_reference_with_defaults(mask: np.ndarray) -> None:
 
 @given(mask=masks())
 def test_paper_preset_is_the_paper_filter(mask: np.ndarray) -> None:
-    paper = branchfilter.filter_mask(mask, preset="paper")
+    paper = branchfilter.filter_mask(mask, preset="paper", layers=EVERY)
     assert paper.params.overlap_rule == "columns" and paper.params.junction_source == "skeleton"
-    assert_same_result(paper, reference.filter_mask(mask, preset="paper"))
-    assert_same_result(paper, branchfilter.filter_mask(mask, **PRESETS["paper"]))
-    assert_same_result(paper, branchfilter.filter_mask(mask, overlap_rule="columns"))
+    assert_same_result(paper, reference.filter_mask(mask, preset="paper", layers=EVERY))
+    assert_same_result(paper, branchfilter.filter_mask(mask, layers=EVERY, **PRESETS["paper"]))
+    assert_same_result(paper, branchfilter.filter_mask(mask, layers=EVERY, overlap_rule="columns"))
 
 
 @given(mask=masks())
@@ -145,8 +151,9 @@ def test_opencv_methods_match_cv2_ximgproc(mask: np.ndarray, threads: int) -> No
 def test_result_does_not_depend_on_thread_count(
     mask: np.ndarray, params: dict[str, int], threads: int
 ) -> None:
-    serial = branchfilter.filter_mask(mask, threads=1, **params)
-    assert_same_result(branchfilter.filter_mask(mask, threads=threads, **params), serial)
+    serial = branchfilter.filter_mask(mask, threads=1, layers=EVERY, **params)
+    fast = branchfilter.filter_mask(mask, threads=threads, layers=EVERY, **params)
+    assert_same_result(fast, serial)
     for kernel in (branchfilter.skeletonize, branchfilter.thin):
         for method in ("opencv", None):
             options = {"method": method} if method else {}

@@ -39,10 +39,10 @@ def filter_mask(
         ``"paper"`` is the paper's filter exactly. Default: the product's defaults.
     layers : iterable of str, optional
         The image layers to return (names from ``LAYER_NAMES``); the others are None in the
-        result. Default: all seven, and ``"junction_points"``. A frame loop that uses only
-        ``mask_filtered`` saves six full-size arrays per frame. ``"branches"`` stands for the
-        layers that :meth:`FilterResult.branches` reads; ``"junction_points"`` asks for
-        :attr:`FilterResult.junction_points`, one point per junction.
+        result. Default: all seven. A frame loop that uses only ``mask_filtered`` saves six
+        full-size arrays per frame. ``"branches"`` stands for the layers that
+        :meth:`FilterResult.branches` reads; ``"junction_points"`` asks for
+        :attr:`FilterResult.junction_points`, one point per junction (never in the default).
     threads : int, optional
         Worker threads; default ``default_threads()`` (the ``BRANCHFILTER_NUM_THREADS``
         environment variable, else the available cores). The result does not depend on it.

@@ -112,7 +112,8 @@ class FilterResult:
         ``N(x)``, the number of vertical foreground runs of ``mask_clean`` in each column.
     junction_points : ndarray of int64, shape (n, 2)
         One ``(row, col)`` per junction that stage 6 boxes, where its branches meet
-        (``docs/filter.md``, "Junction points"), sorted; None unless asked for.
+        (``docs/filter.md``, "Junction points"), sorted; None unless asked for with
+        ``layers=[..., "junction_points"]``.
     stats : dict
         ``skeleton_length``, ``refined_length``, ``safe_ratio``, ``junction_pixels``,
         ``junction_count``, ``overlap_columns``, ``removed_overlap_area``, ``removed_area``,

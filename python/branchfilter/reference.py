@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -206,9 +207,12 @@ def filter_mask(
     preset: str | None = None,
     stable_hint: ArrayLike | None = None,
     hint_relief: int = 0,
+    layers: Iterable[str] | None = None,
     **params: int | str,
 ) -> FilterResult:
-    """The whole filter, stage by stage; the same signature and result as the fast one."""
+    """The whole filter, stage by stage; the same signature and result as the fast one, but
+    that every image layer is returned whatever ``layers`` says (it only adds
+    ``"junction_points"``)."""
     p = filter_params(preset, **params)
     m = (as_mask(mask) != 0).astype(np.uint8)
     hint, relief = check_hint(m.shape, stable_hint, hint_relief)
@@ -246,7 +250,8 @@ def filter_mask(
         bridged = clearance.pruned if p.junction_source == "pruned" else skeleton
         boxed = merge_junctions(bridged, boxed, clearance.k, p.junction_merge_percent)
     boxed_on = clearance.pruned if clearance and p.junction_source == "pruned" else skeleton
-    points = junction_points(boxed_on, boxed, mask_clean)
+    wanted = layers is not None and "junction_points" in layers
+    points = junction_points(boxed_on, boxed, mask_clean) if wanted else None
     if clearance and p.junction_width_percent:
         b_junction = width_boxes(boxed, p.junction_box, clearance.k, p.junction_width_percent)
     else:
@@ -312,6 +317,12 @@ def junction_points(skeleton: Mask, junctions: Mask, mask_clean: Mask) -> NDArra
     count, clusters = cv2.connectedComponents(junctions.astype(np.uint8), connectivity=8)
     rows, cols = skeleton.shape
     arm_pixels = skeleton.astype(bool) & ~junctions.astype(bool)
+    at = np.nonzero(junctions)
+    k_at = squared_distance_to_background(mask_clean, at)
+    k_map: NDArray[np.int64] | None = None
+    if k_at is not None:
+        k_map = np.zeros(skeleton.shape, np.int64)
+        k_map[at] = k_at
     points = []
     for label in range(1, count):
         ys, xs = (a.astype(np.int64) for a in np.nonzero(clusters == label))
@@ -321,11 +332,10 @@ def junction_points(skeleton: Mask, junctions: Mask, mask_clean: Mask) -> NDArra
             oy + math.floor(float(int(ys.sum()) - oy * ys.size) / n + 0.5),
             ox + math.floor(float(int(xs.sum()) - ox * xs.size) / n + 0.5),
         )
-        k = squared_distance_to_background(mask_clean, (ys, xs))
-        if k is None:
+        if k_map is None:
             points.append(centroid)
             continue
-        r = math.isqrt(int(k.max()))
+        r = math.isqrt(int(k_map[ys, xs].max()))
         inner = r + 2
         outer = inner + max(2 * r, 6)
 

@@ -329,9 +329,11 @@ impl Layers {
     pub const JUNCTION_BUFFER: Self = Self(1 << 4);
     pub const SKELETON_REFINED: Self = Self(1 << 5);
     pub const MASK_FILTERED: Self = Self(1 << 6);
-    /// Not an image: one point per junction of stage 6 ([`FilterOutput::junction_points`]).
+    /// Not an image: one point per junction of stage 6 ([`FilterOutput::junction_points`]),
+    /// only when asked for.
     pub const JUNCTION_POINTS: Self = Self(1 << 7);
-    pub const ALL: Self = Self(255);
+    /// Every image layer (not [`Layers::JUNCTION_POINTS`], which must be asked for).
+    pub const ALL: Self = Self(127);
     /// The layers the branch graph of a result reads (`FilterResult.branches()`).
     pub const BRANCHES: Self = Self(1 | 1 << 1 | 1 << 5);
 
