@@ -21,8 +21,8 @@ per setting (``branchfilter.filter_mask`` with every parameter passed explicitly
   and a true junction under a leaf is left out;
 * a safe pixel is **kept** when the refined mask (``mask_filtered``) covers a pixel within 2 px
   of it; a hazard pixel **leaks** when the refined mask covers that very pixel;
-* a detected junction (a point of the filter's ``junction_points``: one per cluster of the
-  junctions it boxes, where the cluster's branches meet) matches the nearest unmatched true
+* a detected junction (a point of the filter's ``junction_points``: one per junction it
+  boxes, where the junction's branches meet) matches the nearest unmatched true
   junction within 15 px (quality.py's
   ``junction_detection``); true junctions within 15 px of each other are one (two children
   forking from one spot, a branch crossing another where it forks: one tangle in the image).

@@ -24,8 +24,8 @@ summed over the masks):
 * safe ratio: the paper's ``refined_length / skeleton_length``, pooled;
 * empty: masks whose refined skeleton is empty;
 * junctions as Table 3 reports them: GT / Detected / False / Missed, where a detection is a
-  point of the filter's ``junction_points`` (one per cluster of the junctions it boxes, ``J``
-  or ``J_p`` for "pruned", where the cluster's branches meet) and it matches the nearest
+  point of the filter's ``junction_points`` (one per junction it boxes, ``J`` or ``J_p`` for
+  "pruned", where the junction's branches meet) and it matches the nearest
   unmatched true junction within ``--match-radius`` px of it
   (true junctions that close to each other count as one);
 * the hazard pixels each rule keeps, by cause (covered by two branches; another branch within

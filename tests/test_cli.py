@@ -115,6 +115,8 @@ def test_demo_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
     report = json.loads((outdir / "stats.json").read_text(encoding="utf-8"))
     assert report["params"] == FilterParams().as_dict()
     assert report["stats"] == branchfilter.filter_mask(read_mask(sample_mask_path())).stats
+    points = branchfilter.filter_mask(read_mask(sample_mask_path()), layers=["junction_points"])
+    assert report["junctions"] == points.junction_points.tolist() and report["junctions"]
     assert report["shape"] == [360, 640]
     assert report["branchfilter_version"] == branchfilter.__version__
     assert Path(report["input"]) == sample_mask_path()
@@ -310,6 +312,20 @@ def test_overlay_colours_each_layer(sample: NDArray[np.uint8]) -> None:
         # The top of each circle is drawn in the junction colour.
         y, x = round(cy) - radius, round(cx)
         assert pink[max(0, y - 1) : y + 2, x - 1 : x + 2].any(), (cx, cy)
+
+
+def test_overlay_circles_the_junction_points_when_the_result_has_them(
+    sample: NDArray[np.uint8],
+) -> None:
+    result = branchfilter.filter_mask(
+        sample, layers=["mask_clean", "skeleton_refined", "mask_filtered", "junction_points"]
+    )
+    assert result.junctions is None and len(result.junction_points) > 0
+    pink = np.all(render_overlay(result) == JUNCTION, axis=-1)
+    radius = max(4, result.params.junction_box // 2)
+    for row, col in result.junction_points:
+        y = row - radius
+        assert pink[max(0, y - 1) : y + 2, col - 1 : col + 2].any(), (row, col)
 
 
 def test_sample_mask_shows_every_stage_at_work(sample: NDArray[np.uint8]) -> None:

@@ -107,6 +107,8 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
         **expected.filtered.stats,
     }
     assert record["params"] == FilterParams(min_area=5).as_dict()
+    points = Pipeline(model, threads=1, min_area=5, layers=["junction_points"])(rgb)
+    assert record["junctions"] == points.filtered.junction_points.tolist()
     assert record["model"]["sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
     assert record["model"]["path"] == str(model)
     assert record["versions"] == library_versions()

@@ -2,8 +2,8 @@
 
 The parity suites compare the points with ``branchfilter.reference`` bit for bit on every
 drawn example (``test_parity.assert_same_result``); here the drawn cases must often move a
-point off its cluster's centroid, property tests pin one point per cluster inside the image,
-and hand-drawn forks and crossings show what the points mean.
+point off its cluster's centroid, property tests pin at most one point per cluster inside the
+image, and hand-drawn forks and crossings show what the points mean.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from test_junctions import boxed
 from strategies import branch_masks, crossing_masks, merge_params, thick_and_thin_masks
 from test_parity import EVERY, assert_coverage, assert_same_result, record_coverage
 
-# Minimum share of examples in which some point is fitted away from its cluster's centroid;
-# about half the lowest share measured over five random seeds.
-COVERAGE = {"point moved off the centroid": 0.15}
+# Minimum share of examples in which some point is fitted away from its cluster's centroid, and
+# in which two clusters' points join; about half the lowest share over five random seeds.
+COVERAGE = {"point moved off the centroid": 0.13, "points joined": 0.015}
 
 
 def centroids(junctions: np.ndarray) -> np.ndarray:
@@ -51,8 +51,10 @@ def test_points_match_reference_at_every_thread_count_with_coverage() -> None:
     def check(mask: np.ndarray, params: dict[str, int | str], threads: int) -> None:
         fast = branchfilter.filter_mask(mask, threads=threads, layers=EVERY, **params)
         assert_same_result(fast, reference.filter_mask(mask, layers=EVERY, **params))
-        moved = not np.array_equal(fast.junction_points, centroids(boxed(fast)))
-        record_coverage(seen, {"point moved off the centroid": moved})
+        clusters = centroids(boxed(fast))
+        moved = not np.array_equal(fast.junction_points, clusters)
+        joined = len(fast.junction_points) < len(clusters)
+        record_coverage(seen, {"point moved off the centroid": moved, "points joined": joined})
 
     check()
     assert_coverage(seen, COVERAGE)
@@ -60,12 +62,13 @@ def test_points_match_reference_at_every_thread_count_with_coverage() -> None:
 
 @settings(max_examples=60)
 @given(mask=point_masks(), params=merge_params())
-def test_one_point_per_boxed_cluster_inside_the_image(
+def test_at_most_one_point_per_boxed_cluster_inside_the_image(
     mask: np.ndarray, params: dict[str, int | str]
 ) -> None:
     result = branchfilter.filter_mask(mask, layers=EVERY, **params)
     points = result.junction_points
-    assert len(points) == len(centroids(boxed(result)))
+    clusters = len(centroids(boxed(result)))
+    assert min(clusters, 1) <= len(points) <= clusters
     assert ((points >= 0) & (points < mask.shape)).all()
     assert [tuple(p) for p in points] == sorted(tuple(p) for p in points)
 
@@ -75,7 +78,7 @@ def bar(canvas: np.ndarray, a: tuple[float, float], b: tuple[float, float], widt
     cv2.line(canvas, (round(a[1]), round(a[0])), (round(b[1]), round(b[0])), 1, width)
 
 
-def test_a_shallow_crossing_is_two_points_at_the_crossing() -> None:
+def test_a_shallow_crossing_is_one_point_at_the_crossing() -> None:
     mask = np.zeros((200, 160), np.uint8)
     bar(mask, (10, 80), (190, 80), 13)
     dy, dx = 90 * math.cos(math.radians(30)), 90 * math.sin(math.radians(30))
@@ -84,9 +87,8 @@ def test_a_shallow_crossing_is_two_points_at_the_crossing() -> None:
     forks = centroids(boxed(result))
     assert len(forks) == 2
     assert all(math.dist(f, (100, 80)) > 6 for f in forks), "the skeleton forks off the crossing"
-    assert len(result.junction_points) == 2
-    for point in result.junction_points:
-        assert math.dist(point, (100, 80)) <= 3
+    (point,) = result.junction_points  # both forks are placed there, and join
+    assert math.dist(point, (100, 80)) <= 3
 
 
 def test_a_shallow_fork_is_placed_at_the_fork() -> None:

@@ -111,7 +111,7 @@ class FilterResult:
     column_runs : ndarray of int32
         ``N(x)``, the number of vertical foreground runs of ``mask_clean`` in each column.
     junction_points : ndarray of int64, shape (n, 2)
-        One ``(row, col)`` per junction that stage 6 boxes, where its branches meet
+        One ``(row, col)`` per junction of those stage 6 boxes, where its branches meet
         (``docs/filter.md``, "Junction points"), sorted; None unless asked for with
         ``layers=[..., "junction_points"]``.
     stats : dict

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._api import filter_mask
-from ._contract import PARAM_CHOICES, PARAM_HELP, PRESETS
+from ._contract import LAYER_NAMES, PARAM_CHOICES, PARAM_HELP, PRESETS
 from ._types import FilterParams, FilterResult
 from .data import sample_mask_path
 from .errors import BranchfilterValueError
@@ -82,6 +82,8 @@ OUTPUT_FILES = (
     "branches.json",
     "stats.json",
 )
+#: The filter layers ``filter`` and ``demo`` compute: every image layer and the junction points.
+FILTER_LAYERS = (*LAYER_NAMES, "junction_points")
 #: The statistics printed after a run (all of them are in stats.json).
 SUMMARY_STATS = (
     "skeleton_length",
@@ -125,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Filter a binary mask image (any non-zero colour is foreground; for images with "
             "alpha, transparent pixels are background) and write mask_clean.png, skeleton.png, "
-            "mask_filtered.png, overlay.png, branches.json (the branch graph) and stats.json."
+            "mask_filtered.png, overlay.png, branches.json (the branch graph) and stats.json "
+            "(statistics, parameters and the junction points, [row, col])."
         ),
     )
     filter_parser.add_argument("mask", type=Path, metavar="MASK", help="the mask image file")
@@ -227,8 +230,16 @@ def run_filter(
     except OSError as exc:
         raise OSError(f"cannot create the output folder {outdir}: {exc.strerror or exc}") from exc
     options: dict[str, Any] = params.as_dict()  # Any: checked already, and no preset among them
-    result = filter_mask(mask, layers=None, threads=threads, **options)
+    result = filter_mask(mask, layers=FILTER_LAYERS, threads=threads, **options)
     return result, write_outputs(result, mask_path, outdir, number_branches=number_branches)
+
+
+def _junctions(result: FilterResult) -> list[list[int]]:
+    """The junction points ``[row, col]`` for the JSON records (the layer must be asked for)."""
+    points = result.junction_points
+    if points is None:
+        raise BranchfilterValueError("the result has no junction_points: ask for that layer")
+    return [[int(v) for v in point] for point in points]
 
 
 def _as_png(layer: NDArray[np.bool_]) -> NDArray[np.uint8]:
@@ -261,6 +272,7 @@ def write_outputs(
         "branchfilter_version": __version__,
         "params": result.params.as_dict(),
         "stats": result.stats,
+        "junctions": _junctions(result),
         "shape": list(result.layer("mask_clean").shape),
     }
     stats_path = outdir / "stats.json"
@@ -341,9 +353,9 @@ def _filter_params(args: argparse.Namespace) -> FilterParams:
 
 # --- branchfilter run: RGB frames through the network and the filter --------------------------
 
-#: The filter layers ``run`` writes or draws (the overlay needs the first three; the branch
-#: graph adds the skeleton).
-RUN_LAYERS = ("mask_clean", "skeleton_refined", "junctions", "mask_filtered", "branches")
+#: The filter layers ``run`` writes or draws (the overlay needs all but the branch graph's,
+#: which adds the skeleton).
+RUN_LAYERS = ("mask_clean", "skeleton_refined", "junction_points", "mask_filtered", "branches")
 #: What ``run`` writes per frame, after the frame's name.
 RUN_FRAME_FILES = ("_mask.png", "_filtered.png", "_overlay.png", "_branches.json", ".json")
 #: Frame rate of the annotated video when the source declares none.
@@ -361,7 +373,8 @@ def _add_run_parser(commands: Any) -> argparse.ArgumentParser:
             "Run the segmentation network (ONNX Runtime) and the filter on an image, a folder "
             "of images or a video file. Per frame it writes NAME_mask.png (the network's branch "
             "mask), NAME_filtered.png (the filtered mask), NAME_overlay.png, NAME_branches.json "
-            "(the branch graph) and NAME.json (statistics, parameters, model hash, versions, "
+            "(the branch graph) and NAME.json (statistics, the junction points as [row, col], "
+            "parameters, model hash, versions, "
             "timings; for a video the frame's health record); for a video also "
             "STEM_overlay.mp4 at the source frame rate; run.json sums the run up. A file that "
             "cannot be read is reported and skipped, and the exit code is then 2; Ctrl-C stops "
@@ -610,6 +623,7 @@ class _RunOutputs:
                 "mask_ratio": mask_pixels / out.mask.size,
                 **out.filtered.stats,
             },
+            "junctions": _junctions(out.filtered),
             "timings_ms": {**timings, "filter_stages": out.filtered.timings},
             **({} if out.health is None else {"health": out.health.as_dict()}),
             **self._common,

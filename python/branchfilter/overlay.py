@@ -37,8 +37,9 @@ def render_overlay(
     ndarray of uint8, shape (H, W, 3)
         A BGR image (write it with OpenCV): ``mask_clean`` in yellow, the part of it that is not
         in ``mask_filtered`` shaded red, ``skeleton_refined`` in green (thickened to about 3 px),
-        and one pink circle of radius ``max(4, junction_box // 2)`` around each 8-connected
-        cluster of ``junctions``. With ``branches``, each branch's row number in
+        and one pink circle of radius ``max(4, junction_box // 2)`` around each junction: each
+        of ``junction_points`` where the result has them, else each 8-connected cluster of
+        ``junctions``. With ``branches``, each branch's row number in
         ``branches.table`` is written in white at the middle pixel of its path.
 
     Examples
@@ -66,14 +67,17 @@ def render_overlay(
     skeleton = cv2.dilate(result.layer("skeleton_refined").view(np.uint8), cross)
     image[skeleton != 0] = SKELETON
 
-    # One circle per cluster: a bifurcation often marks several adjacent junction pixels.
-    count, _, _, centroids = cv2.connectedComponentsWithStats(
-        result.layer("junctions").view(np.uint8), connectivity=8
-    )
+    if result.junction_points is not None:
+        centres = result.junction_points[:, ::-1].astype(np.float64)
+    else:  # one circle per cluster: a fork often marks several adjacent junction pixels
+        count, _, _, centroids = cv2.connectedComponentsWithStats(
+            result.layer("junctions").view(np.uint8), connectivity=8
+        )
+        centres = centroids[1:count].astype(np.float64)
     radius = max(4, result.params.junction_box // 2)
     subpixel = 4  # cv2.circle's ``shift``: centres at 1/16 px keep the circles on the centroids
     scale = 1 << subpixel
-    for cx, cy in centroids[1:count]:
+    for cx, cy in centres:
         centre = (round(cx * scale), round(cy * scale))
         cv2.circle(image, centre, radius * scale, JUNCTION, 2, cv2.LINE_AA, subpixel)
     if branches is not None:

@@ -45,6 +45,7 @@ __all__ = [
     "filter_mask",
     "filter_params",
     "inscribed_disks",
+    "join_knots",
     "junction_buffer",
     "junction_map",
     "junction_points",
@@ -333,7 +334,7 @@ def junction_points(skeleton: Mask, junctions: Mask, mask_clean: Mask) -> NDArra
             ox + math.floor(float(int(xs.sum()) - ox * xs.size) / n + 0.5),
         )
         if k_map is None:
-            points.append(centroid)
+            points.append((centroid, 0))
             continue
         r = math.isqrt(int(k_map[ys, xs].max()))
         inner = r + 2
@@ -375,8 +376,32 @@ def junction_points(skeleton: Mask, junctions: Mask, mask_clean: Mask) -> NDArra
             inside = 0 <= y < rows and 0 <= x < cols
             if inside and int(nearest(np.array([y]), np.array([x]))[0]) <= outer * outer:
                 point = (y, x)
-        points.append(point)
-    return np.array(sorted(points), np.int64).reshape(-1, 2)
+        points.append((point, r))
+    return np.array(sorted(join_knots(points)), np.int64).reshape(-1, 2)
+
+
+def join_knots(located: list[tuple[tuple[int, int], int]]) -> list[tuple[int, int]]:
+    """Points ``(row, col)`` with their clusters' radii ``r``: the groups that
+    ``4 d^2 <= max(r_a, r_b)^2`` links (single linkage) become their rounded means."""
+    parent = list(range(len(located)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i, ((yi, xi), ri) in enumerate(located):
+        for j, ((yj, xj), rj) in enumerate(located[:i]):
+            if 4 * ((yi - yj) ** 2 + (xi - xj) ** 2) <= max(ri, rj) ** 2:
+                parent[root(i)] = root(j)
+    groups: dict[int, list[tuple[int, int]]] = {}
+    for i, (point, _) in enumerate(located):
+        groups.setdefault(root(i), []).append(point)
+
+    def mean(values: list[int]) -> int:
+        return math.floor(float(sum(values)) / float(len(values)) + 0.5)
+
+    return [(mean([y for y, _ in g]), mean([x for _, x in g])) for g in groups.values()]
 
 
 def arm_line(y: list[int], x: list[int]) -> tuple[float, float, float, float, float] | None:

@@ -415,8 +415,8 @@ pub struct FilterOutput {
     /// distance from each `skeleton` pixel, in raster order, to the background of `mask_clean`
     /// (`docs/clearance.md`, step 3), from which the branch graph takes its widths.
     pub skeleton_squared: Option<Vec<u32>>,
-    /// With [`Layers::JUNCTION_POINTS`]: one `[row, col]` per cluster of the junctions stage 6
-    /// boxes, where its branches meet (`docs/filter.md`, "Junction points"), sorted.
+    /// With [`Layers::JUNCTION_POINTS`]: one `[row, col]` per junction of those stage 6 boxes,
+    /// where its branches meet (`docs/filter.md`, "Junction points"), sorted.
     pub junction_points: Option<Vec<[u32; 2]>>,
     pub stats: FilterStats,
     pub timings: StageTimings,

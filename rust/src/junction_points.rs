@@ -4,7 +4,8 @@
 //! A skeleton junction lies where the medial axes meet: at a shallow fork that is up to a
 //! branch width from the fork, and a crossing's skeleton forks twice. So each cluster of
 //! junction pixels is placed at the least-squares meeting point of the lines through its arms,
-//! the skeleton pieces in a ring one to three radii out. The floating-point steps are one fixed
+//! the skeleton pieces in a ring one to three radii out; points that then lie within half a
+//! radius of each other are one junction. The floating-point steps are one fixed
 //! sequence of IEEE operations on exact integer sums, so the reference computes the same points
 //! bit for bit.
 
@@ -15,8 +16,9 @@ use crate::label::label8;
 /// Arms of fewer pixels are not fitted.
 const MIN_ARM: u64 = 3;
 
-/// One point `[row, col]` per 8-connected cluster of `junction`, sorted, fitted to the arms of
-/// the cluster on `skeleton`; `distances` gives `k`, the squared distance to the background.
+/// One point `[row, col]` per junction, sorted: per 8-connected cluster of `junction`, fitted to
+/// the cluster's arms on `skeleton`, then the points of one knot joined ([`join_knots`]);
+/// `distances` gives `k`, the squared distance to the background.
 pub(crate) fn junction_points(
     skeleton: &BinaryImage,
     junction: &BinaryImage,
@@ -29,12 +31,60 @@ pub(crate) fn junction_points(
             pixels[label as usize].push([i64::from(run.row), i64::from(x)]);
         }
     }
-    let mut points: Vec<[u32; 2]> = pixels
+    let located: Vec<Located> = pixels
         .iter()
         .map(|cluster| locate(cluster, skeleton, junction, distances))
         .collect();
+    let mut points = join_knots(&located);
     points.sort_unstable();
     points
+}
+
+/// A cluster's point `[row, col]` and radius `r = isqrt(K)` (0 without a background).
+type Located = ([i64; 2], i64);
+
+/// Points closer than half the larger radius of their two clusters lie in one knot: the groups
+/// that `4 d^2 <= max(r_a, r_b)^2` links (single linkage) become their rounded means.
+fn join_knots(located: &[Located]) -> Vec<[u32; 2]> {
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut parent: Vec<usize> = (0..located.len()).collect();
+    // By row, so that the rows bound a pair's distance and the scan can stop.
+    let mut order: Vec<usize> = (0..located.len()).collect();
+    order.sort_unstable_by_key(|&i| located[i].0);
+    let reach = located.iter().map(|&(_, r)| r).max().unwrap_or(0);
+    for (a, &i) in order.iter().enumerate() {
+        let ([yi, xi], ri) = located[i];
+        for &j in &order[a + 1..] {
+            let ([yj, xj], rj) = located[j];
+            if 2 * (yj - yi) > reach {
+                break;
+            }
+            let limit = ri.max(rj);
+            if 4 * ((yj - yi).pow(2) + (xj - xi).pow(2)) <= limit * limit {
+                let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+                parent[b] = a;
+            }
+        }
+    }
+    let mut groups = vec![(0i64, 0i64, 0i64); located.len()];
+    for (i, &([y, x], _)) in located.iter().enumerate() {
+        let g = &mut groups[root(&mut parent, i)];
+        *g = (g.0 + 1, g.1 + y, g.2 + x);
+    }
+    groups
+        .into_iter()
+        .filter(|&(n, _, _)| n > 0)
+        .map(|(n, sy, sx)| {
+            let mean = |s: i64| round(s as f64 / n as f64) as u32;
+            [mean(sy), mean(sx)]
+        })
+        .collect()
 }
 
 /// Integer moments of one arm, in coordinates relative to its cluster's first pixel.
@@ -110,27 +160,26 @@ fn round(v: f64) -> i64 {
     (v + 0.5).floor() as i64
 }
 
-/// The point of one cluster (pixels `[row, col]` in raster order).
+/// The point and radius of one cluster (pixels `[row, col]` in raster order).
 fn locate(
     cluster: &[[i64; 2]],
     skeleton: &BinaryImage,
     junction: &BinaryImage,
     distances: &ColumnDistances,
-) -> [u32; 2] {
+) -> Located {
     let [oy, ox] = cluster[0];
     let n = cluster.len() as f64;
     let (sy, sx) = cluster
         .iter()
         .fold((0i64, 0i64), |(sy, sx), &[y, x]| (sy + y - oy, sx + x - ox));
     let centroid = [oy + round(sy as f64 / n), ox + round(sx as f64 / n)];
-    let to_u32 = |[y, x]: [i64; 2]| [y as u32, x as u32];
     let widest = cluster.iter().try_fold(0u64, |widest, &[y, x]| {
         distances
             .squared(y as usize, x as usize)
             .map(|k| widest.max(k))
     });
     let Some(k) = widest else {
-        return to_u32(centroid); // no background: no width
+        return (centroid, 0); // no background: no width
     };
     let r = isqrt(u128::from(k)) as i64;
     let inner = r + 2;
@@ -198,14 +247,14 @@ fn locate(
         }
     }
     let Some((qx, qy)) = meeting.solve() else {
-        return to_u32(centroid);
+        return (centroid, r);
     };
     let (y, x) = (oy + round(qy), ox + round(qx));
     let inside = (0..rows).contains(&y) && (0..cols).contains(&x);
     if inside && nearest(y, x) <= outer * outer {
-        [y as u32, x as u32]
+        ([y, x], r)
     } else {
-        to_u32(centroid)
+        (centroid, r)
     }
 }
 
@@ -243,8 +292,9 @@ mod tests {
     }
 
     #[test]
-    fn both_forks_of_a_shallow_crossing_are_placed_at_the_crossing() {
-        // Bars crossing at 30 degrees: the skeleton forks twice, far from the crossing.
+    fn a_shallow_crossing_is_one_point_at_the_crossing() {
+        // Bars crossing at 30 degrees: the skeleton forks twice, far from the crossing; both
+        // forks are placed at the crossing, and there join.
         let mut mask = BinaryImage::zeros(160, 120).unwrap();
         bar(&mut mask, (5.0, 60.0), (155.0, 60.0), 6.0);
         let (dy, dx) = (
@@ -257,12 +307,21 @@ mod tests {
             (80.0 + dy, 60.0 + dx),
             6.0,
         );
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        assert_eq!(label8(&junctions(&skeleton, 13)).count(), 2);
         let points = points_of(&mask);
-        assert_eq!(points.len(), 2, "{points:?}");
-        assert!(
-            points.iter().all(|&p| near(p, 80.0, 60.0, 3.0)),
-            "{points:?}"
-        );
+        assert_eq!(points.len(), 1, "{points:?}");
+        assert!(near(points[0], 80.0, 60.0, 3.0), "{points:?}");
+    }
+
+    #[test]
+    fn points_within_half_the_larger_radius_join_at_their_rounded_mean() {
+        // 0-1 and 1-2 are within 6 / 2 (single linkage); 3 is 4 from 2, beyond both halves.
+        let located = [([10, 10], 6), ([10, 13], 2), ([12, 15], 6), ([16, 15], 6)];
+        assert_eq!(join_knots(&located), [[11, 13], [16, 15]]);
+        assert_eq!(join_knots(&[([5, 5], 0), ([5, 5], 0)]), [[5, 5]]);
+        assert!(join_knots(&[]).is_empty());
     }
 
     #[test]
