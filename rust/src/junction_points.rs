@@ -222,18 +222,9 @@ fn locate(
         while let Some(i) = stack.pop() {
             let (ly, lx) = ((i / w) as i64, (i % w) as i64);
             arm.add(ly + y0 - oy, lx + x0 - ox);
-            for (dy, dx) in [
-                (-1, -1),
-                (-1, 0),
-                (-1, 1),
-                (0, -1),
-                (0, 1),
-                (1, -1),
-                (1, 0),
-                (1, 1),
-            ] {
-                let (ny, nx) = (ly + dy, lx + dx);
-                if (0..h as i64).contains(&ny) && (0..w as i64).contains(&nx) {
+            // The 3x3 window around the pixel (itself is already taken out of the ring).
+            for ny in (ly - 1).max(0)..=(ly + 1).min(h as i64 - 1) {
+                for nx in (lx - 1).max(0)..=(lx + 1).min(w as i64 - 1) {
                     let j = ny as usize * w + nx as usize;
                     if ring[j] {
                         ring[j] = false;
