@@ -308,9 +308,10 @@ def filter_mask(
 
 
 def junction_points(skeleton: Mask, junctions: Mask, mask_clean: Mask) -> NDArray[np.int64]:
-    """One ``(row, col)`` per 8-connected cluster of ``junctions``, sorted: the least-squares
-    meeting point of the lines through the cluster's arms on ``skeleton``, or the cluster's
-    centroid, rounded, where the arms do not fix one.
+    """One ``(row, col)`` per junction, sorted: per 8-connected cluster of ``junctions``, the
+    least-squares meeting point of the lines through the cluster's arms on ``skeleton`` (or
+    the cluster's centroid, rounded, where the arms do not fix one), then the points of one
+    knot joined (:func:`join_knots`).
 
     The float steps are exactly those ``docs/filter.md`` lists, on exact integer sums, so that
     the Rust core's points are the same.
