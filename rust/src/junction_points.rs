@@ -10,8 +10,9 @@
 //! bit for bit.
 
 use crate::clearance::{isqrt, ColumnDistances};
-use crate::image::BinaryImage;
+use crate::image::{for_each_run, BinaryImage};
 use crate::label::label8;
+use crate::parallel;
 
 /// Arms of fewer pixels are not fitted.
 const MIN_ARM: u64 = 3;
@@ -31,10 +32,10 @@ pub(crate) fn junction_points(
             pixels[label as usize].push([i64::from(run.row), i64::from(x)]);
         }
     }
-    let located: Vec<Located> = pixels
-        .iter()
-        .map(|cluster| locate(cluster, skeleton, junction, distances))
-        .collect();
+    // Clusters are independent, and a thick branch's window is large: one task each.
+    let located: Vec<Located> = parallel::map(pixels, |cluster| {
+        locate(&cluster, skeleton, junction, distances)
+    });
     let mut points = join_knots(&located);
     points.sort_unstable();
     points
@@ -196,38 +197,45 @@ fn locate(
     let y1 = (cluster.iter().map(|p| p[0]).max().unwrap() + outer).min(rows - 1);
     let x0 = (cluster.iter().map(|p| p[1]).min().unwrap() - outer).max(0);
     let x1 = (cluster.iter().map(|p| p[1]).max().unwrap() + outer).min(cols - 1);
-    let (h, w) = ((y1 - y0 + 1) as usize, (x1 - x0 + 1) as usize);
-    // The ring: skeleton pixels off every junction, `inner^2 <= d^2 <= outer^2` from the cluster.
-    let mut ring = vec![false; h * w];
+    // The ring, in raster order: skeleton pixels off every junction, `inner^2 <= d^2 <= outer^2`
+    // from the cluster.
+    let mut ring: Vec<[i64; 2]> = Vec::new();
     for y in y0..=y1 {
-        for x in x0..=x1 {
-            let p = skeleton.index(y as usize, x as usize);
-            if skeleton.data[p] != 0 && junction.data[p] == 0 {
-                let d2 = nearest(y, x);
-                ring[(y - y0) as usize * w + (x - x0) as usize] =
-                    inner * inner <= d2 && d2 <= outer * outer;
+        let row = &skeleton.row(y as usize)[x0 as usize..=x1 as usize];
+        for_each_run(row, |a, b| {
+            for x in x0 + a as i64..x0 + b as i64 {
+                if junction.data[junction.index(y as usize, x as usize)] == 0 {
+                    let d2 = nearest(y, x);
+                    if inner * inner <= d2 && d2 <= outer * outer {
+                        ring.push([y, x]);
+                    }
+                }
             }
-        }
+        });
     }
     // Arms: 8-connected pieces of the ring, in raster order of their first pixel.
     let mut meeting = Meeting::default();
+    let mut taken = vec![false; ring.len()];
     let mut stack = Vec::new();
     for start in 0..ring.len() {
-        if !ring[start] {
+        if taken[start] {
             continue;
         }
-        ring[start] = false;
+        taken[start] = true;
         stack.push(start);
         let mut arm = Moments::default();
         while let Some(i) = stack.pop() {
-            let (ly, lx) = ((i / w) as i64, (i % w) as i64);
-            arm.add(ly + y0 - oy, lx + x0 - ox);
-            // The 3x3 window around the pixel (itself is already taken out of the ring).
-            for ny in (ly - 1).max(0)..=(ly + 1).min(h as i64 - 1) {
-                for nx in (lx - 1).max(0)..=(lx + 1).min(w as i64 - 1) {
-                    let j = ny as usize * w + nx as usize;
-                    if ring[j] {
-                        ring[j] = false;
+            let [y, x] = ring[i];
+            arm.add(y - oy, x - ox);
+            for ny in y - 1..=y + 1 {
+                // The ring is sorted, so a row's three neighbours are one slice of it.
+                let from = ring.partition_point(|&p| p < [ny, x - 1]);
+                for j in from..ring.len() {
+                    if ring[j] > [ny, x + 1] {
+                        break;
+                    }
+                    if !taken[j] {
+                        taken[j] = true;
                         stack.push(j);
                     }
                 }
