@@ -411,9 +411,9 @@ def junction_detection(
         ],
         radius,
     )
-    centroids = detected[:, ::-1].astype(np.float64)
+    points = detected[:, ::-1].astype(np.float64)
     pairs = sorted(
-        (math.dist(c, t), i, j) for i, c in enumerate(centroids) for j, t in enumerate(inside)
+        (math.dist(c, t), i, j) for i, c in enumerate(points) for j, t in enumerate(inside)
     )
     used_c, used_t = set(), set()
     for d, i, j in pairs:
@@ -422,8 +422,8 @@ def junction_detection(
             used_t.add(j)
     return {
         "gt": len(inside),
-        "detected": len(centroids),
-        "false": len(centroids) - len(used_c),
+        "detected": len(points),
+        "false": len(points) - len(used_c),
         "missed": len(inside) - len(used_t),
     }
 

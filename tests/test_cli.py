@@ -114,9 +114,9 @@ def test_demo_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
         assert (outdir / name).is_file(), name
     report = json.loads((outdir / "stats.json").read_text(encoding="utf-8"))
     assert report["params"] == FilterParams().as_dict()
-    assert report["stats"] == branchfilter.filter_mask(read_mask(sample_mask_path())).stats
-    points = branchfilter.filter_mask(read_mask(sample_mask_path()), layers=["junction_points"])
-    assert report["junctions"] == points.junction_points.tolist() and report["junctions"]
+    expected = branchfilter.filter_mask(read_mask(sample_mask_path()), layers=["junction_points"])
+    assert report["stats"] == expected.stats
+    assert report["junctions"] == expected.junction_points.tolist() and report["junctions"]
     assert report["shape"] == [360, 640]
     assert report["branchfilter_version"] == branchfilter.__version__
     assert Path(report["input"]) == sample_mask_path()

@@ -92,7 +92,8 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *OPTIONS]) == 0
 
     mask_png, filtered_png, overlay_png, branches_json, record_json = frame_files(outdir, "bar")
-    expected = Pipeline(model, threads=1, min_area=5)(rgb)
+    layers = [*branchfilter.LAYER_NAMES, "junction_points"]
+    expected = Pipeline(model, threads=1, layers=layers, min_area=5)(rgb)
     branches = json.loads(branches_json.read_text(encoding="utf-8"))
     assert branches == json.loads(json.dumps(expected.branches().to_json()))
     np.testing.assert_array_equal(read_png(mask_png), expected.mask * np.uint8(255))
@@ -107,8 +108,7 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
         **expected.filtered.stats,
     }
     assert record["params"] == FilterParams(min_area=5).as_dict()
-    points = Pipeline(model, threads=1, min_area=5, layers=["junction_points"])(rgb)
-    assert record["junctions"] == points.filtered.junction_points.tolist()
+    assert record["junctions"] == expected.filtered.junction_points.tolist()
     assert record["model"]["sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
     assert record["model"]["path"] == str(model)
     assert record["versions"] == library_versions()

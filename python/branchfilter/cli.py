@@ -239,7 +239,8 @@ def _junctions(result: FilterResult) -> list[list[int]]:
     points = result.junction_points
     if points is None:
         raise BranchfilterValueError("the result has no junction_points: ask for that layer")
-    return [[int(v) for v in point] for point in points]
+    rows: list[list[int]] = points.tolist()
+    return rows
 
 
 def _as_png(layer: NDArray[np.bool_]) -> NDArray[np.uint8]:

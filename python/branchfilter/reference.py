@@ -246,11 +246,12 @@ def filter_mask(
         )
         b_overlap, b_skeleton = clearance.disks, clearance.buffer
     laps.lap("overlap")
-    boxed = clearance.junctions if clearance and p.junction_source == "pruned" else junctions
+    # The junctions stage 6 boxes and the skeleton they lie on: J_p on S_p, or J on S.
+    boxed_on, boxed = skeleton, junctions
+    if clearance and p.junction_source == "pruned":
+        boxed_on, boxed = clearance.pruned, clearance.junctions
     if clearance and p.junction_merge_percent:
-        bridged = clearance.pruned if p.junction_source == "pruned" else skeleton
-        boxed = merge_junctions(bridged, boxed, clearance.k, p.junction_merge_percent)
-    boxed_on = clearance.pruned if clearance and p.junction_source == "pruned" else skeleton
+        boxed = merge_junctions(boxed_on, boxed, clearance.k, p.junction_merge_percent)
     wanted = layers is not None and "junction_points" in layers
     points = junction_points(boxed_on, boxed, mask_clean) if wanted else None
     if clearance and p.junction_width_percent:

@@ -348,13 +348,14 @@ impl Layers {
         ("mask_filtered", Self::MASK_FILTERED),
     ];
 
-    /// The layer called `name` (an image layer or `"junction_points"`), if there is one.
+    /// The layers that are not images, with their names.
+    pub const OTHERS: [(&'static str, Self); 1] = [("junction_points", Self::JUNCTION_POINTS)];
+
+    /// The layer called `name` ([`Layers::NAMED`] or [`Layers::OTHERS`]), if there is one.
     pub fn named(name: &str) -> Option<Self> {
-        if name == "junction_points" {
-            return Some(Self::JUNCTION_POINTS);
-        }
         Self::NAMED
             .iter()
+            .chain(&Self::OTHERS)
             .find(|(n, _)| *n == name)
             .map(|&(_, l)| l)
     }
@@ -543,36 +544,30 @@ pub fn filter_mask_hinted(
         }
     };
     lap(&mut timings.overlap);
-    let boxed = match (&clearance, params.junction_source) {
-        (Some(c), JunctionSource::Pruned) => c.junctions.as_ref().unwrap_or(&junction),
-        _ => &junction,
+    // The junctions stage 6 boxes and the skeleton they lie on: `J_p` on `S_p`, or `J` on `S`.
+    let (boxed_on, boxed) = match (&clearance, params.junction_source) {
+        (Some(c), JunctionSource::Pruned) => (
+            c.skeleton.as_ref().unwrap_or(&skeleton),
+            c.junctions.as_ref().unwrap_or(&junction),
+        ),
+        _ => (&skeleton, &junction),
     };
     let merged = match &clearance {
-        Some(c) if params.junction_merge_percent > 0 => {
-            let bridged = match (params.junction_source, &c.skeleton) {
-                (JunctionSource::Pruned, Some(pruned)) => pruned,
-                _ => &skeleton,
-            };
-            Some(merge_junctions(
-                bridged,
-                boxed,
-                &c.distances,
-                params.junction_merge_percent,
-            ))
-        }
+        Some(c) if params.junction_merge_percent > 0 => Some(merge_junctions(
+            boxed_on,
+            boxed,
+            &c.distances,
+            params.junction_merge_percent,
+        )),
         _ => None,
     };
     let boxed = merged.as_ref().unwrap_or(boxed);
-    let junction_points = layers.contains(Layers::JUNCTION_POINTS).then(|| {
-        let boxed_on = match (&clearance, params.junction_source) {
-            (Some(c), JunctionSource::Pruned) => c.skeleton.as_ref().unwrap_or(&skeleton),
-            _ => &skeleton,
-        };
-        match &clearance {
+    let junction_points = layers
+        .contains(Layers::JUNCTION_POINTS)
+        .then(|| match &clearance {
             Some(c) => junction_points(boxed_on, boxed, &c.distances),
             None => junction_points(boxed_on, boxed, &ColumnDistances::new(&mask_clean)),
-        }
-    });
+        });
     let junction_buffer = match &clearance {
         Some(c) if params.junction_width_percent > 0 => width_boxes(
             boxed,

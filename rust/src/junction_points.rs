@@ -15,7 +15,7 @@ use crate::label::label8;
 use crate::parallel;
 
 /// Arms of fewer pixels are not fitted.
-const MIN_ARM: u64 = 3;
+const MIN_ARM: i128 = 3;
 
 /// One point `[row, col]` per junction, sorted: per 8-connected cluster of `junction`, fitted to
 /// the cluster's arms on `skeleton`, then the points of one knot joined ([`join_knots`]);
@@ -241,7 +241,7 @@ fn locate(
                 }
             }
         }
-        if arm.n >= i128::from(MIN_ARM) {
+        if arm.n >= MIN_ARM {
             meeting.add(&arm);
         }
     }

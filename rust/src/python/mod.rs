@@ -181,8 +181,11 @@ fn filter_mask<'py>(
         None => Layers::ALL,
         Some(names) => names.iter().try_fold(Layers::NONE, |set, name| {
             Layers::named(name).map(|l| set | l).ok_or_else(|| {
-                let mut known: Vec<_> = Layers::NAMED.iter().map(|(n, _)| *n).collect();
-                known.push("junction_points");
+                let known: Vec<_> = Layers::NAMED
+                    .iter()
+                    .chain(&Layers::OTHERS)
+                    .map(|(n, _)| *n)
+                    .collect();
                 value_error(format!("unknown layer {name:?}; layers are {known:?}"))
             })
         })?,
