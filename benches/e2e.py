@@ -2,7 +2,8 @@
 
 The analogue of the paper's Table 4 on this machine, with the paper's Table 2 question beside it:
 every network is exported to ONNX (``branchseg.export``) in a temporary folder and run by
-:class:`branchfilter.Pipeline` on one RGB frame (default 720x1280, the paper's deployment size):
+:class:`branchfilter.Pipeline` on one RGB frame (default 720x1280, the paper's deployment size)
+at input scale 1, the network's native resolution:
 
 * the baseline (DDRNet-23-slim) and the full model (GCBlock + SSPPM + BOM), each in training
   form (GCBlocks with their parallel branches) and in deploy form (re-parameterized), which is
@@ -10,13 +11,15 @@ every network is exported to ONNX (``branchseg.export``) in a temporary folder a
 * the comparison models of Table 4 / Figure 6: BiSeNetV2, DeepLabV3, DeepLabV3+ (ResNet-18) and
   LR-ASPP (MobileNetV3), which have no training/deploy distinction.
 
-Segmentation time is split into pre-processing (normalization, padding), inference and
-post-processing (argmax, crop); it does not depend on the weights, so the networks are
+Segmentation time is split into pre-processing (resizing, normalization, padding), inference and
+post-processing (crop, resizing, argmax); it does not depend on the weights, so the networks are
 untrained (random weights, BatchNorm statistics calibrated on noise). The filter's time does
 depend on the mask: it is timed once, on the mask the shipped (trained) model gives for the
 shipped sample frame, scaled to the frame size (a generated tree mask where they are missing),
 and the same for every row. Where the shipped model exists it gets a row of its own too (its
-configuration from its metadata, trained weights). Medians of ``--repeat`` runs after ``--warmup``.
+configuration from its metadata, trained weights), and one more at the pipeline's default input
+scale (1.5: the network runs on the frame resized 1.5 times). Medians of ``--repeat`` runs after
+``--warmup``.
 
 Needs the training package (torch) for the export: ``scripts/setup.sh reference,test,train``.
 It prints the table and writes ``e2e.md`` and ``e2e.json`` to ``--out`` (default
@@ -43,7 +46,13 @@ from numpy.typing import NDArray
 import branchfilter as bf
 from branchfilter import Filter, Pipeline, synthetic
 from branchfilter.io import read_image
-from branchfilter.pipeline import PROVIDERS, default_model_path, library_versions, read_model_info
+from branchfilter.pipeline import (
+    DEFAULT_INPUT_SCALE,
+    PROVIDERS,
+    default_model_path,
+    library_versions,
+    read_model_info,
+)
 from branchseg import export
 from branchseg.config import ModelConfig
 from branchseg.models import build_model, calibrate_batchnorm, count_parameters
@@ -100,7 +109,7 @@ def frame_and_mask(
         model = None
     if model is not None and sample.is_file():
         frame = cv2.resize(read_image(sample), (width, height), interpolation=cv2.INTER_AREA)
-        mask = Pipeline(model, provider="cpu").segment(frame)
+        mask = Pipeline(model, provider="cpu", input_scale=1.0).segment(frame)
         return frame, mask, f"the shipped model's mask of the shipped {sample.name}", model
     mask = synthetic.branch_scene(height, width, 8, 0.20, 0)
     rng = np.random.default_rng(0)
@@ -130,10 +139,17 @@ def export_model(key: str, form: str, folder: Path) -> tuple[Path, int, float]:
     return path, params, time.perf_counter() - start
 
 
-def measure(row: Row, path: Path, frame: NDArray[np.uint8], args: argparse.Namespace) -> list[str]:
+def measure(
+    row: Row,
+    path: Path,
+    frame: NDArray[np.uint8],
+    args: argparse.Namespace,
+    input_scale: float = 1.0,
+) -> list[str]:
     """Time the segmentation of ``frame`` by the model at ``path`` into ``row``; returns the
-    providers that ran it."""
-    pipeline = Pipeline(path, provider=args.provider, threads=args.threads)
+    providers that ran it. Input scale 1 is the network's native resolution, as the paper
+    times it."""
+    pipeline = Pipeline(path, provider=args.provider, threads=args.threads, input_scale=input_scale)
     row.segment = median_timings(lambda: pipeline.segment_timed(frame)[1], args.warmup, args.repeat)
     print(
         f"{row.label}, {row.form}: segment {row.segment['segment']:.1f} ms "
@@ -300,6 +316,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             row = Row("shipped", "deploy", label, config.get("params_deploy", 0), 0.0)
             providers = measure(row, shipped, frame, args)
             rows.append(row)
+            # As the pipeline runs it by default: on the frame resized by its input scale.
+            scaled = Row(
+                "shipped",
+                f"input scale {DEFAULT_INPUT_SCALE:g}",
+                label,
+                config.get("params_deploy", 0),
+                0.0,
+            )
+            providers = measure(scaled, shipped, frame, args, DEFAULT_INPUT_SCALE)
+            rows.append(scaled)
     machine["cpu_shares_during_run"] = busy_shares(machine.pop("cpu_ticks_start"), cpu_ticks())
 
     table = build_table(rows, filter_ms)

@@ -10,9 +10,11 @@ serrated leaves that cast soft shadows; a camera with white balance, a tone curv
 chromatic aberration and signal-dependent noise. Each scene is rendered clean and with
 occluding leaves (the same frame but for the leaves).
 
-The network runs once per frame (``Pipeline.segment``); the filter then runs on its mask once
-per setting (``branchfilter.filter_mask`` with every parameter passed explicitly, see
-``SETTINGS``). The truth comes from the geometry:
+The network runs once per frame (``Pipeline.segment``, at ``--input-scale``, default the
+pipeline's); the filter then runs on its mask once per setting (``branchfilter.filter_mask``
+with every parameter passed explicitly, see ``SETTINGS``). The network also runs at each of
+``--input-scales`` (1, 1.25, 1.5, 2), each mask refined by the product's default filter, which
+compares the input scales. The truth comes from the geometry:
 
 * the centre line is the skeleton of the true mask (all branches, leaves ignored); a centre-line
   pixel is **hazard** or **safe** as quality.py's ``ground_truth`` says (covered by two branches,
@@ -33,17 +35,19 @@ hazard), junction precision and recall (Table 3's GT / Detected / False / Missed
 the network alone, segmentation IoU against the visible true mask and its recall of the safe
 centre line (a network pixel within 2 px), which caps safe retention.
 
-The best setting is chosen on the tune seeds (``--tune-seeds``, scene seeds from 1000 on): the
-highest pooled safe retention less ``--leakage-weight`` (1) times pooled hazard leakage. The
+The best setting (and input scale) is chosen on the tune seeds (``--tune-seeds``, scene seeds
+from 1000 on): the highest pooled safe retention less ``--leakage-weight`` (1) times pooled
+hazard leakage. The
 report's tables are on the report seeds (``--seeds``, from 0), but for one table of the tune
 seeds that shows the choice.
 
 The visible true mask also goes through the paper's filter, the product's default and two of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
 
-Run ``python benches/e2e_quality.py`` (126 frames, about ten minutes on two cores, most of it
-the network's; its masks are kept in ``--cache``, default bench-results/e2e-masks, so a rerun
-that changes only the filter takes a few minutes, ``--no-cache`` turns that off); it prints
+Run ``python benches/e2e_quality.py`` (126 frames at four input scales, about ten minutes on
+two cores, most of it the network's; its masks are kept in ``--cache``, default
+bench-results/e2e-masks, so a rerun that changes only the filter takes a few minutes,
+``--no-cache`` turns that off); it prints
 progress to stderr, writes ``e2e-quality.md`` and its two figures to ``--figures`` (default
 docs) and ``e2e_quality.json`` to ``--out`` (default bench-results). ``--seeds 1 --tune-seeds 1
 --kinds crossings`` is a quick check.
@@ -73,7 +77,13 @@ from skimage import data as skdata
 import branchfilter as bf
 import quality
 from branchfilter import Pipeline
-from branchfilter.pipeline import ModelInfo, default_model_path, library_versions, read_model_info
+from branchfilter.pipeline import (
+    DEFAULT_INPUT_SCALE,
+    ModelInfo,
+    default_model_path,
+    library_versions,
+    read_model_info,
+)
 
 SHAPE = quality.SHAPE
 KINDS = tuple(quality.SCENE_TYPES)
@@ -84,6 +94,8 @@ KEEP_RADIUS = 2
 JUNCTION_RADIUS = 15.0
 #: Tune seeds start here, so that they never meet the report seeds (0, 1, ...).
 TUNE_OFFSET = 1000
+#: The network's input scales compared under the default filter (``--input-scales``).
+INPUT_SCALES = (1.0, 1.25, 1.5, 2.0)
 #: The paper's values of the parameters every setting shares, passed explicitly.
 PAPER_PARAMS: dict[str, int] = {
     "min_area": 150,
@@ -720,22 +732,40 @@ class Example:
     refined: dict[str, Mask]
 
 
+@dataclass(frozen=True)
+class Network:
+    """The network at one input scale (``Pipeline.segment``; its filter is not used) and the
+    folder of its cached masks (None: no cache)."""
+
+    pipeline: Pipeline
+    cache: Path | None
+
+    @property
+    def name(self) -> str:
+        return scale_name(self.pipeline.input_scale)
+
+
+def scale_name(scale: float) -> str:
+    return f"input scale {scale:g}"
+
+
 def evaluate(
-    pipeline: Pipeline,
+    networks: Sequence[Network],
     kinds: Sequence[str],
     seeds: Sequence[int],
     options: argparse.Namespace,
     label: str,
-    cache: Path | None = None,
     keep: Sequence[str] = (),
-) -> tuple[Tallies, Tallies, list[Example]]:
-    """Every scene of ``kinds`` and ``seeds``, in both versions, through the network once and
-    every setting's filter; and the visible true mask through the filters of ``CAPPED``.
+) -> tuple[Tallies, Tallies, Tallies, list[Example]]:
+    """Every scene of ``kinds`` and ``seeds``, in both versions, through the first network and
+    every setting's filter, through the other networks and the default filter; and the visible
+    true mask through the filters of ``CAPPED``.
 
     Parameters
     ----------
-    pipeline : Pipeline
-        Runs the network (``Pipeline.segment``; its own filter is not used).
+    networks : sequence of Network
+        The first is the one every setting refines; the others (other input scales) are
+        compared under the default filter.
     kinds : sequence of str
         Scene types (keys of quality.py's ``SCENE_TYPES``).
     seeds : sequence of int
@@ -744,8 +774,6 @@ def evaluate(
         ``clearance`` (D of the truth) and ``threads`` (the filter's).
     label : str
         Names the seeds in the progress lines.
-    cache : Path or None
-        Folder of the network's masks (:func:`segment`); None runs the network on every frame.
     keep : sequence of str
         Settings whose refined masks the examples keep.
 
@@ -756,12 +784,15 @@ def evaluate(
     caps : dict
         The same for the settings ``CAPPED`` run on the visible true mask: what the matching
         allows a perfect network.
+    scaled : dict
+        The default filter's counts by (network name, scene type, version), every network.
     examples : list of Example
         Both frames of the first seed of every scene type, with the refined masks of the
         settings ``keep``.
     """
     tallies: Tallies = {}
     caps: Tallies = {}
+    scaled: Tallies = {}
     examples = []
     frames, done, started = len(kinds) * len(seeds) * len(VERSIONS), 0, time.perf_counter()
     for kind in kinds:
@@ -774,12 +805,20 @@ def evaluate(
             truth = scene_truth(scene, canvases, union, options.clearance)
             for version, (rgb, hidden) in render(scene, canvases, union).items():
                 seen = truth.hide(hidden)
-                network = segment(pipeline, rgb, cache)
+                network = segment(networks[0], rgb)
                 base = network_counts(seen, network)
                 refined = {}
                 for name, params in SETTINGS.items():
                     counts, refined[name] = filter_frame(seen, base, network, params, options)
                     tallies.setdefault((name, kind, version), Counts()).add(counts)
+                    if name == DEFAULT:
+                        scaled.setdefault((networks[0].name, kind, version), Counts()).add(counts)
+                for other in networks[1:]:
+                    mask = segment(other, rgb)
+                    counts, _ = filter_frame(
+                        seen, network_counts(seen, mask), mask, SETTINGS[DEFAULT], options
+                    )
+                    scaled.setdefault((other.name, kind, version), Counts()).add(counts)
                 perfect = network_counts(seen, seen.mask)
                 for name in CAPPED:
                     counts, _ = filter_frame(seen, perfect, seen.mask, SETTINGS[name], options)
@@ -790,14 +829,15 @@ def evaluate(
                 done += 1
             rate = done / (time.perf_counter() - started)
             log(f"{label}: {done}/{frames} frames ({kind}, seed {seed}), {rate:.2f} frames/s")
-    return tallies, caps, examples
+    return tallies, caps, scaled, examples
 
 
-def segment(pipeline: Pipeline, rgb: Image, cache: Path | None) -> Mask:
-    """The network's mask of ``rgb``, read from ``cache`` when it holds it (else computed and
-    stored there): one ``.npy`` per frame, named by the SHA-256 of the frame's pixels, in a
-    folder per model and provider (:func:`cache_folder`), so a changed rendering is never
-    served a stale mask."""
+def segment(network: Network, rgb: Image) -> Mask:
+    """The network's mask of ``rgb``, read from its cache when that holds it (else computed
+    and stored there): one ``.npy`` per frame, named by the SHA-256 of the frame's pixels, in a
+    folder per model, provider and input scale (:func:`cache_folder`), so a changed rendering
+    is never served a stale mask."""
+    pipeline, cache = network.pipeline, network.cache
     if cache is None:
         return pipeline.segment(rgb)
     path = cache / f"{hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()[:32]}.npy"
@@ -811,9 +851,10 @@ def segment(pipeline: Pipeline, rgb: Image, cache: Path | None) -> Mask:
     return network
 
 
-def cache_folder(root: Path | None, info: ModelInfo, provider: str) -> Path | None:
-    """``root``'s folder for one model (by its sha256) and ONNX Runtime provider."""
-    return None if root is None else root / f"{info.sha256[:12]}-{provider}"
+def cache_folder(root: Path | None, info: ModelInfo, provider: str, scale: float) -> Path | None:
+    """``root``'s folder for one model (by its sha256), ONNX Runtime provider and input
+    scale."""
+    return None if root is None else root / f"{info.sha256[:12]}-{provider}-x{scale:g}"
 
 
 def filter_frame(
@@ -958,6 +999,53 @@ def network_table(tallies: Tallies, kinds: Sequence[str]) -> str:
     return markdown_table(headers, rows)
 
 
+def scale_section(
+    tune: Tallies, report: Tallies, kinds: Sequence[str], weight: float, used: float
+) -> str:
+    """The default filter on the network at every input scale, tune and report seeds, and the
+    scale of the highest score on the tune seeds."""
+    names = sorted({name for name, _, _ in tune}, key=lambda n: float(n.split()[-1]))
+    best = max(names, key=lambda name: score(pooled(tune, name, kinds), weight))
+    headers = [
+        "input scale",
+        "seeds",
+        "safe retention",
+        "hazard leakage",
+        f"retention − {weight:g} × leakage",
+        "network IoU",
+        "network's safe centre-line recall",
+        "junction precision",
+        "junction recall",
+    ]
+    rows = []
+    for name in names:
+        for label, tallies in (("tune", tune), ("report", report)):
+            counts = pooled(tallies, name, kinds)
+            m = counts.metrics()
+            scale = name.split()[-1]
+            rows.append(
+                [
+                    f"**{scale}** (best on tune)" if name == best and label == "tune" else scale,
+                    label,
+                    fmt(m["safe_retention"]),
+                    fmt(m["hazard_leakage"]),
+                    fmt(score(counts, weight)),
+                    fmt(m["iou"]),
+                    fmt(m["network_recall"]),
+                    fmt(m["junction_precision"]),
+                    fmt(m["junction_recall"]),
+                ]
+            )
+    return (
+        "## Input scale\n\n"
+        "The network sees the frame resized by `input_scale` (`Pipeline(input_scale=...)`) and"
+        " its logits come back to the frame's size; the cost grows with its square. Under the"
+        f" product's default filter ({DEFAULT}), the highest score on the tune seeds is at"
+        f" input scale **{best.split()[-1]}**; every other table here is at {used:g}, the"
+        " pipeline's default.\n\n" + markdown_table(headers, rows)
+    )
+
+
 def junction_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
     """Where the default's junction errors are, and junction merging against it, on the
     network's and the true masks (report seeds)."""
@@ -1005,6 +1093,7 @@ def write_report(
     tune: Tallies,
     report: Tallies,
     caps: Tallies,
+    scaled: tuple[Tallies, Tallies],
     chosen: str,
     options: argparse.Namespace,
     info: ModelInfo,
@@ -1019,6 +1108,9 @@ def write_report(
         Counts by (setting, scene type, version) on the tune and the report seeds.
     caps : dict
         The same for the settings ``CAPPED`` on the report seeds' true masks.
+    scaled : tuple of dict
+        The default filter's counts by (network, scene type, version) on the tune and the
+        report seeds, for every input scale.
     chosen : str
         The setting chosen on the tune seeds.
     options : argparse.Namespace
@@ -1055,7 +1147,8 @@ def write_report(
         "# End-to-end quality: rendered scenes, the shipped network, the filter",
         f"Every frame is a 720x1280 RGB rendering of one of `benches/quality.py`'s scenes"
         f" ({len(kinds)} scene types, each clean and with occluding leaves), segmented once by"
-        f" the network (`Pipeline.segment`), whose mask every filter setting then refines"
+        f" the network (`Pipeline.segment`, input scale {options.input_scale:g}), whose mask"
+        " every filter setting then refines"
         f" (`branchfilter.filter_mask`). The tables are on report seeds 0-{options.seeds - 1}"
         f" ({frames['report']} frames) but for the last, which is on tune seeds"
         f" {TUNE_OFFSET}-{TUNE_OFFSET + options.tune_seeds - 1} ({frames['tune']} frames),"
@@ -1089,6 +1182,7 @@ def write_report(
         f" recall {fmt(default['junction_recall'])}. On the true masks themselves it reaches"
         f" junction precision {fmt(cap['junction_precision'])} and recall"
         f" {fmt(cap['junction_recall'])}: the cap the junction matching sets on any network.",
+        scale_section(*scaled, kinds, weight, options.input_scale),
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         junction_section(report, caps, kinds),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
@@ -1229,6 +1323,23 @@ def build_parser() -> argparse.ArgumentParser:
         "on the tune seeds (default 1: Youden's J)",
     )
     parser.add_argument("--model", type=Path, default=None, help="default: the shipped model")
+    parser.add_argument(
+        "--input-scale",
+        type=float,
+        default=DEFAULT_INPUT_SCALE,
+        help="the network's input scale under every setting (default: the pipeline's, "
+        f"{DEFAULT_INPUT_SCALE:g})",
+    )
+    parser.add_argument(
+        "--input-scales",
+        type=float,
+        nargs="*",
+        default=list(INPUT_SCALES),
+        metavar="SCALE",
+        help="input scales compared under the default filter (default: "
+        + " ".join(f"{s:g}" for s in INPUT_SCALES)
+        + "; none: only --input-scale)",
+    )
     parser.add_argument("--provider", default="cpu", help="ONNX Runtime provider (default cpu)")
     parser.add_argument("--threads", type=int, default=None, help="network and filter threads")
     parser.add_argument("--out", type=Path, default=Path("bench-results"), help="JSON folder")
@@ -1262,23 +1373,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     started = time.perf_counter()
     info = read_model_info(options.model)
-    pipeline = Pipeline(options.model, provider=options.provider, threads=options.threads)
-    cache = cache_folder(None if options.no_cache else options.cache, info, options.provider)
+    root = None if options.no_cache else options.cache
+    scales = [options.input_scale, *(s for s in options.input_scales if s != options.input_scale)]
+    networks = [
+        Network(
+            Pipeline(
+                options.model, provider=options.provider, threads=options.threads, input_scale=s
+            ),
+            cache_folder(root, info, options.provider, s),
+        )
+        for s in scales
+    ]
     tune_seeds = range(TUNE_OFFSET, TUNE_OFFSET + options.tune_seeds)
-    tune, _, _ = evaluate(pipeline, options.kinds, tune_seeds, options, "tune", cache)
+    tune, _, tune_scaled, _ = evaluate(networks, options.kinds, tune_seeds, options, "tune")
     chosen = choose(tune, options.kinds, options.leakage_weight)
     log(f"chosen on the tune seeds: {chosen}")
-    report, caps, examples = evaluate(
-        pipeline,
-        options.kinds,
-        range(options.seeds),
-        options,
-        "report",
-        cache,
-        keep=(PAPER, chosen),
+    report, caps, report_scaled, examples = evaluate(
+        networks, options.kinds, range(options.seeds), options, "report", keep=(PAPER, chosen)
     )
     seconds = time.perf_counter() - started
-    markdown = write_report(tune, report, caps, chosen, options, info, command, seconds)
+    markdown = write_report(
+        tune, report, caps, (tune_scaled, report_scaled), chosen, options, info, command, seconds
+    )
     options.figures.mkdir(parents=True, exist_ok=True)
     (options.figures / "e2e-quality.md").write_text(markdown)
     for version, name in FIGURES.items():
@@ -1288,7 +1404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seconds": seconds,
         "options": {k: str(v) if isinstance(v, Path) else v for k, v in vars(options).items()},
         "model": info.as_dict(),
-        "providers": pipeline.providers,
+        "providers": networks[0].pipeline.providers,
         "versions": library_versions(),
         "settings": SETTINGS,
         "chosen": chosen,
@@ -1300,6 +1416,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "true_masks": [
             {"setting": name, "scene_type": kind, "version": version, **c.as_json()}
             for (name, kind, version), c in caps.items()
+        ],
+        "input_scales": [
+            {"seeds": label, "network": name, "scene_type": kind, "version": version, **c.as_json()}
+            for label, tallies in (("tune", tune_scaled), ("report", report_scaled))
+            for (name, kind, version), c in tallies.items()
         ],
     }
     options.out.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rounds", type=positive_int, default=10, help="alternating rounds")
     p.add_argument("--repeat", type=positive_int, default=5, help="calls per round")
     p.add_argument("--size", default="1280x720", help="frame size WxH (the sample, resized)")
+    p.add_argument(
+        "--input-scale",
+        type=float,
+        default=1.0,
+        help="the network's input scale (default 1, its native resolution; the pipeline's "
+        "default is 1.5)",
+    )
     p.add_argument("--out", type=Path, default=Path("bench-results"), help="JSON folder")
     return p
 
@@ -57,7 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     width, height = (int(v) for v in args.size.lower().split("x"))
     frame = read_image(Path(str(files("branchfilter") / "data" / "sample_rgb.png")))
     frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
-    pipelines = {p: Pipeline(args.model, threads=args.threads, precision=p) for p in PRECISIONS}
+    pipelines = {
+        p: Pipeline(args.model, threads=args.threads, precision=p, input_scale=args.input_scale)
+        for p in PRECISIONS
+    }
     masks = {p: pipe.segment(frame) for p, pipe in pipelines.items()}
     rounds: dict[str, list[float]] = {p: [] for p in PRECISIONS}
     for i in range(args.rounds):
@@ -70,6 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = {
         "models": {p: pipe.model.as_dict() for p, pipe in pipelines.items()},
         "frame": [height, width],
+        "input_scale": args.input_scale,
         "threads": args.threads,
         "ms": {p: statistics.median(v) for p, v in rounds.items()},
         "rounds_ms": rounds,

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 import branchfilter as bf
 from branchfilter import Pipeline
-from branchfilter.pipeline import default_model_path, read_model_info
+from branchfilter.pipeline import DEFAULT_INPUT_SCALE, default_model_path, read_model_info
 
 #: Label colours of the cherry-val masks (RGB).
 CLASSES: dict[str, tuple[int, int, int]] = {
@@ -150,6 +150,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="append",
         help="ONNX model (repeatable; default the shipped one)",
     )
+    p.add_argument(
+        "--input-scale",
+        type=float,
+        action="append",
+        help="the network's input scale (repeatable: every model at each; default the "
+        f"pipeline's, {DEFAULT_INPUT_SCALE:g})",
+    )
     p.add_argument("--data", type=Path, default=None, help="cherry-val folder (images/, masks/)")
     p.add_argument(
         "--out",
@@ -185,10 +192,14 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 0
     images = images[: args.limit] if args.limit else images
-    models = args.model or [default_model_path()]
-    pipelines = [Pipeline(m, provider="cpu", threads=args.threads) for m in models]
-    infos = [read_model_info(m) for m in models]
-    tallies = [Tally() for _ in models]
+    runs = [
+        (model, scale)
+        for model in args.model or [default_model_path()]
+        for scale in args.input_scale or [DEFAULT_INPUT_SCALE]
+    ]
+    pipelines = [Pipeline(m, provider="cpu", threads=args.threads, input_scale=s) for m, s in runs]
+    infos = [read_model_info(m) for m, _ in runs]
+    tallies = [Tally() for _ in runs]
     step = max(1, len(images) // args.sheet) if args.sheet else 0
     sheet_rows: list[list[NDArray[np.uint8]]] = []
     for k, image in enumerate(images):
@@ -206,16 +217,18 @@ def main(argv: list[str] | None = None) -> int:
     print(file=sys.stderr)
     results = []
     print(f"cherry-val: {len(images)} photos, centre-line tolerance {args.tolerance:g} px")
-    print("| model (sha256) | trunk | branch | shoot | mean | marked (mean / max) |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for info, tally in zip(infos, tallies, strict=True):
+    print("| model (sha256) | input scale | trunk | branch | shoot | mean | marked (mean / max) |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for info, pipe, tally in zip(infos, pipelines, tallies, strict=True):
         s = tally.summary()
-        results.append({"model": str(info.path), "sha256": info.sha256, **s})
+        scale = pipe.input_scale
+        results.append({"model": str(info.path), "sha256": info.sha256, "input_scale": scale, **s})
         recalls = " | ".join(
             f"{s[k]:.3f}" for k in ("trunk_recall", "branch_recall", "shoot_recall")
         )
         print(
-            f"| {info.path.name} ({info.sha256[:12]}) | {recalls} | {s['mean_recall']:.3f} "
+            f"| {info.path.name} ({info.sha256[:12]}) | {scale:g} | {recalls} | "
+            f"{s['mean_recall']:.3f} "
             f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} |"
         )
     args.out.mkdir(parents=True, exist_ok=True)
@@ -227,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if sheet_rows:
         write_jpeg(
-            args.out / "contact_sheet.jpg", contact_sheet(sheet_rows, 2 if len(models) > 1 else 3)
+            args.out / "contact_sheet.jpg", contact_sheet(sheet_rows, 2 if len(runs) > 1 else 3)
         )
     if args.look:
         rows = []

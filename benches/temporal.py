@@ -747,7 +747,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "# Temporal consistency on synthetic video",
             "",
             f"`{command}`: {len(options.kinds)} scene types x {options.seeds} report and "
-            f"{options.tune_seeds} tune videos of {options.frames} frames, {seconds:.0f} s.",
+            f"{options.tune_seeds} tune videos of {options.frames} frames, network at input "
+            f"scale {pipeline.input_scale:g}, {seconds:.0f} s.",
             "",
             f"## Goals (report seeds, `{chosen}`)",
             "",
@@ -796,6 +797,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": command,
         "seconds": seconds,
         "model": read_model_info(model).as_dict(),
+        "input_scale": pipeline.input_scale,
         "versions": library_versions(),
         "chosen": chosen,
         "settings": {name: p.as_dict() for name, p in grid.items()},

@@ -274,6 +274,7 @@ def test_bad_options_are_errors_before_any_work(
         "no such file or folder": [str(tmp_path / "nothing"), str(folder)],
         "min_area": [str(folder), "--min-area", "-1"],
         "is not an ONNX model": [str(folder), "--model", str(folder / "b" / "bad.png")],
+        "input_scale must be in 0.25..4": [str(folder), "--input-scale", "8"],
     }
     for message, args in cases.items():
         assert main(["batch", *args, "-o", str(out)]) == 2
@@ -289,6 +290,13 @@ def test_bad_options_are_errors_before_any_work(
         batch.run([folder], out, engine="ray", provider="gpu")
     with pytest.raises(TypeError, match="unknown"):
         batch.run([folder], out, min_aera=5)
+    with pytest.raises(TypeError, match="input_scale must be a number"):
+        PipelineOptions(input_scale="1")  # type: ignore[arg-type]
+    # The input scale decides the masks, so a run at another one redoes every item.
+    assert (
+        PipelineOptions(model=model).fingerprint()
+        != PipelineOptions(model=model, input_scale=1.0).fingerprint()
+    )
 
 
 def test_without_ray_the_error_names_the_extra(

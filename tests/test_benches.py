@@ -143,15 +143,19 @@ def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path)
     data = tmp_path / "cherry"
     _real_photo_set(data)
     out = tmp_path / "out"
-    _run("real.py", "--data", str(data), "--out", str(out), "--threads", "1", "--sheet", "2")
-    report = json.loads((out / "real.json").read_text())
-    assert report["photos"] == 2 and len(report["models"]) == 1
-    model = report["models"][0]
-    for key in ("trunk_recall", "branch_recall", "shoot_recall", "marked_mean", "marked_max"):
-        assert 0.0 <= model[key] <= 1.0, key
-    assert model["mean_recall"] == pytest.approx(
-        (model["trunk_recall"] + model["branch_recall"] + model["shoot_recall"]) / 3
+    _run(
+        "real.py",
+        *("--data", str(data), "--out", str(out), "--threads", "1", "--sheet", "2"),
+        *("--input-scale", "1", "--input-scale", "1.5"),
     )
+    report = json.loads((out / "real.json").read_text())
+    assert report["photos"] == 2 and [m["input_scale"] for m in report["models"]] == [1.0, 1.5]
+    for model in report["models"]:
+        for key in ("trunk_recall", "branch_recall", "shoot_recall", "marked_mean", "marked_max"):
+            assert 0.0 <= model[key] <= 1.0, key
+        assert model["mean_recall"] == pytest.approx(
+            (model["trunk_recall"] + model["branch_recall"] + model["shoot_recall"]) / 3
+        )
     assert (out / "contact_sheet.jpg").is_file()
     done = subprocess.run(
         [sys.executable, str(BENCHES / "real.py"), "--data", str(tmp_path / "none")],

@@ -32,7 +32,8 @@ from branchfilter.io import VideoReader, read_image
 from branchfilter.pipeline import library_versions
 from test_pipeline import build_model, two_colour_scene
 
-OPTIONS = ["--min-area", "5", "--threads", "1"]
+#: The fixture model's masks are exact at its native resolution.
+OPTIONS = ["--min-area", "5", "--threads", "1", "--input-scale", "1"]
 
 
 @pytest.fixture
@@ -113,6 +114,7 @@ def test_run_on_an_image_writes_masks_overlay_and_record(
     assert record["model"]["path"] == str(model)
     assert record["versions"] == library_versions()
     assert record["providers"] == ["CPUExecutionProvider"] and record["threads"] == 1
+    assert record["input_scale"] == 1.0
     stages = {"read", "preprocess", "inference", "postprocess", "segment", "filter", "total"}
     assert stages | {"write", "filter_stages"} == set(record["timings_ms"])
     assert set(record["timings_ms"]["filter_stages"]) == set(expected.filtered.timings)
@@ -179,7 +181,10 @@ def test_grey_rgba_and_16_bit_images_are_converted(
     expected_rgb = writer(path, rgb)
     np.testing.assert_array_equal(read_image(path), expected_rgb)
     outdir = tmp_path / "out"
-    assert main(["run", str(path), "-o", str(outdir), "--model", str(model)]) == 0
+    assert (
+        main(["run", str(path), "-o", str(outdir), "--model", str(model), "--input-scale", "1"])
+        == 0
+    )
     expected = expected_rgb[..., 0] > expected_rgb[..., 2]
     np.testing.assert_array_equal(read_png(outdir / "image_mask.png") != 0, expected)
 

@@ -173,7 +173,7 @@ def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
         [
             sys.executable,
             str(BENCHES / "e2e_quality.py"),
-            *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
+            *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings", "--input-scales", "1"),
             *("--out", str(out), "--figures", str(out), "--cache", str(cache)),
         ],
         capture_output=True,
@@ -186,20 +186,23 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     done = small_run(tmp_path, tmp_path / "cache")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "report: 2/2 frames" in done.stderr
-    # One mask per frame, in the folder of the shipped model and the provider; a second run
-    # reads them and counts the same.
+    # One mask per frame, in the folder of the shipped model, the provider and the input
+    # scale; a second run reads them and counts the same.
     info = read_model_info(default_model_path())
-    stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu").glob("*.npy"))
-    assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
+    for scale in ("1.5", "1"):
+        stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu-x{scale}").glob("*.npy"))
+        assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
     again = small_run(tmp_path / "again", tmp_path / "cache")
     assert again.returncode == 0, again.stderr[-2000:]
     first, second = (
         json.loads((d / "e2e_quality.json").read_text()) for d in (tmp_path, tmp_path / "again")
     )
     assert first["tallies"] == second["tallies"]
+    assert first["input_scales"] == second["input_scales"]
     report = (tmp_path / "e2e-quality.md").read_text()
     assert read_model_info(default_model_path()).sha256 in report
     assert "## Pooled over every scene type" in report and "### crossings" in report
+    assert "## Input scale" in report and "(best on tune)" in report
     assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
     payload = json.loads((tmp_path / "e2e_quality.json").read_text())
     assert payload["chosen"] in eq.SETTINGS
@@ -217,6 +220,19 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
                     t[key] for t in tallies if t["seeds"] == seeds and t["version"] == version
                 }
                 assert len(values) == 1, (key, seeds, version)
+    # The input scales: the pipeline's own under the default filter is the main tables' run.
+    scaled = payload["input_scales"]
+    assert {t["network"] for t in scaled} == {"input scale 1.5", "input scale 1"}
+    assert len(scaled) == 2 * 2 * len(eq.VERSIONS)
+    for t in (t for t in scaled if t["network"] == "input scale 1.5"):
+        (same,) = (
+            u
+            for u in tallies
+            if (u["seeds"], u["setting"], u["version"]) == (t["seeds"], eq.DEFAULT, t["version"])
+        )
+        assert {k: same[k] for k in ("safe_kept", "hazard_leaked", "junctions")} == {
+            k: t[k] for k in ("safe_kept", "hazard_leaked", "junctions")
+        }
     for name in eq.FIGURES.values():
         image = cv2.imread(str(tmp_path / name))
         assert image is not None and image.shape[1] == 4 * eq.TILE[0]

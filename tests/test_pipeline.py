@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -150,7 +151,7 @@ def two_colour_scene(shape: tuple[int, int] = (48, 64)) -> NDArray[np.uint8]:
 def test_segment_is_red_over_blue_at_the_input_size(
     model_path: Path, shape: tuple[int, int]
 ) -> None:
-    pipeline = Pipeline(model_path, threads=1)
+    pipeline = Pipeline(model_path, threads=1, input_scale=1.0)
     image = random_rgb(shape)
     before = image.copy()
     mask = pipeline.segment(image)
@@ -160,7 +161,7 @@ def test_segment_is_red_over_blue_at_the_input_size(
 
 
 def test_segment_reads_any_memory_layout(model_path: Path) -> None:
-    pipeline = Pipeline(model_path, threads=1)
+    pipeline = Pipeline(model_path, threads=1, input_scale=1.0)
     base = random_rgb((40, 90), seed=3)
     views = {
         "bgr reversed view": base[..., ::-1],
@@ -176,7 +177,7 @@ def test_segment_reads_any_memory_layout(model_path: Path) -> None:
 
 
 def test_frames_of_other_sizes_reuse_nothing_stale(model_path: Path) -> None:
-    pipeline = Pipeline(model_path, threads=1)
+    pipeline = Pipeline(model_path, threads=1, input_scale=1.0)
     for seed, shape in enumerate([(30, 30), (17, 45), (30, 30), (64, 64)]):
         image = random_rgb(shape, seed)
         np.testing.assert_array_equal(pipeline.segment(image), image[..., 0] > image[..., 2])
@@ -195,7 +196,7 @@ def test_padding_is_zero_after_normalization_and_cropped(tmp_path: Path) -> None
             "branchfilter.stride": str(stride),
         },
     )
-    pipeline = Pipeline(path, threads=1)
+    pipeline = Pipeline(path, threads=1, input_scale=1.0)
     rng = np.random.default_rng(5)
     height, width = 37, 53
     image = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
@@ -222,7 +223,7 @@ def test_mask_is_argmax_with_first_index_on_ties(
         weights=[(0.0, 0.0, 0.0), RED_MINUS_BLUE, RED_MINUS_BLUE],
         metadata={"branchfilter.classes": json.dumps(classes)},
     )
-    pipeline = Pipeline(path, threads=1)
+    pipeline = Pipeline(path, threads=1, input_scale=1.0)
     image = random_rgb((33, 20), seed=9)
     image[:5, :, 0] = image[:5, :, 2]  # exact ties with the background too
     mask = pipeline.segment(image)
@@ -241,7 +242,7 @@ def test_logits_and_branch_mask_compose_into_segment(tmp_path: Path) -> None:
         weights=[(0.0, 0.0, 0.0), RED_MINUS_BLUE, (0.0, 1.0, 0.0)],
         metadata={"branchfilter.classes": json.dumps(["background", "branch", "leaf"])},
     )
-    pipeline = Pipeline(path, threads=1)
+    pipeline = Pipeline(path, threads=1, input_scale=1.0)
     image = random_rgb((37, 53), seed=4)
     logits = pipeline.logits(image)
     assert logits.shape == (3, 37, 53) and logits.dtype == np.float32
@@ -267,6 +268,37 @@ def test_logits_and_branch_mask_compose_into_segment(tmp_path: Path) -> None:
     ):
         with pytest.raises(error, match="relief"):
             pipeline.branch_mask(logits, relief=relief)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("scale", [0.5, 1.5, 2.0])
+def test_input_scale_runs_the_network_on_the_resized_frame(model_path: Path, scale: float) -> None:
+    # Bilinear up and area average down for the network's input, the other way round for its
+    # logits, which come back at the frame's size.
+    image = random_rgb((37, 53), seed=4)
+    native = Pipeline(model_path, threads=1, input_scale=1.0)
+    up, down = (cv2.INTER_LINEAR, cv2.INTER_AREA)[:: 1 if scale > 1 else -1]
+    seen = cv2.resize(image, (round(53 * scale), round(37 * scale)), interpolation=up)
+    expected = np.stack([cv2.resize(p, (53, 37), interpolation=down) for p in native.logits(seen)])
+    scaled = Pipeline(model_path, threads=1, input_scale=scale)
+    logits = scaled.logits(image)
+    np.testing.assert_array_equal(logits, expected)
+    np.testing.assert_array_equal(scaled.segment(image), scaled.branch_mask(logits))
+    assert f"input_scale={scale:g}" in repr(scaled)
+
+
+def test_input_scale_defaults_to_the_measured_one(model_path: Path) -> None:
+    assert Pipeline(model_path).input_scale == pipeline_module.DEFAULT_INPUT_SCALE == 1.5
+    # A one-pixel frame still gives the network at least one pixel.
+    assert Pipeline(model_path, input_scale=0.25).segment(random_rgb((1, 1))).shape == (1, 1)
+
+
+@pytest.mark.parametrize(
+    ("scale", "error"),
+    [(0.2, ValueError), (4.5, ValueError), (math.nan, ValueError), ("2", TypeError)],
+)
+def test_bad_input_scales_are_refused(model_path: Path, scale: Any, error: type) -> None:
+    with pytest.raises(error, match="input_scale"):
+        Pipeline(model_path, input_scale=scale)
 
 
 def test_call_returns_mask_filter_result_and_timings(model_path: Path) -> None:
@@ -470,7 +502,7 @@ def test_class_count_mismatch_behind_a_dynamic_axis_is_found_on_the_first_frame(
         weights=[(0, 0, 0), RED_MINUS_BLUE, (0, 1, 0)],
         batch_classes=True,
     )
-    pipeline = Pipeline(path)
+    pipeline = Pipeline(path, input_scale=1.0)
     with pytest.raises(ModelError, match=r"'logits' has shape \(1, 3, 8, 8\).*\(1, 2, 8, 8\)"):
         pipeline.segment(random_rgb((8, 8)))
 
@@ -575,7 +607,9 @@ def test_gpu_provider_without_gpu_runs_on_the_cpu(
     model_path: Path, provider: str, tmp_path: Path
 ) -> None:
     with pytest.warns(RuntimeWarning, match="running on CPUExecutionProvider"):
-        pipeline = Pipeline(model_path, provider=provider, trt_cache_dir=tmp_path / "trt")
+        pipeline = Pipeline(
+            model_path, provider=provider, trt_cache_dir=tmp_path / "trt", input_scale=1.0
+        )
     assert pipeline.providers == [CPU]
     image = random_rgb((20, 30))
     np.testing.assert_array_equal(pipeline.segment(image), image[..., 0] > image[..., 2])

@@ -53,6 +53,7 @@ from .io import (
 )
 from .overlay import render_overlay
 from .pipeline import (
+    DEFAULT_INPUT_SCALE,
     PRECISIONS,
     PROVIDERS,
     Pipeline,
@@ -425,6 +426,15 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         "quantize), for CPU throughput (default: %(default)s)",
     )
     parser.add_argument(
+        "--input-scale",
+        type=float,
+        default=DEFAULT_INPUT_SCALE,
+        metavar="FACTOR",
+        help="the network sees each frame resized by this factor, 0.25..4: larger finds "
+        "thinner and closer branches at the square of the cost; 1 is the model's native "
+        "resolution (default: %(default)g, docs/e2e-quality.md)",
+    )
+    parser.add_argument(
         "--no-temporal",
         dest="temporal",
         action="store_false",
@@ -463,6 +473,7 @@ def run_command(args: argparse.Namespace) -> int:
                 layers=RUN_LAYERS,
                 trt_cache_dir=args.trt_cache,
                 precision=args.precision,
+                input_scale=args.input_scale,
                 temporal=temporal if kind == "video" and args.temporal else False,
                 **filter_options,
             )
@@ -570,6 +581,7 @@ class _RunOutputs:
             "model": pipeline.model.as_dict(),
             "providers": pipeline.providers,
             "threads": pipeline.threads,
+            "input_scale": pipeline.input_scale,
             "temporal": None if pipeline.temporal is None else pipeline.temporal.params.as_dict(),
             "versions": library_versions(),
         }

@@ -41,6 +41,7 @@ from .overlay import BACKGROUND, render_overlay
 from .temporal import REQUIRED_LAYERS, FrameHealth, TemporalFilter, TemporalParams, TemporalResult
 
 __all__ = [
+    "DEFAULT_INPUT_SCALE",
     "FORMAT_VERSION",
     "MIN_OPSET",
     "PROVIDERS",
@@ -73,6 +74,11 @@ _METADATA_KEYS = ("format", "mean", "std", "stride", "classes", "config")
 #: quantize`` writes ``<stem>.int8.onnx``).
 PRECISIONS = ("fp32", "int8")
 _INPUT, _OUTPUT = "image", "logits"
+#: ``input_scale=`` default: the network sees the frame at 1.5 times its size, which measured
+#: best end to end on 720p frames (``docs/e2e-quality.md``, "Input scale").
+DEFAULT_INPUT_SCALE = 1.5
+#: The smallest and largest ``input_scale``.
+INPUT_SCALES = (0.25, 4.0)
 
 
 @dataclass(frozen=True)
@@ -454,6 +460,24 @@ def _onnxruntime() -> Any:
     return onnxruntime
 
 
+def _check_rgb(image: object) -> NDArray[np.uint8]:
+    """``image`` itself, once it is checked to be an RGB uint8 frame."""
+    if not isinstance(image, np.ndarray):
+        raise BranchfilterTypeError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise BranchfilterTypeError(f"image must have dtype uint8 (RGB 0..255), got {image.dtype}")
+    if image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
+        raise BranchfilterValueError(
+            f"image must have shape (H, W, 3) with H, W >= 1 (RGB), got {image.shape}"
+        )
+    return image
+
+
+def _resampling(factor: float) -> int:
+    """OpenCV's interpolation for resizing by ``factor``: bilinear up, area average down."""
+    return cv2.INTER_LINEAR if factor > 1.0 else cv2.INTER_AREA
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
@@ -473,8 +497,9 @@ class PipelineResult:
     filtered : FilterResult
         The filter's layers and statistics for ``mask``; ``filtered.timings`` has its stages.
     timings : dict
-        Milliseconds: ``preprocess`` (normalization, padding), ``inference`` (ONNX Runtime),
-        ``postprocess`` (argmax, crop), ``segment`` (the three), ``filter``, ``temporal``
+        Milliseconds: ``preprocess`` (resizing by ``input_scale``, normalization, padding),
+        ``inference`` (ONNX Runtime), ``postprocess`` (crop, logits back to the frame's size,
+        argmax), ``segment`` (the three), ``filter``, ``temporal``
         (with ``temporal=True``: the weak mask, the steady mask, the hint and the update) and
         ``total``.
     temporal : TemporalResult or None
@@ -548,6 +573,11 @@ class Pipeline:
         past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame;
         the filter's clearance test gets hysteresis (``docs/temporal.md``). Call :meth:`reset`
         before another video. Default False: every frame on its own.
+    input_scale : float
+        The network sees the frame resized by this factor (0.25..4), and its logits are
+        resized back to the frame: a larger scale finds thinner and closer branches at the
+        square of the cost. The default 1.5 measured best end to end on 720p frames
+        (``docs/e2e-quality.md``); 1 is the model's native resolution, as in the paper.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
@@ -602,8 +632,12 @@ class Pipeline:
         precision: str = "fp32",
         preset: str | None = None,
         temporal: bool | TemporalParams = False,
+        input_scale: float = DEFAULT_INPUT_SCALE,
         **params: Any,
     ) -> None:
+        self.input_scale: float = check_float(
+            "input_scale", input_scale, INPUT_SCALES[0], INPUT_SCALES[1]
+        )
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
         self.temporal: TemporalFilter | None = None
@@ -635,7 +669,7 @@ class Pipeline:
         stride = self.model.stride
         std = np.asarray(self.model.std, np.float64)
         # (pixel / 255 - mean) / std as one multiply-add per pixel, in float32.
-        self._scale = (1.0 / (255.0 * std)).astype(np.float32)
+        self._gain = (1.0 / (255.0 * std)).astype(np.float32)
         self._offset = (-np.asarray(self.model.mean, np.float64) / std).astype(np.float32)
         self._stride = stride
         self._buffer: NDArray[np.float32] = np.zeros((1, 3, 0, 0), np.float32)
@@ -694,18 +728,8 @@ class Pipeline:
                 what = "3 (RGB)" if arg is image else f"{classes}: {self.model.classes}"
                 raise ModelError(f"{path}: {arg.name!r} has {shape[1]} channels; expected {what}")
 
-    def _input(self, image: object) -> tuple[NDArray[np.float32], int, int]:
+    def _input(self, image: NDArray[np.uint8]) -> tuple[NDArray[np.float32], int, int]:
         """Normalize ``image`` into the padded input buffer (reused for frames of one size)."""
-        if not isinstance(image, np.ndarray):
-            raise BranchfilterTypeError(f"image must be a numpy array, got {type(image).__name__}")
-        if image.dtype != np.uint8:
-            raise BranchfilterTypeError(
-                f"image must have dtype uint8 (RGB 0..255), got {image.dtype}"
-            )
-        if image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
-            raise BranchfilterValueError(
-                f"image must have shape (H, W, 3) with H, W >= 1 (RGB), got {image.shape}"
-            )
         height, width = image.shape[:2]
         stride = self._stride
         padded = (1, 3, -(-height // stride) * stride, -(-width // stride) * stride)
@@ -715,9 +739,33 @@ class Pipeline:
             self._buffer = np.zeros(padded, np.float32)
         for channel in range(3):
             plane = self._buffer[0, channel, :height, :width]
-            np.multiply(image[..., channel], self._scale[channel], out=plane, casting="unsafe")
+            np.multiply(image[..., channel], self._gain[channel], out=plane, casting="unsafe")
             plane += self._offset[channel]
         return self._buffer, height, width
+
+    def _scores(self, image: object) -> tuple[NDArray[np.float32], float, float]:
+        """The logits of ``image`` at its own size, and when normalization and inference ended.
+
+        The network runs on the frame resized by ``input_scale`` (bilinear up, area average
+        down); its logits come back to the frame's size the other way round.
+        """
+        frame = _check_rgb(image)
+        height, width = frame.shape[:2]
+        seen = frame
+        if self.input_scale != 1.0:
+            scale = self.input_scale
+            size = (max(1, round(width * scale)), max(1, round(height * scale)))
+            seen = cv2.resize(frame, size, interpolation=_resampling(scale))
+        batch, seen_height, seen_width = self._input(seen)
+        normalized = time.perf_counter()
+        scores = self._infer(batch)[0, :, :seen_height, :seen_width]
+        inferred = time.perf_counter()
+        if seen is not frame:
+            back = _resampling(1.0 / self.input_scale)
+            scores = np.stack(
+                [cv2.resize(plane, (width, height), interpolation=back) for plane in scores]
+            )
+        return scores, normalized, inferred
 
     def segment_timed(self, image: NDArray[np.uint8]) -> tuple[NDArray[np.bool_], dict[str, float]]:
         """:meth:`segment`, and the time each step took.
@@ -739,10 +787,7 @@ class Pipeline:
         """The branch mask, the weak mask at ``relief`` (None at 0) and the timings; the weak
         mask's time is ``timings["weak"]``, outside ``postprocess``."""
         start = time.perf_counter()
-        batch, height, width = self._input(image)
-        normalized = time.perf_counter()
-        scores = self._infer(batch)[0, :, :height, :width]
-        inferred = time.perf_counter()
+        scores, normalized, inferred = self._scores(image)
         mask = self._branch_mask(scores, 0.0)
         done = time.perf_counter()
         timings = {
@@ -792,8 +837,7 @@ class Pipeline:
         TypeError, ValueError, ModelError, RuntimeError
             As :meth:`segment`.
         """
-        batch, height, width = self._input(image)
-        return self._infer(batch)[0, :, :height, :width]
+        return self._scores(image)[0]
 
     def branch_mask(self, logits: NDArray[np.float32], *, relief: float = 0.0) -> NDArray[np.bool_]:
         """The branch mask of :meth:`logits`' output.
@@ -927,7 +971,7 @@ class Pipeline:
     def __repr__(self) -> str:
         return (
             f"Pipeline({str(self.model.path)!r}, providers={self.providers!r}, "
-            f"threads={self.threads}, params={self.params!r})"
+            f"threads={self.threads}, input_scale={self.input_scale:g}, params={self.params!r})"
         )
 
 
