@@ -169,8 +169,9 @@ def median_timings(
 
 
 def time_filter(mask: NDArray[np.bool_], threads: int, warmup: int, repeat: int) -> float:
-    """Median ms of the filter a pipeline runs (only ``mask_filtered`` asked for)."""
-    keep_safe = Filter(layers=["mask_filtered"], threads=threads)
+    """Median ms of the paper's filter as a pipeline runs it (only ``mask_filtered`` asked
+    for), beside the paper's networks."""
+    keep_safe = Filter(preset="paper", layers=["mask_filtered"], threads=threads)
 
     def run() -> dict[str, float]:
         start = time.perf_counter()
@@ -342,7 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"ONNX Runtime {library_versions()['onnxruntime']} with {', '.join(providers)}, "
             f"{args.threads} threads (intra-op, no spinning; the filter the same); medians of "
             f"{args.repeat} runs after {args.warmup}.",
-            f"Filter: `Filter(layers=['mask_filtered'])` on {mask_origin} "
+            f"Filter: `Filter(preset='paper', layers=['mask_filtered'])` on {mask_origin} "
             f"({mask.mean():.1%} foreground), the same for every row. Networks: random "
             "weights (the time does not depend on them)"
             + (", except the shipped model, trained." if shipped else "."),

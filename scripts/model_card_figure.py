@@ -40,7 +40,8 @@ def errors(rgb: NDArray[np.uint8], truth: NDArray[np.uint8], pred: NDArray[np.bo
 
 def figure(model: Path | None, scenes: list[int], width: int) -> NDArray[np.uint8]:
     """Rows of (frame, errors) for the held-out ``scenes``, each panel ``width`` pixels wide."""
-    pipeline = Pipeline(model) if model else Pipeline()
+    # At the network's own resolution, as `branchseg eval` measures the card's metrics.
+    pipeline = Pipeline(model, input_scale=1.0)
     config = SceneConfig(width=640, height=480)
     rows = []
     for index in scenes:

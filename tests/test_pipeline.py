@@ -169,11 +169,13 @@ def test_segment_reads_any_memory_layout(model_path: Path) -> None:
         "fortran order": np.asfortranarray(base),
         "flipped": base[::-1, ::-1],
     }
+    scaled = Pipeline(model_path, threads=1)  # the default input scale resizes the view
     for name, view in views.items():
         expected = np.ascontiguousarray(view)
         np.testing.assert_array_equal(
             pipeline.segment(view), expected[..., 0] > expected[..., 2], err_msg=name
         )
+        np.testing.assert_array_equal(scaled.segment(view), scaled.segment(expected), name)
 
 
 def test_frames_of_other_sizes_reuse_nothing_stale(model_path: Path) -> None:

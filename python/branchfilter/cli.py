@@ -431,8 +431,8 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_INPUT_SCALE,
         metavar="FACTOR",
         help="the network sees each frame resized by this factor, 0.25..4: larger finds "
-        "thinner and closer branches at the square of the cost; 1 is the model's native "
-        "resolution (default: %(default)g, docs/e2e-quality.md)",
+        "thinner and closer branches, at a cost that grows with its square; 1 is the model's "
+        "native resolution (default: %(default)g, docs/e2e-quality.md)",
     )
     parser.add_argument(
         "--no-temporal",

@@ -575,8 +575,8 @@ class Pipeline:
         before another video. Default False: every frame on its own.
     input_scale : float
         The network sees the frame resized by this factor (0.25..4), and its logits are
-        resized back to the frame: a larger scale finds thinner and closer branches at the
-        square of the cost. The default 1.5 measured best end to end on 720p frames
+        resized back to the frame: a larger scale finds thinner and closer branches, at a cost
+        that grows with its square. The default 1.5 measured best end to end on 720p frames
         (``docs/e2e-quality.md``); 1 is the model's native resolution, as in the paper.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
@@ -589,6 +589,8 @@ class Pipeline:
         The execution providers ONNX Runtime runs the model with, in order of preference.
     threads : int
         Cores used by ONNX Runtime and by the filter.
+    input_scale : float
+        The factor the network's input is resized by.
     params : FilterParams
         The filter's parameters.
     temporal : TemporalFilter or None
@@ -751,11 +753,11 @@ class Pipeline:
         """
         frame = _check_rgb(image)
         height, width = frame.shape[:2]
-        seen = frame
+        seen: NDArray[np.uint8] = frame
         if self.input_scale != 1.0:
             scale = self.input_scale
             size = (max(1, round(width * scale)), max(1, round(height * scale)))
-            seen = cv2.resize(frame, size, interpolation=_resampling(scale))
+            seen = np.asarray(cv2.resize(frame, size, interpolation=_resampling(scale)), np.uint8)
         batch, seen_height, seen_width = self._input(seen)
         normalized = time.perf_counter()
         scores = self._infer(batch)[0, :, :seen_height, :seen_width]
@@ -820,7 +822,8 @@ class Pipeline:
         return logits
 
     def logits(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
-        """The network's logits for one RGB frame, cropped to the frame.
+        """The network's logits for one RGB frame, at the frame's size (the network ran on the
+        frame resized by ``input_scale``; its logits are resized back).
 
         Parameters
         ----------
@@ -906,7 +909,8 @@ class Pipeline:
         Returns
         -------
         ndarray of bool, shape (H, W)
-            True where the branch class has the highest logit.
+            True where the branch class has the highest logit (:meth:`logits`, at the frame's
+            size).
 
         Raises
         ------

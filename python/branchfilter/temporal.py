@@ -82,7 +82,7 @@ class TemporalParams:
     release_frames : int, default 1
         A pixel of a junction or overlap buffer becomes stable again only after this many
         frames in a row outside the buffers, the current one included (1: at once; 1..255).
-    clearance_relief : int, default 8
+    clearance_relief : int, default 2
         ``delta``, px: where the previous frame was stable (moved by the motion), the filter's
         clearance test needs only ``D - delta`` (:meth:`TemporalFilter.hint`; 0..255, 0: off).
     mask_relief : float, default 0
@@ -120,7 +120,7 @@ class TemporalParams:
     keep_radius: int = 3
     confirm_radius: int | None = 15
     release_frames: int = 1
-    clearance_relief: int = 8
+    clearance_relief: int = 2
     mask_relief: float = 0.0
     min_confidence: float = 0.06
     dark_level: float = 16.0
