@@ -37,9 +37,8 @@ centre line (a network pixel within 2 px), which caps safe retention.
 
 The best setting (and input scale) is chosen on the tune seeds (``--tune-seeds``, scene seeds
 from 1000 on): the highest pooled safe retention less ``--leakage-weight`` (1) times pooled
-hazard leakage. The
-report's tables are on the report seeds (``--seeds``, from 0), but for one table of the tune
-seeds that shows the choice.
+hazard leakage. The report's tables are on the report seeds (``--seeds``, from 0), but for
+the tables of the tune seeds that show the choice.
 
 The visible true mask also goes through the paper's filter, the product's default and two of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
@@ -47,10 +46,10 @@ the options (``CAPPED``): its junction precision and recall are the cap the matc
 Run ``python benches/e2e_quality.py`` (126 frames at four input scales, about ten minutes on
 two cores, most of it the network's; its masks are kept in ``--cache``, default
 bench-results/e2e-masks, so a rerun that changes only the filter takes a few minutes,
-``--no-cache`` turns that off); it prints
-progress to stderr, writes ``e2e-quality.md`` and its two figures to ``--figures`` (default
-docs) and ``e2e_quality.json`` to ``--out`` (default bench-results). ``--seeds 1 --tune-seeds 1
---kinds crossings`` is a quick check.
+``--no-cache`` turns that off); it prints progress to stderr, writes ``e2e-quality.md`` and
+its two figures to ``--figures`` (default docs) and ``e2e_quality.json`` to ``--out``
+(default bench-results). ``--seeds 1 --tune-seeds 1 --kinds crossings --input-scales 1`` is a
+quick check.
 """
 
 from __future__ import annotations
@@ -1041,8 +1040,10 @@ def scale_section(
         "The network sees the frame resized by `input_scale` (`Pipeline(input_scale=...)`) and"
         " its logits come back to the frame's size; the cost grows with its square. Under the"
         f" product's default filter ({DEFAULT}), the highest score on the tune seeds is at"
-        f" input scale **{best.split()[-1]}**; every other table here is at {used:g}, the"
-        " pipeline's default.\n\n" + markdown_table(headers, rows)
+        f" input scale **{best.split()[-1]}**; every other table here is at {used:g}"
+        + (", the pipeline's default" if used == DEFAULT_INPUT_SCALE else "")
+        + ".\n\n"
+        + markdown_table(headers, rows)
     )
 
 
