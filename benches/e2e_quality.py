@@ -1007,6 +1007,7 @@ def scale_section(
     best = max(names, key=lambda name: score(pooled(tune, name, kinds), weight))
     headers = [
         "input scale",
+        "pixels the network sees, of the frame's",
         "seeds",
         "safe retention",
         "hazard leakage",
@@ -1025,6 +1026,7 @@ def scale_section(
             rows.append(
                 [
                     f"**{scale}** (best on tune)" if name == best and label == "tune" else scale,
+                    f"{float(scale) ** 2:.2f}x",
                     label,
                     fmt(m["safe_retention"]),
                     fmt(m["hazard_leakage"]),
