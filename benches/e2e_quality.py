@@ -999,12 +999,17 @@ def network_table(tallies: Tallies, kinds: Sequence[str]) -> str:
 
 
 def scale_section(
-    tune: Tallies, report: Tallies, kinds: Sequence[str], weight: float, used: float
+    tune: Tallies,
+    report: Tallies,
+    kinds: Sequence[str],
+    weight: float,
+    scales: Sequence[float],
+    used: float,
 ) -> str:
-    """The default filter on the network at every input scale, tune and report seeds, and the
-    scale of the highest score on the tune seeds."""
-    names = sorted({name for name, _, _ in tune}, key=lambda n: float(n.split()[-1]))
-    best = max(names, key=lambda name: score(pooled(tune, name, kinds), weight))
+    """The default filter on the network at every input scale of ``scales``, tune and report
+    seeds, and the scale of the highest score on the tune seeds."""
+    ordered = sorted(set(scales))
+    best = max(ordered, key=lambda s: score(pooled(tune, scale_name(s), kinds), weight))
     headers = [
         "input scale",
         "pixels the network sees, of the frame's",
@@ -1018,15 +1023,16 @@ def scale_section(
         "junction recall",
     ]
     rows = []
-    for name in names:
+    for scale in ordered:
         for label, tallies in (("tune", tune), ("report", report)):
-            counts = pooled(tallies, name, kinds)
+            counts = pooled(tallies, scale_name(scale), kinds)
             m = counts.metrics()
-            scale = name.split()[-1]
             rows.append(
                 [
-                    f"**{scale}** (best on tune)" if name == best and label == "tune" else scale,
-                    f"{float(scale) ** 2:.2f}x",
+                    f"**{scale:g}** (best on tune)"
+                    if scale == best and label == "tune"
+                    else f"{scale:g}",
+                    f"{scale**2:.2f}x",
                     label,
                     fmt(m["safe_retention"]),
                     fmt(m["hazard_leakage"]),
@@ -1042,7 +1048,7 @@ def scale_section(
         "The network sees the frame resized by `input_scale` (`Pipeline(input_scale=...)`) and"
         " its logits come back to the frame's size; the cost grows with its square. Under the"
         f" product's default filter ({DEFAULT}), the highest score on the tune seeds is at"
-        f" input scale **{best.split()[-1]}**; every other table here is at {used:g}"
+        f" input scale **{best:g}**; every other table here is at {used:g}"
         + (", the pipeline's default" if used == DEFAULT_INPUT_SCALE else "")
         + ".\n\n"
         + markdown_table(headers, rows)
@@ -1185,7 +1191,13 @@ def write_report(
         f" recall {fmt(default['junction_recall'])}. On the true masks themselves it reaches"
         f" junction precision {fmt(cap['junction_precision'])} and recall"
         f" {fmt(cap['junction_recall'])}: the cap the junction matching sets on any network.",
-        scale_section(*scaled, kinds, weight, options.input_scale),
+        scale_section(
+            *scaled,
+            kinds,
+            weight,
+            [options.input_scale, *options.input_scales],
+            options.input_scale,
+        ),
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         junction_section(report, caps, kinds),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"

@@ -637,9 +637,7 @@ class Pipeline:
         input_scale: float = DEFAULT_INPUT_SCALE,
         **params: Any,
     ) -> None:
-        self.input_scale: float = check_float(
-            "input_scale", input_scale, INPUT_SCALES[0], INPUT_SCALES[1]
-        )
+        self.input_scale: float = check_float("input_scale", input_scale, *INPUT_SCALES)
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
         self.temporal: TemporalFilter | None = None
