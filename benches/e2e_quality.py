@@ -184,6 +184,20 @@ DISC = (
     <= KEEP_RADIUS
 ).astype(np.uint8)
 
+#: Why a safe centre-line pixel is lost, in the order they are checked: no network pixel
+#: within 2 px; none of ``mask_clean`` (the opening or the small-component stage removed it);
+#: in a junction box (``junction_buffer``); in a clearance disk (``overlap_buffer``); else its
+#: piece of mask holds no refined skeleton (stage 9).
+LOSSES = ("network", "cleaned", "junction box", "clearance", "unrefined")
+#: The filter's layers the counts read.
+COUNTED_LAYERS = [
+    "mask_filtered",
+    "junction_points",
+    "mask_clean",
+    "junction_buffer",
+    "overlap_buffer",
+]
+
 #: What becomes of a true centre-line pixel: (name, RGB of the figures).
 OUTCOMES = (
     ("safe, kept", (60, 200, 60)),
@@ -539,6 +553,8 @@ class Truth:
         The visible centre-line pixels: the true mask's skeleton less what leaves hide.
     hazard : ndarray of bool
         Per centre-line pixel: a hazard (True) or safe.
+    cause : ndarray of int8
+        Per centre-line pixel: why it is a hazard, the index into ``quality.CAUSES`` (-1: safe).
     mask : ndarray of bool
         The visible true mask, what the network should mark.
     junctions : ndarray of float64, shape (n, 2)
@@ -550,6 +566,7 @@ class Truth:
     ys: NDArray[np.intp]
     xs: NDArray[np.intp]
     hazard: NDArray[np.bool_]
+    cause: NDArray[np.int8]
     mask: Mask
     junctions: NDArray[np.float64]
     hidden: int = 0
@@ -565,6 +582,7 @@ class Truth:
             self.ys[seen],
             self.xs[seen],
             self.hazard[seen],
+            self.cause[seen],
             self.mask & ~hidden,
             self.junctions[~covered],
             self.hidden + int((~seen).sum()),
@@ -604,7 +622,7 @@ def scene_truth(
     junctions = scene.junctions()
     skeleton = bf.skeletonize(union)
     truth = quality.ground_truth(skeleton, list(canvases), junctions, clearance)
-    return Truth(truth.ys, truth.xs, truth.hazard, union > 0, junctions)
+    return Truth(truth.ys, truth.xs, truth.hazard, truth.cause, union > 0, junctions)
 
 
 def within(mask: Mask) -> Mask:
@@ -632,13 +650,20 @@ class Counts:
     junctions: dict[str, int] = field(
         default_factory=lambda: {"gt": 0, "detected": 0, "false": 0, "missed": 0}
     )
+    #: Safe centre-line pixels lost, by the first cause of ``LOSSES`` that holds.
+    lost: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LOSSES, 0))
+    #: Hazard centre-line pixels leaked, by their cause in the truth (``quality.CAUSES``).
+    leaked: dict[str, int] = field(default_factory=lambda: dict.fromkeys(quality.CAUSES, 0))
 
     def add(self, other: Counts) -> None:
         """Add ``other``'s counts to these."""
-        for name in (f.name for f in dataclasses.fields(self) if f.name != "junctions"):
-            setattr(self, name, getattr(self, name) + getattr(other, name))
-        for key in self.junctions:
-            self.junctions[key] += other.junctions[key]
+        for name in (f.name for f in dataclasses.fields(self)):
+            mine = getattr(self, name)
+            if isinstance(mine, dict):
+                for key in mine:
+                    mine[key] += getattr(other, name)[key]
+            else:
+                setattr(self, name, mine + getattr(other, name))
 
     def metrics(self) -> dict[str, float]:
         """The measures (NaN where a count they divide by is 0)."""
@@ -701,13 +726,35 @@ def filter_counts(
     """``network``'s counts with the filter's: safe pixels kept, hazard pixels leaked by the
     refined mask, and the detected junction points (row, col) matched against the true
     junctions."""
-    tally = np.bincount(outcomes(truth, refined), minlength=len(OUTCOMES))
+    codes = outcomes(truth, refined)
+    tally = np.bincount(codes, minlength=len(OUTCOMES))
+    causes = np.bincount(truth.cause[codes == 2], minlength=len(quality.CAUSES))
     return dataclasses.replace(
         network,
         safe_kept=int(tally[0]),
         hazard_leaked=int(tally[2]),
         junctions=quality.junction_detection(detected, truth.junctions, JUNCTION_RADIUS),
+        leaked={cause: int(n) for cause, n in zip(quality.CAUSES, causes, strict=True)},
     )
+
+
+def losses(truth: Truth, network: Mask, result: bf.FilterResult) -> dict[str, int]:
+    """The safe centre-line pixels ``result`` loses, by the first cause of ``LOSSES`` that
+    holds for each."""
+    ys, xs = truth.ys[~truth.hazard], truth.xs[~truth.hazard]
+    lost = ~within(result.mask_filtered)[ys, xs]
+    checks = (
+        ~within(network)[ys, xs],
+        ~within(result.layer("mask_clean"))[ys, xs],
+        result.layer("junction_buffer")[ys, xs],
+        result.layer("overlap_buffer")[ys, xs],
+        np.ones(ys.size, bool),
+    )
+    out = {}
+    for cause, holds in zip(LOSSES, checks, strict=True):
+        out[cause] = int((lost & holds).sum())
+        lost &= ~holds
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -860,14 +907,10 @@ def filter_frame(
     seen: Truth, base: Counts, mask: Mask, params: dict[str, Any], options: argparse.Namespace
 ) -> tuple[Counts, Mask]:
     """One frame's counts (``base``'s with the filter's) and refined mask for one setting."""
-    result = bf.filter_mask(
-        mask,
-        layers=["mask_filtered", "junction_points"],
-        threads=options.threads,
-        **params,
-    )
-    detected = result.junction_points
-    return filter_counts(seen, base, result.mask_filtered, detected), result.mask_filtered
+    result = bf.filter_mask(mask, layers=COUNTED_LAYERS, threads=options.threads, **params)
+    counts = filter_counts(seen, base, result.mask_filtered, result.junction_points)
+    counts.lost = losses(seen, mask, result)
+    return counts, result.mask_filtered
 
 
 def pooled(
@@ -1098,6 +1141,58 @@ def junction_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> st
     )
 
 
+def losses_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
+    """Where the default filter loses safe centre line and what hazard it leaks, on the
+    network's and the true masks (report seeds), by cause."""
+    groups: list[tuple[str, Tallies, Sequence[str], Sequence[str]]] = [
+        ("network, all", report, kinds, VERSIONS),
+        *((f"network, {v}", report, kinds, (v,)) for v in VERSIONS),
+        *((f"network, {k}", report, (k,), VERSIONS) for k in kinds),
+        ("true masks, all", caps, kinds, VERSIONS),
+        *((f"true masks, {v}", caps, kinds, (v,)) for v in VERSIONS),
+    ]
+    lost_rows, leak_rows = [], []
+    for label, tallies, group, versions in groups:
+        c = pooled(tallies, DEFAULT, group, versions)
+        lost_rows.append(
+            [label, str(c.safe), fmt(ratio(c.safe - c.safe_kept, c.safe))]
+            + [fmt(ratio(c.lost[cause], c.safe)) for cause in LOSSES]
+        )
+        leak_rows.append(
+            [label, str(c.hazard), fmt(ratio(c.hazard_leaked, c.hazard))]
+            + [fmt(ratio(c.leaked[cause], c.hazard)) for cause in quality.CAUSES]
+        )
+    net, true = (pooled(t, DEFAULT, kinds) for t in (report, caps))
+    first = max(LOSSES, key=lambda cause: net.lost[cause])
+    lost_headers = [
+        "masks",
+        "safe px",
+        "lost",
+        "the network missed it",
+        "cleaned away (opening, small pieces)",
+        "in a junction box",
+        "in a clearance disk",
+        "no refined skeleton",
+    ]
+    leak_headers = ["masks", "hazard px", "leaked", *(f"leaked: {c}" for c in quality.CAUSES)]
+    return (
+        "## Where the default loses safe centre line and leaks hazard\n\n"
+        f"Shares of the safe (first table) and hazard (second) centre line of the report"
+        f" seeds under the default ({DEFAULT}). A lost safe pixel is counted under the first"
+        " cause that holds: no network pixel within 2 px; no pixel of `mask_clean` within"
+        " 2 px; inside `junction_buffer`; inside `overlap_buffer` (the clearance rule's disks);"
+        " else its piece of mask holds no refined skeleton. A leaked hazard pixel is counted"
+        " under its cause in the truth. On the network's masks the largest cause of loss is"
+        f" {dict(zip(LOSSES, lost_headers[3:], strict=True))[first]!r},"
+        f" {fmt(ratio(net.lost[first], net.safe))} of the safe centre line; on the true masks"
+        f" the filter loses {fmt(ratio(true.safe - true.safe_kept, true.safe))} and leaks"
+        f" {fmt(ratio(true.hazard_leaked, true.hazard))}.\n\n"
+        + markdown_table(lost_headers, lost_rows)
+        + "\n\n"
+        + markdown_table(leak_headers, leak_rows)
+    )
+
+
 def write_report(
     tune: Tallies,
     report: Tallies,
@@ -1200,6 +1295,7 @@ def write_report(
         ),
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         junction_section(report, caps, kinds),
+        losses_section(report, caps, kinds),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
         " filling) and the same with stage 2's hole filling (`max_hole_area`), medial"
         " clearance's width-adaptive buffers (`spur_width_percent`, `clearance_width_percent`,"

@@ -7,6 +7,7 @@ and takes four frames (about ten seconds on two cores); no timing is checked.
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import json
 import math
@@ -89,6 +90,8 @@ def test_leakage_tells_the_clearance_rule_from_the_columns(eq: Any) -> None:
         name: tallies[(name, "bars", "clean")].metrics()["hazard_leakage"] for name in eq.SETTINGS
     }
     assert leakage[eq.PAPER] > 0.9
+    paper = tallies[(eq.PAPER, "bars", "clean")]
+    assert paper.leaked["another branch within D"] == paper.hazard_leaked
     assert leakage["clearance 30, skeleton J"] < 0.05
     assert leakage["clearance 40, pruned J, spur 20"] < 0.05
     # With no safe pixel, the score is minus the leakage: the choice is a clearance setting.
@@ -102,7 +105,9 @@ def test_kept_found_and_leaked_count_what_they_should(eq: Any) -> None:
     hazard = np.array([False, False, False, True, True])
     mask = np.zeros(eq.SHAPE, bool)
     mask[48:53, 5:95] = True
-    truth = eq.Truth(ys, xs, hazard, mask, np.zeros((0, 2)))
+    truth = eq.Truth(
+        ys, xs, hazard, np.where(hazard, 1, -1).astype(np.int8), mask, np.zeros((0, 2))
+    )
     refined = np.zeros(eq.SHAPE, bool)
     refined[52, 10] = True  # 2 px from the first safe pixel: kept
     refined[51, 32] = True  # sqrt(5) px from the second: lost
@@ -115,14 +120,41 @@ def test_kept_found_and_leaked_count_what_they_should(eq: Any) -> None:
     counts = eq.filter_counts(truth, base, refined, np.zeros(eq.SHAPE, bool))
     assert (counts.safe, counts.safe_found, counts.safe_kept) == (3, 2, 1)
     assert (counts.hazard, counts.hazard_leaked) == (2, 1)
+    assert counts.leaked == {cause: int(i == 1) for i, cause in enumerate(eq.quality.CAUSES)}
     assert (counts.intersection, counts.union) == (5, 5 * 90)
     assert base.safe_kept == 0, "the network's counts are left alone"
+
+
+def test_lost_safe_pixels_are_counted_by_their_first_cause(eq: Any) -> None:
+    # One bar, all safe. The network misses rows 300-359 but for a small piece at 320-325,
+    # which the small-component stage removes.
+    truth = truth_of(eq, bars(eq, [640.0]))
+    network = truth.mask.copy()
+    network[300:360] = False
+    network[320:326] = truth.mask[320:326]
+    assert 0 < network[320:326].sum() < eq.SETTINGS[eq.DEFAULT]["min_area"]
+    options = argparse.Namespace(threads=1)
+    base = eq.network_counts(truth, network)
+    counts, _ = eq.filter_frame(truth, base, network, eq.SETTINGS[eq.DEFAULT], options)
+    piece = network.copy()
+    piece[:300] = piece[360:] = False
+    assert counts.lost == {
+        "network": counts.safe - counts.safe_found,
+        "cleaned": int(eq.within(piece)[truth.ys, truth.xs].sum()),
+        "junction box": 0,
+        "clearance": 0,
+        "unrefined": 0,
+    }
+    assert counts.lost["network"] > 0 and counts.lost["cleaned"] >= 6
+    assert sum(counts.lost.values()) == counts.safe - counts.safe_kept
 
 
 def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
     junctions = np.array([[100.0, 100.0], [300.0, 100.0], [500.0, 100.0]])
     ys, xs = np.full(20, 100), np.arange(490, 510)
-    truth = eq.Truth(ys, xs, np.zeros(20, bool), np.zeros(eq.SHAPE, bool), junctions)
+    truth = eq.Truth(
+        ys, xs, np.zeros(20, bool), np.full(20, -1, np.int8), np.zeros(eq.SHAPE, bool), junctions
+    )
     hidden = np.zeros(eq.SHAPE, bool)
     hidden[95:106, 495:506] = True  # a leaf on the third junction and 11 centre-line pixels
     seen = truth.hide(hidden)
@@ -203,6 +235,7 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     assert read_model_info(default_model_path()).sha256 in report
     assert "## Pooled over every scene type" in report and "### crossings" in report
     assert "## Input scale" in report and "(best on tune)" in report
+    assert "## Where the default loses safe centre line and leaks hazard" in report
     assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
     payload = json.loads((tmp_path / "e2e_quality.json").read_text())
     assert payload["chosen"] in eq.SETTINGS
@@ -212,6 +245,10 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
         assert t["frames"] == 1
         assert t["safe_kept"] <= t["safe_found"] <= t["safe"], t
         assert t["hazard_leaked"] <= t["hazard"] and t["intersection"] <= t["union"], t
+        assert sum(t["lost"].values()) == t["safe"] - t["safe_kept"], t
+        # Hole filling can keep a pixel the network missed.
+        assert t["lost"]["network"] <= t["safe"] - t["safe_found"], t
+        assert sum(t["leaked"].values()) == t["hazard_leaked"], t
     # The network runs once per frame: what it alone decides is the same under every setting.
     for key in ("safe_found", "iou", "hidden"):
         for seeds in ("tune", "report"):
