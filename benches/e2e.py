@@ -17,9 +17,9 @@ untrained (random weights, BatchNorm statistics calibrated on noise). The filter
 depend on the mask: it is timed once, on the mask the shipped (trained) model gives for the
 shipped sample frame, scaled to the frame size (a generated tree mask where they are missing),
 and the same for every row. Where the shipped model exists it gets a row of its own too (its
-configuration from its metadata, trained weights), and one more at the pipeline's default input
-scale (1.5: the network runs on the frame resized 1.5 times). Medians of ``--repeat`` runs after
-``--warmup``.
+configuration from its metadata, trained weights), one more at the pipeline's default input
+scale (1.5: the network runs on the frame resized 1.5 times) and one with the logits of input
+scales 1.25 and 2 averaged. Medians of ``--repeat`` runs after ``--warmup``.
 
 Needs the training package (torch) for the export: ``scripts/setup.sh reference,test,train``.
 It prints the table and writes ``e2e.md`` and ``e2e.json`` to ``--out`` (default
@@ -47,11 +47,14 @@ import branchfilter as bf
 from branchfilter import Filter, Pipeline, synthetic
 from branchfilter.io import read_image
 from branchfilter.pipeline import (
+    AVERAGED_INPUT_SCALE,
     DEFAULT_INPUT_SCALE,
     PROVIDERS,
+    InputScale,
     default_model_path,
     library_versions,
     read_model_info,
+    scale_text,
 )
 from branchseg import export
 from branchseg.config import ModelConfig
@@ -144,7 +147,7 @@ def measure(
     path: Path,
     frame: NDArray[np.uint8],
     args: argparse.Namespace,
-    input_scale: float = 1.0,
+    input_scale: InputScale = 1.0,
 ) -> list[str]:
     """Time the segmentation of ``frame`` by the model at ``path`` into ``row``; returns the
     providers that ran it. Input scale 1 is the network's native resolution, as the paper
@@ -317,16 +320,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             row = Row("shipped", "deploy", label, config.get("params_deploy", 0), 0.0)
             providers = measure(row, shipped, frame, args)
             rows.append(row)
-            # As the pipeline runs it by default: on the frame resized by its input scale.
-            scaled = Row(
-                "shipped",
-                f"input scale {DEFAULT_INPUT_SCALE:g}",
-                label,
-                config.get("params_deploy", 0),
-                0.0,
-            )
-            providers = measure(scaled, shipped, frame, args, DEFAULT_INPUT_SCALE)
-            rows.append(scaled)
+            # As the pipeline runs it by default, on the frame resized by its input scale, and
+            # with the logits of two scales averaged.
+            for scale in (DEFAULT_INPUT_SCALE, AVERAGED_INPUT_SCALE):
+                params = config.get("params_deploy", 0)
+                scaled = Row("shipped", f"input scale {scale_text(scale)}", label, params, 0.0)
+                providers = measure(scaled, shipped, frame, args, scale)
+                rows.append(scaled)
     machine["cpu_shares_during_run"] = busy_shares(machine.pop("cpu_ticks_start"), cpu_ticks())
 
     table = build_table(rows, filter_ms)

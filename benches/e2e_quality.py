@@ -76,12 +76,16 @@ from skimage import data as skdata
 import branchfilter as bf
 import quality
 from branchfilter import Pipeline
+from branchfilter.cli import input_scale_arg
 from branchfilter.pipeline import (
+    AVERAGED_INPUT_SCALE,
     DEFAULT_INPUT_SCALE,
+    InputScale,
     ModelInfo,
     default_model_path,
     library_versions,
     read_model_info,
+    scale_text,
 )
 
 SHAPE = quality.SHAPE
@@ -94,7 +98,7 @@ JUNCTION_RADIUS = 15.0
 #: Tune seeds start here, so that they never meet the report seeds (0, 1, ...).
 TUNE_OFFSET = 1000
 #: The network's input scales compared under the default filter (``--input-scales``).
-INPUT_SCALES = (1.0, 1.25, 1.5, 2.0)
+INPUT_SCALES: tuple[InputScale, ...] = (1.0, 1.25, 1.5, 2.0, AVERAGED_INPUT_SCALE)
 #: The paper's values of the parameters every setting shares, passed explicitly.
 PAPER_PARAMS: dict[str, int] = {
     "min_area": 150,
@@ -791,8 +795,13 @@ class Network:
         return scale_name(self.pipeline.input_scale)
 
 
-def scale_name(scale: float) -> str:
-    return f"input scale {scale:g}"
+def scale_name(scale: InputScale) -> str:
+    return f"input scale {scale_text(scale)}"
+
+
+def scale_cost(scale: InputScale) -> float:
+    """The pixels the network sees, as a multiple of the frame's."""
+    return sum(s * s for s in (scale if isinstance(scale, tuple) else (scale,)))
 
 
 def evaluate(
@@ -897,10 +906,12 @@ def segment(network: Network, rgb: Image) -> Mask:
     return network
 
 
-def cache_folder(root: Path | None, info: ModelInfo, provider: str, scale: float) -> Path | None:
+def cache_folder(
+    root: Path | None, info: ModelInfo, provider: str, scale: InputScale
+) -> Path | None:
     """``root``'s folder for one model (by its sha256), ONNX Runtime provider and input
     scale."""
-    return None if root is None else root / f"{info.sha256[:12]}-{provider}-x{scale:g}"
+    return None if root is None else root / f"{info.sha256[:12]}-{provider}-x{scale_text(scale)}"
 
 
 def filter_frame(
@@ -1046,13 +1057,20 @@ def scale_section(
     report: Tallies,
     kinds: Sequence[str],
     weight: float,
-    scales: Sequence[float],
-    used: float,
+    scales: Sequence[InputScale],
+    used: InputScale,
 ) -> str:
-    """The default filter on the network at every input scale of ``scales``, tune and report
-    seeds, and the scale of the highest score on the tune seeds."""
-    ordered = sorted(set(scales))
-    best = max(ordered, key=lambda s: score(pooled(tune, scale_name(s), kinds), weight))
+    """The default filter on the network at every input scale of ``scales`` (one factor, or
+    several whose logits are averaged), tune and report seeds, and the single scale and the
+    entry of the highest score on the tune seeds."""
+    ordered = sorted(set(scales), key=lambda s: (scale_cost(s), scale_text(s)))
+
+    def tuned(scale: InputScale) -> float:
+        return score(pooled(tune, scale_name(scale), kinds), weight)
+
+    singles = [s for s in ordered if not isinstance(s, tuple)]
+    best = max(singles or ordered, key=tuned)
+    top = max(ordered, key=tuned)
     headers = [
         "input scale",
         "pixels the network sees, of the frame's",
@@ -1070,12 +1088,15 @@ def scale_section(
         for label, tallies in (("tune", tune), ("report", report)):
             counts = pooled(tallies, scale_name(scale), kinds)
             m = counts.metrics()
+            name = scale_text(scale)
+            if label == "tune" and scale == best:
+                name = f"**{name}** (best single scale on tune)"
+            elif label == "tune" and scale == top:
+                name = f"**{name}** (best on tune)"
             rows.append(
                 [
-                    f"**{scale:g}** (best on tune)"
-                    if scale == best and label == "tune"
-                    else f"{scale:g}",
-                    f"{scale**2:.2f}x",
+                    name,
+                    f"{scale_cost(scale):.2f}x",
                     label,
                     fmt(m["safe_retention"]),
                     fmt(m["hazard_leakage"]),
@@ -1086,12 +1107,22 @@ def scale_section(
                     fmt(m["junction_recall"]),
                 ]
             )
+    averaged = ""
+    if top != best:
+        averaged = (
+            f" Averaging the logits of input scales {scale_text(top)}"
+            f" (`Pipeline(input_scale={top!r})`) scores higher there, {fmt(tuned(top))} against"
+            f" {fmt(tuned(best))}, with the network seeing {scale_cost(top):.2f}x the frame's"
+            f" pixels against {scale_cost(best):.2f}x."
+        )
     return (
         "## Input scale\n\n"
         "The network sees the frame resized by `input_scale` (`Pipeline(input_scale=...)`) and"
-        " its logits come back to the frame's size; the cost grows with its square. Under the"
-        f" product's default filter ({DEFAULT}), the highest score on the tune seeds is at"
-        f" input scale **{best:g}**; every other table here is at {used:g}"
+        " its logits come back to the frame's size; the cost grows with its square. With"
+        " several scales (`1.25,2` below) the network runs at each and their logits are"
+        " averaged. Under the product's default filter"
+        f" ({DEFAULT}), the single input scale with the highest score on the tune seeds is"
+        f" **{scale_text(best)}**.{averaged} Every other table here is at {scale_text(used)}"
         + (", the pipeline's default" if used == DEFAULT_INPUT_SCALE else "")
         + ".\n\n"
         + markdown_table(headers, rows)
@@ -1251,7 +1282,8 @@ def write_report(
         "# End-to-end quality: rendered scenes, the shipped network, the filter",
         f"Every frame is a 720x1280 RGB rendering of one of `benches/quality.py`'s scenes"
         f" ({len(kinds)} scene types, each clean and with occluding leaves), segmented once by"
-        f" the network (`Pipeline.segment`, input scale {options.input_scale:g}), whose mask"
+        f" the network (`Pipeline.segment`, input scale {scale_text(options.input_scale)}),"
+        " whose mask"
         " every filter setting then refines"
         f" (`branchfilter.filter_mask`). The tables are on report seeds 0-{options.seeds - 1}"
         f" ({frames['report']} frames) but for the last, which is on tune seeds"
@@ -1436,19 +1468,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", type=Path, default=None, help="default: the shipped model")
     parser.add_argument(
         "--input-scale",
-        type=float,
+        type=input_scale_arg,
         default=DEFAULT_INPUT_SCALE,
+        metavar="FACTOR[,FACTOR...]",
         help="the network's input scale under every setting (default: the pipeline's, "
         f"{DEFAULT_INPUT_SCALE:g})",
     )
     parser.add_argument(
         "--input-scales",
-        type=float,
+        type=input_scale_arg,
         nargs="*",
         default=list(INPUT_SCALES),
-        metavar="SCALE",
-        help="input scales compared under the default filter (default: "
-        + " ".join(f"{s:g}" for s in INPUT_SCALES)
+        metavar="FACTOR[,FACTOR...]",
+        help="input scales compared under the default filter, each one factor or several "
+        "whose logits are averaged (default: "
+        + " ".join(scale_text(s) for s in INPUT_SCALES)
         + "; none: only --input-scale)",
     )
     parser.add_argument("--provider", default="cpu", help="ONNX Runtime provider (default cpu)")

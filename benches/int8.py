@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from branchfilter import Pipeline
+from branchfilter.cli import input_scale_arg
 from branchfilter.io import read_image
 from table5 import machine_info, positive_int
 
@@ -48,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="1280x720", help="frame size WxH (the sample, resized)")
     p.add_argument(
         "--input-scale",
-        type=float,
+        type=input_scale_arg,
         default=1.0,
         help="the network's input scale (default 1, its native resolution; the pipeline's "
         "default is 1.5)",

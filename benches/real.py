@@ -38,7 +38,13 @@ from numpy.typing import NDArray
 
 import branchfilter as bf
 from branchfilter import Pipeline
-from branchfilter.pipeline import DEFAULT_INPUT_SCALE, default_model_path, read_model_info
+from branchfilter.cli import input_scale_arg
+from branchfilter.pipeline import (
+    DEFAULT_INPUT_SCALE,
+    default_model_path,
+    read_model_info,
+    scale_text,
+)
 
 #: Label colours of the cherry-val masks (RGB).
 CLASSES: dict[str, tuple[int, int, int]] = {
@@ -152,10 +158,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--input-scale",
-        type=float,
+        type=input_scale_arg,
         action="append",
-        help="the network's input scale (repeatable: every model at each; default the "
-        f"pipeline's, {DEFAULT_INPUT_SCALE:g})",
+        metavar="FACTOR[,FACTOR...]",
+        help="the network's input scale, or several comma-separated whose logits are averaged "
+        f"(repeatable: every model at each; default the pipeline's, {DEFAULT_INPUT_SCALE:g})",
     )
     p.add_argument("--data", type=Path, default=None, help="cherry-val folder (images/, masks/)")
     p.add_argument(
@@ -227,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{s[k]:.3f}" for k in ("trunk_recall", "branch_recall", "shoot_recall")
         )
         print(
-            f"| {info.path.name} ({info.sha256[:12]}) | {scale:g} | {recalls} | "
+            f"| {info.path.name} ({info.sha256[:12]}) | {scale_text(scale)} | {recalls} | "
             f"{s['mean_recall']:.3f} "
             f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} |"
         )

@@ -59,7 +59,12 @@ from numpy.typing import NDArray
 import e2e_quality as eq
 import quality
 from branchfilter import FilterResult, Pipeline
-from branchfilter.pipeline import default_model_path, library_versions, read_model_info
+from branchfilter.pipeline import (
+    default_model_path,
+    library_versions,
+    read_model_info,
+    scale_text,
+)
 from branchfilter.temporal import REQUIRED_LAYERS, TemporalFilter, TemporalParams
 
 SHAPE = eq.SHAPE
@@ -748,7 +753,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             f"`{command}`: {len(options.kinds)} scene types x {options.seeds} report and "
             f"{options.tune_seeds} tune videos of {options.frames} frames, network at input "
-            f"scale {pipeline.input_scale:g}, {seconds:.0f} s.",
+            f"scale {scale_text(pipeline.input_scale)}, {seconds:.0f} s.",
             "",
             f"## Goals (report seeds, `{chosen}`)",
             "",

@@ -275,6 +275,7 @@ def test_bad_options_are_errors_before_any_work(
         "min_area": [str(folder), "--min-area", "-1"],
         "is not an ONNX model": [str(folder), "--model", str(folder / "b" / "bad.png")],
         "input_scale must be in 0.25..4": [str(folder), "--input-scale", "8"],
+        "must not repeat a factor": [str(folder), "--input-scale", "2,2"],
     }
     for message, args in cases.items():
         assert main(["batch", *args, "-o", str(out)]) == 2
@@ -293,10 +294,12 @@ def test_bad_options_are_errors_before_any_work(
     with pytest.raises(TypeError, match="input_scale must be a number"):
         PipelineOptions(input_scale="1")  # type: ignore[arg-type]
     # The input scale decides the masks, so a run at another one redoes every item.
-    assert (
-        PipelineOptions(model=model).fingerprint()
-        != PipelineOptions(model=model, input_scale=1.0).fingerprint()
-    )
+    prints = {
+        PipelineOptions(model=model, input_scale=scale).fingerprint()
+        for scale in (1.5, 1.0, [1.0, 1.5])
+    }
+    assert len(prints) == 3
+    assert PipelineOptions(input_scale=[1.25, 2]).input_scale == (1.25, 2.0)
 
 
 def test_without_ray_the_error_names_the_extra(

@@ -146,10 +146,11 @@ def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path)
     _run(
         "real.py",
         *("--data", str(data), "--out", str(out), "--threads", "1", "--sheet", "2"),
-        *("--input-scale", "1", "--input-scale", "1.5"),
+        *("--input-scale", "1", "--input-scale", "1,1.5"),
     )
     report = json.loads((out / "real.json").read_text())
-    assert report["photos"] == 2 and [m["input_scale"] for m in report["models"]] == [1.0, 1.5]
+    scales = [m["input_scale"] for m in report["models"]]
+    assert report["photos"] == 2 and scales == [1.0, [1.0, 1.5]]
     for model in report["models"]:
         for key in ("trunk_recall", "branch_recall", "shoot_recall", "marked_mean", "marked_max"):
             assert 0.0 <= model[key] <= 1.0, key

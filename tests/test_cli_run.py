@@ -143,6 +143,17 @@ def test_run_numbers_the_branches_on_request(tmp_path: Path, model: Path) -> Non
     assert (overlays[0] != overlays[1]).any()
 
 
+def test_run_averages_several_input_scales(tmp_path: Path, model: Path) -> None:
+    source = write_rgb(tmp_path / "bar.png", scene())
+    outdir = tmp_path / "out"
+    options = ["--min-area", "5", "--threads", "1", "--input-scale", "1,1.5"]
+    assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *options]) == 0
+    record = json.loads((outdir / "bar.json").read_text(encoding="utf-8"))
+    assert record["input_scale"] == [1.0, 1.5]
+    expected = Pipeline(model, threads=1, input_scale=(1.0, 1.5)).segment(scene())
+    np.testing.assert_array_equal(read_png(outdir / "bar_mask.png"), expected * np.uint8(255))
+
+
 def test_channel_order_survives_the_file(tmp_path: Path, model: Path) -> None:
     # Red on the left, blue on the right, written by OpenCV in BGR order: the mask must be the
     # left half, which it would not be if the BGR pixels reached the network as RGB.
@@ -426,6 +437,16 @@ def test_unknown_provider_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -
         main(["run", "x.png", "--provider", "gpu"])
     assert exit_info.value.code == 2
     assert "invalid choice: 'gpu'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text", ["1,,2", "x", "1.5,"])
+def test_an_unreadable_input_scale_is_a_usage_error(
+    text: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "x.png", "--input-scale", text])
+    assert exit_info.value.code == 2
+    assert "like 1.5 or 1.25,2" in capsys.readouterr().err
 
 
 def test_run_help_lists_every_option(capsys: pytest.CaptureFixture[str]) -> None:

@@ -205,7 +205,8 @@ def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
         [
             sys.executable,
             str(BENCHES / "e2e_quality.py"),
-            *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings", "--input-scales", "1"),
+            *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
+            *("--input-scales", "1", "0.5,1"),
             *("--out", str(out), "--figures", str(out), "--cache", str(cache)),
         ],
         capture_output=True,
@@ -221,7 +222,7 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     # One mask per frame, in the folder of the shipped model, the provider and the input
     # scale; a second run reads them and counts the same.
     info = read_model_info(default_model_path())
-    for scale in ("1.5", "1"):
+    for scale in ("1.5", "1", "0.5,1"):
         stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu-x{scale}").glob("*.npy"))
         assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
     again = small_run(tmp_path / "again", tmp_path / "cache")
@@ -234,7 +235,8 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     report = (tmp_path / "e2e-quality.md").read_text()
     assert read_model_info(default_model_path()).sha256 in report
     assert "## Pooled over every scene type" in report and "### crossings" in report
-    assert "## Input scale" in report and "(best on tune)" in report
+    assert "## Input scale" in report and "(best single scale on tune)" in report
+    assert "| 0.5,1 | 1.25x |" in report or "| **0.5,1** (best on tune) | 1.25x |" in report
     assert "## Where the default loses safe centre line and leaks hazard" in report
     assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
     payload = json.loads((tmp_path / "e2e_quality.json").read_text())
@@ -259,8 +261,9 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
                 assert len(values) == 1, (key, seeds, version)
     # The input scales: the pipeline's own under the default filter is the main tables' run.
     scaled = payload["input_scales"]
-    assert {t["network"] for t in scaled} == {"input scale 1.5", "input scale 1"}
-    assert len(scaled) == 2 * 2 * len(eq.VERSIONS)
+    names = {"input scale 1.5", "input scale 1", "input scale 0.5,1"}
+    assert {t["network"] for t in scaled} == names
+    assert len(scaled) == 2 * len(names) * len(eq.VERSIONS)
     for t in (t for t in scaled if t["network"] == "input scale 1.5"):
         (same,) = (
             u

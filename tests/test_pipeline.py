@@ -288,6 +288,25 @@ def test_input_scale_runs_the_network_on_the_resized_frame(model_path: Path, sca
     assert f"input_scale={scale:g}" in repr(scaled)
 
 
+def test_several_input_scales_average_their_logits(model_path: Path) -> None:
+    image = random_rgb((37, 53), seed=5)
+    one = [Pipeline(model_path, threads=1, input_scale=s).logits(image) for s in (1.0, 1.5, 2.0)]
+    averaged = Pipeline(model_path, threads=1, input_scale=[1.0, 1.5, 2.0])
+    assert averaged.input_scale == (1.0, 1.5, 2.0)
+    assert "input_scale=(1.0, 1.5, 2.0)" in repr(averaged)
+    logits = averaged.logits(image)
+    np.testing.assert_allclose(logits, sum(one) / 3, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(averaged.segment(image), averaged.branch_mask(logits))
+    out = averaged(image)
+    np.testing.assert_array_equal(out.mask, averaged.segment(image))
+    assert out.timings["segment"] == pytest.approx(
+        sum(out.timings[k] for k in ("preprocess", "inference", "postprocess"))
+    )
+    # One factor in a list is that factor; an array works as a list.
+    assert Pipeline(model_path, input_scale=(2,)).input_scale == 2.0
+    assert Pipeline(model_path, input_scale=np.array([1.25, 2.0])).input_scale == (1.25, 2.0)
+
+
 def test_input_scale_defaults_to_the_measured_one(model_path: Path) -> None:
     assert Pipeline(model_path).input_scale == pipeline_module.DEFAULT_INPUT_SCALE == 1.5
     # A one-pixel frame still gives the network at least one pixel.
@@ -296,7 +315,17 @@ def test_input_scale_defaults_to_the_measured_one(model_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("scale", "error"),
-    [(0.2, ValueError), (4.5, ValueError), (math.nan, ValueError), ("2", TypeError)],
+    [
+        (0.2, ValueError),
+        (4.5, ValueError),
+        (math.nan, ValueError),
+        ("2", TypeError),
+        ([], ValueError),
+        ([1.5, 1.5], ValueError),
+        ([1.0, 8.0], ValueError),
+        ([1.0, "2"], TypeError),
+        ([[1.0]], TypeError),
+    ],
 )
 def test_bad_input_scales_are_refused(model_path: Path, scale: Any, error: type) -> None:
     with pytest.raises(error, match="input_scale"):

@@ -52,7 +52,7 @@ from . import __version__
 from ._api import default_threads
 from ._contract import STAT_NAMES
 from ._types import FilterParams
-from ._validation import check_choice, check_float, check_int
+from ._validation import check_choice, check_int
 from .cli import (
     PROG,
     RUN_LAYERS,
@@ -75,10 +75,11 @@ from .io import (
 )
 from .pipeline import (
     DEFAULT_INPUT_SCALE,
-    INPUT_SCALES,
     PRECISIONS,
     PROVIDERS,
+    InputScale,
     Pipeline,
+    check_input_scale,
     default_model_path,
     int8_model_path,
     read_model_info,
@@ -145,7 +146,7 @@ class PipelineOptions:
     provider: str = "auto"
     trt_cache_dir: Path | None = None
     precision: str = "fp32"
-    input_scale: float = DEFAULT_INPUT_SCALE
+    input_scale: InputScale = DEFAULT_INPUT_SCALE
     #: videos are filtered temporally, as ``branchfilter run`` does; images never are
     temporal: bool = True
     params: FilterParams = field(default_factory=FilterParams)
@@ -158,9 +159,7 @@ class PipelineOptions:
                 f"provider must be one of {', '.join(choices)}; got {self.provider!r}"
             )
         check_choice("precision", self.precision, PRECISIONS)
-        object.__setattr__(
-            self, "input_scale", check_float("input_scale", self.input_scale, *INPUT_SCALES)
-        )
+        object.__setattr__(self, "input_scale", check_input_scale(self.input_scale))
 
     @classmethod
     def create(cls, *, preset: str | None = None, **keywords: Any) -> PipelineOptions:

@@ -56,6 +56,7 @@ from .pipeline import (
     DEFAULT_INPUT_SCALE,
     PRECISIONS,
     PROVIDERS,
+    InputScale,
     Pipeline,
     PipelineResult,
     library_versions,
@@ -67,6 +68,7 @@ __all__ = [
     "OUTPUT_FILES",
     "RUN_FRAME_FILES",
     "build_parser",
+    "input_scale_arg",
     "main",
     "run_command",
     "run_filter",
@@ -101,6 +103,18 @@ def _threads(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
+
+
+def input_scale_arg(text: str) -> InputScale:
+    """argparse type of ``--input-scale``: one factor (``1.5``) or several, comma-separated
+    (``1.25,2``); :class:`~branchfilter.Pipeline` checks their range."""
+    try:
+        scales = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a factor or several, comma-separated, like 1.5 or 1.25,2; got {text!r}"
+        ) from None
+    return scales[0] if len(scales) == 1 else scales
 
 
 def _add_output_option(parser: argparse.ArgumentParser, default: str) -> None:
@@ -427,12 +441,14 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--input-scale",
-        type=float,
+        type=input_scale_arg,
         default=DEFAULT_INPUT_SCALE,
-        metavar="FACTOR",
+        metavar="FACTOR[,FACTOR...]",
         help="the network sees each frame resized by this factor, 0.25..4: larger finds "
         "thinner and closer branches, at a cost that grows with its square; 1 is the model's "
-        "native resolution (default: %(default)g, docs/e2e-quality.md)",
+        "native resolution. Several factors average the network's logits at each: more "
+        "branch, fewer leaks, at the sum of their costs (default: %(default)g, "
+        "docs/e2e-quality.md)",
     )
     parser.add_argument(
         "--no-temporal",

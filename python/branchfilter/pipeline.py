@@ -41,19 +41,24 @@ from .overlay import BACKGROUND, render_overlay
 from .temporal import REQUIRED_LAYERS, FrameHealth, TemporalFilter, TemporalParams, TemporalResult
 
 __all__ = [
+    "AVERAGED_INPUT_SCALE",
     "DEFAULT_INPUT_SCALE",
     "FORMAT_VERSION",
+    "INPUT_SCALES",
     "MIN_OPSET",
     "PROVIDERS",
+    "InputScale",
     "ModelError",
     "ModelInfo",
     "Pipeline",
     "PipelineResult",
+    "check_input_scale",
     "default_model_path",
     "library_versions",
     "overlay_on_image",
     "provider_config",
     "read_model_info",
+    "scale_text",
 ]
 
 #: The version of docs/model-format.md this module reads.
@@ -79,6 +84,41 @@ _INPUT, _OUTPUT = "image", "logits"
 DEFAULT_INPUT_SCALE = 1.5
 #: The smallest and largest ``input_scale``.
 INPUT_SCALES = (0.25, 4.0)
+#: An ``input_scale`` value: one factor, or several whose logits are averaged.
+InputScale = float | tuple[float, ...]
+#: Averaged input scales that found more branch and leaked less than the default end to end
+#: (``docs/e2e-quality.md``, "Input scale"), with the network seeing 2.5 times its pixels.
+AVERAGED_INPUT_SCALE = (1.25, 2.0)
+
+
+def check_input_scale(value: object) -> InputScale:
+    """``value`` as an ``input_scale``: one number in :data:`INPUT_SCALES`, or a list, tuple or
+    1-D array of distinct such numbers (a tuple of two or more; one item is that number).
+
+    Raises
+    ------
+    TypeError
+        Not a number, or a sequence holding something else.
+    ValueError
+        A factor out of range, an empty sequence or a factor given twice.
+    """
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        return check_float("input_scale", value, *INPUT_SCALES)
+    scales = tuple(check_float("input_scale", item, *INPUT_SCALES) for item in value)
+    if not scales:
+        raise BranchfilterValueError("input_scale must hold at least one factor, got none")
+    if len(set(scales)) != len(scales):
+        raise BranchfilterValueError(
+            f"input_scale must not repeat a factor, got {', '.join(f'{s:g}' for s in scales)}"
+        )
+    return scales[0] if len(scales) == 1 else scales
+
+
+def scale_text(scale: InputScale) -> str:
+    """``scale`` as the CLI writes it: ``1.5``, or ``1.25,2`` for several."""
+    return ",".join(f"{s:g}" for s in (scale if isinstance(scale, tuple) else (scale,)))
 
 
 @dataclass(frozen=True)
@@ -499,7 +539,8 @@ class PipelineResult:
     timings : dict
         Milliseconds: ``preprocess`` (resizing by ``input_scale``, normalization, padding),
         ``inference`` (ONNX Runtime), ``postprocess`` (crop, logits back to the frame's size,
-        argmax), ``segment`` (the three), ``filter``, ``temporal``
+        argmax), each summed over the input scales, ``segment`` (the three), ``filter``,
+        ``temporal``
         (with ``temporal=True``: the weak mask, the steady mask, the hint and the update) and
         ``total``.
     temporal : TemporalResult or None
@@ -573,11 +614,14 @@ class Pipeline:
         past (:class:`branchfilter.temporal.TemporalFilter`), with a health record per frame;
         the filter's clearance test gets hysteresis (``docs/temporal.md``). Call :meth:`reset`
         before another video. Default False: every frame on its own.
-    input_scale : float
+    input_scale : float or sequence of float
         The network sees the frame resized by this factor (0.25..4), and its logits are
         resized back to the frame: a larger scale finds thinner and closer branches, at a cost
         that grows with its square. The default 1.5 measured best end to end on 720p frames
         (``docs/e2e-quality.md``); 1 is the model's native resolution, as in the paper.
+        Several distinct factors: the network runs at each, and the mask is the argmax of the
+        mean of their logits, which finds more branch and leaks less, at the sum of their
+        costs (``(1.25, 2)``: 2.5 times the default's).
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
@@ -589,8 +633,9 @@ class Pipeline:
         The execution providers ONNX Runtime runs the model with, in order of preference.
     threads : int
         Cores used by ONNX Runtime and by the filter.
-    input_scale : float
-        The factor the network's input is resized by.
+    input_scale : float or tuple of float
+        The factor the network's input is resized by, or the factors whose logits are
+        averaged (two or more).
     params : FilterParams
         The filter's parameters.
     temporal : TemporalFilter or None
@@ -634,10 +679,10 @@ class Pipeline:
         precision: str = "fp32",
         preset: str | None = None,
         temporal: bool | TemporalParams = False,
-        input_scale: float = DEFAULT_INPUT_SCALE,
+        input_scale: float | Sequence[float] = DEFAULT_INPUT_SCALE,
         **params: Any,
     ) -> None:
-        self.input_scale: float = check_float("input_scale", input_scale, *INPUT_SCALES)
+        self.input_scale: InputScale = check_input_scale(input_scale)
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
         self.temporal: TemporalFilter | None = None
@@ -743,29 +788,46 @@ class Pipeline:
             plane += self._offset[channel]
         return self._buffer, height, width
 
-    def _scores(self, image: object) -> tuple[NDArray[np.float32], float, float]:
-        """The logits of ``image`` at its own size, and when normalization and inference ended.
+    def _scores(self, image: object) -> tuple[NDArray[np.float32], dict[str, float]]:
+        """The logits of ``image`` at its own size, and the milliseconds of ``preprocess``,
+        ``inference`` and ``postprocess`` (so far) they took.
 
-        The network runs on the frame resized by ``input_scale`` (bilinear up, area average
-        down); its logits come back to the frame's size the other way round.
+        The network runs on the frame resized by each ``input_scale`` (bilinear up, area
+        average down); its logits come back to the frame's size the other way round, and
+        several scales' are averaged.
         """
+        last = time.perf_counter()
         frame = _check_rgb(image)
         height, width = frame.shape[:2]
-        seen: NDArray[np.uint8] = frame
-        if self.input_scale != 1.0:
-            scale = self.input_scale
-            size = (max(1, round(width * scale)), max(1, round(height * scale)))
-            seen = np.asarray(cv2.resize(frame, size, interpolation=_resampling(scale)), np.uint8)
-        batch, seen_height, seen_width = self._input(seen)
-        normalized = time.perf_counter()
-        scores = self._infer(batch)[0, :, :seen_height, :seen_width]
-        inferred = time.perf_counter()
-        if seen is not frame:
-            back = _resampling(1.0 / self.input_scale)
-            scores = np.stack(
-                [cv2.resize(plane, (width, height), interpolation=back) for plane in scores]
-            )
-        return scores, normalized, inferred
+        scales = self.input_scale if isinstance(self.input_scale, tuple) else (self.input_scale,)
+        spent = dict.fromkeys(("preprocess", "inference", "postprocess"), 0.0)
+        total: NDArray[np.float32] | None = None
+        for scale in scales:
+            seen: NDArray[np.uint8] = frame
+            if scale != 1.0:
+                size = (max(1, round(width * scale)), max(1, round(height * scale)))
+                resized = cv2.resize(frame, size, interpolation=_resampling(scale))
+                seen = np.asarray(resized, np.uint8)
+            batch, seen_height, seen_width = self._input(seen)
+            normalized = time.perf_counter()
+            scores = self._infer(batch)[0, :, :seen_height, :seen_width]
+            inferred = time.perf_counter()
+            if seen is not frame:
+                back = _resampling(1.0 / scale)
+                scores = np.stack(
+                    [cv2.resize(plane, (width, height), interpolation=back) for plane in scores]
+                )
+            total = scores if total is None else np.add(total, scores, out=total)
+            done = time.perf_counter()
+            spent["preprocess"] += (normalized - last) * 1e3
+            spent["inference"] += (inferred - normalized) * 1e3
+            spent["postprocess"] += (done - inferred) * 1e3
+            last = done
+        assert total is not None  # check_input_scale: at least one scale
+        if len(scales) > 1:
+            total *= np.float32(1.0 / len(scales))
+            spent["postprocess"] += (time.perf_counter() - last) * 1e3
+        return total, spent
 
     def segment_timed(self, image: NDArray[np.uint8]) -> tuple[NDArray[np.bool_], dict[str, float]]:
         """:meth:`segment`, and the time each step took.
@@ -786,16 +848,12 @@ class Pipeline:
     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None, dict[str, float]]:
         """The branch mask, the weak mask at ``relief`` (None at 0) and the timings; the weak
         mask's time is ``timings["weak"]``, outside ``postprocess``."""
-        start = time.perf_counter()
-        scores, normalized, inferred = self._scores(image)
+        scores, timings = self._scores(image)
+        thresholded = time.perf_counter()
         mask = self._branch_mask(scores, 0.0)
         done = time.perf_counter()
-        timings = {
-            "preprocess": (normalized - start) * 1e3,
-            "inference": (inferred - normalized) * 1e3,
-            "postprocess": (done - inferred) * 1e3,
-            "segment": (done - start) * 1e3,
-        }
+        timings["postprocess"] += (done - thresholded) * 1e3
+        timings["segment"] = sum(timings.values())
         weak = None
         if relief > 0:
             weak = self._branch_mask(scores, relief)
@@ -973,7 +1031,7 @@ class Pipeline:
     def __repr__(self) -> str:
         return (
             f"Pipeline({str(self.model.path)!r}, providers={self.providers!r}, "
-            f"threads={self.threads}, input_scale={self.input_scale:g}, params={self.params!r})"
+            f"threads={self.threads}, input_scale={self.input_scale!r}, params={self.params!r})"
         )
 
 
