@@ -87,7 +87,7 @@ INPUT_SCALES = (0.25, 4.0)
 #: An ``input_scale`` value: one factor, or several whose logits are averaged.
 InputScale = float | tuple[float, ...]
 #: Averaged input scales that found more branch and leaked less than the default end to end
-#: (``docs/e2e-quality.md``, "Input scale"), with the network seeing 2.5 times its pixels.
+#: (``docs/e2e-quality.md``, "Input scale"), at 2.4 times its time (``docs/performance.md``).
 AVERAGED_INPUT_SCALE = (1.25, 2.0)
 
 
@@ -621,7 +621,7 @@ class Pipeline:
         (``docs/e2e-quality.md``); 1 is the model's native resolution, as in the paper.
         Several distinct factors: the network runs at each, and the mask is the argmax of the
         mean of their logits, which finds more branch and leaks less, at the sum of their
-        costs (``(1.25, 2)``: 2.5 times the default's).
+        costs (``(1.25, 2)``: 2.4 times the default's time).
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
