@@ -447,7 +447,7 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         help="the network sees each frame resized by this factor, 0.25..4: larger finds "
         "thinner and closer branches, at a cost that grows with its square; 1 is the model's "
         "native resolution. Several factors average the network's logits at each: more "
-        "branch, fewer leaks, at the sum of their costs (default: %(default)g, "
+        "safe branch kept, at the sum of their costs (default: %(default)g, "
         "docs/e2e-quality.md)",
     )
     parser.add_argument(

@@ -86,7 +86,7 @@ DEFAULT_INPUT_SCALE = 1.5
 INPUT_SCALES = (0.25, 4.0)
 #: An ``input_scale`` value: one factor, or several whose logits are averaged.
 InputScale = float | tuple[float, ...]
-#: Averaged input scales that found more branch and leaked less than the default end to end
+#: Averaged input scales that scored higher than the default end to end
 #: (``docs/e2e-quality.md``, "Input scale"), at 2.4 times its time (``docs/performance.md``).
 AVERAGED_INPUT_SCALE = (1.25, 2.0)
 
@@ -620,7 +620,7 @@ class Pipeline:
         that grows with its square. The default 1.5 measured best end to end on 720p frames
         (``docs/e2e-quality.md``); 1 is the model's native resolution, as in the paper.
         Several distinct factors: the network runs at each, and the mask is the argmax of the
-        mean of their logits, which finds more branch and leaks less, at the sum of their
+        mean of their logits, which keeps more safe branch end to end, at the sum of their
         costs (``(1.25, 2)``: 2.4 times the default's time).
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
