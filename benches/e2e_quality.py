@@ -1214,7 +1214,7 @@ def losses_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
         " 2 px; inside `junction_buffer`; inside `overlap_buffer` (the clearance rule's disks);"
         " else its piece of mask holds no refined skeleton. A leaked hazard pixel is counted"
         " under its cause in the truth. On the network's masks the largest cause of loss is"
-        f" {dict(zip(LOSSES, lost_headers[3:], strict=True))[first]!r},"
+        f' "{dict(zip(LOSSES, lost_headers[3:], strict=True))[first]}",'
         f" {fmt(ratio(net.lost[first], net.safe))} of the safe centre line; on the true masks"
         f" the filter loses {fmt(ratio(true.safe - true.safe_kept, true.safe))} and leaks"
         f" {fmt(ratio(true.hazard_leaked, true.hazard))}.\n\n"
