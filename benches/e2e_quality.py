@@ -13,8 +13,8 @@ occluding leaves (the same frame but for the leaves).
 The network runs once per frame (``Pipeline.segment``, at ``--input-scale``, default the
 pipeline's); the filter then runs on its mask once per setting (``branchfilter.filter_mask``
 with every parameter passed explicitly, see ``SETTINGS``). The network also runs at each of
-``--input-scales`` (1, 1.25, 1.5, 2), each mask refined by the product's default filter, which
-compares the input scales. The truth comes from the geometry:
+``--input-scales`` (1, 1.25, 1.5, 2, and 1.25 and 2 averaged), each mask refined by the
+product's default filter, which compares the input scales. The truth comes from the geometry:
 
 * the centre line is the skeleton of the true mask (all branches, leaves ignored); a centre-line
   pixel is **hazard** or **safe** as quality.py's ``ground_truth`` says (covered by two branches,
@@ -43,8 +43,8 @@ the tables of the tune seeds that show the choice.
 The visible true mask also goes through the paper's filter, the product's default and two of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
 
-Run ``python benches/e2e_quality.py`` (126 frames at four input scales, about ten minutes on
-two cores, most of it the network's; its masks are kept in ``--cache``, default
+Run ``python benches/e2e_quality.py`` (126 frames at five input scales, about a quarter of an
+hour on two cores, most of it the network's; its masks are kept in ``--cache``, default
 bench-results/e2e-masks, so a rerun that changes only the filter takes a few minutes,
 ``--no-cache`` turns that off); it prints progress to stderr, writes ``e2e-quality.md`` and
 its two figures to ``--figures`` (default docs) and ``e2e_quality.json`` to ``--out``
@@ -85,6 +85,7 @@ from branchfilter.pipeline import (
     default_model_path,
     library_versions,
     read_model_info,
+    scale_factors,
     scale_text,
 )
 
@@ -192,7 +193,13 @@ DISC = (
 #: within 2 px; none of ``mask_clean`` (the opening or the small-component stage removed it);
 #: in a junction box (``junction_buffer``); in a clearance disk (``overlap_buffer``); else its
 #: piece of mask holds no refined skeleton (stage 9).
-LOSSES = ("network", "cleaned", "junction box", "clearance", "unrefined")
+LOSSES = {
+    "network": "the network missed it",
+    "cleaned": "cleaned away (opening, small pieces)",
+    "junction box": "in a junction box",
+    "clearance": "in a clearance disk",
+    "unrefined": "no refined skeleton",
+}
 #: The filter's layers the counts read.
 COUNTED_LAYERS = [
     "mask_filtered",
@@ -801,7 +808,7 @@ def scale_name(scale: InputScale) -> str:
 
 def scale_cost(scale: InputScale) -> float:
     """The pixels the network sees, as a multiple of the frame's."""
-    return sum(s * s for s in (scale if isinstance(scale, tuple) else (scale,)))
+    return sum(s * s for s in scale_factors(scale))
 
 
 def evaluate(
@@ -1195,16 +1202,7 @@ def losses_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
         )
     net, true = (pooled(t, DEFAULT, kinds) for t in (report, caps))
     first = max(LOSSES, key=lambda cause: net.lost[cause])
-    lost_headers = [
-        "masks",
-        "safe px",
-        "lost",
-        "the network missed it",
-        "cleaned away (opening, small pieces)",
-        "in a junction box",
-        "in a clearance disk",
-        "no refined skeleton",
-    ]
+    lost_headers = ["masks", "safe px", "lost", *LOSSES.values()]
     leak_headers = ["masks", "hazard px", "leaked", *(f"leaked: {c}" for c in quality.CAUSES)]
     return (
         "## Where the default loses safe centre line and leaks hazard\n\n"
@@ -1214,7 +1212,7 @@ def losses_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
         " 2 px; inside `junction_buffer`; inside `overlap_buffer` (the clearance rule's disks);"
         " else its piece of mask holds no refined skeleton. A leaked hazard pixel is counted"
         " under its cause in the truth. On the network's masks the largest cause of loss is"
-        f' "{dict(zip(LOSSES, lost_headers[3:], strict=True))[first]}",'
+        f' "{LOSSES[first]}",'
         f" {fmt(ratio(net.lost[first], net.safe))} of the safe centre line; on the true masks"
         f" the filter loses {fmt(ratio(true.safe - true.safe_kept, true.safe))} and leaks"
         f" {fmt(ratio(true.hazard_leaked, true.hazard))}.\n\n"

@@ -58,6 +58,7 @@ __all__ = [
     "overlay_on_image",
     "provider_config",
     "read_model_info",
+    "scale_factors",
     "scale_text",
 ]
 
@@ -116,9 +117,14 @@ def check_input_scale(value: object) -> InputScale:
     return scales[0] if len(scales) == 1 else scales
 
 
+def scale_factors(scale: InputScale) -> tuple[float, ...]:
+    """The factors of an (already checked) ``input_scale``, one or several."""
+    return scale if isinstance(scale, tuple) else (scale,)
+
+
 def scale_text(scale: InputScale) -> str:
     """``scale`` as the CLI writes it: ``1.5``, or ``1.25,2`` for several."""
-    return ",".join(f"{s:g}" for s in (scale if isinstance(scale, tuple) else (scale,)))
+    return ",".join(f"{s:g}" for s in scale_factors(scale))
 
 
 @dataclass(frozen=True)
@@ -799,7 +805,7 @@ class Pipeline:
         last = time.perf_counter()
         frame = _check_rgb(image)
         height, width = frame.shape[:2]
-        scales = self.input_scale if isinstance(self.input_scale, tuple) else (self.input_scale,)
+        scales = scale_factors(self.input_scale)
         spent = dict.fromkeys(("preprocess", "inference", "postprocess"), 0.0)
         total: NDArray[np.float32] | None = None
         for scale in scales:
