@@ -40,6 +40,11 @@ from 1000 on): the highest pooled safe retention less ``--leakage-weight`` (1) t
 hazard leakage. The report's tables are on the report seeds (``--seeds``, from 0), but for
 the tables of the tune seeds that show the choice.
 
+How sure the report's scores are: every setting's pooled score on the report seeds, and its
+difference from the default filter's, get a 95 % bootstrap interval (scenes resampled within
+each scene type, the same draws for every setting, so the differences are paired); so do the
+input scales against the pipeline's.
+
 The visible true mask also goes through the paper's filter, the product's default and two of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
 
@@ -98,6 +103,8 @@ KEEP_RADIUS = 2
 JUNCTION_RADIUS = 15.0
 #: Tune seeds start here, so that they never meet the report seeds (0, 1, ...).
 TUNE_OFFSET = 1000
+#: Bootstrap resamples of the scenes behind every 95 % interval.
+DRAWS = 2000
 #: The network's input scales compared under the default filter (``--input-scales``).
 INPUT_SCALES: tuple[InputScale, ...] = (1.0, 1.25, 1.5, 2.0, AVERAGED_INPUT_SCALE)
 #: The paper's values of the parameters every setting shares, passed explicitly.
@@ -665,9 +672,12 @@ class Counts:
     lost: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LOSSES, 0))
     #: Hazard centre-line pixels leaked, by their cause in the truth (``quality.CAUSES``).
     leaked: dict[str, int] = field(default_factory=lambda: dict.fromkeys(quality.CAUSES, 0))
+    #: Per frame, in the order they were added: (safe, safe_kept, hazard, hazard_leaked), for
+    #: the bootstrap intervals (:func:`resampled_scores`).
+    frame_counts: list[tuple[int, int, int, int]] = field(default_factory=list)
 
     def add(self, other: Counts) -> None:
-        """Add ``other``'s counts to these."""
+        """Add ``other``'s counts to these (and append its frames' counts)."""
         for name in (f.name for f in dataclasses.fields(self)):
             mine = getattr(self, name)
             if isinstance(mine, dict):
@@ -746,6 +756,7 @@ def filter_counts(
         hazard_leaked=int(tally[2]),
         junctions=quality.junction_detection(detected, truth.junctions, JUNCTION_RADIUS),
         leaked={cause: int(n) for cause, n in zip(quality.CAUSES, causes, strict=True)},
+        frame_counts=[(network.safe, int(tally[0]), network.hazard, int(tally[2]))],
     )
 
 
@@ -968,6 +979,77 @@ def choose(tallies: Tallies, kinds: Sequence[str], leakage_weight: float) -> str
     return max(SETTINGS, key=lambda name: score(pooled(tallies, name, kinds), leakage_weight))
 
 
+def resample(strata: Sequence[str], draws: int = DRAWS, seed: int = 0) -> NDArray[np.intp]:
+    """Bootstrap draws of unit indices, ``(draws, len(strata))``: every draw takes, within each
+    stratum, as many of its units as it has, with replacement (a fixed generator seed, so the
+    intervals are the same on every run)."""
+    rng = np.random.default_rng(seed)
+    labels = np.asarray(strata)
+    picks = np.empty((draws, labels.size), np.intp)
+    for stratum in dict.fromkeys(strata):
+        units = np.flatnonzero(labels == stratum)
+        picks[:, units] = units[rng.integers(0, units.size, (draws, units.size))]
+    return picks
+
+
+def resampled_scores(
+    tallies: Tallies,
+    names: Sequence[str],
+    kinds: Sequence[str],
+    leakage_weight: float,
+    draws: int = DRAWS,
+) -> dict[str, NDArray[np.float64]]:
+    """Per name, the pooled ``score`` of ``draws`` bootstrap resamples of the scenes.
+
+    A scene is one seed of one scene type with both its versions (they share the geometry).
+    Within every scene type the seeds are drawn with replacement (:func:`resample`), and every
+    name sees the same draws, so the difference of two names' scores is paired.
+    """
+    seeds = len(tallies[(names[0], kinds[0], VERSIONS[0])].frame_counts)
+    picks = resample([kind for kind in kinds for _ in range(seeds)], draws)
+    out = {}
+    for name in names:
+        scenes = np.concatenate(
+            [
+                sum(np.asarray(tallies[(name, kind, v)].frame_counts, np.int64) for v in VERSIONS)
+                for kind in kinds
+            ]
+        )
+        safe, kept, hazard, leaked = scenes[picks].sum(axis=1).T
+        retention = np.divide(kept, safe, out=np.zeros(draws), where=safe > 0)
+        leakage = np.divide(leaked, hazard, out=np.zeros(draws), where=hazard > 0)
+        out[name] = retention - leakage_weight * leakage
+    return out
+
+
+def interval(values: NDArray[np.float64]) -> tuple[float, float]:
+    """The central 95 % of bootstrap ``values``."""
+    low, high = np.percentile(values, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def intervals(
+    tallies: Tallies, names: Sequence[str], kinds: Sequence[str], leakage_weight: float
+) -> dict[str, dict[str, float]]:
+    """Per name: its pooled score, the 95 % bootstrap interval of it, and its difference from
+    the first name's score with that difference's interval (paired draws)."""
+    draws = resampled_scores(tallies, names, kinds, leakage_weight)
+    out = {}
+    for name in names:
+        low, high = interval(draws[name])
+        diff_low, diff_high = interval(draws[name] - draws[names[0]])
+        point = score(pooled(tallies, name, kinds), leakage_weight)
+        out[name] = {
+            "score": point,
+            "low": low,
+            "high": high,
+            "difference": point - score(pooled(tallies, names[0], kinds), leakage_weight),
+            "difference_low": diff_low,
+            "difference_high": diff_high,
+        }
+    return out
+
+
 def log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
@@ -978,6 +1060,11 @@ def log(message: str) -> None:
 
 def fmt(value: float) -> str:
     return "–" if math.isnan(value) else f"{value:.3f}"
+
+
+def signed(value: float) -> str:
+    """``value`` with its sign, to 3 places (no "-0.000")."""
+    return f"{round(value, 3) + 0.0:+.3f}"
 
 
 def markdown_table(headers: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
@@ -1136,6 +1223,48 @@ def scale_section(
     )
 
 
+def sureness_section(sure: dict[str, dict[str, dict[str, float]]], weight: float) -> str:
+    """The 95 % bootstrap intervals of the report seeds' scores (:func:`intervals`): every
+    setting against the default filter, every input scale against the pipeline's."""
+
+    def rows(entries: dict[str, dict[str, float]]) -> list[list[str]]:
+        return [
+            [
+                name.removeprefix("input scale "),
+                fmt(e["score"]),
+                f"{fmt(e['low'])} to {fmt(e['high'])}",
+                "–" if i == 0 else signed(e["difference"]),
+                "–"
+                if i == 0
+                else f"{signed(e['difference_low'])} to {signed(e['difference_high'])}",
+            ]
+            for i, (name, e) in enumerate(entries.items())
+        ]
+
+    def headers(first: str, base: str) -> list[str]:
+        return [
+            first,
+            f"retention − {weight:g} × leakage",
+            "95 % interval",
+            f"− {base}",
+            "95 % interval",
+        ]
+
+    settings, scales = sure["settings"], sure["input_scales"]
+    return (
+        "## How sure: bootstrap intervals\n\n"
+        f"The report seeds' scores, resampled {DRAWS} times: within every scene type the scenes"
+        " (a seed with both its versions) are drawn with replacement, and every row sees the"
+        " same draws, so each difference is paired. A difference whose interval holds 0 could"
+        " change sign on another draw of scenes of the same types.\n\n"
+        + markdown_table(headers("setting", "the default"), rows(settings))
+        + "\n\nThe input scales under the default filter, against the one the tables use:\n\n"
+        + markdown_table(
+            headers("input scale", next(iter(scales)).removeprefix("input scale ")), rows(scales)
+        )
+    )
+
+
 def junction_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
     """Where the default's junction errors are, and junction merging against it, on the
     network's and the true masks (report seeds)."""
@@ -1228,6 +1357,7 @@ def write_report(
     caps: Tallies,
     scaled: tuple[Tallies, Tallies],
     chosen: str,
+    sure: dict[str, dict[str, dict[str, float]]],
     options: argparse.Namespace,
     info: ModelInfo,
     command: str,
@@ -1246,6 +1376,9 @@ def write_report(
         report seeds, for every input scale.
     chosen : str
         The setting chosen on the tune seeds.
+    sure : dict
+        :func:`intervals` of the report seeds: ``"settings"`` against the default filter,
+        ``"input_scales"`` against the pipeline's input scale.
     options : argparse.Namespace
         The command line's options.
     info : ModelInfo
@@ -1263,6 +1396,7 @@ def write_report(
     kinds = options.kinds
     best = pooled(report, chosen, kinds).metrics()
     scores = {name: score(pooled(report, name, kinds), options.leakage_weight) for name in SETTINGS}
+    vs_default = sure["settings"][chosen]
     top = max(scores, key=lambda name: scores[name])
     # The network's measures are the same under every setting.
     paper = pooled(report, PAPER, kinds).metrics()
@@ -1309,7 +1443,10 @@ def write_report(
         f" {fmt(best['junction_precision'])}, recall {fmt(best['junction_recall'])}. The"
         f" network alone finds {fmt(paper['network_recall'])} of the safe centre line (the cap"
         f" on safe retention) at IoU {fmt(paper['iou'])}. Its score on the report seeds is"
-        f" {fmt(scores[chosen])}; the highest there is {fmt(scores[top])} ({top}).",
+        f" {fmt(scores[chosen])}; the highest there is {fmt(scores[top])} ({top}). Against"
+        f" the default filter its score differs by {signed(vs_default['difference'])}"
+        f" (95 % interval {signed(vs_default['difference_low'])} to"
+        f' {signed(vs_default["difference_high"])}, "How sure" below).',
         f"The product's default filter ({DEFAULT}) keeps {fmt(default['safe_retention'])} and"
         f" leaks {fmt(default['hazard_leakage'])} on the report seeds (score"
         f" {fmt(scores[DEFAULT])}); junction precision {fmt(default['junction_precision'])},"
@@ -1324,6 +1461,7 @@ def write_report(
             options.input_scale,
         ),
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
+        sureness_section(sure, weight),
         junction_section(report, caps, kinds),
         losses_section(report, caps, kinds),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
@@ -1534,9 +1672,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     report, caps, report_scaled, examples = evaluate(
         networks, options.kinds, range(options.seeds), options, "report", keep=(PAPER, chosen)
     )
+    weight = options.leakage_weight
+    sure = {
+        "settings": intervals(
+            report, [DEFAULT, *(n for n in SETTINGS if n != DEFAULT)], options.kinds, weight
+        ),
+        "input_scales": intervals(
+            report_scaled, [network.name for network in networks], options.kinds, weight
+        ),
+    }
     seconds = time.perf_counter() - started
     markdown = write_report(
-        tune, report, caps, (tune_scaled, report_scaled), chosen, options, info, command, seconds
+        tune,
+        report,
+        caps,
+        (tune_scaled, report_scaled),
+        chosen,
+        sure,
+        options,
+        info,
+        command,
+        seconds,
     )
     options.figures.mkdir(parents=True, exist_ok=True)
     (options.figures / "e2e-quality.md").write_text(markdown)
@@ -1551,6 +1707,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "versions": library_versions(),
         "settings": SETTINGS,
         "chosen": chosen,
+        "intervals": sure,
         "tallies": [
             {"seeds": label, "setting": name, "scene_type": kind, "version": version, **c.as_json()}
             for label, tallies in (("tune", tune), ("report", report))

@@ -200,6 +200,71 @@ def test_the_two_versions_differ_only_around_the_leaves(eq: Any) -> None:
     assert np.array_equal(again["leaves"][0], leafy), "a scene renders the same every time"
 
 
+def tallies_of(eq: Any, frames: dict[str, list[tuple[int, int, int, int]]]) -> Any:
+    """Tallies of one scene type whose clean and leafy frames both have the given per-seed
+    (safe, kept, hazard, leaked) counts, per setting name."""
+    tallies = {}
+    for name, per_seed in frames.items():
+        for version in eq.VERSIONS:
+            counts = eq.Counts()
+            for safe, kept, hazard, leaked in per_seed:
+                counts.add(
+                    eq.Counts(
+                        frames=1,
+                        safe=safe,
+                        safe_kept=kept,
+                        hazard=hazard,
+                        hazard_leaked=leaked,
+                        frame_counts=[(safe, kept, hazard, leaked)],
+                    )
+                )
+            tallies[(name, "bars", version)] = counts
+    return tallies
+
+
+def test_bootstrap_intervals_are_paired_and_stay_within_the_scenes(eq: Any) -> None:
+    seeds = [(100, 90, 10, 1), (100, 50, 10, 5), (200, 180, 0, 0)]
+    tallies = tallies_of(
+        eq,
+        {
+            "a": seeds,
+            "same as a": seeds,
+            "a, one kept less": [
+                (safe, kept - 1, hazard, leaked) for safe, kept, hazard, leaked in seeds
+            ],
+        },
+    )
+    sure = eq.intervals(tallies, ["a", "same as a", "a, one kept less"], ["bars"], 1.0)
+    a = sure["a"]
+    assert a["score"] == pytest.approx(eq.score(eq.pooled(tallies, "a", ["bars"]), 1.0))
+    assert a["score"] == pytest.approx(640 / 800 - 12 / 40)
+    # A pooled ratio of resampled seeds lies between the seeds' own ratios: retention between
+    # 0.5 and 0.9, leakage between 0 and 0.5.
+    assert 0.0 <= a["low"] < a["score"] < a["high"] <= 0.9
+    # The same counts under another name: every draw agrees, so the difference is exactly 0.
+    same = sure["same as a"]
+    assert (same["difference"], same["difference_low"], same["difference_high"]) == (0, 0, 0)
+    # One safe pixel fewer kept per frame: the difference never changes sign.
+    less = sure["a, one kept less"]
+    assert less["difference"] < 0 and less["difference_high"] < 0
+    assert eq.intervals(tallies, ["a"], ["bars"], 1.0) == {"a": a}, "the draws are fixed"
+
+
+def test_one_seed_per_scene_type_gives_no_spread(eq: Any) -> None:
+    tallies = tallies_of(eq, {"a": [(100, 80, 10, 2)]})
+    (a,) = eq.intervals(tallies, ["a"], ["bars"], 1.0).values()
+    assert a["low"] == pytest.approx(a["score"]) and a["high"] == pytest.approx(a["score"])
+
+
+def test_resampling_stays_within_each_scene_type(eq: Any) -> None:
+    strata = ["x", "x", "y", "y", "y", "z"]
+    picks = eq.resample(strata, draws=500)
+    assert picks.shape == (500, 6)
+    assert set(picks[:, :2].ravel()) == {0, 1}
+    assert set(picks[:, 2:5].ravel()) == {2, 3, 4}
+    assert set(picks[:, 5]) == {5}
+
+
 def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [
@@ -239,8 +304,17 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     assert "| 0.5,1 | 1.25x |" in report or "| **0.5,1** (best on tune) | 1.25x |" in report
     assert "## Where the default loses safe centre line and leaks hazard" in report
     assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
+    assert "## How sure: bootstrap intervals" in report
     payload = json.loads((tmp_path / "e2e_quality.json").read_text())
     assert payload["chosen"] in eq.SETTINGS
+    # One report seed per scene type: nothing to resample, every interval is the score itself.
+    sure = payload["intervals"]
+    assert list(sure["settings"]) == [eq.DEFAULT, *(n for n in eq.SETTINGS if n != eq.DEFAULT)]
+    assert list(sure["input_scales"]) == ["input scale 1.5", "input scale 1", "input scale 0.5,1"]
+    for entries in sure.values():
+        for e in entries.values():
+            assert e["low"] == pytest.approx(e["score"]) == pytest.approx(e["high"])
+            assert e["difference_low"] == pytest.approx(e["difference"])
     tallies = payload["tallies"]
     assert len(tallies) == 2 * len(eq.SETTINGS) * len(eq.VERSIONS)
     for t in tallies:
@@ -251,6 +325,7 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
         # Hole filling can keep a pixel the network missed.
         assert t["lost"]["network"] <= t["safe"] - t["safe_found"], t
         assert sum(t["leaked"].values()) == t["hazard_leaked"], t
+        assert t["frame_counts"] == [[t["safe"], t["safe_kept"], t["hazard"], t["hazard_leaked"]]]
     # The network runs once per frame: what it alone decides is the same under every setting.
     for key in ("safe_found", "iou", "hidden"):
         for seeds in ("tune", "report"):
