@@ -24,6 +24,8 @@ and the per-frame decision (``mask_filtered`` of the filter) is the baseline. Me
   the temporal mask covers and the frame's own decision does not;
 * **time added** per frame (the weak mask, ``TemporalFilter.hint``, ``steady_mask`` and
   ``update``, and the setting's filter pass less the plain one), and its ratio to the filter's;
+* **how sure**: the chosen setting's flicker share and its retention and leakage differences
+  from per-frame filtering get 95 % bootstrap intervals over the report videos;
 * **the health flag**: a failure is caught when the flag is up on its first frame or the next;
   a false alarm is a flag on a clean frame (leaves included).
 
@@ -101,6 +103,8 @@ GRID: tuple[tuple[int, int | None, int, int, float], ...] = (
 PER_FRAME = "per-frame"
 #: Retention may drop this much below the per-frame one (the goal).
 RETENTION_SLACK = 0.01
+#: The counts kept per video, from which the measures are resampled.
+VIDEO_COUNTS = ("changed", "union", "safe", "safe_kept", "hazard", "hazard_leaked")
 
 Affine = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -309,6 +313,12 @@ class Tally:
 
     #: Per scene type: (hazard pixels, leaked ones).
     kinds: dict[str, list[int]] = field(default_factory=dict)
+    #: Per video, in order: its ``VIDEO_COUNTS``, for the bootstrap intervals.
+    videos: list[list[int]] = field(default_factory=list)
+
+    def counters(self) -> list[int]:
+        """The running ``VIDEO_COUNTS``."""
+        return [getattr(self, name) for name in VIDEO_COUNTS]
 
     def kind_leakage(self) -> dict[str, float]:
         return {kind: eq.ratio(leaked, total) for kind, (total, leaked) in self.kinds.items()}
@@ -401,6 +411,7 @@ def evaluate(
     for kind in kinds:
         for seed in seeds:
             trackers = {name: TemporalFilter(params) for name, params in settings.items()}
+            before_video = {name: tally.counters() for name, tally in run.tallies.items()}
             previous: dict[str, Mask] = {}
             last: Frame | None = None
             for frame in render_video(kind, seed, options.frames, options.clearance):
@@ -491,6 +502,13 @@ def evaluate(
                     per_kind[1] += int(leaked.sum())
                     tally.extra_leaks += int((leaked & ~leaked_now).sum())
                 last = frame
+            for name, tally in run.tallies.items():
+                tally.videos.append(
+                    [
+                        now - then
+                        for now, then in zip(tally.counters(), before_video[name], strict=True)
+                    ]
+                )
             done += 1
             rate = done / (time.perf_counter() - started)
             eq.log(
@@ -605,6 +623,44 @@ def choose(run: Run) -> str:
     return max(pool, key=lambda n: run.tallies[n].metrics()["safe_retention"])
 
 
+def against_per_frame(run: Run, name: str) -> dict[str, float]:
+    """Setting ``name`` against per-frame filtering, over the run's videos: flicker as a share of
+    per-frame filtering's, and the differences of safe retention and hazard leakage, each with
+    its 95 % bootstrap interval (videos drawn with replacement, ``eq.DRAWS`` times; both
+    settings see the same draws)."""
+    picks = eq.resample(["video"] * len(run.tallies[name].videos))
+
+    def measures(tally: Tally) -> dict[str, NDArray[np.float64]]:
+        changed, union, safe, kept, hazard, leaked = (
+            np.asarray(tally.videos, np.int64)[picks].sum(axis=1).T
+        )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return {
+                "flicker": changed / union,
+                "retention": kept / safe,
+                "leakage": leaked / hazard,
+            }
+
+    mine, base = measures(run.tallies[name]), measures(run.tallies[PER_FRAME])
+    m, b = run.tallies[name].metrics(), run.tallies[PER_FRAME].metrics()
+    draws = {
+        "flicker_share": (mine["flicker"] / base["flicker"], m["flicker"] / b["flicker"]),
+        "retention_difference": (
+            mine["retention"] - base["retention"],
+            m["safe_retention"] - b["safe_retention"],
+        ),
+        "leakage_difference": (
+            mine["leakage"] - base["leakage"],
+            m["hazard_leakage"] - b["hazard_leakage"],
+        ),
+    }
+    out = {}
+    for key, (values, point) in draws.items():
+        out[key] = point
+        out[f"{key}_low"], out[f"{key}_high"] = eq.interval(values[np.isfinite(values)])
+    return out
+
+
 def results_table(run: Run) -> str:
     base = run.tallies[PER_FRAME].metrics()
     rows = []
@@ -640,6 +696,11 @@ def results_table(run: Run) -> str:
 def goals(report: Run, chosen: str) -> list[str]:
     base = report.tallies[PER_FRAME].metrics()
     m = report.tallies[chosen].metrics()
+    sure = against_per_frame(report, chosen)
+
+    def spread(key: str) -> str:
+        return f"95 % interval {eq.signed(sure[key + '_low'])} to {eq.signed(sure[key + '_high'])}"
+
     flags = flag_scores(report.health)
     filter_ms = float(np.mean(report.filter_ms))
     missed = sum(total - hit for hit, total in flags["caught"].values())
@@ -647,18 +708,21 @@ def goals(report: Run, chosen: str) -> list[str]:
         (
             "flicker <= 40 % of per-frame",
             m["flicker"] <= 0.4 * base["flicker"],
-            f"{m['flicker'] / base['flicker']:.2f} x",
+            f"{m['flicker'] / base['flicker']:.2f} x, 95 % interval "
+            f"{sure['flicker_share_low']:.2f} to {sure['flicker_share_high']:.2f} x",
         ),
         (
             "safe retention within 0.01 of per-frame",
             m["safe_retention"] >= base["safe_retention"] - RETENTION_SLACK,
-            f"{m['safe_retention']:.3f} vs {base['safe_retention']:.3f}",
+            f"{m['safe_retention']:.3f} vs {base['safe_retention']:.3f}, "
+            f"{eq.signed(sure['retention_difference'])}, {spread('retention_difference')}",
         ),
         (
             "hazard leakage no higher",
             m["hazard_leakage"] <= base["hazard_leakage"]
             and report.tallies[chosen].extra_leaks == 0,
             f"{m['hazard_leakage']:.4f} vs {base['hazard_leakage']:.4f}, "
+            f"{spread('leakage_difference')}, "
             f"{report.tallies[chosen].extra_leaks} extra leaks",
         ),
         (
@@ -757,6 +821,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             f"## Goals (report seeds, `{chosen}`)",
             "",
+            "The intervals resample the report videos (drawn with replacement, "
+            f"{eq.DRAWS} times, the same draws for both settings).",
+            "",
             *goals(report, chosen),
             "",
             "## Report seeds",
@@ -805,6 +872,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "input_scale": pipeline.input_scale,
         "versions": library_versions(),
         "chosen": chosen,
+        "intervals": against_per_frame(report, chosen),
         "settings": {name: p.as_dict() for name, p in grid.items()},
         "report": {name: {**vars(t), **t.metrics()} for name, t in report.tallies.items()},
         "tune": {name: {**vars(t), **t.metrics()} for name, t in tune.tallies.items()},

@@ -467,6 +467,38 @@ def test_the_bench_chooses_no_setting_that_leaks_more_in_any_scene_type(
     assert bench.choose(run) == "safe, slower to keep"  # else the highest retention
 
 
+def test_the_bench_resamples_whole_videos_against_per_frame_filtering(
+    load_script: Callable[[Path], Any],
+) -> None:
+    bench = load_script(BENCHES / "temporal.py")
+
+    def tally(videos: list[list[int]]) -> Any:
+        t = bench.Tally(videos=videos)
+        for name, total in zip(bench.VIDEO_COUNTS, np.sum(videos, axis=0), strict=True):
+            setattr(t, name, int(total))
+        return t
+
+    # (changed, union, safe, safe_kept, hazard, hazard_leaked) per video.
+    base = [[20, 100, 1000, 800, 100, 10], [60, 100, 500, 300, 50, 5], [10, 200, 800, 700, 0, 0]]
+    halved = [[c // 2, u, s, k, h, leak] for c, u, s, k, h, leak in base]
+    varied = [[10, 100, 1000, 790, 100, 8], [50, 100, 500, 280, 50, 5], [10, 200, 800, 690, 0, 0]]
+    run = bench.Run(
+        {bench.PER_FRAME: tally(base), "halved": tally(halved), "varied": tally(varied)}
+    )
+    same = bench.against_per_frame(run, bench.PER_FRAME)
+    assert same["flicker_share"] == same["flicker_share_low"] == same["flicker_share_high"] == 1
+    assert same["retention_difference_low"] == same["retention_difference_high"] == 0
+    # Half the changed pixels in every video: every draw says 0.5, retention unchanged.
+    half = bench.against_per_frame(run, "halved")
+    assert half["flicker_share_low"] == pytest.approx(0.5) == half["flicker_share_high"]
+    assert half["retention_difference"] == 0 == half["retention_difference_high"]
+    vary = bench.against_per_frame(run, "varied")
+    assert vary["flicker_share"] == pytest.approx(70 / 90)
+    assert vary["flicker_share_low"] < vary["flicker_share"] < vary["flicker_share_high"]
+    assert vary["retention_difference_high"] < 0, "it keeps less in every video"
+    assert vary["leakage_difference_low"] < 0 <= vary["leakage_difference_high"]
+
+
 @pytest.mark.timeout(600)
 def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> None:
     done = subprocess.run(
@@ -499,6 +531,11 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
     assert {"flicker", "safe_retention", "hazard_leakage", "extra_leaks", "time_ms"} <= set(
         payload["report"][payload["chosen"]]
     )
+    sure = payload["intervals"]
+    assert sure["flicker_share_low"] <= sure["flicker_share_high"]
+    assert "95 % interval" in report
+    videos = payload["report"][payload["chosen"]]["videos"]
+    assert len(videos) == 1 and videos[0][0] == payload["report"][payload["chosen"]]["changed"]
     sources = payload["flicker_sources"]
     assert "Flicker by source" in report
     assert set(sources) == {"per-frame", next(iter(payload["settings"]))}
