@@ -1256,7 +1256,10 @@ def sureness_section(sure: dict[str, dict[str, dict[str, float]]], weight: float
         f"The report seeds' scores, resampled {DRAWS} times: within every scene type the scenes"
         " (a seed with both its versions) are drawn with replacement, and every row sees the"
         " same draws, so each difference is paired. A difference whose interval holds 0 could"
-        " change sign on another draw of scenes of the same types.\n\n"
+        " change sign on another draw of scenes of the same types. Few scenes per type understate"
+        " the spread, and the best of many settings chosen on them is favoured by its luck:"
+        " compare the chosen setting's difference on the tune and the report seeds in"
+        ' "Result".\n\n'
         + markdown_table(headers("setting", "the default"), rows(settings))
         + "\n\nThe input scales under the default filter, against the one the tables use:\n\n"
         + markdown_table(
@@ -1377,8 +1380,9 @@ def write_report(
     chosen : str
         The setting chosen on the tune seeds.
     sure : dict
-        :func:`intervals` of the report seeds: ``"settings"`` against the default filter,
-        ``"input_scales"`` against the pipeline's input scale.
+        :func:`intervals`: ``"settings"`` against the default filter on the report seeds,
+        ``"tune"`` the same on the tune seeds, ``"input_scales"`` against the pipeline's input
+        scale on the report seeds.
     options : argparse.Namespace
         The command line's options.
     info : ModelInfo
@@ -1396,7 +1400,7 @@ def write_report(
     kinds = options.kinds
     best = pooled(report, chosen, kinds).metrics()
     scores = {name: score(pooled(report, name, kinds), options.leakage_weight) for name in SETTINGS}
-    vs_default = sure["settings"][chosen]
+    vs_default, tuned = sure["settings"][chosen], sure["tune"][chosen]
     top = max(scores, key=lambda name: scores[name])
     # The network's measures are the same under every setting.
     paper = pooled(report, PAPER, kinds).metrics()
@@ -1446,7 +1450,9 @@ def write_report(
         f" {fmt(scores[chosen])}; the highest there is {fmt(scores[top])} ({top}). Against"
         f" the default filter its score differs by {signed(vs_default['difference'])}"
         f" (95 % interval {signed(vs_default['difference_low'])} to"
-        f' {signed(vs_default["difference_high"])}, "How sure" below).',
+        f' {signed(vs_default["difference_high"])}, "How sure" below); on the tune seeds,'
+        f" {signed(tuned['difference'])} ({signed(tuned['difference_low'])} to"
+        f" {signed(tuned['difference_high'])}).",
         f"The product's default filter ({DEFAULT}) keeps {fmt(default['safe_retention'])} and"
         f" leaks {fmt(default['hazard_leakage'])} on the report seeds (score"
         f" {fmt(scores[DEFAULT])}); junction precision {fmt(default['junction_precision'])},"
@@ -1673,10 +1679,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         networks, options.kinds, range(options.seeds), options, "report", keep=(PAPER, chosen)
     )
     weight = options.leakage_weight
+    compared = [DEFAULT, *(n for n in SETTINGS if n != DEFAULT)]
     sure = {
-        "settings": intervals(
-            report, [DEFAULT, *(n for n in SETTINGS if n != DEFAULT)], options.kinds, weight
-        ),
+        "settings": intervals(report, compared, options.kinds, weight),
+        "tune": intervals(tune, compared, options.kinds, weight),
         "input_scales": intervals(
             report_scaled, [network.name for network in networks], options.kinds, weight
         ),
