@@ -217,6 +217,14 @@ COUNTED_LAYERS = [
 ]
 
 #: What becomes of a true centre-line pixel: (name, RGB of the figures).
+#: Where a false junction point lies, in the order checked: within ``JUNCTION_RADIUS`` of a
+#: true junction that another point matched; of a contact of two silhouettes that is no fork or
+#: crossing (branches that touch); neither.
+FALSE_JUNCTIONS = (
+    "a second point at a true junction",
+    "at a contact of two silhouettes",
+    "elsewhere",
+)
 OUTCOMES = (
     ("safe, kept", (60, 200, 60)),
     ("safe, lost", (255, 170, 0)),
@@ -579,6 +587,9 @@ class Truth:
         The visible true junctions, x, y (forks and crossings of two centre lines).
     hidden : int
         Centre-line pixels left out because a leaf hides them.
+    contacts : ndarray of bool, optional
+        Where two branches' silhouettes overlap or touch (8-neighbours), not under a leaf:
+        what a junction that is no fork or crossing may mark (None: not known).
     """
 
     ys: NDArray[np.intp]
@@ -588,6 +599,7 @@ class Truth:
     mask: Mask
     junctions: NDArray[np.float64]
     hidden: int = 0
+    contacts: Mask | None = None
 
     def hide(self, hidden: Mask) -> Truth:
         """This truth without what ``hidden`` covers (the centre line, mask and junctions)."""
@@ -604,6 +616,7 @@ class Truth:
             self.mask & ~hidden,
             self.junctions[~covered],
             self.hidden + int((~seen).sum()),
+            None if self.contacts is None else self.contacts & ~hidden,
         )
 
 
@@ -640,7 +653,19 @@ def scene_truth(
     junctions = scene.junctions()
     skeleton = bf.skeletonize(union)
     truth = quality.ground_truth(skeleton, list(canvases), junctions, clearance)
-    return Truth(truth.ys, truth.xs, truth.hazard, truth.cause, union > 0, junctions)
+    around = np.ones((3, 3), np.uint8)
+    reach = np.zeros(SHAPE, np.uint8)
+    for canvas in canvases:
+        reach += cv2.dilate(canvas, around) > 0
+    return Truth(
+        truth.ys,
+        truth.xs,
+        truth.hazard,
+        truth.cause,
+        union > 0,
+        junctions,
+        contacts=reach >= 2,
+    )
 
 
 def within(mask: Mask) -> Mask:
@@ -672,6 +697,10 @@ class Counts:
     lost: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LOSSES, 0))
     #: Hazard centre-line pixels leaked, by their cause in the truth (``quality.CAUSES``).
     leaked: dict[str, int] = field(default_factory=lambda: dict.fromkeys(quality.CAUSES, 0))
+    #: False junction points, by where they lie (``FALSE_JUNCTIONS``).
+    false_junctions: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(FALSE_JUNCTIONS, 0)
+    )
     #: Per frame, in the order they were added: (safe, safe_kept, hazard, hazard_leaked), for
     #: the bootstrap intervals (:func:`resampled_scores`).
     frame_counts: list[tuple[int, int, int, int]] = field(default_factory=list)
@@ -755,9 +784,31 @@ def filter_counts(
         safe_kept=int(tally[0]),
         hazard_leaked=int(tally[2]),
         junctions=quality.junction_detection(detected, truth.junctions, JUNCTION_RADIUS),
+        false_junctions=false_junctions(truth, detected),
         leaked={cause: int(n) for cause, n in zip(quality.CAUSES, causes, strict=True)},
         frame_counts=[(network.safe, int(tally[0]), network.hazard, int(tally[2]))],
     )
+
+
+def false_junctions(truth: Truth, detected: NDArray[np.int64]) -> dict[str, int]:
+    """The detected junction points (row, col) that match no true junction, by where they lie
+    (``FALSE_JUNCTIONS``, each within ``JUNCTION_RADIUS``)."""
+    points, inside, matched = quality.match_junctions(detected, truth.junctions, JUNCTION_RADIUS)
+    out = dict.fromkeys(FALSE_JUNCTIONS, 0)
+    r = int(JUNCTION_RADIUS)
+    disc = np.hypot(*np.mgrid[-r : r + 1, -r : r + 1]) <= JUNCTION_RADIUS
+    contacts = np.pad(np.zeros(SHAPE, bool) if truth.contacts is None else truth.contacts, r)
+    for i, (x, y) in enumerate(points):
+        if i in matched:
+            continue
+        if any(math.dist((x, y), t) <= JUNCTION_RADIUS for t in inside):
+            where = FALSE_JUNCTIONS[0]
+        elif (contacts[int(y) : int(y) + 2 * r + 1, int(x) : int(x) + 2 * r + 1] & disc).any():
+            where = FALSE_JUNCTIONS[1]
+        else:
+            where = FALSE_JUNCTIONS[2]
+        out[where] += 1
+    return out
 
 
 def losses(truth: Truth, network: Mask, result: bf.FilterResult) -> dict[str, int]:
@@ -1307,7 +1358,36 @@ def junction_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> st
         f" {JUNCTION_RADIUS:g} px of the fork point. Junction merging"
         " (`junction_merge_percent`, `docs/clearance.md`) makes a crossing's two skeleton"
         " forks one junction: precision rises, and recall falls where it joins true junctions"
-        " that are distinct.\n\n" + markdown_table(headers, rows)
+        " that are distinct.\n\n"
+        + markdown_table(headers, rows)
+        + "\n\n"
+        + false_junction_table(report, caps, kinds)
+    )
+
+
+def false_junction_table(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
+    """The default's false junction points by where they lie, on the network's and the true
+    masks, and the true masks' precision were contacts junctions and second points none."""
+    rows = []
+    for label, tallies in (("network", report), ("true masks", caps)):
+        counts = pooled(tallies, DEFAULT, kinds)
+        j, where = counts.junctions, counts.false_junctions
+        rows.append(
+            [label, str(j["detected"]), str(j["false"])]
+            + [f"{where[k]} ({ratio(where[k], j['false']):.2f})" for k in FALSE_JUNCTIONS]
+        )
+    caps_counts = pooled(caps, DEFAULT, kinds)
+    j, where = caps_counts.junctions, caps_counts.false_junctions
+    second, contact = (where[k] for k in FALSE_JUNCTIONS[:2])
+    lenient = ratio(j["detected"] - j["false"] + contact, j["detected"] - second)
+    return (
+        "Where the default's false junction points lie (within"
+        f" {JUNCTION_RADIUS:g} px; a contact is where two branches' silhouettes overlap or"
+        " touch, which a junction that is no fork or crossing marks):\n\n"
+        + markdown_table(["masks", "detected", "false", *FALSE_JUNCTIONS], rows)
+        + "\n\nOn the true masks, counting the points at contacts as found and dropping the"
+        f" second points, precision would be {fmt(lenient)} instead of"
+        f" {fmt(caps_counts.metrics()['junction_precision'])}."
     )
 
 

@@ -395,13 +395,14 @@ def distinct_junctions(points: NDArray[np.float64], radius: float) -> NDArray[np
     return np.array([points[g].mean(axis=0) for g in groups.values()], np.float64).reshape(-1, 2)
 
 
-def junction_detection(
+def match_junctions(
     detected: NDArray[np.int64], truth: NDArray[np.float64], radius: float
-) -> dict[str, int]:
-    """GT / Detected / False / Missed: the filter's ``junction_points`` (``(n, 2)`` row, col)
-    matched greedily to the nearest true junction (``(m, 2)`` x, y).
+) -> tuple[NDArray[np.float64], NDArray[np.float64], set[int]]:
+    """The filter's ``junction_points`` (``(n, 2)`` row, col) matched greedily to the nearest
+    true junction (``(m, 2)`` x, y), nearest pairs first.
 
-    The true junctions inside the image count as :func:`distinct_junctions` at ``radius``."""
+    Returns the detected points and the :func:`distinct_junctions` inside the image at
+    ``radius``, both as x, y, and the indices of the detected points that found a true one."""
     inside = distinct_junctions(
         truth[
             (truth[:, 0] >= 0)
@@ -420,11 +421,19 @@ def junction_detection(
         if d <= radius and i not in used_c and j not in used_t:
             used_c.add(i)
             used_t.add(j)
+    return points, inside, used_c
+
+
+def junction_detection(
+    detected: NDArray[np.int64], truth: NDArray[np.float64], radius: float
+) -> dict[str, int]:
+    """GT / Detected / False / Missed of :func:`match_junctions`."""
+    points, inside, matched = match_junctions(detected, truth, radius)
     return {
         "gt": len(inside),
         "detected": len(points),
-        "false": len(points) - len(used_c),
-        "missed": len(inside) - len(used_t),
+        "false": len(points) - len(matched),
+        "missed": len(inside) - len(matched),
     }
 
 

@@ -8,6 +8,7 @@ and takes four frames (about ten seconds on two cores); no timing is checked.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import math
@@ -117,7 +118,7 @@ def test_kept_found_and_leaked_count_what_they_should(eq: Any) -> None:
     network[50, 52] = True  # 2 px from the third safe pixel: found by the network only
     assert eq.outcomes(truth, refined).tolist() == [0, 1, 1, 3, 2]
     base = eq.network_counts(truth, network)
-    counts = eq.filter_counts(truth, base, refined, np.zeros(eq.SHAPE, bool))
+    counts = eq.filter_counts(truth, base, refined, np.zeros((0, 2), np.int64))
     assert (counts.safe, counts.safe_found, counts.safe_kept) == (3, 2, 1)
     assert (counts.hazard, counts.hazard_leaked) == (2, 1)
     assert counts.leaked == {cause: int(i == 1) for i, cause in enumerate(eq.quality.CAUSES)}
@@ -169,6 +170,23 @@ def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
     m = counts.metrics()
     assert m["junction_precision"] == pytest.approx(1 / 3)
     assert m["junction_recall"] == pytest.approx(1 / 2)
+
+
+def test_false_junction_points_are_told_apart_by_where_they_lie(eq: Any) -> None:
+    # Two upright bars 16 px wide whose edges touch at x = 608: a contact, no true junction.
+    truth = truth_of(eq, bars(eq, [600.0, 616.0]))
+    assert truth.contacts is not None and truth.contacts[:, 607:610].any(axis=1).all()
+    assert not truth.contacts[:, :590].any() and len(truth.junctions) == 0
+    truth = dataclasses.replace(truth, junctions=np.array([[300.0, 200.0]]))  # x, y
+    detected = np.array([[200, 300], [206, 300], [300, 609], [400, 100]])  # row, col
+    counts = eq.filter_counts(truth, eq.network_counts(truth, truth.mask), truth.mask, detected)
+    assert counts.junctions == {"gt": 1, "detected": 4, "false": 3, "missed": 0}
+    assert counts.false_junctions == dict.fromkeys(eq.FALSE_JUNCTIONS, 1)
+    # A leaf over the contact hides it.
+    hidden = np.zeros(eq.SHAPE, bool)
+    hidden[280:320, 590:630] = True
+    leafy = truth.hide(hidden)
+    assert not leafy.contacts[280:320].any() and leafy.contacts[:280].any()
 
 
 def test_true_junctions_within_15_px_of_each_other_are_one(eq: Any) -> None:
@@ -305,6 +323,7 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     assert "## Where the default loses safe centre line and leaks hazard" in report
     assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
     assert "## How sure: bootstrap intervals" in report
+    assert "Where the default's false junction points lie" in report
     payload = json.loads((tmp_path / "e2e_quality.json").read_text())
     assert payload["chosen"] in eq.SETTINGS
     # One report seed per scene type: nothing to resample, every interval is the score itself.
@@ -325,6 +344,7 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
         # Hole filling can keep a pixel the network missed.
         assert t["lost"]["network"] <= t["safe"] - t["safe_found"], t
         assert sum(t["leaked"].values()) == t["hazard_leaked"], t
+        assert sum(t["false_junctions"].values()) == t["junctions"]["false"], t
         assert t["frame_counts"] == [[t["safe"], t["safe_kept"], t["hazard"], t["hazard_leaked"]]]
     # The network runs once per frame: what it alone decides is the same under every setting.
     for key in ("safe_found", "iou", "hidden"):
