@@ -1074,7 +1074,9 @@ def resampled_scores(
 
 
 def interval(values: NDArray[np.float64]) -> tuple[float, float]:
-    """The central 95 % of bootstrap ``values``."""
+    """The central 95 % of bootstrap ``values`` (NaN for none)."""
+    if not values.size:
+        return math.nan, math.nan
     low, high = np.percentile(values, [2.5, 97.5])
     return float(low), float(high)
 

@@ -281,6 +281,8 @@ def test_resampling_stays_within_each_scene_type(eq: Any) -> None:
     assert set(picks[:, :2].ravel()) == {0, 1}
     assert set(picks[:, 2:5].ravel()) == {2, 3, 4}
     assert set(picks[:, 5]) == {5}
+    # No finite draw at all (a measure with nothing to divide by): no interval.
+    assert all(math.isnan(v) for v in eq.interval(np.array([])))
 
 
 def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
