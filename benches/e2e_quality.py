@@ -75,7 +75,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from skimage import data as skdata
 
 import branchfilter as bf
@@ -779,21 +779,24 @@ def filter_counts(
     codes = outcomes(truth, refined)
     tally = np.bincount(codes, minlength=len(OUTCOMES))
     causes = np.bincount(truth.cause[codes == 2], minlength=len(quality.CAUSES))
+    match = quality.match_junctions(detected, truth.junctions, JUNCTION_RADIUS)
     return dataclasses.replace(
         network,
         safe_kept=int(tally[0]),
         hazard_leaked=int(tally[2]),
-        junctions=quality.junction_detection(detected, truth.junctions, JUNCTION_RADIUS),
-        false_junctions=false_junctions(truth, detected),
+        junctions=quality.junction_counts(*match),
+        false_junctions=false_junctions(truth, *match),
         leaked={cause: int(n) for cause, n in zip(quality.CAUSES, causes, strict=True)},
         frame_counts=[(network.safe, int(tally[0]), network.hazard, int(tally[2]))],
     )
 
 
-def false_junctions(truth: Truth, detected: NDArray[np.int64]) -> dict[str, int]:
-    """The detected junction points (row, col) that match no true junction, by where they lie
-    (``FALSE_JUNCTIONS``, each within ``JUNCTION_RADIUS``)."""
-    points, inside, matched = quality.match_junctions(detected, truth.junctions, JUNCTION_RADIUS)
+def false_junctions(
+    truth: Truth, points: NDArray[np.float64], inside: NDArray[np.float64], matched: set[int]
+) -> dict[str, int]:
+    """The detected junction points that match no true junction (``quality.match_junctions``:
+    ``points`` and the true junctions ``inside`` as x, y, the ``matched`` indices), by where
+    they lie (``FALSE_JUNCTIONS``, each within ``JUNCTION_RADIUS``)."""
     out = dict.fromkeys(FALSE_JUNCTIONS, 0)
     r = int(JUNCTION_RADIUS)
     disc = np.hypot(*np.mgrid[-r : r + 1, -r : r + 1]) <= JUNCTION_RADIUS
@@ -1002,12 +1005,20 @@ def pooled(
 
 
 def score(counts: Counts, leakage_weight: float) -> float:
-    """Safe retention less ``leakage_weight`` times hazard leakage (Youden's J at weight 1;
-    no hazard pixel at all leaks nothing)."""
-    m = counts.metrics()
-    return float(
-        np.nan_to_num(m["safe_retention"]) - leakage_weight * np.nan_to_num(m["hazard_leakage"])
-    )
+    """Safe retention less ``leakage_weight`` times hazard leakage (Youden's J at weight 1)."""
+    c = counts
+    return float(scores(c.safe, c.safe_kept, c.hazard, c.hazard_leaked, leakage_weight))
+
+
+def scores(
+    safe: ArrayLike, kept: ArrayLike, hazard: ArrayLike, leaked: ArrayLike, leakage_weight: float
+) -> NDArray[np.float64]:
+    """``score`` elementwise, from the counts: no safe pixel keeps nothing, no hazard pixel
+    leaks nothing."""
+    safe, hazard = np.asarray(safe), np.asarray(hazard)
+    retention = np.divide(kept, safe, out=np.zeros(safe.shape), where=safe > 0)
+    leakage = np.divide(leaked, hazard, out=np.zeros(hazard.shape), where=hazard > 0)
+    return retention - leakage_weight * leakage
 
 
 def choose(tallies: Tallies, kinds: Sequence[str], leakage_weight: float) -> str:
@@ -1066,10 +1077,7 @@ def resampled_scores(
                 for kind in kinds
             ]
         )
-        safe, kept, hazard, leaked = scenes[picks].sum(axis=1).T
-        retention = np.divide(kept, safe, out=np.zeros(draws), where=safe > 0)
-        leakage = np.divide(leaked, hazard, out=np.zeros(draws), where=hazard > 0)
-        out[name] = retention - leakage_weight * leakage
+        out[name] = scores(*scenes[picks].sum(axis=1).T, leakage_weight)
     return out
 
 
@@ -1087,6 +1095,7 @@ def intervals(
     """Per name: its pooled score, the 95 % bootstrap interval of it, and its difference from
     the first name's score with that difference's interval (paired draws)."""
     draws = resampled_scores(tallies, names, kinds, leakage_weight)
+    base = score(pooled(tallies, names[0], kinds), leakage_weight)
     out = {}
     for name in names:
         low, high = interval(draws[name])
@@ -1096,7 +1105,7 @@ def intervals(
             "score": point,
             "low": low,
             "high": high,
-            "difference": point - score(pooled(tallies, names[0], kinds), leakage_weight),
+            "difference": point - base,
             "difference_low": diff_low,
             "difference_high": diff_high,
         }

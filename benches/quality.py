@@ -428,7 +428,13 @@ def junction_detection(
     detected: NDArray[np.int64], truth: NDArray[np.float64], radius: float
 ) -> dict[str, int]:
     """GT / Detected / False / Missed of :func:`match_junctions`."""
-    points, inside, matched = match_junctions(detected, truth, radius)
+    return junction_counts(*match_junctions(detected, truth, radius))
+
+
+def junction_counts(
+    points: NDArray[np.float64], inside: NDArray[np.float64], matched: set[int]
+) -> dict[str, int]:
+    """GT / Detected / False / Missed of a :func:`match_junctions` result."""
     return {
         "gt": len(inside),
         "detected": len(points),
