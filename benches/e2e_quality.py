@@ -31,9 +31,11 @@ product's default filter, which compares the input scales. The truth comes from 
 
 Measures, per scene type, per version (clean, leaves) and pooled (pixel and junction counts
 summed over frames): safe retention (safe kept / safe), hazard leakage (hazard leaked /
-hazard), junction precision and recall (Table 3's GT / Detected / False / Missed), and, for
-the network alone, segmentation IoU against the visible true mask and its recall of the safe
-centre line (a network pixel within 2 px), which caps safe retention.
+hazard), junction precision and recall (Table 3's GT / Detected / False / Missed, and where
+each false point lies: a second point at a true junction, at a contact of two branches'
+silhouettes that is no fork or crossing, or elsewhere), and, for the network alone,
+segmentation IoU against the visible true mask and its recall of the safe centre line (a
+network pixel within 2 px), which caps safe retention.
 
 The best setting (and input scale) is chosen on the tune seeds (``--tune-seeds``, scene seeds
 from 1000 on): the highest pooled safe retention less ``--leakage-weight`` (1) times pooled
