@@ -218,7 +218,6 @@ COUNTED_LAYERS = [
     "overlap_buffer",
 ]
 
-#: What becomes of a true centre-line pixel: (name, RGB of the figures).
 #: Where a false junction point lies, in the order checked: within ``JUNCTION_RADIUS`` of a
 #: true junction that another point matched; of a contact of two silhouettes that is no fork or
 #: crossing (branches that touch); neither.
@@ -227,6 +226,10 @@ FALSE_JUNCTIONS = (
     "at a contact of two silhouettes",
     "elsewhere",
 )
+_REACH = int(JUNCTION_RADIUS)
+#: Offsets within ``JUNCTION_RADIUS`` of a junction point (a disc, centre at the middle).
+JUNCTION_DISC = np.hypot(*np.mgrid[-_REACH : _REACH + 1, -_REACH : _REACH + 1]) <= JUNCTION_RADIUS
+#: What becomes of a true centre-line pixel: (name, RGB of the figures).
 OUTCOMES = (
     ("safe, kept", (60, 200, 60)),
     ("safe, lost", (255, 170, 0)),
@@ -800,20 +803,26 @@ def false_junctions(
     ``points`` and the true junctions ``inside`` as x, y, the ``matched`` indices), by where
     they lie (``FALSE_JUNCTIONS``, each within ``JUNCTION_RADIUS``)."""
     out = dict.fromkeys(FALSE_JUNCTIONS, 0)
-    r = int(JUNCTION_RADIUS)
-    disc = np.hypot(*np.mgrid[-r : r + 1, -r : r + 1]) <= JUNCTION_RADIUS
-    contacts = np.pad(np.zeros(SHAPE, bool) if truth.contacts is None else truth.contacts, r)
     for i, (x, y) in enumerate(points):
         if i in matched:
             continue
         if any(math.dist((x, y), t) <= JUNCTION_RADIUS for t in inside):
             where = FALSE_JUNCTIONS[0]
-        elif (contacts[int(y) : int(y) + 2 * r + 1, int(x) : int(x) + 2 * r + 1] & disc).any():
+        elif truth.contacts is not None and near(truth.contacts, int(y), int(x)):
             where = FALSE_JUNCTIONS[1]
         else:
             where = FALSE_JUNCTIONS[2]
         out[where] += 1
     return out
+
+
+def near(mask: Mask, y: int, x: int) -> bool:
+    """Whether ``mask`` has a pixel within ``JUNCTION_RADIUS`` of ``(y, x)``."""
+    r = _REACH
+    y0, x0 = max(y - r, 0), max(x - r, 0)
+    window = mask[y0 : y + r + 1, x0 : x + r + 1]
+    disc = JUNCTION_DISC[y0 - (y - r) :, x0 - (x - r) :][: window.shape[0], : window.shape[1]]
+    return bool((window & disc).any())
 
 
 def losses(truth: Truth, network: Mask, result: bf.FilterResult) -> dict[str, int]:
@@ -1389,8 +1398,7 @@ def false_junction_table(report: Tallies, caps: Tallies, kinds: Sequence[str]) -
             [label, str(j["detected"]), str(j["false"])]
             + [f"{where[k]} ({ratio(where[k], j['false']):.2f})" for k in FALSE_JUNCTIONS]
         )
-    caps_counts = pooled(caps, DEFAULT, kinds)
-    j, where = caps_counts.junctions, caps_counts.false_junctions
+    # The loop ends on the true masks.
     second, contact = (where[k] for k in FALSE_JUNCTIONS[:2])
     lenient = ratio(j["detected"] - j["false"] + contact, j["detected"] - second)
     return (
@@ -1400,7 +1408,7 @@ def false_junction_table(report: Tallies, caps: Tallies, kinds: Sequence[str]) -
         + markdown_table(["masks", "detected", "false", *FALSE_JUNCTIONS], rows)
         + "\n\nOn the true masks, counting the points at contacts as found and dropping the"
         f" second points, precision would be {fmt(lenient)} instead of"
-        f" {fmt(caps_counts.metrics()['junction_precision'])}."
+        f" {fmt(counts.metrics()['junction_precision'])}."
     )
 
 
