@@ -594,7 +594,8 @@ class Truth:
         Centre-line pixels left out because a leaf hides them.
     contacts : ndarray of bool, optional
         Where two branches' silhouettes overlap or touch (8-neighbours), not under a leaf:
-        what a junction that is no fork or crossing may mark (None: not known).
+        what a junction that is no fork or crossing may mark (:func:`contacts_of`; None: not
+        known, as in the temporal bench).
     """
 
     ys: NDArray[np.intp]
@@ -658,19 +659,16 @@ def scene_truth(
     junctions = scene.junctions()
     skeleton = bf.skeletonize(union)
     truth = quality.ground_truth(skeleton, list(canvases), junctions, clearance)
+    return Truth(truth.ys, truth.xs, truth.hazard, truth.cause, union > 0, junctions)
+
+
+def contacts_of(canvases: Iterable[Image]) -> Mask:
+    """Where two branch canvases overlap or touch (8-neighbours): ``Truth.contacts``."""
     around = np.ones((3, 3), np.uint8)
     reach = np.zeros(SHAPE, np.uint8)
     for canvas in canvases:
         reach += cv2.dilate(canvas, around) > 0
-    return Truth(
-        truth.ys,
-        truth.xs,
-        truth.hazard,
-        truth.cause,
-        union > 0,
-        junctions,
-        contacts=reach >= 2,
-    )
+    return reach >= 2
 
 
 def within(mask: Mask) -> Mask:
@@ -940,7 +938,10 @@ def evaluate(
             )
             canvases = scene.canvases()
             union = union_of(canvases)
-            truth = scene_truth(scene, canvases, union, options.clearance)
+            truth = dataclasses.replace(
+                scene_truth(scene, canvases, union, options.clearance),
+                contacts=contacts_of(canvases),
+            )
             for version, (rgb, hidden) in render(scene, canvases, union).items():
                 seen = truth.hide(hidden)
                 network = segment(networks[0], rgb)

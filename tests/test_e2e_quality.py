@@ -174,7 +174,8 @@ def test_junctions_match_within_15_px_and_leaves_hide_them(eq: Any) -> None:
 
 def test_false_junction_points_are_told_apart_by_where_they_lie(eq: Any) -> None:
     # Two upright bars 16 px wide whose edges touch at x = 608: a contact, no true junction.
-    truth = truth_of(eq, bars(eq, [600.0, 616.0]))
+    scene = bars(eq, [600.0, 616.0])
+    truth = dataclasses.replace(truth_of(eq, scene), contacts=eq.contacts_of(scene.canvases()))
     assert truth.contacts is not None and truth.contacts[:, 607:610].any(axis=1).all()
     assert not truth.contacts[:, :590].any() and len(truth.junctions) == 0
     truth = dataclasses.replace(truth, junctions=np.array([[300.0, 200.0]]))  # x, y
