@@ -10,7 +10,7 @@ import pytest
 
 from branchseg.__main__ import main as cli
 from branchseg.data import FolderDataset
-from branchseg.data.synthetic import SceneConfig, _bark_tile, generate
+from branchseg.data.synthetic import SceneConfig, _bark_tile, _Branch, _companion, generate
 
 SMALL = SceneConfig(width=96, height=72)
 
@@ -94,6 +94,8 @@ def test_bad_arguments() -> None:
         SceneConfig(width=16, height=16)
     with pytest.raises(ValueError, match="trees"):
         SceneConfig(trees=(3, 1))
+    with pytest.raises(ValueError, match="companions"):
+        SceneConfig(companions=1.5)
 
 
 def test_cli_writes_folder_format(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -117,6 +119,7 @@ def test_cli_writes_folder_format(tmp_path: Path, capsys: pytest.CaptureFixture[
     want_img, want_mask = generate(5, 2, "train", SceneConfig(width=64, height=48))
     assert np.array_equal(img, want_img) and np.array_equal(mask, want_mask)
     assert cli(["synth", "-n", "0", "-o", str(tmp_path)]) == 2
+    assert cli(["synth", "-n", "1", "-o", str(tmp_path), "--companions", "2"]) == 2
     assert "error" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli(["synth", "-n", "1", "-o", str(tmp_path), "--size", "big"])
@@ -139,3 +142,44 @@ def test_camouflage_bark_takes_the_colours_behind_it() -> None:
         return float(np.mean(np.array(gaps) < 20))
 
     assert close_fraction("camouflage") > 2 * close_fraction("varied")
+
+
+def test_companions_only_add_limbs_beside_limbs() -> None:
+    # The companions' draws come from a child generator: the rest of a procedural scene is
+    # unchanged, so the mask with them holds the mask without them, and they add branch.
+    added = 0
+    for i in range(6):
+        plain = generate(7, i, "varied", SceneConfig(width=128, height=96))
+        paired = generate(7, i, "varied", SceneConfig(width=128, height=96, companions=1.0))
+        assert not np.any(plain[1] > paired[1])
+        added += int(paired[1].sum() > plain[1].sum())
+    assert added >= 4
+    # In "photo" they reach its front trees too (its negatives then move around them).
+    size = {"width": 128, "height": 96}
+    grown = [
+        int(generate(7, i, "photo", SceneConfig(**size, companions=1.0))[1].sum())
+        - int(generate(7, i, "photo", SceneConfig(**size))[1].sum())
+        for i in range(4)
+    ]
+    assert sum(g > 0 for g in grown) >= 2
+
+
+def test_a_companion_runs_beside_its_limb_without_touching_its_centre_line() -> None:
+    xs = np.arange(0.0, 200.0, 4.0, dtype=np.float32)
+    limb = _Branch(
+        np.stack([xs, np.full_like(xs, 100.0)], axis=1), np.full(xs.size, 6.0, np.float32), 2
+    )
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        comp = _companion(rng, limb)
+        assert comp is not None
+        offset = np.abs(comp.points[:, 1] - 100.0)
+        edge_gap = offset - 6.0 - comp.radii
+        # Past a fork's first quarter, the edges are 0.15 px to 3 x 2 x (6 + 7.2) px apart.
+        tail = edge_gap[len(edge_gap) // 3 :]
+        assert tail.min() > 0.1 and tail.max() < 3 * 2 * 13.2 + 1e-3
+        assert np.all(
+            np.sign(comp.points[1:, 1] - 100.0) * np.sign(comp.points[-1, 1] - 100.0) >= 0
+        )
+        assert 3.0 <= comp.radii.min() and comp.radii.max() <= 7.2 + 1e-4
+    assert _companion(np.random.default_rng(0), _Branch(limb.points[:5], limb.radii[:5], 0)) is None

@@ -331,11 +331,12 @@ def generate_photo(rng: np.random.Generator, cfg: syn.SceneConfig) -> tuple[np.n
             branches = _orchard_tree(
                 rng, h, w, root, h * rng.uniform(0.7, 1.3), rng.uniform(1.0, 3.0)
             )
+            branches = syn.with_companions(rng, branches, cfg.companions)
             _draw_tree(img, mask, branches, rng, light, ambient)
     else:
         for _ in range(int(rng.integers(1, 3))):
             depth = int(rng.integers(cfg.depth[0], cfg.depth[1] + 1))
-            branches = syn._tree(rng, h, w, depth)
+            branches = syn.with_companions(rng, syn._tree(rng, h, w, depth), cfg.companions)
             branches += [
                 s for b in list(branches) if b.radii[0] >= 1.5 for s in _shoots(rng, b, h, 0.6)
             ]

@@ -119,6 +119,10 @@ class SceneConfig:
         Inclusive range of the recursion depth of each tree.
     leaves
         Inclusive range of the number of occluding leaf clumps.
+    companions
+        Chance per tree that its limbs get companions: limbs running beside them a few pixels
+        off, as trained orchard shoots, stacked boughs and forked stems do. 0 leaves the scene
+        exactly as without the knob.
     """
 
     width: int = 512
@@ -126,6 +130,7 @@ class SceneConfig:
     trees: tuple[int, int] = (1, 4)
     depth: tuple[int, int] = (2, 5)
     leaves: tuple[int, int] = (0, 12)
+    companions: float = 0.0
 
     def __post_init__(self) -> None:
         if self.width < 32 or self.height < 32:
@@ -134,6 +139,8 @@ class SceneConfig:
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"{name} must be a range 0 <= low <= high, got {(lo, hi)}")
+        if not 0.0 <= self.companions <= 1.0:
+            raise ValueError(f"companions must be a chance in 0..1, got {self.companions}")
 
 
 # --------------------------------------------------------------------------- noise and textures
@@ -386,6 +393,59 @@ def _tree(rng: np.random.Generator, h: int, w: int, depth: int) -> list[_Branch]
         rng.uniform(0.05, 0.5),
     )
     return branches
+
+
+def _companion(rng: np.random.Generator, br: _Branch) -> _Branch | None:
+    """A limb beside part of ``br``, its edge 0 to about two widths from ``br``'s and the gap
+    narrowing or widening along it: the narrow background a network tends to fill. Half of
+    them fork from ``br``, the rest run free (their ends hidden or out of frame)."""
+    n = len(br.points)
+    if n < 6:
+        return None
+    i0 = int(rng.integers(0, n // 2))
+    i1 = int(rng.integers(i0 + max(4, (n - i0) // 2), n + 1))
+    pts, radii = br.points[i0:i1].astype(np.float64), br.radii[i0:i1].astype(np.float64)
+    tangent = np.gradient(pts, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-6)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1) * rng.choice([-1.0, 1.0])
+    own = radii * rng.uniform(0.5, 1.2)
+    # Log-uniform gaps from under a pixel (touching) to twice the pair's width.
+    widest = max(2.0, 2.0 * float(radii[0] + own[0]))
+    gap0 = math.exp(rng.uniform(math.log(0.5), math.log(widest)))
+    gap = np.linspace(gap0, gap0 * rng.uniform(0.3, 3.0), len(pts))
+    offset = radii + own + gap
+    if rng.random() < 0.5:  # a fork: it leaves br's centre line and then runs beside it
+        ramp = np.clip(np.linspace(0.0, 4.0, len(pts)), 0.0, 1.0)
+        offset *= ramp * ramp * (3 - 2 * ramp)
+    shifted = pts + normal * offset[:, None]
+    return _Branch(shifted.astype(np.float32), own.astype(np.float32), br.depth)
+
+
+def with_companions(
+    rng: np.random.Generator, branches: list[_Branch], chance: float
+) -> list[_Branch]:
+    """``branches`` and, with ``chance``, companions of one to three of its thicker limbs.
+
+    With ``chance`` 0 nothing is drawn, so scenes stay what they were without the knob. The
+    draws come from a child of ``rng``: in the procedural domains the rest of the scene is the
+    same with or without them (``photo`` places its negatives around the branches)."""
+    if chance <= 0.0:
+        return branches
+    sub = rng.spawn(1)[0]
+    if sub.random() >= chance:
+        return branches
+    thick = [b for b in branches if float(b.radii[0]) >= 1.5]
+    if not thick:
+        return branches
+    weights = np.array([float(b.radii[0]) for b in thick])
+    picks = sub.choice(
+        len(thick),
+        size=min(len(thick), int(sub.integers(1, 4))),
+        replace=False,
+        p=weights / weights.sum(),
+    )
+    extra = [c for i in picks if (c := _companion(sub, thick[int(i)])) is not None]
+    return branches + extra
 
 
 def _colours_behind(
@@ -657,7 +717,8 @@ def generate(
         colours = (_jitter(rng, dark, 0.15), _jitter(rng, bright, 0.15))
         depth = int(rng.integers(cfg.depth[0], cfg.depth[1] + 1))
         # Thinner branches first so the trunk-side ones lie in front of them.
-        branches = sorted(_tree(rng, h, w, depth), key=lambda b: b.depth)
+        tree = with_companions(rng, _tree(rng, h, w, depth), cfg.companions)
+        branches = sorted(tree, key=lambda b: b.depth)
         if domain == "camouflage" and rng.random() < 0.5:
             colours = _colours_behind(rng, img, branches)
         for br in branches:
@@ -727,6 +788,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", type=int, default=0, help="first scene index")
     p.add_argument("--workers", type=int, default=1, help="processes")
     p.add_argument(
+        "--companions",
+        type=float,
+        default=0.0,
+        help="chance per tree of limbs running close beside its limbs (default: 0)",
+    )
+    p.add_argument(
         "--contact-sheet",
         type=Path,
         default=None,
@@ -744,7 +811,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--count must be positive, got {args.count}")
         if args.seed < 0 or args.start < 0 or args.workers < 1:
             raise ValueError("--seed and --start must be >= 0 and --workers >= 1")
-        cfg = SceneConfig(width=args.size[0], height=args.size[1])
+        cfg = SceneConfig(width=args.size[0], height=args.size[1], companions=args.companions)
     except ValueError as exc:
         print(f"branchseg synth: error: {exc}", file=sys.stderr)
         return 2
