@@ -45,7 +45,9 @@ the tables of the tune seeds that show the choice.
 How sure the report's scores are: every setting's pooled score on the report seeds, and its
 difference from the default filter's, get a 95 % bootstrap interval (scenes resampled within
 each scene type, the same draws for every setting, so the differences are paired); so do the
-input scales against the pipeline's.
+input scales against the pipeline's. ``--against JSON`` compares the run with an earlier one
+over the same scenes (another model, say): every setting's difference on both seed sets, paired
+the same way.
 
 The visible true mask also goes through the paper's filter, the product's default and two of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
@@ -1124,6 +1126,55 @@ def intervals(
     return out
 
 
+def counts_from_json(entry: dict[str, Any]) -> Counts:
+    """The :class:`Counts` of one tally of this benchmark's JSON (measures dropped)."""
+    names = {f.name for f in dataclasses.fields(Counts)}
+    values = {key: value for key, value in entry.items() if key in names}
+    values["frame_counts"] = [tuple(frame) for frame in values["frame_counts"]]
+    return Counts(**values)
+
+
+def read_run(path: Path, options: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Tallies]]:
+    """An earlier run's options and model, and its tallies per seed set (``tune``,
+    ``report``); refused unless it scored the same scenes against the same truth."""
+    try:
+        payload = json.loads(path.read_text())
+        theirs, entries = payload["options"], payload["tallies"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"--against {path}: not a JSON of this benchmark ({exc})") from None
+    for key in ("seeds", "tune_seeds", "kinds", "clearance"):
+        if theirs.get(key) != getattr(options, key):
+            raise ValueError(
+                f"--against {path}: that run had {key}={theirs.get(key)!r}, this one"
+                f" {getattr(options, key)!r}; compare runs over the same scenes and truth"
+            )
+    tallies: dict[str, Tallies] = {"tune": {}, "report": {}}
+    for entry in entries:
+        key = (entry["setting"], entry["scene_type"], entry["version"])
+        tallies[entry["seeds"]][key] = counts_from_json(entry)
+    return payload, tallies
+
+
+def against(
+    mine: dict[str, Tallies], theirs: dict[str, Tallies], kinds: Sequence[str], weight: float
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Per seed set and per setting that both runs scored: the other run's pooled score, this
+    run's, and the difference with its 95 % interval. Both runs saw the same scenes, so the
+    draws are paired as between two settings of one run."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for seeds in ("tune", "report"):
+        out[seeds] = {}
+        for name in SETTINGS:
+            keys = [(name, kind, version) for kind in kinds for version in VERSIONS]
+            if not all(key in theirs[seeds] for key in keys):
+                continue
+            both = {("other", *key[1:]): theirs[seeds][key] for key in keys}
+            both.update({("this", *key[1:]): mine[seeds][key] for key in keys})
+            sure = intervals(both, ["other", "this"], kinds, weight)
+            out[seeds][name] = {"other": sure["other"]["score"], **sure["this"]}
+    return out
+
+
 def log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
@@ -1342,6 +1393,52 @@ def sureness_section(sure: dict[str, dict[str, dict[str, float]]], weight: float
     )
 
 
+def against_section(
+    compared: dict[str, Any],
+    other: dict[str, Any],
+    report: Tallies,
+    theirs: Tallies,
+    kinds: Sequence[str],
+    path: Path,
+) -> str:
+    """This run against an earlier one (``--against``): every shared setting's score on both
+    seed sets, the difference and its interval, and the network's own measures."""
+    model = other["model"]
+    mine, old = pooled(report, PAPER, kinds).metrics(), pooled(theirs, PAPER, kinds).metrics()
+    rows = []
+    for name in compared["report"]:
+        cells = [name]
+        for seeds in ("tune", "report"):
+            e = compared[seeds].get(name)
+            cells += (
+                ["–"] * 4
+                if e is None
+                else [
+                    fmt(e["other"]),
+                    fmt(e["score"]),
+                    signed(e["difference"]),
+                    f"{signed(e['difference_low'])} to {signed(e['difference_high'])}",
+                ]
+            )
+        rows.append(cells)
+    headers = ["setting"] + [
+        f"{seeds}: {column}"
+        for seeds in ("tune", "report")
+        for column in ("other run", "this run", "difference", "95 % interval")
+    ]
+    return (
+        "## Against another run\n\n"
+        f"This run against `{path}` (model `{Path(model['path']).name}`,"
+        f" {model['sha256'][:12]}; input scale {other['options'].get('input_scale')}), which"
+        " scored the same scenes: each setting's retention − leakage on both runs and the"
+        " difference, this run's less the other's, with a 95 % interval (the scenes resampled"
+        ' as in "How sure", the same draws for both runs). On the report seeds the network'
+        f" alone reaches IoU {fmt(mine['iou'])} against {fmt(old['iou'])} and finds"
+        f" {fmt(mine['network_recall'])} of the safe centre line against"
+        f" {fmt(old['network_recall'])}.\n\n" + markdown_table(headers, rows)
+    )
+
+
 def junction_section(report: Tallies, caps: Tallies, kinds: Sequence[str]) -> str:
     """Where the default's junction errors are, and junction merging against it, on the
     network's and the true masks (report seeds)."""
@@ -1467,6 +1564,7 @@ def write_report(
     info: ModelInfo,
     command: str,
     seconds: float,
+    versus: str = "",
 ) -> str:
     """The markdown report, with links to the figures beside it.
 
@@ -1493,6 +1591,8 @@ def write_report(
         The command line, for the record.
     seconds : float
         The run's wall time.
+    versus : str
+        :func:`against_section` when the run was compared with another (``--against``).
 
     Returns
     -------
@@ -1570,6 +1670,7 @@ def write_report(
         ),
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         sureness_section(sure, weight),
+        *([versus] if versus else []),
         junction_section(report, caps, kinds),
         losses_section(report, caps, kinds),
         "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
@@ -1745,6 +1846,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--no-cache", action="store_true", help="run the network on every frame, store nothing"
     )
+    parser.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="an earlier run's e2e_quality.json over the same scenes (e.g. another model): "
+        "report every setting's difference from it with a paired interval",
+    )
     return parser
 
 
@@ -1761,6 +1870,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         ["python", "benches/e2e_quality.py", *(sys.argv[1:] if argv is None else argv)]
     )
     started = time.perf_counter()
+    try:
+        other = None if options.against is None else read_run(options.against, options)
+    except ValueError as exc:
+        parser.error(str(exc))
     info = read_model_info(options.model)
     root = None if options.no_cache else options.cache
     scales = [options.input_scale, *(s for s in options.input_scales if s != options.input_scale)]
@@ -1789,6 +1902,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             report_scaled, [network.name for network in networks], options.kinds, weight
         ),
     }
+    versus: dict[str, Any] = {}
+    if other is not None:
+        versus = {
+            "run": str(options.against),
+            "model": other[0]["model"],
+            **against({"tune": tune, "report": report}, other[1], options.kinds, weight),
+        }
     seconds = time.perf_counter() - started
     markdown = write_report(
         tune,
@@ -1801,6 +1921,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         info,
         command,
         seconds,
+        ""
+        if other is None
+        else against_section(
+            versus, other[0], report, other[1]["report"], options.kinds, options.against
+        ),
     )
     options.figures.mkdir(parents=True, exist_ok=True)
     (options.figures / "e2e-quality.md").write_text(markdown)
@@ -1816,6 +1941,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "settings": SETTINGS,
         "chosen": chosen,
         "intervals": sure,
+        **({"against": versus} if versus else {}),
         "tallies": [
             {"seeds": label, "setting": name, "scene_type": kind, "version": version, **c.as_json()}
             for label, tallies in (("tune", tune), ("report", report))

@@ -286,7 +286,7 @@ def test_resampling_stays_within_each_scene_type(eq: Any) -> None:
     assert all(math.isnan(v) for v in eq.interval(np.array([])))
 
 
-def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
+def small_run(out: Path, cache: Path, *extra: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [
             sys.executable,
@@ -294,6 +294,7 @@ def small_run(out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
             *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
             *("--input-scales", "1", "0.5,1"),
             *("--out", str(out), "--figures", str(out), "--cache", str(cache)),
+            *extra,
         ],
         capture_output=True,
         text=True,
@@ -311,13 +312,23 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     for scale in ("1.5", "1", "0.5,1"):
         stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu-x{scale}").glob("*.npy"))
         assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
-    again = small_run(tmp_path / "again", tmp_path / "cache")
+    first_json = tmp_path / "e2e_quality.json"
+    again = small_run(tmp_path / "again", tmp_path / "cache", "--against", str(first_json))
     assert again.returncode == 0, again.stderr[-2000:]
     first, second = (
         json.loads((d / "e2e_quality.json").read_text()) for d in (tmp_path, tmp_path / "again")
     )
     assert first["tallies"] == second["tallies"]
     assert first["input_scales"] == second["input_scales"]
+    # Against a run of the same model: every setting of both seed sets differs by exactly 0.
+    versus = second["against"]
+    assert versus["model"]["sha256"] == info.sha256
+    for seeds in ("tune", "report"):
+        assert list(versus[seeds]) == list(eq.SETTINGS)
+        for e in versus[seeds].values():
+            assert e["other"] == e["score"]
+            assert (e["difference"], e["difference_low"], e["difference_high"]) == (0, 0, 0)
+    assert "## Against another run" in (tmp_path / "again" / "e2e-quality.md").read_text()
     report = (tmp_path / "e2e-quality.md").read_text()
     assert read_model_info(default_model_path()).sha256 in report
     assert "## Pooled over every scene type" in report and "### crossings" in report
@@ -374,3 +385,33 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     for name in eq.FIGURES.values():
         image = cv2.imread(str(tmp_path / name))
         assert image is not None and image.shape[1] == 4 * eq.TILE[0]
+
+
+def test_a_run_is_compared_only_with_a_run_over_the_same_scenes(tmp_path: Path, eq: Any) -> None:
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"options": {"seeds": 6}, "tallies": []}))
+    done = small_run(tmp_path, tmp_path / "cache", "--against", str(other))
+    assert done.returncode == 2
+    assert "that run had seeds=6, this one 1; compare runs over the same scenes" in done.stderr
+    other.write_text("{")
+    done = small_run(tmp_path, tmp_path / "cache", "--against", str(other))
+    assert done.returncode == 2 and "not a JSON of this benchmark" in done.stderr
+    assert not (tmp_path / "e2e_quality.json").exists()
+
+
+def test_a_model_that_keeps_more_is_ahead_of_the_other_run(eq: Any) -> None:
+    seeds = [(100, 90, 10, 1), (100, 50, 10, 5), (200, 180, 0, 0)]
+    better = [(safe, kept + 5, hazard, leaked) for safe, kept, hazard, leaked in seeds]
+    names = {name: seeds for name in eq.SETTINGS}
+    theirs = {"tune": tallies_of(eq, names), "report": tallies_of(eq, names)}
+    mine = {"tune": tallies_of(eq, names), "report": tallies_of(eq, dict.fromkeys(names, better))}
+    # A setting the other run lacks is left out.
+    for key in [k for k in theirs["tune"] if k[0] == eq.PAPER]:
+        del theirs["tune"][key]
+    compared = eq.against(mine, theirs, ["bars"], 1.0)
+    assert eq.PAPER not in compared["tune"] and list(compared["report"]) == list(eq.SETTINGS)
+    assert all(e["difference"] == 0 for e in compared["tune"].values())
+    for e in compared["report"].values():
+        assert e["other"] == pytest.approx(640 / 800 - 12 / 40)
+        assert e["difference"] == pytest.approx(30 / 800)
+        assert 0 < e["difference_low"] <= e["difference"] <= e["difference_high"]
