@@ -791,7 +791,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--companions",
         type=float,
         default=0.0,
-        help="chance per tree of limbs running close beside its limbs (default: 0)",
+        metavar="P",
+        help="chance per tree of limbs running close beside its limbs",
     )
     p.add_argument(
         "--contact-sheet",
