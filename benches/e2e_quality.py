@@ -1395,15 +1395,15 @@ def sureness_section(sure: dict[str, dict[str, dict[str, float]]], weight: float
 
 def against_section(
     compared: dict[str, Any],
-    other: dict[str, Any],
+    input_scale: object,
     report: Tallies,
     theirs: Tallies,
     kinds: Sequence[str],
-    path: Path,
 ) -> str:
-    """This run against an earlier one (``--against``): every shared setting's score on both
-    seed sets, the difference and its interval, and the network's own measures."""
-    model = other["model"]
+    """This run against an earlier one (``--against``, :func:`against` with the other run's
+    ``"run"`` and ``"model"``): every shared setting's score on both seed sets, the
+    difference and its interval, and the network's own measures."""
+    model = compared["model"]
     mine, old = pooled(report, PAPER, kinds).metrics(), pooled(theirs, PAPER, kinds).metrics()
     rows = []
     for name in compared["report"]:
@@ -1428,8 +1428,8 @@ def against_section(
     ]
     return (
         "## Against another run\n\n"
-        f"This run against `{path}` (model `{Path(model['path']).name}`,"
-        f" {model['sha256'][:12]}; input scale {other['options'].get('input_scale')}), which"
+        f"This run against `{compared['run']}` (model `{Path(model['path']).name}`,"
+        f" {model['sha256'][:12]}; input scale {input_scale}), which"
         " scored the same scenes: each setting's retention − leakage on both runs and the"
         " difference, this run's less the other's, with a 95 % interval (the scenes resampled"
         ' as in "How sure", the same draws for both runs). On the report seeds the network'
@@ -1903,12 +1903,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
     }
     versus: dict[str, Any] = {}
+    versus_section = ""
     if other is not None:
+        theirs, their_tallies = other
         versus = {
             "run": str(options.against),
-            "model": other[0]["model"],
-            **against({"tune": tune, "report": report}, other[1], options.kinds, weight),
+            "model": theirs["model"],
+            **against({"tune": tune, "report": report}, their_tallies, options.kinds, weight),
         }
+        versus_section = against_section(
+            versus,
+            theirs["options"].get("input_scale"),
+            report,
+            their_tallies["report"],
+            options.kinds,
+        )
     seconds = time.perf_counter() - started
     markdown = write_report(
         tune,
@@ -1921,11 +1930,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         info,
         command,
         seconds,
-        ""
-        if other is None
-        else against_section(
-            versus, other[0], report, other[1]["report"], options.kinds, options.against
-        ),
+        versus_section,
     )
     options.figures.mkdir(parents=True, exist_ok=True)
     (options.figures / "e2e-quality.md").write_text(markdown)
