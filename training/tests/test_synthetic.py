@@ -164,7 +164,7 @@ def test_companions_only_add_limbs_beside_limbs() -> None:
     assert sum(g > 0 for g in grown) >= 2
 
 
-def test_a_companion_runs_beside_its_limb_without_touching_its_centre_line() -> None:
+def test_a_companion_runs_beside_its_limb_on_one_side() -> None:
     xs = np.arange(0.0, 200.0, 4.0, dtype=np.float32)
     limb = _Branch(
         np.stack([xs, np.full_like(xs, 100.0)], axis=1), np.full(xs.size, 6.0, np.float32), 2
