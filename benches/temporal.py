@@ -84,21 +84,27 @@ EVENTS = (("leaves", 0.2, 3), ("blackout", 0.4, 1), ("blur", 0.55, 2), ("hidden"
 FAILURES = ("blackout", "blur", "hidden")
 TUNE_OFFSET = eq.TUNE_OFFSET
 #: The temporal settings compared on the tune seeds: (keep_radius, confirm_radius,
-#: release_frames, clearance_relief, mask_relief).
-GRID: tuple[tuple[int, int | None, int, int, float], ...] = (
-    (3, 15, 1, 0, 0),
-    (3, 15, 1, 2, 0),
-    (3, 15, 1, 4, 0),
-    (3, 15, 1, 8, 0),
-    (0, 15, 1, 4, 0),
-    (1, 15, 1, 4, 0),
-    (3, None, 1, 0, 0),
-    (3, None, 1, 4, 0),
-    (1, None, 1, 4, 0),
-    (3, 15, 2, 4, 0),
-    (3, 15, 1, 4, 1),
-    (3, 15, 1, 4, 2),
-    (3, 15, 1, 4, 3),
+#: release_frames, clearance_relief, mask_relief, mask_smoothing).
+GRID: tuple[tuple[int, int | None, int, int, float, float], ...] = (
+    (3, 15, 1, 0, 0, 0),
+    (3, 15, 1, 2, 0, 0),
+    (3, 15, 1, 4, 0, 0),
+    (3, 15, 1, 8, 0, 0),
+    (0, 15, 1, 4, 0, 0),
+    (1, 15, 1, 4, 0, 0),
+    (3, None, 1, 0, 0, 0),
+    (3, None, 1, 4, 0, 0),
+    (1, None, 1, 4, 0, 0),
+    (3, 15, 2, 4, 0, 0),
+    (3, 15, 1, 4, 1, 0),
+    (3, 15, 1, 4, 2, 0),
+    (3, 15, 1, 4, 3, 0),
+    (3, 15, 1, 2, 0, 0.5),
+    (3, 15, 1, 2, 0, 0.67),
+    (3, 15, 1, 2, 0, 0.8),
+    (3, 15, 1, 0, 0, 0.67),
+    (1, 15, 1, 2, 0, 0.67),
+    (3, None, 1, 2, 0, 0.67),
 )
 PER_FRAME = "per-frame"
 #: Retention may drop this much below the per-frame one (the goal).
@@ -116,6 +122,7 @@ def setting_name(params: TemporalParams) -> str:
         f"confirm {'off' if params.confirm_radius is None else params.confirm_radius}, "
         f"release {params.release_frames}, relief {params.clearance_relief}, "
         f"mask relief {params.mask_relief:g}"
+        + (f", smoothing {params.mask_smoothing:g}" if params.mask_smoothing else "")
     )
 
 
@@ -378,6 +385,21 @@ class Run:
     #: Flicker by its source (``--sources``): changed pixels, by SOURCES, of the per-frame
     #: decision and of the first temporal setting.
     sources: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: The measure's floors, by FLOORS: [changed, union] of the true masks, and of the
+    #: product's filter run on them, frame by frame.
+    floors: dict[str, list[int]] = field(default_factory=dict)
+
+    def floor_line(self) -> str:
+        base = self.tallies[PER_FRAME].metrics()["flicker"]
+        parts = []
+        for name, (changed, union) in self.floors.items():
+            flicker = eq.ratio(changed, union)
+            parts.append(f"{name} {eq.fmt(flicker)} ({eq.fmt(flicker / base)} of per-frame)")
+        return (
+            "Flicker with perfect segmentation (the measure's floor on these videos): "
+            + "; ".join(parts)
+            + "."
+        )
 
 
 #: The sources of per-frame flicker, in the order a changed pixel is assigned to the first that
@@ -386,6 +408,8 @@ class Run:
 #: skeleton's junctions), the clean mask's 1 px edge band, the clean mask itself (a part the
 #: network sees in one frame only); the rest is the refinement (a piece kept or dropped by
 #: whether it touches refined skeleton).
+#: What the floors of the flicker measure are measured on.
+FLOORS = ("the true mask itself", "the filter on the true mask, per frame")
 SOURCES = (
     "junction boxes",
     "clearance conflicts",
@@ -426,13 +450,19 @@ def evaluate(
                 for number, (name, tracker) in enumerate(trackers.items()):
                     params = tracker.params
                     extra_ms = 0.0
-                    weak = None
+                    start = time.perf_counter()
+                    weak = margin = None
                     if params.mask_relief > 0:
-                        start = time.perf_counter()
                         weak = pipeline.branch_mask(logits, relief=params.mask_relief)
-                        extra_ms += (time.perf_counter() - start) * 1e3
+                    elif params.mask_smoothing > 0:
+                        margin = pipeline.branch_margin(logits)
+                    extra_ms += (time.perf_counter() - start) * 1e3
                     hint = tracker.hint(frame.rgb)
-                    mask = network if weak is None else tracker.steady_mask(network, weak)
+                    mask = network
+                    if weak is not None:
+                        mask = tracker.steady_mask(network, weak)
+                    elif margin is not None:
+                        mask = tracker.smooth_mask(network, margin)
                     filtered = plain
                     if hint is not None or mask is not network:
                         # The setting's own filter pass: its steady mask and its hint.
@@ -457,6 +487,18 @@ def evaluate(
                         )
                 failed = frame.event in FAILURES
                 pair = last is not None and last.event not in FAILURES and not failed
+                perfect = (
+                    frame.truth.mask,
+                    pipeline.filter(frame.truth.mask).layer("mask_filtered"),
+                )
+                for name, stable in zip(FLOORS, perfect, strict=True):
+                    counts = run.floors.setdefault(name, [0, 0])
+                    if pair:
+                        assert last is not None
+                        moved = true_move(previous[name], last, frame)
+                        counts[0] += int(np.count_nonzero(stable ^ moved))
+                        counts[1] += int(np.count_nonzero(stable | moved))
+                    previous[name] = stable
                 leaked_now = per_frame[frame.truth.ys, frame.truth.xs] & frame.truth.hazard
                 if options.sources:
                     # D = 0 everywhere: the disks that are not there come from D's conflicts.
@@ -783,13 +825,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     pipeline = Pipeline(model, threads=options.threads, layers=REQUIRED_LAYERS)
     defaults = TemporalParams()
     grid = {setting_name(defaults): defaults}
-    for keep, confirm, release, relief, mask_relief in GRID:
+    for keep, confirm, release, relief, mask_relief, smoothing in GRID:
         params = TemporalParams(
             keep_radius=keep,
             confirm_radius=confirm,
             release_frames=release,
             clearance_relief=relief,
             mask_relief=mask_relief,
+            mask_smoothing=smoothing,
         )
         grid.setdefault(setting_name(params), params)
     tune = evaluate(
@@ -835,9 +878,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             "",
             motion_line(report.motion_errors),
             "",
+            report.floor_line(),
+            "",
             "## Tune seeds",
             "",
             results_table(tune),
+            "",
+            tune.floor_line(),
             "",
             f"Chosen: `{chosen}` (among the settings that leak no more than per-frame "
             "filtering, pooled and in every scene type, the lowest flicker with safe retention "
@@ -881,6 +928,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "filter_ms": float(np.mean(report.filter_ms)),
         "motion_errors": report.motion_errors,
         "flicker_sources": tune.sources,
+        "floors": {"report": report.floors, "tune": tune.floors},
     }
     (options.out / "temporal.json").write_text(json.dumps(payload, indent=1, default=float) + "\n")
     print(markdown)

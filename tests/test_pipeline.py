@@ -256,13 +256,17 @@ def test_logits_and_branch_mask_compose_into_segment(tmp_path: Path) -> None:
         np.testing.assert_array_equal(weak, margin > -relief)
         assert not (previous & ~weak).any()  # a larger relief only adds pixels
         previous = weak
+    got = pipeline.branch_margin(logits)
+    assert got.shape == (37, 53) and got.dtype == np.float32
+    np.testing.assert_array_equal(got, logits[1] - np.maximum(logits[0], logits[2]))
     for bad, error, match in (
         (logits.astype(np.float64), branchfilter.BranchfilterTypeError, "float32"),
         (logits[:2], branchfilter.BranchfilterValueError, "3, H, W"),
         (logits[0], branchfilter.BranchfilterValueError, "3, H, W"),
     ):
-        with pytest.raises(error, match=match):
-            pipeline.branch_mask(bad)  # type: ignore[arg-type]
+        for method in (pipeline.branch_mask, pipeline.branch_margin):
+            with pytest.raises(error, match=match):
+                method(bad)  # type: ignore[arg-type]
     for relief, error in (
         (-1.0, branchfilter.BranchfilterValueError),
         (float("nan"), branchfilter.BranchfilterValueError),

@@ -242,6 +242,91 @@ def test_shift_mask_moves_and_fills() -> None:
     assert (shift_mask(mask, 1, 0, fill=7)[:, 0] == 7).all()
     np.testing.assert_array_equal(shift_mask(mask, 0, -1)[:-1], mask[1:])
     assert not shift_mask(mask, 4, 0).any() and not shift_mask(mask, 0, -3).any()
+    # An array fill gives its own pixels to what comes in, whatever the direction.
+    fill = np.full_like(mask, 200) + np.arange(12, dtype=np.uint8).reshape(3, 4)
+    for dx, dy in [(0, 0), (1, 0), (-2, 1), (0, -2), (3, 2), (4, 0), (0, -3)]:
+        moved = shift_mask(mask, dx, dy, fill=fill)
+        came_in = shift_mask(np.zeros_like(mask), dx, dy, fill=1).view(bool)
+        np.testing.assert_array_equal(moved[came_in], fill[came_in])
+        np.testing.assert_array_equal(moved[~came_in], shift_mask(mask, dx, dy)[~came_in])
+
+
+def test_the_smooth_mask_follows_the_running_mean_where_the_frame_is_unsure() -> None:
+    params = TemporalParams(motion_scale=1, mask_smoothing=0.5)  # band 3
+    tracker = TemporalFilter(params)
+    frames = [texture(3), np.roll(texture(3), (4, 8), axis=(0, 1))]
+    first = np.where(bar(20, 30), 2.0, -2.0).astype(np.float32)  # unsure everywhere
+    tracker.hint(frames[0])
+    # No past: the network's own mask.
+    smooth = tracker.smooth_mask(first >= 0, first)
+    np.testing.assert_array_equal(smooth, bar(20, 30))
+    tracker.update(frames[0], result(smooth))
+    # The content moved by (8, 4). The network now leans weakly to background everywhere,
+    # but is sure of a new bar and sure that part of the old one is background.
+    margin = np.full(SHAPE, -1.0, np.float32)
+    margin[bar(90, 100)] = 5.0
+    sure_background = bar(28, 33, 12, 60)
+    margin[sure_background] = -5.0
+    tracker.hint(frames[1])
+    smooth = tracker.smooth_mask(margin >= 0, margin)
+    # The mean of the two frames' margins, the first moved (-1 where it came in).
+    mean = 0.5 * margin + 0.5 * shift_mask(first, 8, 4, fill=margin)
+    np.testing.assert_array_equal(smooth, np.where(np.abs(margin) <= 3, mean > 0, margin >= 0))
+    expected = (shift_mask(bar(20, 30), 8, 4) & ~sure_background) | bar(90, 100)
+    np.testing.assert_array_equal(smooth, expected)
+    assert not smooth.flags.writeable
+    # It goes both ways: a pixel the frame marks unsurely is dropped where the past had none.
+    tracker.update(frames[1], result(smooth))
+    shaky = np.full(SHAPE, -5.0, np.float32)
+    shaky[bar(90, 100)] = 5.0
+    shaky[bar(50, 60)] = 1.0
+    tracker.hint(frames[1])
+    smooth = tracker.smooth_mask(shaky >= 0, shaky)
+    np.testing.assert_array_equal(smooth, bar(90, 100))
+
+
+def test_the_smooth_mask_forgets_the_past_on_a_degraded_frame() -> None:
+    tracker = TemporalFilter(TemporalParams(mask_smoothing=0.9))
+    frame, dark = texture(3), (texture(3) // 20).astype(np.uint8)
+    was = np.where(bar(20, 30), 2.0, -2.0).astype(np.float32)
+    now = np.full(SHAPE, -1.0, np.float32)
+    tracker.hint(frame)
+    tracker.update(frame, result(tracker.smooth_mask(was >= 0, was)))
+    tracker.hint(dark)
+    np.testing.assert_array_equal(tracker.smooth_mask(empty(), now), empty())
+    tracker.update(dark, result(empty()))
+    # The dark frame was no reference: the next one starts afresh.
+    tracker.hint(frame)
+    np.testing.assert_array_equal(tracker.smooth_mask(empty(), now), empty())
+    # Without stabilizing, the mask is the network's.
+    health_only = TemporalFilter(TemporalParams(mask_smoothing=0.9), stabilize=False)
+    for margin in (was, now):
+        health_only.hint(frame)
+        out = health_only.smooth_mask(margin >= 0, margin)
+        np.testing.assert_array_equal(out, margin >= 0)
+        health_only.update(frame, result(out))
+
+
+def test_the_smooth_mask_checks_its_input() -> None:
+    tracker = TemporalFilter(TemporalParams(mask_smoothing=0.5))
+    margin = np.zeros(SHAPE, np.float32)
+    with pytest.raises(bf.BranchfilterValueError, match="hint"):
+        tracker.smooth_mask(empty(), margin)
+    tracker.hint(texture())
+    with pytest.raises(bf.BranchfilterTypeError, match="margin must be a numpy float32"):
+        tracker.smooth_mask(empty(), margin.astype(np.float64))
+    with pytest.raises(bf.BranchfilterTypeError, match="mask must be a numpy bool"):
+        tracker.smooth_mask(margin, margin)
+    with pytest.raises(bf.BranchfilterValueError, match="shape"):
+        tracker.smooth_mask(empty(), margin[:10])
+    margin[5, 5] = np.nan
+    with pytest.raises(bf.BranchfilterValueError, match="finite"):
+        tracker.smooth_mask(empty(), margin)
+    for bad in ({"mask_smoothing": 1.0}, {"mask_smoothing": -0.1}, {"mask_band": 0}):
+        with pytest.raises(bf.BranchfilterValueError, match=next(iter(bad))):
+            TemporalParams(**bad)
+    with pytest.raises(bf.BranchfilterValueError, match="set one of them"):
+        TemporalParams(mask_relief=2, mask_smoothing=0.5)
 
 
 def health_of(tracker: TemporalFilter, frame: NDArray[np.uint8], clean: Mask) -> FrameHealth:
@@ -344,23 +429,40 @@ def moving_frames(count: int, shape: tuple[int, int] = (96, 160)) -> list[NDArra
     return [np.ascontiguousarray(base[:, 3 * i : 3 * i + shape[1]]) for i in range(count)]
 
 
-def test_shipped_pipeline_temporal_keeps_the_per_frame_result_beside_it() -> None:
+def steady_by_hand(
+    pipeline: Pipeline, tracker: TemporalFilter, logits: NDArray[np.float32]
+) -> Mask:
+    """The network's mask as the temporal mode steadies it (rule 2), with the public steps."""
+    params, mask = tracker.params, pipeline.branch_mask(logits)
+    if params.mask_relief > 0:
+        return tracker.steady_mask(mask, pipeline.branch_mask(logits, relief=params.mask_relief))
+    return tracker.smooth_mask(mask, pipeline.branch_margin(logits))
+
+
+@pytest.mark.parametrize(
+    "params",
+    [TemporalParams(mask_relief=2.0), TemporalParams(mask_smoothing=0.5)],
+    ids=["relief", "smoothing"],
+)
+def test_shipped_pipeline_temporal_keeps_the_per_frame_result_beside_it(
+    params: TemporalParams,
+) -> None:
     frames = moving_frames(3)
     plain = Pipeline(threads=1)
-    params = TemporalParams(mask_relief=2.0)
     temporal = Pipeline(threads=1, temporal=params, layers=["mask_filtered"])
     tracker = TemporalFilter(params)
     for index, frame in enumerate(frames):
         out, expected = temporal(frame), plain(frame)
         assert out.health is not None and out.health.frame == index
         assert out.temporal is not None and "temporal" in out.timings
-        # The same steps by hand: the steady mask of the network's logits, filtered with the
-        # hint, then the update.
+        # The same steps by hand: the steadied mask of the network's logits, filtered with
+        # the hint, then the update.
         logits = plain.logits(frame)
         hint = tracker.hint(frame)
-        mask = tracker.steady_mask(plain.branch_mask(logits), plain.branch_mask(logits, relief=2.0))
+        mask = steady_by_hand(plain, tracker, logits)
         np.testing.assert_array_equal(out.mask, mask)
-        assert not (expected.mask & ~out.mask).any()
+        if params.mask_relief > 0:
+            assert not (expected.mask & ~out.mask).any()  # it only grows
         filtered = plain.filter(mask, stable_hint=hint, hint_relief=params.clearance_relief)
         np.testing.assert_array_equal(out.mask_filtered_frame, filtered.mask_filtered)
         stable = tracker.update(frame, filtered).mask_stable
@@ -416,16 +518,30 @@ def test_shipped_run_on_a_video_is_temporal_unless_told_not(tmp_path: Path) -> N
     assert json.loads((tmp_path / "off" / "run.json").read_text())["temporal"] is None
 
 
-def test_shipped_run_takes_the_mask_relief(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+@pytest.mark.parametrize(
+    ("name", "value", "bad", "error"),
+    [
+        ("mask_relief", 2.0, "-1", "mask_relief must be in 0..1000"),
+        ("mask_smoothing", 0.5, "1", "mask_smoothing must be in 0..0.95"),
+    ],
+    ids=["relief", "smoothing"],
+)
+def test_shipped_run_takes_the_mask_steadying(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    name: str,
+    value: float,
+    bad: str,
+    error: str,
 ) -> None:
     source = tmp_path / "clip.avi"
     decoded = write_video(source, moving_frames(3))
     options = ["--model", str(bf.pipeline.default_model_path()), "--threads", "1"]
-    out = tmp_path / "relief"
-    assert main(["run", str(source), "-o", str(out), "--mask-relief", "2", *options]) == 0
-    assert json.loads((out / "run.json").read_text())["temporal"]["mask_relief"] == 2.0
-    pipeline = Pipeline(threads=1, temporal=TemporalParams(mask_relief=2.0))
+    flag = "--" + name.replace("_", "-")
+    out = tmp_path / "steady"
+    assert main(["run", str(source), "-o", str(out), flag, str(value), *options]) == 0
+    assert json.loads((out / "run.json").read_text())["temporal"][name] == value
+    pipeline = Pipeline(threads=1, temporal=TemporalParams(**{name: value}))
     for index, frame in enumerate(decoded):
         expected = pipeline(frame)
         written = cv2.imread(str(out / f"frame_{index:06d}_mask.png"), cv2.IMREAD_UNCHANGED)
@@ -433,8 +549,11 @@ def test_shipped_run_takes_the_mask_relief(
     # A bad value is refused for any input, before anything runs.
     image = tmp_path / "frame.png"
     cv2.imwrite(str(image), decoded[0])
-    assert main(["run", str(image), "-o", str(tmp_path / "bad"), "--mask-relief", "-1"]) == 2
-    assert "mask_relief must be in 0..1000" in capsys.readouterr().err
+    assert main(["run", str(image), "-o", str(tmp_path / "bad"), flag, bad]) == 2
+    assert error in capsys.readouterr().err
+    both = ["--mask-relief", "2", "--mask-smoothing", "0.5"]
+    assert main(["run", str(image), "-o", str(tmp_path / "bad"), *both]) == 2
+    assert "set one of them" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 
@@ -541,6 +660,11 @@ def test_the_temporal_benchmark_runs_and_reports_the_goals(tmp_path: Path) -> No
     assert set(sources) == {"per-frame", next(iter(payload["settings"]))}
     assert all("clearance conflicts" in counts for counts in sources.values())
     assert sum(sources["per-frame"].values()) > 0
+    # The floors: the true masks flicker too (resampling), the filter on them more.
+    assert "Flicker with perfect segmentation" in report
+    floors = payload["floors"]["report"]
+    (mask_changed, mask_union), (filter_changed, filter_union) = floors.values()
+    assert 0 < mask_changed < mask_union and 0 < filter_changed < filter_union
 
 
 # --------------------------------------------------------------------------------------------

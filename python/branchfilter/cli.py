@@ -468,6 +468,15 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         "(default: %(default)g, off: it flickers less, but can join branches that run close "
         "together, which then leak; docs/temporal.md)",
     )
+    parser.add_argument(
+        "--mask-smoothing",
+        type=float,
+        default=TemporalParams().mask_smoothing,
+        metavar="WEIGHT",
+        help="a video's network mask follows a running mean of the branch margin where the "
+        "frame is unsure, with this weight on the past (0..0.95; default: %(default)g, off; "
+        "not with --mask-relief; docs/temporal.md)",
+    )
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -477,7 +486,8 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         # Any: the parameters are checked by FilterParams, and none is a Pipeline keyword.
         filter_options: dict[str, Any] = _filter_params(args).as_dict()
-        temporal = TemporalParams(mask_relief=args.mask_relief)  # checked for any input
+        # Checked for any input.
+        temporal = TemporalParams(mask_relief=args.mask_relief, mask_smoothing=args.mask_smoothing)
         frames, kind = _frame_source(args.input)
         # Provider fallbacks come as warnings: one line each, as the errors.
         with warnings.catch_warnings(record=True) as caught:

@@ -537,9 +537,10 @@ class PipelineResult:
     ----------
     mask : ndarray of bool, shape (H, W)
         The network's branch mask (``argmax == branch``), at the frame's size: the filter's
-        input. With ``temporal=True``, with the hysteresis of
-        :meth:`branchfilter.temporal.TemporalFilter.steady_mask` (it holds every pixel of the
-        frame's own network mask).
+        input. With ``temporal=True`` and ``mask_relief`` or ``mask_smoothing``, steadied by
+        :meth:`branchfilter.temporal.TemporalFilter.steady_mask` or
+        :meth:`~branchfilter.temporal.TemporalFilter.smooth_mask` (``docs/temporal.md``,
+        rule 2).
     filtered : FilterResult
         The filter's layers and statistics for ``mask``; ``filtered.timings`` has its stages.
     timings : dict
@@ -547,7 +548,8 @@ class PipelineResult:
         ``inference`` (ONNX Runtime), ``postprocess`` (crop, logits back to the frame's size,
         argmax), each summed over the input scales, ``segment`` (the three), ``filter``,
         ``temporal``
-        (with ``temporal=True``: the weak mask, the steady mask, the hint and the update) and
+        (with ``temporal=True``: the weak mask or margin, the steadied mask, the hint and the
+        update) and
         ``total``.
     temporal : TemporalResult or None
         With ``Pipeline(temporal=True)``: the stable mask of the sequence and the frame's
@@ -846,25 +848,36 @@ class Pipeline:
             Milliseconds: ``preprocess``, ``inference``, ``postprocess`` and ``segment``
             (the three).
         """
-        mask, _, timings = self._segment(image, 0.0)
+        mask, _, timings = self._segment(image)
         return mask, timings
 
     def _segment(
-        self, image: NDArray[np.uint8], relief: float
-    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None, dict[str, float]]:
-        """The branch mask, the weak mask at ``relief`` (None at 0) and the timings; the weak
-        mask's time is ``timings["weak"]``, outside ``postprocess``."""
+        self, image: NDArray[np.uint8]
+    ) -> tuple[NDArray[np.bool_], NDArray[np.float32], dict[str, float]]:
+        """The branch mask, the logits at the frame's size and the timings."""
         scores, timings = self._scores(image)
         thresholded = time.perf_counter()
         mask = self._branch_mask(scores, 0.0)
-        done = time.perf_counter()
-        timings["postprocess"] += (done - thresholded) * 1e3
+        timings["postprocess"] += (time.perf_counter() - thresholded) * 1e3
         timings["segment"] = sum(timings.values())
-        weak = None
-        if relief > 0:
-            weak = self._branch_mask(scores, relief)
-            timings["weak"] = (time.perf_counter() - done) * 1e3
-        return mask, weak, timings
+        return mask, scores, timings
+
+    def _steady(
+        self, temporal: TemporalFilter, mask: NDArray[np.bool_], scores: NDArray[np.float32]
+    ) -> tuple[NDArray[np.bool_], float]:
+        """The mask the temporal mode filters (rule 2 of ``docs/temporal.md``), and the ms
+        its weak mask or margin took to make."""
+        params = temporal.params
+        start = time.perf_counter()
+        if params.mask_relief > 0:
+            weak = self._branch_mask(scores, params.mask_relief)
+            made = (time.perf_counter() - start) * 1e3
+            return temporal.steady_mask(mask, weak), made
+        if params.mask_smoothing > 0:
+            margin = self._branch_margin(scores)
+            made = (time.perf_counter() - start) * 1e3
+            return temporal.smooth_mask(mask, margin), made
+        return mask, 0.0
 
     def _infer(self, batch: NDArray[np.float32]) -> NDArray[np.float32]:
         """The session's logits for the padded ``batch``, shape checked."""
@@ -927,6 +940,34 @@ class Pipeline:
         ValueError
             ``logits`` has the wrong number of classes, or ``relief`` is negative or not finite.
         """
+        self._check_logits(logits)
+        return self._branch_mask(logits, check_float("relief", relief, 0.0))
+
+    def branch_margin(self, logits: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The branch logit less the best other class's, per pixel: above 0 where the branch
+        class wins, its size how sure the network is (the temporal mode's running mean,
+        ``docs/temporal.md``, rule 2).
+
+        Parameters
+        ----------
+        logits : ndarray of float32, shape (classes, H, W)
+            As :meth:`logits` returns them.
+
+        Returns
+        -------
+        ndarray of float32, shape (H, W)
+
+        Raises
+        ------
+        TypeError
+            ``logits`` is not a float32 array.
+        ValueError
+            ``logits`` has the wrong number of classes.
+        """
+        self._check_logits(logits)
+        return self._branch_margin(logits)
+
+    def _check_logits(self, logits: object) -> None:
         if not isinstance(logits, np.ndarray) or logits.dtype != np.float32:
             got = getattr(logits, "dtype", type(logits).__name__)
             raise BranchfilterTypeError(f"logits must be a float32 array, got {got}")
@@ -936,7 +977,14 @@ class Pipeline:
                 f"logits must have shape ({classes}, H, W) (one channel per class "
                 f"{self.model.classes}), got {logits.shape}"
             )
-        return self._branch_mask(logits, check_float("relief", relief, 0.0))
+
+    def _branch_margin(self, scores: NDArray[np.float32]) -> NDArray[np.float32]:
+        branch = self.model.branch_index
+        others = [scores[i] for i in range(scores.shape[0]) if i != branch]
+        best = others[0]
+        for other in others[1:]:
+            best = cv2.max(best, other)
+        return cv2.subtract(scores[branch], best)
 
     def _branch_mask(self, scores: NDArray[np.float32], relief: float) -> NDArray[np.bool_]:
         """``argmax(scores, axis=0) == branch`` at ``relief`` 0, without an index image; above
@@ -1009,14 +1057,12 @@ class Pipeline:
         """
         start = time.perf_counter()
         temporal = self.temporal
-        mask_relief = 0.0 if temporal is None else temporal.params.mask_relief
-        mask, weak, timings = self._segment(image, mask_relief)
-        hint, relief = None, 0
+        mask, scores, timings = self._segment(image)
+        hint, relief, made_ms = None, 0, 0.0
         if temporal is not None:
             # The previous stable mask, moved: hysteresis of the frame's clearance test.
             hint, relief = temporal.hint(image), temporal.params.clearance_relief
-            if weak is not None:
-                mask = temporal.steady_mask(mask, weak)
+            mask, made_ms = self._steady(temporal, mask, scores)
         filter_start = time.perf_counter()
         filtered = self._filter(mask, stable_hint=hint, hint_relief=relief)
         end = time.perf_counter()
@@ -1025,7 +1071,7 @@ class Pipeline:
         if temporal is not None:
             result = temporal.update(image, filtered)
             end = time.perf_counter()
-            timings["temporal"] = result.time_ms + timings.pop("weak", 0.0)
+            timings["temporal"] = result.time_ms + made_ms
         timings["total"] = (end - start) * 1e3
         return PipelineResult(mask=mask, filtered=filtered, timings=timings, temporal=result)
 

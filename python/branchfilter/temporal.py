@@ -14,6 +14,10 @@ image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean`
   pixels whose branch logit is within ``mask_relief`` of the best other class's) where the
   previous frame's mask, moved, was branch; the mask only grows, so every pixel the frame's
   own network mask marks stays in it;
+* **a running mean of the network's margin** (with ``mask_smoothing`` > 0, off by default):
+  :meth:`TemporalFilter.smooth_mask` decides the pixels the network is unsure of (margin
+  within ``mask_band`` of 0) by the mean of the margin over the recent frames, moved with the
+  content; the pixels it marks surely keep its decision;
 * **hysteresis of the clearance:** :meth:`TemporalFilter.hint` gives the filter the previous
   stable mask, moved, as its ``stable_hint``: there the clearance test needs only
   ``D - clearance_relief``, elsewhere ``D`` (call it before filtering the frame);
@@ -91,6 +95,15 @@ class TemporalParams:
         (:meth:`TemporalFilter.steady_mask`; ``Pipeline`` makes the weak mask; 0..1000, 0: off).
         Off by default: it flickers less but can join branches that run close together, which
         then leak (``docs/temporal.md``).
+    mask_smoothing : float, default 0
+        The weight of the past in a running mean of the network's branch margin (the branch
+        logit less the best other class's), moved with the content: the frame's mask is where
+        the mean is above 0 (:meth:`TemporalFilter.smooth_mask`; 0..0.95, 0: off). Not with
+        ``mask_relief``.
+    mask_band : float, default 3
+        Logits: the running mean decides only the pixels whose own margin is within this of 0;
+        a pixel the network marks more surely keeps the network's decision, so the past never
+        hides what the frame sees clearly (> 0).
     min_confidence : float, default 0.06
         A motion estimate whose phase-correlation response is below this failed (0..1).
     dark_level : float, default 16
@@ -122,6 +135,8 @@ class TemporalParams:
     release_frames: int = 1
     clearance_relief: int = 2
     mask_relief: float = 0.0
+    mask_smoothing: float = 0.0
+    mask_band: float = 3.0
     min_confidence: float = 0.06
     dark_level: float = 16.0
     blur_ratio: float = 0.25
@@ -144,6 +159,7 @@ class TemporalParams:
             )
         for name, top in (
             ("mask_relief", 1000.0),
+            ("mask_smoothing", 0.95),
             ("min_confidence", 1.0),
             ("dark_level", 255.0),
             ("blur_ratio", 1.0),
@@ -151,6 +167,15 @@ class TemporalParams:
             ("min_area_share", 1.0),
         ):
             object.__setattr__(self, name, check_float(name, getattr(self, name), 0.0, top))
+        band = check_float("mask_band", self.mask_band, 0.0, 1000.0)
+        if band == 0:
+            raise BranchfilterValueError("mask_band must be above 0, got 0")
+        object.__setattr__(self, "mask_band", band)
+        if self.mask_relief > 0 and self.mask_smoothing > 0:
+            raise BranchfilterValueError(
+                "mask_relief and mask_smoothing are two ways to steady the network's mask; "
+                "set one of them"
+            )
 
     def as_dict(self) -> dict[str, int | float]:
         """The parameters as a plain, JSON-ready dict."""
@@ -251,6 +276,8 @@ class _Look:
     unsound: bool = False
     #: The network mask :meth:`TemporalFilter.steady_mask` made, for the next frame.
     steady: Bytes | None = None
+    #: The running mean of the margin :meth:`TemporalFilter.smooth_mask` made, for the next.
+    mean: NDArray[np.float32] | None = None
 
 
 def _sharpness(grey: NDArray[np.float32]) -> float:
@@ -280,7 +307,7 @@ def _dilate(mask: Bytes, kernel: NDArray[np.uint8]) -> Bytes:
     return mask if kernel.shape == (1, 1) else cv2.dilate(mask, kernel)
 
 
-def shift_mask(mask: NDArray[Any], dx: int, dy: int, fill: int = 0) -> NDArray[Any]:
+def shift_mask(mask: NDArray[Any], dx: int, dy: int, fill: int | NDArray[Any] = 0) -> NDArray[Any]:
     """``mask`` moved by ``(dx, dy)`` whole pixels; what comes in from outside is ``fill``.
 
     Parameters
@@ -289,8 +316,9 @@ def shift_mask(mask: NDArray[Any], dx: int, dy: int, fill: int = 0) -> NDArray[A
         Any dtype.
     dx, dy : int
         Columns to the right, rows down.
-    fill : int
-        The value of the pixels that come in from outside.
+    fill : int or ndarray
+        The value of the pixels that come in from outside, or an array of ``mask``'s shape
+        and dtype whose pixels they take.
 
     Returns
     -------
@@ -298,14 +326,26 @@ def shift_mask(mask: NDArray[Any], dx: int, dy: int, fill: int = 0) -> NDArray[A
         A new array of the same shape and dtype: ``out[y + dy, x + dx] = mask[y, x]``.
     """
     height, width = mask.shape
-    out = np.full_like(mask, fill)
     if abs(dx) >= width or abs(dy) >= height:
-        return out
+        return fill.copy() if isinstance(fill, np.ndarray) else np.full_like(mask, fill)
     src_y = slice(max(0, -dy), height - max(0, dy))
     src_x = slice(max(0, -dx), width - max(0, dx))
     dst_y = slice(max(0, dy), height - max(0, -dy))
     dst_x = slice(max(0, dx), width - max(0, -dx))
+    if not isinstance(fill, np.ndarray):
+        out = np.full_like(mask, fill)
+        out[dst_y, dst_x] = mask[src_y, src_x]
+        return out
+    out = np.empty_like(mask)
     out[dst_y, dst_x] = mask[src_y, src_x]
+    # Only the strips that came in from outside take the fill's pixels.
+    for strip in (
+        np.s_[: dst_y.start],
+        np.s_[dst_y.stop :],
+        np.s_[:, : dst_x.start],
+        np.s_[:, dst_x.stop :],
+    ):
+        out[strip] = fill[strip]
     return out
 
 
@@ -375,6 +415,8 @@ class TemporalFilter:
         self._stable: Bytes | None = None
         #: Previous frame's network mask after :meth:`steady_mask`, 0/1 bytes.
         self._steady: Bytes | None = None
+        #: Previous frame's running mean of the branch margin (:meth:`smooth_mask`).
+        self._mean: NDArray[np.float32] | None = None
         self._stable_now: Bytes | None = None
         #: Frames in a row outside the buffers, up to 255.
         self._clear: NDArray[np.uint8] | None = None
@@ -516,31 +558,14 @@ class TemporalFilter:
             Their shapes differ from each other or from the frame's, or :meth:`hint` was not
             called for the frame.
         """
-        look = self._look
-        if look is None:
-            raise BranchfilterValueError("call hint(image) for the frame before steady_mask()")
-        for name, value in (("mask", mask), ("weak", weak)):
-            if not isinstance(value, np.ndarray) or value.dtype != np.bool_:
-                raise BranchfilterTypeError(
-                    f"{name} must be a numpy bool array, got "
-                    f"{getattr(value, 'dtype', type(value).__name__)}"
-                )
-            if value.shape != look.image.shape[:2]:
-                raise BranchfilterValueError(
-                    f"{name} has shape {value.shape}; the frame is {look.image.shape[:2]}"
-                )
+        look = self._frame_look("steady_mask", mask=(mask, np.bool_), weak=(weak, np.bool_))
         start = time.perf_counter()
         previous = self._steady
-        if (
-            self.stabilize
-            and previous is not None
-            and look.motion is not None
-            and not look.unsound
-            and previous.shape == mask.shape
-        ):
-            (dx, dy), _ = look.motion
+        shift = self._shift_from(look, previous)
+        if shift is not None:
+            assert previous is not None
             weak_bytes = np.ascontiguousarray(_bytes(weak))
-            held = cv2.bitwise_and(shift_mask(previous, round(dx), round(dy)), weak_bytes)
+            held = cv2.bitwise_and(shift_mask(previous, *shift), weak_bytes)
             steady = cv2.bitwise_or(np.ascontiguousarray(_bytes(mask)), held)
         else:
             steady = mask.astype(np.uint8)  # remembered: never the caller's array
@@ -549,6 +574,99 @@ class TemporalFilter:
         out = steady.view(np.bool_)
         out.flags.writeable = False  # remembered for the next frame
         return out
+
+    def smooth_mask(self, mask: NDArray[Any], margin: NDArray[Any]) -> Mask:
+        """The frame's network mask from a running mean of its branch margin
+        (``docs/temporal.md``, rule 2, with ``params.mask_smoothing``).
+
+        The mean is ``(1 - w) * margin + w * previous mean`` (moved by the motion; where the
+        content comes in from outside the frame, the margin alone), ``w = mask_smoothing``.
+        A pixel whose margin is within ``mask_band`` of 0 is branch where the mean is above 0;
+        every other pixel keeps ``mask``. So a pixel the network is unsure of follows the
+        recent frames, both ways, and what the frame marks surely is never changed by the past.
+        Call it after :meth:`hint` for the frame and filter what it returns.
+
+        Parameters
+        ----------
+        mask : ndarray of bool, shape (H, W)
+            The frame's network mask (``argmax == branch``).
+        margin : ndarray of float32, shape (H, W)
+            The branch logit less the best other class's
+            (:meth:`branchfilter.Pipeline.branch_margin`).
+
+        Returns
+        -------
+        ndarray of bool, shape (H, W)
+            Read-only. Equal to ``mask`` (a copy) when there is no previous mean (the first
+            frame, after a frame that is no reference, or a frame that did not call this), when
+            the image degrades the frame or its motion failed, or when the filter does not
+            stabilize.
+
+        Raises
+        ------
+        TypeError
+            ``mask`` is not a numpy bool array, or ``margin`` not a float32 one.
+        ValueError
+            Their shapes differ from the frame's, ``margin`` is not finite, or :meth:`hint` was
+            not called for the frame.
+        """
+        look = self._frame_look("smooth_mask", mask=(mask, np.bool_), margin=(margin, np.float32))
+        start = time.perf_counter()
+        margin = np.ascontiguousarray(margin)
+        if not math.isfinite(cv2.sumElems(margin)[0]):
+            raise BranchfilterValueError("margin must be finite (NaN or inf found)")
+        previous = self._mean
+        shift = self._shift_from(look, previous)
+        if shift is None:
+            mean = margin.copy()
+            smooth = mask.copy()
+        else:
+            assert previous is not None
+            weight = self.params.mask_smoothing
+            past = shift_mask(previous, *shift, fill=margin)
+            mean = cv2.addWeighted(margin, 1.0 - weight, past, weight, 0.0)
+            # The mean decides where the frame is unsure, the frame's own mask elsewhere.
+            band = self.params.mask_band
+            smooth = mask.copy()
+            unsure = cv2.inRange(margin, -band, band)
+            cv2.copyTo(np.greater(mean, 0.0).view(np.uint8), unsure, smooth.view(np.uint8))
+        ms = (time.perf_counter() - start) * 1e3
+        self._look = replace(look, mean=mean, steady=None, ms=look.ms + ms)
+        smooth.flags.writeable = False
+        return smooth
+
+    def _frame_look(self, method: str, **arrays: tuple[object, type]) -> _Look:
+        """The frame :meth:`hint` looked at, with ``arrays`` checked against it."""
+        look = self._look
+        if look is None:
+            raise BranchfilterValueError(f"call hint(image) for the frame before {method}()")
+        for name, (value, dtype) in arrays.items():
+            if not isinstance(value, np.ndarray) or value.dtype != dtype:
+                kind = "bool" if dtype is np.bool_ else np.dtype(dtype).name
+                raise BranchfilterTypeError(
+                    f"{name} must be a numpy {kind} array, got "
+                    f"{getattr(value, 'dtype', type(value).__name__)}"
+                )
+            if value.shape != look.image.shape[:2]:
+                raise BranchfilterValueError(
+                    f"{name} has shape {value.shape}; the frame is {look.image.shape[:2]}"
+                )
+        return look
+
+    def _shift_from(self, look: _Look, previous: NDArray[Any] | None) -> tuple[int, int] | None:
+        """The whole-pixel motion by which ``previous`` (the last frame's) moves to this
+        frame, or None when it must not be used: no previous, no sound motion, no
+        stabilizing, or another frame size."""
+        if (
+            not self.stabilize
+            or previous is None
+            or look.motion is None
+            or look.unsound
+            or previous.shape != look.image.shape[:2]
+        ):
+            return None
+        (dx, dy), _ = look.motion
+        return round(dx), round(dy)
 
     def update(self, image: NDArray[np.uint8], result: FilterResult) -> TemporalResult:
         """Decide the stable mask of the next frame of the sequence and record its health.
@@ -582,12 +700,7 @@ class TemporalFilter:
             hint_ms = 0.0
         else:
             hint_ms = look.ms
-        grey, brightness, sharpness, motion = (
-            look.grey,
-            look.brightness,
-            look.sharpness,
-            look.motion,
-        )
+        brightness, sharpness, motion = look.brightness, look.sharpness, look.motion
         area = cv2.countNonZero(clean)
 
         reasons = self._image_reasons(look)
@@ -656,9 +769,7 @@ class TemporalFilter:
             degraded=degraded,
             reasons=tuple(r for r in REASONS if r in reasons),
         )
-        self._remember(
-            grey, stable, stable_now, look.steady, stable_area, clear, area, sharpness, reasons
-        )
+        self._remember(look, stable, stable_now, stable_area, clear, area, sharpness, reasons)
         mask = stable.view(np.bool_)
         return TemporalResult(mask, health, (time.perf_counter() - start) * 1e3 + hint_ms)
 
@@ -680,10 +791,9 @@ class TemporalFilter:
 
     def _remember(
         self,
-        grey: NDArray[np.float32],
+        look: _Look,
         stable: Bytes,
         stable_now: Bytes,
-        steady: Bytes | None,
         stable_area: int,
         clear: NDArray[np.uint8] | None,
         area: int,
@@ -697,13 +807,14 @@ class TemporalFilter:
         if unsound:
             # Nothing of this frame is a reference: the next one starts afresh, with no motion.
             self._grey = self._stable = self._stable_now = self._steady = self._clear = None
+            self._mean = None
             self._degraded_run += 1
             if self._degraded_run >= self.params.rebase_after:
                 self._area, self._sharpness, self._degraded_run = area, sharpness, 0
             return
         # A failed motion estimate only breaks the chain: this frame starts a new history.
         self._degraded_run = 0
-        self._grey = grey
+        self._grey = look.grey
         self._stable, self._stable_now, self._clear = stable, stable_now, clear
-        self._steady = steady
+        self._steady, self._mean = look.steady, look.mean
         self._area, self._sharpness = area, sharpness
