@@ -458,25 +458,31 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         "decided from the current frame and the recent past, with a health record per frame "
         "(docs/temporal.md). Images are always filtered one by one",
     )
-    parser.add_argument(
-        "--mask-relief",
-        type=float,
-        default=TemporalParams().mask_relief,
-        metavar="LOGITS",
-        help="a video's network mask gets hysteresis: a pixel that was branch in the previous "
-        "frame stays branch while its branch logit is within this of the best other class's "
-        "(default: %(default)g, off: it flickers less, but can join branches that run close "
-        "together, which then leak; docs/temporal.md)",
-    )
-    parser.add_argument(
-        "--mask-smoothing",
-        type=float,
-        default=TemporalParams().mask_smoothing,
-        metavar="WEIGHT",
-        help="a video's network mask follows a running mean of the branch margin where the "
-        "frame is unsure, with this weight on the past (0..0.95; default: %(default)g, off; "
-        "not with --mask-relief; docs/temporal.md)",
-    )
+    defaults = TemporalParams()
+    for name, metavar, text in (
+        (
+            "mask_relief",
+            "LOGITS",
+            "a video's network mask gets hysteresis: a pixel that was branch in the previous "
+            "frame stays branch while its branch logit is within this of the best other "
+            "class's (default: %(default)g, off: it flickers less, but can join branches that "
+            "run close together, which then leak; docs/temporal.md)",
+        ),
+        (
+            "mask_smoothing",
+            "WEIGHT",
+            "a video's network mask follows a running mean of the branch margin where the "
+            "frame is unsure, with this weight on the past (0..0.95; default: %(default)g, "
+            "off, for the same reason; not with --mask-relief; docs/temporal.md)",
+        ),
+    ):
+        parser.add_argument(
+            "--" + name.replace("_", "-"),
+            type=float,
+            default=getattr(defaults, name),
+            metavar=metavar,
+            help=text,
+        )
 
 
 def run_command(args: argparse.Namespace) -> int:
