@@ -7,8 +7,8 @@ image and the filter's :class:`~branchfilter.FilterResult` (layers ``mask_clean`
 :class:`FrameHealth`:
 
 * the global motion since the previous frame is estimated by phase correlation on a grey image
-  downscaled by ``motion_scale``, and the previous decisions are moved by it (whole pixels,
-  nearest neighbour: only boolean masks are moved);
+  downscaled by ``motion_scale``, and the previous decisions are moved by it (whole pixels:
+  the masks, and the running mean of the margin);
 * **hysteresis of the network mask** (with ``mask_relief`` > 0, off by default):
   :meth:`TemporalFilter.steady_mask` grows the frame's branch mask into its weak mask (the
   pixels whose branch logit is within ``mask_relief`` of the best other class's) where the
