@@ -22,8 +22,12 @@ and the per-frame decision (``mask_filtered`` of the filter) is the baseline. Me
   with e2e_quality's matching (a safe centre-line pixel is kept with a stable pixel within 2 px,
   a hazard pixel leaks where the stable mask covers it); ``extra leaks`` counts hazard pixels
   the temporal mask covers and the frame's own decision does not;
-* **time added** per frame (the weak mask, ``TemporalFilter.hint``, ``steady_mask`` and
-  ``update``, and the setting's filter pass less the plain one), and its ratio to the filter's;
+* **time added** per frame (the weak mask or margin, ``TemporalFilter.hint``, ``steady_mask``
+  or ``smooth_mask`` and ``update``, and the setting's filter pass less the plain one), and
+  its ratio to the filter's;
+* **floors**: the flicker of perfect segmentation, the visible true mask itself and the
+  product's filter run on it frame by frame (the true mask moves by whole pixels and is drawn
+  again from the moved geometry, so even it flickers);
 * **how sure**: the chosen setting's flicker share and its retention and leakage differences
   from per-frame filtering get 95 % bootstrap intervals over the report videos;
 * **the health flag**: a failure is caught when the flag is up on its first frame or the next;
@@ -393,14 +397,14 @@ class Run:
         )
 
 
+#: What the floors of the flicker measure are measured on: perfect segmentation.
+FLOORS = ("the true mask itself", "the filter on the true mask, per frame")
 #: The sources of per-frame flicker, in the order a changed pixel is assigned to the first that
 #: holds it in the current frame or the previous one (moved): a junction box, a disk of a
 #: clearance conflict that D = 0 would not have, the other disks (pruned spurs, the pruned
 #: skeleton's junctions), the clean mask's 1 px edge band, the clean mask itself (a part the
 #: network sees in one frame only); the rest is the refinement (a piece kept or dropped by
 #: whether it touches refined skeleton).
-#: What the floors of the flicker measure are measured on.
-FLOORS = ("the true mask itself", "the filter on the true mask, per frame")
 SOURCES = (
     "junction boxes",
     "clearance conflicts",
