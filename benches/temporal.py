@@ -389,7 +389,8 @@ class Run:
         parts = []
         for name, (changed, union) in self.floors.items():
             flicker = eq.ratio(changed, union)
-            parts.append(f"{name} {eq.fmt(flicker)} ({eq.fmt(flicker / base)} of per-frame)")
+            share = eq.fmt(flicker / base) if base else "–"
+            parts.append(f"{name} {eq.fmt(flicker)} ({share} of per-frame)")
         return (
             "Flicker with perfect segmentation (the measure's floor on these videos): "
             + "; ".join(parts)
@@ -444,20 +445,9 @@ def evaluate(
                 buffers = {PER_FRAME: hazards(plain)}
                 for number, (name, tracker) in enumerate(trackers.items()):
                     params = tracker.params
-                    extra_ms = 0.0
-                    start = time.perf_counter()
-                    weak = margin = None
-                    if params.mask_relief > 0:
-                        weak = pipeline.branch_mask(logits, relief=params.mask_relief)
-                    elif params.mask_smoothing > 0:
-                        margin = pipeline.branch_margin(logits)
-                    extra_ms += (time.perf_counter() - start) * 1e3
                     hint = tracker.hint(frame.rgb)
-                    mask = network
-                    if weak is not None:
-                        mask = tracker.steady_mask(network, weak)
-                    elif margin is not None:
-                        mask = tracker.smooth_mask(network, margin)
+                    # Rule 2 as Pipeline(temporal=...) makes it, on this frame's logits.
+                    mask, extra_ms = pipeline._steady(tracker, network, logits)
                     filtered = plain
                     if hint is not None or mask is not network:
                         # The setting's own filter pass: its steady mask and its hint.

@@ -103,7 +103,7 @@ class TemporalParams:
     mask_band : float, default 3
         Logits: the running mean decides only the pixels whose own margin is within this of 0;
         a pixel the network marks more surely keeps the network's decision, so the past never
-        hides what the frame sees clearly (> 0).
+        hides what the frame sees clearly (above 0, up to 1000).
     min_confidence : float, default 0.06
         A motion estimate whose phase-correlation response is below this failed (0..1).
     dark_level : float, default 16
@@ -631,7 +631,7 @@ class TemporalFilter:
             unsure = cv2.inRange(margin, -band, band)
             cv2.copyTo(np.greater(mean, 0.0).view(np.uint8), unsure, smooth.view(np.uint8))
         ms = (time.perf_counter() - start) * 1e3
-        self._look = replace(look, mean=mean, steady=None, ms=look.ms + ms)
+        self._look = replace(look, mean=mean, ms=look.ms + ms)
         smooth.flags.writeable = False
         return smooth
 
