@@ -135,6 +135,7 @@ def setting(
             "junction_width_percent",
             "spur_width_percent",
             "junction_merge_percent",
+            "clearance_fold_percent",
         ),
         0,
     )
@@ -166,6 +167,14 @@ OPTIONS: dict[str, dict[str, int]] = {
         "spur_width_percent": 50,
         "max_hole_area": 200,
     },
+    "fold 150 %": {"clearance_fold_percent": 150},
+    "fold 200 %": {"clearance_fold_percent": 200},
+    "fold 300 %": {"clearance_fold_percent": 300},
+    "fold 200 %, spur +50 % w, holes 200": {
+        "clearance_fold_percent": 200,
+        "spur_width_percent": 50,
+        "max_hole_area": 200,
+    },
 }
 #: The filter settings compared: label -> every parameter of ``branchfilter.filter_mask``.
 SETTINGS: dict[str, dict[str, Any]] = {
@@ -191,6 +200,7 @@ CAPPED = (
     f"{DEFAULT}, merge 50 % w",
     f"{DEFAULT}, merge 100 % w",
     f"{DEFAULT}, merge 50 % w, spur +50 % w, holes 200",
+    f"{DEFAULT}, fold 150 %",
 )
 #: The junction-merging settings the report's junction section sets beside the default.
 MERGED = (f"{DEFAULT}, merge 50 % w", f"{DEFAULT}, merge 100 % w")

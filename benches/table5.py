@@ -300,8 +300,8 @@ class Kernel:
 
 #: Medial clearance (``docs/clearance.md``) with the junctions of the pruned skeleton.
 CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
-#: The width-adaptive options of medial clearance, each timed in alternation with the product
-#: default (medial clearance, pruned junctions, fixed sizes): label -> their values.
+#: The width-adaptive options of medial clearance and its folds, each timed in alternation with
+#: the product default (medial clearance, pruned junctions, fixed sizes): label -> their values.
 _MERGE = {"junction_merge_percent": 50}
 _WIDTHS = {
     "spur_width_percent": 50,
@@ -313,6 +313,7 @@ WIDTH_OPTIONS: dict[str, dict[str, int]] = {
     "merge 50 % w": _MERGE,
     "widths": _WIDTHS,
     "widths, merge 50 % w": {**_WIDTHS, **_MERGE},
+    "fold 150 %": {"clearance_fold_percent": 150},
 }
 
 KERNELS = (

@@ -223,3 +223,49 @@ def stable_hints(draw: st.DrawFn, mask: np.ndarray) -> np.ndarray:
     ys, xs = np.mgrid[0:h, 0:w]
     a, b = draw(st.integers(-3, 3)), draw(st.integers(-3, 3))
     return moved & (a * ys + b * xs >= draw(st.integers(-3 * (h + w), 3 * (h + w))))
+
+
+@st.composite
+def hairpin_masks(draw: st.DrawFn, max_side: int = MAX_SIDE) -> np.ndarray:
+    """A uint8 0/1 mask of 1 to 3 hairpins: a limb (3 to 14 px) that goes out and comes back
+    beside itself 2 to 30 px apart, as two close branches look once a network joins them at
+    one end; sometimes with a twig, often ragged."""
+    h, w = draw(st.integers(40, max_side)), draw(st.integers(40, max_side))
+    canvas = np.zeros((h, w), np.uint8)
+    for _ in range(draw(st.integers(1, 3))):
+        x0, y0 = draw(st.integers(0, w - 1)), draw(st.integers(0, h - 1))
+        angle = draw(st.floats(0, 2 * np.pi))
+        length = draw(st.integers(10, max(h, w)))
+        gap, width = draw(st.integers(2, 30)), draw(st.integers(3, 14))
+        dx, dy = np.cos(angle), np.sin(angle)
+        side = gap + width
+        turn = [
+            (x0 + length * dx, y0 + length * dy),
+            (x0 + length * dx - side * dy, y0 + length * dy + side * dx),
+        ]
+        back = draw(st.floats(0.3, 1.2)) * length
+        end = (turn[1][0] - back * dx, turn[1][1] - back * dy)
+        points = np.round([(x0, y0), *turn, end]).astype(np.int32)
+        cv2.polylines(canvas, [points], False, 1, width)
+        if draw(st.booleans()):
+            twig = [points[1], (draw(st.integers(0, w - 1)), draw(st.integers(0, h - 1)))]
+            cv2.polylines(canvas, [np.array(twig, np.int32)], False, 1, draw(st.integers(2, 5)))
+    return roughened(draw, canvas)
+
+
+def fold_percents() -> st.SearchStrategy[int]:
+    """``clearance_fold_percent``: mostly 100 to 300, sometimes 0 (off), below or far beyond."""
+    return st.one_of(
+        st.integers(100, 300), st.integers(100, 300), st.integers(0, 1000), st.just(1000)
+    )
+
+
+@st.composite
+def fold_params(draw: st.DrawFn) -> dict[str, int | str]:
+    """:func:`merge_params` with ``clearance_fold_percent``, ``D`` mostly wide enough for a
+    hairpin's arms to be within reach of each other."""
+    params: dict[str, int | str] = dict(draw(merge_params()))
+    if draw(st.integers(0, 3)):
+        params["clearance"] = draw(st.integers(8, 40))
+    params["clearance_fold_percent"] = draw(fold_percents())
+    return params

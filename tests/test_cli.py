@@ -173,6 +173,7 @@ def test_filter_passes_every_option_on(tmp_path: Path, sample: NDArray[np.uint8]
         "junction_width_percent": 20,
         "spur_width_percent": 30,
         "junction_merge_percent": 40,
+        "clearance_fold_percent": 150,
     }
     assert set(chosen) == {field.name for field in fields(FilterParams)}, "test every option"
     options = [f"--{name.replace('_', '-')}={value}" for name, value in chosen.items()]

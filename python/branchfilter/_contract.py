@@ -24,6 +24,7 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
     "junction_width_percent": (0, 1000),
     "spur_width_percent": (0, 1000),
     "junction_merge_percent": (0, 1000),
+    "clearance_fold_percent": (0, 1000),
 }
 
 #: Accepted values of every string parameter, the default first.
@@ -51,6 +52,7 @@ PRESETS: dict[str, dict[str, int | str]] = {
         "junction_width_percent": 0,
         "spur_width_percent": 0,
         "junction_merge_percent": 0,
+        "clearance_fold_percent": 0,
     },
 }
 
@@ -95,6 +97,10 @@ PARAM_HELP: dict[str, str] = {
     "junction_merge_percent": (
         "medial clearance: junctions joined by a skeleton piece of at most N % of the branch width "
         "at its junctions are one junction (0: no merging)"
+    ),
+    "clearance_fold_percent": (
+        "medial clearance: a segment that turns back within reach conflicts with itself where its "
+        "two pixels are more than N % of D plus the radius apart along it (0: never)"
     ),
 }
 
@@ -200,6 +206,11 @@ junction_merge_percent : int, default 0
     Medial clearance: junctions joined by a skeleton piece of at most this percentage of the
     branch width at its junctions are one junction, the piece boxed with them (a crossing's two
     forks become one), 0..1000 (0: no merging).
+clearance_fold_percent : int, default 0
+    Medial clearance: a segment pixel also conflicts with a pixel of its own segment that is
+    within reach and more than this percentage of ``D`` plus that pixel's radius away along the
+    segment, where a segment turns back on itself (two close branches joined at one end),
+    0..1000 (0: never).
 """
 
 
@@ -222,3 +233,4 @@ class ParamFields:
     junction_width_percent: int = 0
     spur_width_percent: int = 0
     junction_merge_percent: int = 0
+    clearance_fold_percent: int = 0

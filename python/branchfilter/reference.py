@@ -12,6 +12,7 @@ Needs scikit-image 0.26 (``pip install 'branchfilter[reference]'``).
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from collections.abc import Iterable
@@ -163,6 +164,7 @@ DEFAULTS: dict[str, int | str] = {
     "junction_width_percent": 0,
     "spur_width_percent": 0,
     "junction_merge_percent": 0,
+    "clearance_fold_percent": 0,
 }
 
 #: The presets as ``docs/filter.md`` states them, over :data:`DEFAULTS`: ``"paper"`` is the
@@ -183,6 +185,7 @@ PRESETS: dict[str, dict[str, int | str]] = {
         "junction_width_percent": 0,
         "spur_width_percent": 0,
         "junction_merge_percent": 0,
+        "clearance_fold_percent": 0,
     },
 }
 
@@ -241,6 +244,7 @@ def filter_mask(
             spur_length=p.clearance_spur_length,
             clearance_width=p.clearance_width_percent,
             spur_width=p.spur_width_percent,
+            fold=p.clearance_fold_percent,
             relieved=hint,
             relief=relief,
         )
@@ -656,6 +660,52 @@ def clearance_conflicts(
     return out
 
 
+def fold_conflicts(
+    segments: Mask,
+    k: NDArray[np.int64] | None,
+    clearance: int,
+    fold: int,
+    relieved: Mask | None = None,
+    relief: int = 0,
+) -> NDArray[np.bool_]:
+    """Step 4's folds: the segment pixels in conflict with their own segment, ``(H, W)`` bool.
+
+    ``p`` is folded when a pixel ``q`` of its own segment passes :func:`clearance_conflicts`'s
+    pair test (``D`` there is ``max(D - relief, 0)`` at the pixels of ``relieved``) and lies more
+    than ``fold`` % of ``D + isqrt(k(q))`` steps from ``p`` along the segment: ``100 h > fold (D +
+    isqrt(k(q)))``, with ``h`` the fewest 8-neighbour steps from ``p`` to ``q`` through the
+    segment's pixels. A ``q`` with ``k = +inf`` (None) never folds.
+    """
+    out = np.zeros(segments.shape, np.bool_)
+    if fold == 0 or k is None:
+        return out
+    for label in np.unique(segments[segments > 0]):
+        ys, xs = np.nonzero(segments == label)
+        index = {(y, x): i for i, (y, x) in enumerate(zip(ys.tolist(), xs.tolist(), strict=True))}
+        qk = k[ys, xs].astype(object)
+        roots = np.array([math.isqrt(int(v)) for v in qk], dtype=object)
+        for i, (y, x) in enumerate(zip(ys.tolist(), xs.tolist(), strict=True)):
+            d = clearance
+            if relieved is not None and relieved[y, x]:
+                d = max(clearance - relief, 0)
+            steps = [-1] * ys.size
+            steps[i], queue = 0, collections.deque([i])
+            while queue:
+                j = queue.popleft()
+                for dy in (-1, 0, 1):
+                    for dx in (-1, 0, 1):
+                        n = index.get((int(ys[j]) + dy, int(xs[j]) + dx))
+                        if n is not None and steps[n] < 0:
+                            steps[n] = steps[j] + 1
+                            queue.append(n)
+            d2 = (ys.astype(object) - y) ** 2 + (xs.astype(object) - x) ** 2
+            m = d2 - d * d - qk
+            near = (m <= 0) | (m * m <= 4 * d * d * qk)
+            far = 100 * np.array(steps, dtype=object) > fold * (d + roots)
+            out[y, x] = bool((near & far).any())
+    return out
+
+
 def inscribed_disks(shape: tuple[int, int], centres: Mask, k: NDArray[np.int64] | None) -> Mask:
     """Step 6: the union of ``{q : |q - p|^2 < k(p)}`` over the pixels ``p`` of ``centres``.
 
@@ -728,11 +778,13 @@ def medial_clearance(
     spur_length: int,
     clearance_width: int = 0,
     spur_width: int = 0,
+    fold: int = 0,
     relieved: Mask | None = None,
     relief: int = 0,
 ) -> Clearance:
     """Stage 5 by medial clearance, on ``M_clean``, ``S`` and ``J`` (0/1 ``uint8`` images);
-    the conflict test uses ``D - relief`` at the pixels of ``relieved`` (the hysteresis hint)."""
+    the conflict test uses ``D - relief`` at the pixels of ``relieved`` (the hysteresis hint)
+    and, with ``fold`` > 0, also pairs within one segment (:func:`fold_conflicts`)."""
     k, pruned, pruned_junctions, spurs = spur_pruning(
         mask_clean,
         skeleton,
@@ -743,9 +795,9 @@ def medial_clearance(
     )
     segment_pixels = (pruned & ~pruned_junctions).astype(np.uint8)
     _, segments = cv2.connectedComponents(segment_pixels, connectivity=8)
-    conflicted = clearance_conflicts(
-        segments, widened(k, clearance_width), clearance, relieved, relief
-    )
+    widest = widened(k, clearance_width)
+    conflicted = clearance_conflicts(segments, widest, clearance, relieved, relief)
+    conflicted |= fold_conflicts(segments, widest, clearance, fold, relieved, relief)
     buffer = (skeleton & ~pruned) | pruned_junctions | conflicted.astype(np.uint8)
     return Clearance(
         pruned=pruned,

@@ -14,6 +14,8 @@
 //! 4. a segment pixel `p` is in conflict when a pixel `q` of another segment has
 //!    `|p - q| <= D + sqrt(k(q))`, found with a grid of cells stopping at the first conflict
 //!    ([`conflicts`]); on video, `D - relief` where the previous frame was stable ([`Relief`]);
+//!    with folds, also a pixel `q` of its own segment more than `f` % of `D + sqrt(k(q))` steps
+//!    away along it ([`fold_conflicts`]);
 //! 5. the buffer is the pruned pixels, the pruned skeleton's junctions and the conflicted
 //!    pixels; the mask loses the inscribed disk of every buffer pixel ([`inscribed_disks`]).
 //!
@@ -46,6 +48,8 @@ pub(crate) struct Rule {
     pub clearance_width: u32,
     /// `s`: the spur limit grows by `s` % of the width at the spur's junction.
     pub spur_width: u32,
+    /// `f`: a segment conflicts with itself where it turns back within reach (0: never).
+    pub fold: u32,
     /// Also hand back `k` of every skeleton pixel ([`Clearance::skeleton_squared`]).
     pub skeleton_squared: bool,
 }
@@ -146,8 +150,12 @@ pub(crate) fn relieved_clearance(
     let relaxed = rule
         .clearance
         .saturating_sub(relief.map_or(0, |r| r.relief));
+    let mut roots = Vec::with_capacity(if rule.fold > 0 { points.len() } else { 0 });
     for (p, &k) in points.iter_mut().zip(&radii) {
         let k = widened(k, rule.clearance_width);
+        if rule.fold > 0 {
+            roots.push(k.map(|k| isqrt(k.into())));
+        }
         p.reach = reach(rule.clearance, k);
         p.relaxed = p.reach;
         if let Some(r) = relief {
@@ -157,7 +165,18 @@ pub(crate) fn relieved_clearance(
             }
         }
     }
-    let conflicted = conflicts(&points, mask.rows, mask.cols);
+    let mut conflicted = conflicts(&points, mask.rows, mask.cols);
+    if rule.fold > 0 {
+        let fold = Fold {
+            clearance: rule.clearance,
+            relaxed,
+            percent: rule.fold,
+            roots: &roots,
+        };
+        for (hit, folded) in conflicted.iter_mut().zip(fold_conflicts(&points, &fold)) {
+            *hit |= folded;
+        }
+    }
 
     // B_clear, which is also the disks' centres: the pruned junctions and the pruned pixels (not
     // segment pixels, so their k is computed here), then the conflicted points (k is known).
@@ -803,6 +822,248 @@ fn for_each_bit(row: &[u64], range: std::ops::Range<usize>, mut f: impl FnMut(us
             bits &= bits - 1;
         }
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Step 4b: folds
+
+/// The fold test of step 4 (`docs/clearance.md`, "Folds"): `D` and `D - relief` (`relaxed`),
+/// the fold percentage `f`, and `isqrt(K*(q))` of every point (None: `+inf`).
+pub(crate) struct Fold<'a> {
+    pub clearance: u32,
+    pub relaxed: u32,
+    pub percent: u32,
+    pub roots: &'a [Option<u64>],
+}
+
+/// For each point, whether a point `q` of its own segment is within its reach (as in
+/// [`conflicts`]) and more than `f` % of `D_p + isqrt(K*(q))` steps away along the segment: a
+/// segment that turns back on itself, as two close branches the mask joins at one end do.
+///
+/// Segments too short to hold such a pair are skipped; the others are searched one per task.
+pub(crate) fn fold_conflicts(points: &[Point], fold: &Fold<'_>) -> Vec<bool> {
+    let mut out = vec![false; points.len()];
+    // Without background (`k = +inf` everywhere) no pixel folds.
+    let Some(last) = points.iter().map(|p| p.segment as usize).max() else {
+        return out;
+    };
+    if fold.roots.iter().all(Option::is_none) {
+        return out;
+    }
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); last + 1];
+    for (i, p) in points.iter().enumerate() {
+        members[p.segment as usize].push(i as u32);
+    }
+    // No pair of a segment of n pixels is more than n - 1 steps apart.
+    let least = u64::from(fold.percent) * u64::from(fold.clearance.min(fold.relaxed));
+    let long: Vec<&[u32]> = members
+        .iter()
+        .filter(|m| 100 * (m.len() as u64).saturating_sub(1) > least)
+        .map(Vec::as_slice)
+        .collect();
+    for folded in parallel::map(long, |m| fold_segment(points, fold, m)) {
+        for i in folded {
+            out[i as usize] = true;
+        }
+    }
+    out
+}
+
+/// Steps along one segment between its pixels: positions along the path or cycle when every
+/// pixel has at most two neighbours in it (always so with junction threshold 13 or less, as a
+/// third neighbour makes a junction), else breadth-first search.
+enum Steps {
+    Path(Vec<u32>),
+    Cycle(Vec<u32>),
+    Search,
+}
+
+/// The 8-neighbours of each pixel of a segment, as indices into its pixels.
+pub(crate) struct Adjacency {
+    start: Vec<u32>,
+    list: Vec<u32>,
+}
+
+impl Adjacency {
+    /// The adjacency of `pixels`, `(y, x)` in raster order.
+    fn new(pixels: &[(u32, u32)]) -> Self {
+        let mut start = Vec::with_capacity(pixels.len() + 1);
+        let mut list = Vec::with_capacity(2 * pixels.len());
+        start.push(0);
+        // Where each row's pixels begin in the list, from the first row on (one past the end).
+        let top = pixels.first().map_or(0, |p| p.0);
+        let rows = pixels.last().map_or(0, |p| (p.0 - top) as usize + 1);
+        let mut row_start = vec![0usize; rows + 2];
+        for p in pixels {
+            row_start[(p.0 - top) as usize + 1] += 1;
+        }
+        for r in 0..=rows {
+            row_start[r + 1] += row_start[r];
+        }
+        for &(y, x) in pixels {
+            let r = (y - top) as usize;
+            for v in r.saturating_sub(1)..(r + 2).min(rows) {
+                let row = &pixels[row_start[v]..row_start[v + 1]];
+                let from = row.partition_point(|p| p.1 + 1 < x);
+                let near = row[from..].iter().take_while(|p| p.1 <= x + 1);
+                for (k, &p) in near.enumerate() {
+                    if p != (y, x) {
+                        list.push((row_start[v] + from + k) as u32);
+                    }
+                }
+            }
+            start.push(list.len() as u32);
+        }
+        Self { start, list }
+    }
+
+    fn of(&self, j: usize) -> &[u32] {
+        &self.list[self.start[j] as usize..self.start[j + 1] as usize]
+    }
+
+    fn len(&self) -> usize {
+        self.start.len() - 1
+    }
+}
+
+/// The folded points of the segment whose points are `members` (indices into `points`, in
+/// raster order).
+///
+/// Along a path or cycle, each point scans the positions more than `least = f D / 100` steps
+/// away, outwards; the distance to the scanned point changes by at most `sqrt 2` a step, so a
+/// point beyond the segment's largest reach lets the scan skip the steps that cannot come back
+/// within it, and a segment that does not turn back costs a few steps a point. Otherwise (a
+/// pixel with three neighbours) every pair is tested, with breadth-first steps.
+fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> {
+    let n = members.len();
+    let at = |j: usize| &points[members[j] as usize];
+    let pixels: Vec<(u32, u32)> = (0..n).map(|j| (at(j).y, at(j).x)).collect();
+    let adjacency = Adjacency::new(&pixels);
+    let least = u64::from(fold.percent) * u64::from(fold.clearance.min(fold.relaxed)) / 100;
+    // Does q (index k) fold p (index j), `hops` steps apart?
+    let folds = |j: usize, k: usize, hops: u64| {
+        let (p, q) = (at(j), at(k));
+        let Some(root) = fold.roots[members[k] as usize] else {
+            return false;
+        };
+        let d = u64::from(if p.relieved {
+            fold.relaxed
+        } else {
+            fold.clearance
+        });
+        let limit = if p.relieved { q.relaxed } else { q.reach };
+        let d2 = square_gap(p.x.into(), q.x.into()) + square_gap(p.y.into(), q.y.into());
+        d2 <= limit && 100 * hops > u64::from(fold.percent) * (d + root)
+    };
+    let (pos, cycle) = match path_positions(&adjacency) {
+        Steps::Path(pos) => (pos, false),
+        Steps::Cycle(pos) => (pos, true),
+        Steps::Search => {
+            let root_max = (0..n)
+                .filter_map(|j| fold.roots[members[j] as usize])
+                .max()
+                .unwrap_or(0);
+            let folded = (0..n).filter(|&j| {
+                let d = u64::from(if at(j).relieved {
+                    fold.relaxed
+                } else {
+                    fold.clearance
+                });
+                let cap = u64::from(fold.percent) * (d + root_max) / 100 + 1;
+                let steps = bounded_search(&adjacency, j, cap);
+                (0..n).any(|k| folds(j, k, u64::from(steps[k])))
+            });
+            return folded.map(|j| members[j]).collect();
+        }
+    };
+    let mut order = vec![0usize; n];
+    for (j, &i) in pos.iter().enumerate() {
+        order[i as usize] = j;
+    }
+    let widest = (0..n).map(|j| at(j).reach).max().unwrap_or(0);
+    let reach = (widest as f64).sqrt();
+    let lead = least as usize + 1;
+    let mut folded = Vec::new();
+    for (i, &j) in order.iter().enumerate() {
+        let (py, px) = pixels[j];
+        // Outwards from i by `lead` steps: both ways along a path, once round a cycle.
+        let ways: [(usize, bool); 2] = if cycle {
+            [(n.saturating_sub(lead), true), (0, true)]
+        } else {
+            [(n - 1 - i, true), (i, false)]
+        };
+        let found = ways.iter().any(|&(last, forward)| {
+            let mut step = lead;
+            while step <= last {
+                let at_pos = if forward { (i + step) % n } else { i - step };
+                let hops = if cycle { step.min(n - step) } else { step };
+                let k = order[at_pos];
+                if folds(j, k, hops as u64) {
+                    return true;
+                }
+                let (qy, qx) = pixels[k];
+                let d2 = square_gap(py.into(), qy.into()) + square_gap(px.into(), qx.into());
+                // 1.5 > sqrt 2, and the 1 px margin covers the rounding of the roots.
+                let ahead = ((d2 as f64).sqrt() - reach - 1.0) / 1.5;
+                step += if ahead >= 2.0 { ahead as usize } else { 1 };
+            }
+            false
+        });
+        if found {
+            folded.push(members[j]);
+        }
+    }
+    folded
+}
+
+/// Positions along the segment when it is a path or a cycle (every pixel with at most two
+/// neighbours), else [`Steps::Search`].
+fn path_positions(adjacency: &Adjacency) -> Steps {
+    let n = adjacency.len();
+    if (0..n).any(|j| adjacency.of(j).len() > 2) {
+        return Steps::Search;
+    }
+    // A path starts at an end; a cycle (no end) anywhere.
+    let end = (0..n).find(|&j| adjacency.of(j).len() < 2);
+    let mut pos = vec![u32::MAX; n];
+    let (mut previous, mut current) = (usize::MAX, end.unwrap_or(0));
+    for step in 0..n {
+        pos[current] = step as u32;
+        let next = adjacency
+            .of(current)
+            .iter()
+            .map(|&k| k as usize)
+            .find(|&k| k != previous && pos[k] == u32::MAX);
+        match next {
+            Some(k) => (previous, current) = (current, k),
+            None => break,
+        }
+    }
+    debug_assert!(pos.iter().all(|&p| p != u32::MAX), "a segment is connected");
+    if end.is_some() {
+        Steps::Path(pos)
+    } else {
+        Steps::Cycle(pos)
+    }
+}
+
+/// Steps from `source` to every pixel within `cap` steps (`u32::MAX` beyond).
+fn bounded_search(adjacency: &Adjacency, source: usize, cap: u64) -> Vec<u32> {
+    let mut dist = vec![u32::MAX; adjacency.len()];
+    dist[source] = 0;
+    let mut queue = std::collections::VecDeque::from([source]);
+    while let Some(j) = queue.pop_front() {
+        if u64::from(dist[j]) >= cap {
+            continue;
+        }
+        for &k in adjacency.of(j) {
+            if dist[k as usize] == u32::MAX {
+                dist[k as usize] = dist[j] + 1;
+                queue.push_back(k as usize);
+            }
+        }
+    }
+    dist
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1458,6 +1719,7 @@ mod tests {
                 spur_length: 20,
                 clearance_width: 0,
                 spur_width: 0,
+                fold: 0,
                 skeleton_squared: true,
             };
             let (out, _) = medial_clearance(&mask, &skeleton, &junction, &rule);
@@ -1487,6 +1749,7 @@ mod tests {
             spur_length: 0,
             clearance_width: 0,
             spur_width: 0,
+            fold: 0,
             skeleton_squared: true,
         };
         let (out, _) = medial_clearance(
@@ -1521,6 +1784,7 @@ mod tests {
             spur_length: 20,
             clearance_width: 0,
             spur_width: 0,
+            fold: 0,
             skeleton_squared: false,
         };
         let in_row = |c: &Clearance, y: usize| {
@@ -1549,6 +1813,108 @@ mod tests {
     }
 
     #[test]
+    fn a_segment_that_turns_back_conflicts_with_itself_only_with_folds() {
+        // Two bars 10 apart joined at the right end: one segment, a U lying on its side.
+        let mut art = vec![".".repeat(60); 30];
+        for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
+            art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
+        }
+        for row in art.iter_mut().take(20).skip(5) {
+            row.replace_range(50..55, "#####");
+        }
+        let mask = parse(&art.join("\n"));
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        let junction = junctions(&skeleton, 13);
+        let rule = |fold| Rule {
+            threshold: 13,
+            clearance: 7,
+            spur_length: 20,
+            clearance_width: 0,
+            spur_width: 0,
+            fold,
+            skeleton_squared: false,
+        };
+        let conflicts = |fold| {
+            medial_clearance(&mask, &skeleton, &junction, &rule(fold))
+                .0
+                .conflicts
+        };
+        assert_eq!(conflicts(0), 0, "one segment has no other to conflict with");
+        // Facing pixels are 10 apart (D + r = 7 + 3); along the U, 2 (50 - x) + 10 steps, past
+        // 2 x 10 = 20 for all but the bend.
+        let folded = conflicts(200);
+        assert!(folded > 60, "{folded}");
+        assert!(conflicts(1000) < folded);
+        // The bars alone, apart, never fold.
+        let bar = parse(
+            &art[..12]
+                .iter()
+                .map(|r| r.replace("#####.", "......"))
+                .collect::<Vec<_>>()
+                .join("\n"),
+        );
+        let mut bar_skeleton = bar.clone();
+        thin_in_place(&mut bar_skeleton, Method::Zhang, None);
+        let bar_junction = junctions(&bar_skeleton, 13);
+        assert_eq!(
+            medial_clearance(&bar, &bar_skeleton, &bar_junction, &rule(100))
+                .0
+                .conflicts,
+            0
+        );
+    }
+
+    #[test]
+    fn steps_along_a_path_are_the_breadth_first_ones() {
+        let mut paths = 0;
+        for seed in 0..6 {
+            let scene = crate::synth::branch_scene(60, 80, 3, 0.25, seed);
+            let mut skeleton = BinaryImage::from_view(scene.view()).unwrap();
+            thin_in_place(&mut skeleton, Method::Zhang, None);
+            let segments = label8_excluding(&skeleton, &junctions(&skeleton, 13));
+            let mut pixels: Vec<Vec<(u32, u32)>> = vec![Vec::new(); segments.sizes.len() + 1];
+            for (run, &label) in segments.runs.iter().zip(&segments.labels) {
+                pixels[label as usize].extend((run.start..run.end).map(|x| (run.row, x)));
+            }
+            for mut segment in pixels.into_iter().filter(|s| s.len() > 1) {
+                segment.sort_unstable();
+                let adjacency = Adjacency::new(&segment);
+                // The adjacency against all pairs.
+                for (j, &(y, x)) in segment.iter().enumerate() {
+                    let near = |&(v, u): &(u32, u32)| v.abs_diff(y).max(u.abs_diff(x)) == 1;
+                    let all: Vec<u32> = (0..segment.len() as u32)
+                        .filter(|&k| near(&segment[k as usize]))
+                        .collect();
+                    assert_eq!(adjacency.of(j), all.as_slice());
+                }
+                let n = segment.len();
+                let along = |pos: &[u32], cycle: bool, j: usize, k: usize| {
+                    let d = pos[j].abs_diff(pos[k]);
+                    if cycle {
+                        d.min(n as u32 - d)
+                    } else {
+                        d
+                    }
+                };
+                let (pos, cycle) = match path_positions(&adjacency) {
+                    Steps::Path(pos) => (pos, false),
+                    Steps::Cycle(pos) => (pos, true),
+                    Steps::Search => panic!("a pixel with three neighbours is a junction at 13"),
+                };
+                paths += 1;
+                for j in 0..n {
+                    let searched = bounded_search(&adjacency, j, n as u64);
+                    for (k, &d) in searched.iter().enumerate() {
+                        assert_eq!(d, along(&pos, cycle, j, k), "seed {seed}");
+                    }
+                }
+            }
+        }
+        assert!(paths > 20, "{paths}");
+    }
+
+    #[test]
     fn two_close_bars_conflict_and_a_lone_bar_does_not() {
         // Threads meet in a pool: a deadlock fails the test instead of hanging it.
         crate::parallel::finishes_within(60, || {
@@ -1566,6 +1932,7 @@ mod tests {
                 spur_length: 20,
                 clearance_width: 0,
                 spur_width: 0,
+                fold: 0,
                 skeleton_squared: true,
             };
             let (near, near_disks) = medial_clearance(&mask, &skeleton, &junction, &rule(10));

@@ -222,6 +222,18 @@ pub const PARAMS: &[Param] = &[
         help: "medial clearance: junctions joined by a skeleton piece of at most N % of the \
                branch width at its junctions are one junction (0: no merging)",
     },
+    Param {
+        name: "clearance_fold_percent",
+        kind: int(0, 1000),
+        default: Value::Int(0),
+        doc: "Medial clearance: a segment pixel also conflicts with a pixel of its own segment \
+              that is within reach and more than this percentage of ``D`` plus that pixel's \
+              radius away along the segment, where a segment turns back on itself (two close \
+              branches joined at one end), 0..1000 (0: never).",
+        help: "medial clearance: a segment that turns back within reach conflicts with itself \
+               where its two pixels are more than N % of D plus the radius apart along it (0: \
+               never)",
+    },
 ];
 
 /// Named parameter sets, as the values they change from the defaults: `"default"` is the
@@ -245,6 +257,7 @@ pub const PRESETS: &[(&str, &[(&str, Value<'static>)])] = &[
             ("junction_width_percent", Value::Int(0)),
             ("spur_width_percent", Value::Int(0)),
             ("junction_merge_percent", Value::Int(0)),
+            ("clearance_fold_percent", Value::Int(0)),
         ],
     ),
 ];

@@ -66,6 +66,7 @@ filter_params! {
         junction_width_percent: u32,
         spur_width_percent: u32,
         junction_merge_percent: u32,
+        clearance_fold_percent: u32,
     }
 }
 
@@ -532,6 +533,7 @@ pub fn filter_mask_hinted(
                 spur_length: params.clearance_spur_length,
                 clearance_width: params.clearance_width_percent,
                 spur_width: params.spur_width_percent,
+                fold: params.clearance_fold_percent,
                 skeleton_squared: layers.contains(Layers::BRANCHES),
             };
             let relief = hint_image.as_ref().map(|(pixels, relief)| Relief {
@@ -691,6 +693,7 @@ mod tests {
         junction_width_percent: 0,
         spur_width_percent: 0,
         junction_merge_percent: 0,
+        clearance_fold_percent: 0,
     };
 
     #[test]
@@ -982,6 +985,10 @@ mod tests {
             },
             FilterParams {
                 junction_merge_percent: 1001,
+                ..Default::default()
+            },
+            FilterParams {
+                clearance_fold_percent: 1001,
                 ..Default::default()
             },
             FilterParams {
