@@ -152,29 +152,23 @@ def setting(
 
 #: The product's default filter (fixed sizes), also run on the true masks.
 DEFAULT = "clearance 30, pruned J, spur 20"
+#: Hole filling with the width-relative spur limit, the pair the other options are tried with.
+_SPUR_HOLES = {"spur_width_percent": 50, "max_hole_area": 200}
 #: The options added to it, one at a time or together: label -> their values.
 OPTIONS: dict[str, dict[str, int]] = {
     "holes 50": {"max_hole_area": 50},
     "holes 200": {"max_hole_area": 200},
     "spur +50 % w": {"spur_width_percent": 50},
-    "spur +50 % w, holes 200": {"spur_width_percent": 50, "max_hole_area": 200},
+    "spur +50 % w, holes 200": _SPUR_HOLES,
     "D +25 % w": {"clearance_width_percent": 25},
     "boxes +50 % w": {"junction_width_percent": 50},
     "merge 50 % w": {"junction_merge_percent": 50},
     "merge 100 % w": {"junction_merge_percent": 100},
-    "merge 50 % w, spur +50 % w, holes 200": {
-        "junction_merge_percent": 50,
-        "spur_width_percent": 50,
-        "max_hole_area": 200,
-    },
+    "merge 50 % w, spur +50 % w, holes 200": {"junction_merge_percent": 50, **_SPUR_HOLES},
     "fold 150 %": {"clearance_fold_percent": 150},
     "fold 200 %": {"clearance_fold_percent": 200},
     "fold 300 %": {"clearance_fold_percent": 300},
-    "fold 200 %, spur +50 % w, holes 200": {
-        "clearance_fold_percent": 200,
-        "spur_width_percent": 50,
-        "max_hole_area": 200,
-    },
+    "fold 200 %, spur +50 % w, holes 200": {"clearance_fold_percent": 200, **_SPUR_HOLES},
 }
 #: The filter settings compared: label -> every parameter of ``branchfilter.filter_mask``.
 SETTINGS: dict[str, dict[str, Any]] = {

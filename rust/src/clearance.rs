@@ -1761,12 +1761,19 @@ mod tests {
         assert_eq!(out.skeleton_squared, None);
     }
 
-    #[test]
-    fn relieved_pixels_pass_at_the_lower_clearance() {
+    /// Two bars 50 px long and 5 thick, their centre lines (rows 7 and 17) 10 apart, as rows
+    /// of art.
+    fn two_bars() -> Vec<String> {
         let mut art = vec![".".repeat(60); 30];
         for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
             art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
         }
+        art
+    }
+
+    #[test]
+    fn relieved_pixels_pass_at_the_lower_clearance() {
+        let art = two_bars();
         let mask = parse(&art.join("\n"));
         let top = parse(
             &(0..30)
@@ -1815,10 +1822,7 @@ mod tests {
     #[test]
     fn a_segment_that_turns_back_conflicts_with_itself_only_with_folds() {
         // Two bars 10 apart joined at the right end: one segment, a U lying on its side.
-        let mut art = vec![".".repeat(60); 30];
-        for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
-            art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
-        }
+        let mut art = two_bars();
         for row in art.iter_mut().take(20).skip(5) {
             row.replace_range(50..55, "#####");
         }
@@ -1918,10 +1922,7 @@ mod tests {
     fn two_close_bars_conflict_and_a_lone_bar_does_not() {
         // Threads meet in a pool: a deadlock fails the test instead of hanging it.
         crate::parallel::finishes_within(60, || {
-            let mut art = vec![".".repeat(60); 30];
-            for y in [5usize, 6, 7, 8, 9, 15, 16, 17, 18, 19] {
-                art[y] = format!("{}{}{}", ".".repeat(5), "#".repeat(50), ".".repeat(5));
-            }
+            let art = two_bars();
             let mask = parse(&art.join("\n"));
             let mut skeleton = mask.clone();
             thin_in_place(&mut skeleton, Method::Zhang, None);
