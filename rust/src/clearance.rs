@@ -931,8 +931,9 @@ impl Adjacency {
 ///
 /// Along a path or cycle, each point scans the positions more than `least = f D / 100` steps
 /// away, outwards; the distance to the scanned point changes by at most `sqrt 2` a step, so a
-/// point beyond the segment's largest reach lets the scan skip the steps that cannot come back
-/// within it, and a segment that does not turn back costs a few steps a point. Otherwise (a
+/// point beyond the segment's largest reach, or farther than a fold that many steps away could
+/// be, lets the scan skip the steps that cannot come back, and a segment that does not turn
+/// back costs a few steps a point. Otherwise (a
 /// pixel with three neighbours) every pair is tested, with breadth-first steps.
 fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> {
     let n = members.len();
@@ -982,6 +983,7 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
     }
     let widest = (0..n).map(|j| at(j).reach).max().unwrap_or(0);
     let reach = (widest as f64).sqrt();
+    let per_step = 100.0 / f64::from(fold.percent);
     let lead = least as usize + 1;
     let mut folded = Vec::new();
     for (i, &j) in order.iter().enumerate() {
@@ -1003,8 +1005,15 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
                 }
                 let (qy, qx) = pixels[k];
                 let d2 = square_gap(py.into(), qy.into()) + square_gap(px.into(), qx.into());
-                // 1.5 > sqrt 2, and the 1 px margin covers the rounding of the roots.
-                let ahead = ((d2 as f64).sqrt() - reach - 1.0) / 1.5;
+                let distance = (d2 as f64).sqrt();
+                // Ahead, the distance changes by at most sqrt 2 < 1.5 a step. No pixel folds p
+                // while it stays beyond the widest reach, nor while it stays at least
+                // `100 step / f + 1` (the reach `D + sqrt K*` is below `100 h / f + 1` where a
+                // pixel folds, and `h <= step`), which grows by `100 / f` a step. 1 px margins
+                // cover the rounding.
+                let beyond = (distance - reach - 1.0) / 1.5;
+                let outruns = (distance - per_step * step as f64 - 2.0) / (1.5 + per_step);
+                let ahead = beyond.max(outruns);
                 step += if ahead >= 2.0 { ahead as usize } else { 1 };
             }
             false
