@@ -836,6 +836,22 @@ pub(crate) struct Fold<'a> {
     pub roots: &'a [Option<u64>],
 }
 
+impl Fold<'_> {
+    /// `D` of point `p`: `D - relief` where the hint relieves it.
+    fn clearance_of(&self, p: &Point) -> u64 {
+        u64::from(if p.relieved {
+            self.relaxed
+        } else {
+            self.clearance
+        })
+    }
+
+    /// `f D / 100` with the lesser `D`: no two points this many steps apart or fewer fold.
+    fn least_steps(&self) -> u64 {
+        u64::from(self.percent) * u64::from(self.clearance.min(self.relaxed)) / 100
+    }
+}
+
 /// For each point, whether a point `q` of its own segment is within its reach (as in
 /// [`conflicts`]) and more than `f` % of `D_p + isqrt(K*(q))` steps away along the segment: a
 /// segment that turns back on itself, as two close branches the mask joins at one end do.
@@ -843,10 +859,10 @@ pub(crate) struct Fold<'a> {
 /// Segments too short to hold such a pair are skipped; the others are searched one per task.
 pub(crate) fn fold_conflicts(points: &[Point], fold: &Fold<'_>) -> Vec<bool> {
     let mut out = vec![false; points.len()];
-    // Without background (`k = +inf` everywhere) no pixel folds.
     let Some(last) = points.iter().map(|p| p.segment as usize).max() else {
         return out;
     };
+    // Without background (`k = +inf` everywhere) no pixel folds.
     if fold.roots.iter().all(Option::is_none) {
         return out;
     }
@@ -855,10 +871,10 @@ pub(crate) fn fold_conflicts(points: &[Point], fold: &Fold<'_>) -> Vec<bool> {
         members[p.segment as usize].push(i as u32);
     }
     // No pair of a segment of n pixels is more than n - 1 steps apart.
-    let least = u64::from(fold.percent) * u64::from(fold.clearance.min(fold.relaxed));
+    let least = fold.least_steps();
     let long: Vec<&[u32]> = members
         .iter()
-        .filter(|m| 100 * (m.len() as u64).saturating_sub(1) > least)
+        .filter(|m| (m.len() as u64).saturating_sub(1) > least)
         .map(Vec::as_slice)
         .collect();
     for folded in parallel::map(long, |m| fold_segment(points, fold, m)) {
@@ -929,29 +945,24 @@ impl Adjacency {
 /// The folded points of the segment whose points are `members` (indices into `points`, in
 /// raster order).
 ///
-/// Along a path or cycle, each point scans the positions more than `least = f D / 100` steps
-/// away, outwards; the distance to the scanned point changes by at most `sqrt 2` a step, so a
-/// point beyond the segment's largest reach, or farther than a fold that many steps away could
-/// be, lets the scan skip the steps that cannot come back, and a segment that does not turn
-/// back costs a few steps a point. Otherwise (a
-/// pixel with three neighbours) every pair is tested, with breadth-first steps.
+/// Along a path or cycle, each point scans the positions more than `f D / 100` steps away,
+/// outwards; the distance to the scanned point changes by at most `sqrt 2` a step, so a point
+/// beyond the segment's largest reach, or farther than a fold that many steps away could be,
+/// lets the scan skip the steps that cannot come back, and a segment that does not turn back
+/// costs a few steps a point. Otherwise (a pixel with three neighbours) every pair is tested,
+/// with breadth-first steps.
 fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> {
     let n = members.len();
     let at = |j: usize| &points[members[j] as usize];
     let pixels: Vec<(u32, u32)> = (0..n).map(|j| (at(j).y, at(j).x)).collect();
     let adjacency = Adjacency::new(&pixels);
-    let least = u64::from(fold.percent) * u64::from(fold.clearance.min(fold.relaxed)) / 100;
     // Does q (index k) fold p (index j), `hops` steps apart?
     let folds = |j: usize, k: usize, hops: u64| {
         let (p, q) = (at(j), at(k));
         let Some(root) = fold.roots[members[k] as usize] else {
             return false;
         };
-        let d = u64::from(if p.relieved {
-            fold.relaxed
-        } else {
-            fold.clearance
-        });
+        let d = fold.clearance_of(p);
         let limit = if p.relieved { q.relaxed } else { q.reach };
         let d2 = square_gap(p.x.into(), q.x.into()) + square_gap(p.y.into(), q.y.into());
         d2 <= limit && 100 * hops > u64::from(fold.percent) * (d + root)
@@ -965,12 +976,7 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
                 .max()
                 .unwrap_or(0);
             let folded = (0..n).filter(|&j| {
-                let d = u64::from(if at(j).relieved {
-                    fold.relaxed
-                } else {
-                    fold.clearance
-                });
-                let cap = u64::from(fold.percent) * (d + root_max) / 100 + 1;
+                let cap = u64::from(fold.percent) * (fold.clearance_of(at(j)) + root_max) / 100 + 1;
                 let steps = bounded_search(&adjacency, j, cap);
                 (0..n).any(|k| folds(j, k, u64::from(steps[k])))
             });
@@ -984,7 +990,7 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
     let widest = (0..n).map(|j| at(j).reach).max().unwrap_or(0);
     let reach = (widest as f64).sqrt();
     let per_step = 100.0 / f64::from(fold.percent);
-    let lead = least as usize + 1;
+    let lead = fold.least_steps() as usize + 1;
     let mut folded = Vec::new();
     for (i, &j) in order.iter().enumerate() {
         let (py, px) = pixels[j];
