@@ -1725,9 +1725,7 @@ mod tests {
         for seed in 0..6 {
             let scene = crate::synth::branch_scene(60, 80, 3, 0.25, seed);
             let mask = BinaryImage::from_view(scene.view()).unwrap();
-            let mut skeleton = mask.clone();
-            thin_in_place(&mut skeleton, Method::Zhang, None);
-            let junction = junctions(&skeleton, 13);
+            let (skeleton, junction) = thinned(&mask);
             let rule = Rule {
                 threshold: 13,
                 clearance: 10,
@@ -1776,6 +1774,14 @@ mod tests {
         assert_eq!(out.skeleton_squared, None);
     }
 
+    /// The Zhang-Suen skeleton of `mask` and its junctions at threshold 13.
+    fn thinned(mask: &BinaryImage) -> (BinaryImage, BinaryImage) {
+        let mut skeleton = mask.clone();
+        thin_in_place(&mut skeleton, Method::Zhang, None);
+        let junction = junctions(&skeleton, 13);
+        (skeleton, junction)
+    }
+
     /// Two bars 50 px long and 5 thick, their centre lines (rows 7 and 17) 10 apart, as rows
     /// of art.
     fn two_bars() -> Vec<String> {
@@ -1796,9 +1802,7 @@ mod tests {
                 .collect::<Vec<_>>()
                 .join("\n"),
         );
-        let mut skeleton = mask.clone();
-        thin_in_place(&mut skeleton, Method::Zhang, None);
-        let junction = junctions(&skeleton, 13);
+        let (skeleton, junction) = thinned(&mask);
         // Centre lines 10 apart, radius 3: D = 7 is a conflict (10 <= 7 + 3), D = 6 is not.
         let rule = Rule {
             threshold: 13,
@@ -1842,9 +1846,7 @@ mod tests {
             row.replace_range(50..55, "#####");
         }
         let mask = parse(&art.join("\n"));
-        let mut skeleton = mask.clone();
-        thin_in_place(&mut skeleton, Method::Zhang, None);
-        let junction = junctions(&skeleton, 13);
+        let (skeleton, junction) = thinned(&mask);
         let rule = |fold| Rule {
             threshold: 13,
             clearance: 7,
@@ -1873,9 +1875,7 @@ mod tests {
                 .collect::<Vec<_>>()
                 .join("\n"),
         );
-        let mut bar_skeleton = bar.clone();
-        thin_in_place(&mut bar_skeleton, Method::Zhang, None);
-        let bar_junction = junctions(&bar_skeleton, 13);
+        let (bar_skeleton, bar_junction) = thinned(&bar);
         assert_eq!(
             medial_clearance(&bar, &bar_skeleton, &bar_junction, &rule(100))
                 .0
@@ -1939,9 +1939,7 @@ mod tests {
         crate::parallel::finishes_within(60, || {
             let art = two_bars();
             let mask = parse(&art.join("\n"));
-            let mut skeleton = mask.clone();
-            thin_in_place(&mut skeleton, Method::Zhang, None);
-            let junction = junctions(&skeleton, 13);
+            let (skeleton, junction) = thinned(&mask);
             let rule = |clearance| Rule {
                 threshold: 13,
                 clearance,
