@@ -1,4 +1,5 @@
-"""Fixtures of the model tests: one CPU thread, seeding, BatchNorm statistics, error measures.
+"""Fixtures of the model tests (one CPU thread, seeding, BatchNorm statistics, error measures)
+and of the ``photo`` domain's (stand-in background photographs).
 
 Modules opt in with ``pytestmark = pytest.mark.usefixtures("single_thread", "seeded")``, which
 leaves the data and training tests of this folder alone. The helpers (``randomize_bn``,
@@ -9,10 +10,15 @@ leaves the data and training tests of this folder alone. The helpers (``randomiz
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 import torch
 from torch import nn
+
+from branchseg.data.backgrounds import load_backgrounds
 
 
 def randomize_batchnorm(model: nn.Module, seed: int = 0) -> nn.Module:
@@ -84,3 +90,19 @@ def perturb_bn() -> Callable[..., nn.Module]:
 @pytest.fixture(name="errors", scope="session")
 def errors_fixture() -> Callable[[torch.Tensor, torch.Tensor], tuple[float, float]]:
     return errors
+
+
+@pytest.fixture()
+def photo_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """Two small tree-free 'photographs' (a gradient sky, a noisy field) as the backgrounds."""
+    rng = np.random.default_rng(0)
+    sky = np.zeros((120, 160, 3), np.uint8)
+    sky[..., 0] = np.linspace(230, 120, 120)[:, None]  # BGR: blue rises towards the zenith
+    sky[..., 1] = 180
+    field = rng.integers(40, 140, (120, 160, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "sky.png"), sky)
+    cv2.imwrite(str(tmp_path / "field.jpg"), field)
+    monkeypatch.setenv("BRANCHSEG_BACKGROUNDS", str(tmp_path))
+    load_backgrounds.cache_clear()
+    yield tmp_path
+    load_backgrounds.cache_clear()

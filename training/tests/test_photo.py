@@ -15,22 +15,6 @@ from branchseg.data.synthetic import SceneConfig, generate
 SMALL = SceneConfig(width=128, height=96)
 
 
-@pytest.fixture()
-def photo_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """Two small tree-free 'photographs' (a gradient sky, a noisy field) as the backgrounds."""
-    rng = np.random.default_rng(0)
-    sky = np.zeros((120, 160, 3), np.uint8)
-    sky[..., 0] = np.linspace(230, 120, 120)[:, None]  # BGR: blue rises towards the zenith
-    sky[..., 1] = 180
-    field = rng.integers(40, 140, (120, 160, 3), dtype=np.uint8)
-    cv2.imwrite(str(tmp_path / "sky.png"), sky)
-    cv2.imwrite(str(tmp_path / "field.jpg"), field)
-    monkeypatch.setenv("BRANCHSEG_BACKGROUNDS", str(tmp_path))
-    load_backgrounds.cache_clear()
-    yield tmp_path
-    load_backgrounds.cache_clear()
-
-
 def test_photo_scenes_are_deterministic_and_labelled(photo_folder: Path) -> None:
     img, mask = generate(3, 5, "photo", SMALL)
     again, mask_again = generate(3, 5, "photo", SMALL)

@@ -144,7 +144,7 @@ def test_camouflage_bark_takes_the_colours_behind_it() -> None:
     assert close_fraction("camouflage") > 2 * close_fraction("varied")
 
 
-def test_companions_only_add_limbs_beside_limbs() -> None:
+def test_companions_only_add_limbs_beside_limbs(photo_folder: Path) -> None:
     # The companions' draws come from a child generator: the rest of a procedural scene is
     # unchanged, so the mask with them holds the mask without them, and they add branch.
     added = 0
