@@ -92,6 +92,7 @@ TUNE_OFFSET = eq.TUNE_OFFSET
 GRID: tuple[tuple[int, int | None, int, int, float, float], ...] = (
     *((3, 15, 1, relief, 0, 0) for relief in (0, 2, 4, 8)),
     *((keep, 15, 1, 4, 0, 0) for keep in (0, 1)),
+    *((3, confirm, 1, 2, 0, 0) for confirm in (30, 40)),
     (3, None, 1, 0, 0, 0),
     *((keep, None, 1, 4, 0, 0) for keep in (3, 1)),
     (3, 15, 2, 4, 0, 0),

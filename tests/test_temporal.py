@@ -414,6 +414,8 @@ def test_bad_input_gets_clear_errors() -> None:
     tracker.update(texture(shape=(40, 40))[..., 0], small)  # grey frames are fine
     with pytest.raises(bf.BranchfilterValueError, match="keep_radius"):
         TemporalParams(keep_radius=16)
+    with pytest.raises(bf.BranchfilterValueError, match="confirm_radius"):
+        TemporalParams(confirm_radius=256)
     with pytest.raises(bf.BranchfilterTypeError, match="blur_ratio"):
         TemporalParams(blur_ratio="low")  # type: ignore[arg-type]
     with pytest.raises(bf.BranchfilterValueError, match="area_loss"):

@@ -80,9 +80,9 @@ class TemporalParams:
     keep_radius : int, default 3
         A stable pixel stays stable while a pixel of the current clean mask is this close (px,
         square) and no pixel of the current buffers is (0..15).
-    confirm_radius : int or None, default 15
+    confirm_radius : int or None, default 25
         A newly stable pixel needs a stable or per-frame stable pixel of the previous frame
-        this close, after the motion (px, square; 0..15; None: no such need).
+        this close, after the motion (px, square; 0..255; None: no such need).
     release_frames : int, default 1
         A pixel of a junction or overlap buffer becomes stable again only after this many
         frames in a row outside the buffers, the current one included (1: at once; 1..255).
@@ -131,7 +131,7 @@ class TemporalParams:
 
     motion_scale: int = 4
     keep_radius: int = 3
-    confirm_radius: int | None = 15
+    confirm_radius: int | None = 25
     release_frames: int = 1
     clearance_relief: int = 2
     mask_relief: float = 0.0
@@ -155,7 +155,7 @@ class TemporalParams:
             object.__setattr__(self, name, check_int(name, getattr(self, name), low, high))
         if self.confirm_radius is not None:
             object.__setattr__(
-                self, "confirm_radius", check_int("confirm_radius", self.confirm_radius, 0, 15)
+                self, "confirm_radius", check_int("confirm_radius", self.confirm_radius, 0, 255)
             )
         for name, top in (
             ("mask_relief", 1000.0),
