@@ -49,7 +49,7 @@ input scales against the pipeline's. ``--against JSON`` compares the run with an
 over the same scenes (another model, say): every setting's difference on both seed sets, paired
 the same way.
 
-The visible true mask also goes through the paper's filter, the product's default and two of
+The visible true mask also goes through the paper's filter, the product's default and some of
 the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
 
 Run ``python benches/e2e_quality.py`` (126 frames at five input scales, about a quarter of an

@@ -64,6 +64,11 @@ def counts_for(eq: Any, truth: Any, network: np.ndarray, name: str) -> Any:
     )
 
 
+def test_the_default_setting_is_the_products_and_the_paper_the_papers(eq: Any) -> None:
+    assert eq.SETTINGS[eq.DEFAULT] == bf.FilterParams().as_dict()
+    assert eq.SETTINGS[eq.PAPER] == bf.FilterParams.from_preset("paper").as_dict()
+
+
 def test_the_true_mask_keeps_every_safe_pixel_of_a_scene_without_hazards(eq: Any) -> None:
     truth = truth_of(eq, bars(eq, [640.0]))
     assert truth.ys.size > 600 and not truth.hazard.any()
