@@ -118,6 +118,33 @@ def test_a_hairpin_within_reach_folds_and_an_open_one_does_not() -> None:
     )
 
 
+def test_folds_are_not_monotone_in_the_clearance() -> None:
+    # docs/clearance.md, "Folds": the steps a fold needs grow with D, so a larger D can drop a
+    # fold that a smaller one found and keep pixels the smaller one removed.
+    rows = ["111111110", "111111111", "000011111", "001111110", "011111000", "111110000"]
+    rows += ["111000000", "110000000"]
+    mask = np.zeros((24, 24), np.uint8)
+    mask[: len(rows), :9] = [[int(c) for c in row] for row in rows]
+    params = {
+        "min_area": 0,
+        "junction_threshold": 14,
+        "overlap_radius": 0,
+        "junction_box": 1,
+        "min_spur_area": 0,
+        "clearance_spur_length": 0,
+        "junction_source": "skeleton",
+        "clearance_fold_percent": 150,
+    }
+    near, far = (branchfilter.filter_mask(mask, clearance=d, **params) for d in (3, 4))
+    for d, result in ((3, near), (4, far)):
+        assert_same_result(result, reference.filter_mask(mask, clearance=d, **params))
+    assert (far.mask_filtered & ~near.mask_filtered).any()
+    # Without folds a larger D keeps no more (tests/test_clearance.py's property).
+    plain = {**params, "clearance_fold_percent": 0}
+    near, far = (branchfilter.filter_mask(mask, clearance=d, **plain) for d in (3, 4))
+    assert not (far.mask_filtered & ~near.mask_filtered).any()
+
+
 def test_the_percentage_is_off_by_default_and_in_the_paper() -> None:
     assert branchfilter.PRESETS["paper"]["clearance_fold_percent"] == 0
     assert FilterParams().clearance_fold_percent == 0
