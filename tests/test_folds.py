@@ -9,6 +9,7 @@ show what it means.
 
 from __future__ import annotations
 
+import itertools
 from collections import Counter
 
 import cv2
@@ -104,7 +105,8 @@ def test_a_hairpin_within_reach_folds_and_an_open_one_does_not() -> None:
     plain = branchfilter.filter_mask(close)
     assert plain.stats["clearance_conflicts"] == 0 and plain.mask_filtered.sum() > 2000
     folded = branchfilter.filter_mask(close, clearance_fold_percent=200)
-    # Both limbs conflict but near the bend (within 2 (D + r) steps of the facing pixel).
+    # Both limbs conflict but at the bend (fewer than 2 max(c, w) steps from a pixel within
+    # reach).
     assert folded.stats["clearance_conflicts"] > 150
     assert folded.mask_filtered.sum() < plain.mask_filtered.sum() / 4
     # 60 px apart: beyond D + r, nothing folds.
@@ -118,9 +120,32 @@ def test_a_hairpin_within_reach_folds_and_an_open_one_does_not() -> None:
     )
 
 
-def test_folds_are_not_monotone_in_the_clearance() -> None:
-    # docs/clearance.md, "Folds": the steps a fold needs grow with D, so a larger D can drop a
-    # fold that a smaller one found and keep pixels the smaller one removed.
+@settings(max_examples=60, deadline=None)
+@given(
+    mask=fold_masks(),
+    params=fold_params(),
+    more=st.integers(1, 30),
+    wider=st.integers(1, 200),
+)
+def test_more_clearance_or_width_with_folds_keeps_less(
+    mask: np.ndarray, params: dict[str, int | str], more: int, wider: int
+) -> None:
+    # The fold's step limit depends on neither D nor the widened radius: a larger reach only
+    # adds folds, as it only adds conflicts between segments.
+    base = branchfilter.filter_mask(mask, **params)
+    grown = {
+        "clearance": min(65535, int(params["clearance"]) + more),
+        "clearance_width_percent": min(1000, int(params["clearance_width_percent"]) + wider),
+    }
+    for name, value in grown.items():
+        out = branchfilter.filter_mask(mask, **{**params, name: value})
+        assert out.stats["clearance_conflicts"] >= base.stats["clearance_conflicts"]
+        assert not (out.skeleton_refined & ~base.skeleton_refined).any()
+        assert not (out.mask_filtered & ~base.mask_filtered).any()
+
+
+def test_a_hook_folds_at_every_larger_clearance() -> None:
+    # A hooked stroke whose hook folds at D = 3: a larger D keeps no more (core and reference).
     rows = ["111111110", "111111111", "000011111", "001111110", "011111000", "111110000"]
     rows += ["111000000", "110000000"]
     mask = np.zeros((24, 24), np.uint8)
@@ -135,14 +160,14 @@ def test_folds_are_not_monotone_in_the_clearance() -> None:
         "junction_source": "skeleton",
         "clearance_fold_percent": 150,
     }
-    near, far = (branchfilter.filter_mask(mask, clearance=d, **params) for d in (3, 4))
-    for d, result in ((3, near), (4, far)):
+    kept = []
+    for d in range(3, 9):
+        result = branchfilter.filter_mask(mask, clearance=d, **params)
         assert_same_result(result, reference.filter_mask(mask, clearance=d, **params))
-    assert (far.mask_filtered & ~near.mask_filtered).any()
-    # Without folds a larger D keeps no more (tests/test_clearance.py's property).
-    plain = {**params, "clearance_fold_percent": 0}
-    near, far = (branchfilter.filter_mask(mask, clearance=d, **plain) for d in (3, 4))
-    assert not (far.mask_filtered & ~near.mask_filtered).any()
+        kept.append(result.mask_filtered)
+    assert kept[0].sum() > 0
+    for near, far in itertools.pairwise(kept):
+        assert not (far & ~near).any()
 
 
 def test_the_percentage_is_off_by_default_and_in_the_paper() -> None:

@@ -99,8 +99,9 @@ PARAM_HELP: dict[str, str] = {
         "at its junctions are one junction (0: no merging)"
     ),
     "clearance_fold_percent": (
-        "medial clearance: a segment that turns back within reach conflicts with itself where its "
-        "two pixels are more than N % of D plus the radius apart along it (0: never)"
+        "medial clearance: a segment that turns back within reach conflicts with itself where the "
+        "way between two pixels along it is more than N % of the way straight across and of the "
+        "branch width (0: never)"
     ),
 }
 
@@ -208,9 +209,9 @@ junction_merge_percent : int, default 0
     forks become one), 0..1000 (0: no merging).
 clearance_fold_percent : int, default 0
     Medial clearance: a segment pixel also conflicts with a pixel of its own segment that is
-    within reach and more than this percentage of ``D`` plus that pixel's radius away along the
-    segment, where a segment turns back on itself (two close branches joined at one end),
-    0..1000 (0: never).
+    within reach when the steps between them along the segment are more than this percentage of
+    their Chebyshev distance and of the branch width, where a segment turns back on itself (two
+    close branches joined at one end), 0..1000 (0: never).
 """
 
 

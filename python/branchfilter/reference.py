@@ -662,6 +662,7 @@ def clearance_conflicts(
 
 def fold_conflicts(
     segments: Mask,
+    widest: NDArray[np.int64] | None,
     k: NDArray[np.int64] | None,
     clearance: int,
     fold: int,
@@ -671,21 +672,20 @@ def fold_conflicts(
     """Step 4's folds: the segment pixels in conflict with their own segment, ``(H, W)`` bool.
 
     ``p`` is folded when a pixel ``q`` of its own segment passes :func:`clearance_conflicts`'s
-    pair test (``D`` there is ``max(D - relief, 0)`` at the pixels of ``relieved``) and lies more
-    than ``fold`` % of ``D + isqrt(k(q))`` steps from ``p`` along the segment: ``100 h > fold (D +
-    isqrt(k(q)))``, with ``h`` the fewest 8-neighbour steps from ``p`` to ``q`` through the
-    segment's pixels. A ``q`` with ``k = +inf`` (None) never folds.
+    pair test with the widened ``widest`` (``D`` there is ``max(D - relief, 0)`` at the pixels
+    of ``relieved``) and ``100 h > fold max(c, w)``: ``h`` is the fewest 8-neighbour steps from
+    ``p`` to ``q`` through the segment's pixels, ``c`` their Chebyshev distance and ``w = 2
+    isqrt(k(p))`` the width at ``p``, unwidened. Without background (``k`` None) nothing folds.
     """
     out = np.zeros(segments.shape, np.bool_)
-    if fold == 0 or k is None:
+    if fold == 0 or k is None or widest is None:
         return out
     for label in np.unique(segments[segments > 0]):
         ys, xs = np.nonzero(segments == label)
         index = {(y, x): i for i, (y, x) in enumerate(zip(ys.tolist(), xs.tolist(), strict=True))}
-        qk = k[ys, xs].astype(object)
-        roots = np.array([math.isqrt(int(v)) for v in qk], dtype=object)
+        qk = widest[ys, xs].astype(object)
         for i, (y, x) in enumerate(zip(ys.tolist(), xs.tolist(), strict=True)):
-            d = clearance
+            d, width = clearance, 2 * math.isqrt(int(k[y, x]))
             if relieved is not None and relieved[y, x]:
                 d = max(clearance - relief, 0)
             steps = [-1] * ys.size
@@ -701,7 +701,8 @@ def fold_conflicts(
             d2 = (ys.astype(object) - y) ** 2 + (xs.astype(object) - x) ** 2
             m = d2 - d * d - qk
             near = (m <= 0) | (m * m <= 4 * d * d * qk)
-            far = 100 * np.array(steps, dtype=object) > fold * (d + roots)
+            chebyshev = np.maximum(np.abs(ys - y), np.abs(xs - x)).astype(object)
+            far = 100 * np.array(steps, dtype=object) > fold * np.maximum(chebyshev, width)
             out[y, x] = bool((near & far).any())
     return out
 
@@ -797,7 +798,7 @@ def medial_clearance(
     _, segments = cv2.connectedComponents(segment_pixels, connectivity=8)
     widest = widened(k, clearance_width)
     conflicted = clearance_conflicts(segments, widest, clearance, relieved, relief)
-    conflicted |= fold_conflicts(segments, widest, clearance, fold, relieved, relief)
+    conflicted |= fold_conflicts(segments, widest, k, clearance, fold, relieved, relief)
     buffer = (skeleton & ~pruned) | pruned_junctions | conflicted.astype(np.uint8)
     return Clearance(
         pruned=pruned,

@@ -14,8 +14,8 @@
 //! 4. a segment pixel `p` is in conflict when a pixel `q` of another segment has
 //!    `|p - q| <= D + sqrt(k(q))`, found with a grid of cells stopping at the first conflict
 //!    ([`conflicts`]); on video, `D - relief` where the previous frame was stable ([`Relief`]);
-//!    with folds, also a pixel `q` of its own segment more than `f` % of `D + sqrt(k(q))` steps
-//!    away along it ([`fold_conflicts`]);
+//!    with folds, also a pixel `q` of its own segment more than `f` % of their Chebyshev
+//!    distance (at least of the branch width) steps away along it ([`fold_conflicts`]);
 //! 5. the buffer is the pruned pixels, the pruned skeleton's junctions and the conflicted
 //!    pixels; the mask loses the inscribed disk of every buffer pixel ([`inscribed_disks`]).
 //!
@@ -152,10 +152,10 @@ pub(crate) fn relieved_clearance(
         .saturating_sub(relief.map_or(0, |r| r.relief));
     let mut roots = Vec::with_capacity(if rule.fold > 0 { points.len() } else { 0 });
     for (p, &k) in points.iter_mut().zip(&radii) {
-        let k = widened(k, rule.clearance_width);
         if rule.fold > 0 {
             roots.push(k.map(|k| isqrt(k.into())));
         }
+        let k = widened(k, rule.clearance_width);
         p.reach = reach(rule.clearance, k);
         p.relaxed = p.reach;
         if let Some(r) = relief {
@@ -168,8 +168,6 @@ pub(crate) fn relieved_clearance(
     let mut conflicted = conflicts(&points, mask.rows, mask.cols);
     if rule.fold > 0 {
         let fold = Fold {
-            clearance: rule.clearance,
-            relaxed,
             percent: rule.fold,
             roots: &roots,
         };
@@ -827,34 +825,39 @@ fn for_each_bit(row: &[u64], range: std::ops::Range<usize>, mut f: impl FnMut(us
 // ---------------------------------------------------------------------------------------------
 // Step 4b: folds
 
-/// The fold test of step 4 (`docs/clearance.md`, "Folds"): `D` and `D - relief` (`relaxed`),
-/// the fold percentage `f`, and `isqrt(K*(q))` of every point (None: `+inf`).
+/// The fold test of step 4 (`docs/clearance.md`, "Folds"): the fold percentage `f` and
+/// `isqrt(k(q))` of every point, unwidened (None: `+inf`).
 pub(crate) struct Fold<'a> {
-    pub clearance: u32,
-    pub relaxed: u32,
     pub percent: u32,
     pub roots: &'a [Option<u64>],
 }
 
 impl Fold<'_> {
-    /// `D` of point `p`: `D - relief` where the hint relieves it.
-    fn clearance_of(&self, p: &Point) -> u64 {
-        u64::from(if p.relieved {
-            self.relaxed
-        } else {
-            self.clearance
-        })
+    /// Whether `q`, `hops` steps from `p` (of width root `root`) along their segment, folds
+    /// `p`: within `p`'s reach (as in [`conflicts`]) and `100 h > f max(c, w)`, with `c` their
+    /// Chebyshev distance and `w = 2 isqrt(k(p))` the width at `p`. Neither depends on `D` nor
+    /// on the widened radius, so a larger `D` or width percentage only adds folds.
+    fn folds(&self, p: &Point, q: &Point, root: u64, hops: u64) -> bool {
+        let limit = if p.relieved { q.relaxed } else { q.reach };
+        let d2 = square_gap(p.x.into(), q.x.into()) + square_gap(p.y.into(), q.y.into());
+        let chebyshev = u64::from(p.x.abs_diff(q.x).max(p.y.abs_diff(q.y)));
+        d2 <= limit
+            && 100 * hops
+                > u64::from(self.percent).saturating_mul(chebyshev.max(2u64.saturating_mul(root)))
     }
 
-    /// `f D / 100` with the lesser `D`: no two points this many steps apart or fewer fold.
-    fn least_steps(&self) -> u64 {
-        u64::from(self.percent) * u64::from(self.clearance.min(self.relaxed)) / 100
+    /// `f max(c, w) / 100` for the least `c`, 1: no pixel of width root `root` folds with a
+    /// pixel this many steps away or fewer.
+    fn least_steps(&self, root: u64) -> u64 {
+        u64::from(self.percent).saturating_mul(2u64.saturating_mul(root).max(1)) / 100
     }
 }
 
 /// For each point, whether a point `q` of its own segment is within its reach (as in
-/// [`conflicts`]) and more than `f` % of `D_p + isqrt(K*(q))` steps away along the segment: a
-/// segment that turns back on itself, as two close branches the mask joins at one end do.
+/// [`conflicts`]) and more than `f` % of their Chebyshev distance (at least of the width at
+/// `q`) steps away along the segment: a segment that turns back on itself, as two close
+/// branches the mask joins at one end do, while a straight stretch is as many steps long as
+/// its Chebyshev length.
 ///
 /// Segments too short to hold such a pair are skipped; the others are searched one per task.
 pub(crate) fn fold_conflicts(points: &[Point], fold: &Fold<'_>) -> Vec<bool> {
@@ -862,19 +865,18 @@ pub(crate) fn fold_conflicts(points: &[Point], fold: &Fold<'_>) -> Vec<bool> {
     let Some(last) = points.iter().map(|p| p.segment as usize).max() else {
         return out;
     };
-    // Without background (`k = +inf` everywhere) no pixel folds.
-    if fold.roots.iter().all(Option::is_none) {
-        return out;
-    }
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); last + 1];
     for (i, p) in points.iter().enumerate() {
         members[p.segment as usize].push(i as u32);
     }
-    // No pair of a segment of n pixels is more than n - 1 steps apart.
-    let least = fold.least_steps();
+    // No pair of a segment of n pixels is more than n - 1 steps apart; without background
+    // (`k = +inf`) no pixel folds.
     let long: Vec<&[u32]> = members
         .iter()
-        .filter(|m| (m.len() as u64).saturating_sub(1) > least)
+        .filter(|m| {
+            let least = m.iter().filter_map(|&i| fold.roots[i as usize]).min();
+            least.is_some_and(|r| (m.len() as u64).saturating_sub(1) > fold.least_steps(r))
+        })
         .map(Vec::as_slice)
         .collect();
     for folded in parallel::map(long, |m| fold_segment(points, fold, m)) {
@@ -945,38 +947,29 @@ impl Adjacency {
 /// The folded points of the segment whose points are `members` (indices into `points`, in
 /// raster order).
 ///
-/// Along a path or cycle, each point scans the positions more than `f D / 100` steps away,
-/// outwards; the distance to the scanned point changes by at most `sqrt 2` a step, so a point
-/// beyond the segment's largest reach, or farther than a fold that many steps away could be,
-/// lets the scan skip the steps that cannot come back, and a segment that does not turn back
-/// costs a few steps a point. Otherwise (a pixel with three neighbours) every pair is tested,
-/// with breadth-first steps.
+/// Along a path or cycle, each point scans the positions outwards from the fewest steps a fold
+/// needs. Ahead, the distance to the scanned point changes by at most `sqrt 2` a step and its
+/// Chebyshev distance by at most 1, while the steps grow by 1: a point beyond the segment's
+/// largest reach, or farther than `100 h / f`, lets the scan skip the steps that cannot come
+/// back, so a stretch that does not turn back costs a few steps a point. Otherwise (a pixel
+/// with three neighbours) every pair is tested, with breadth-first steps.
 fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> {
     let n = members.len();
     let at = |j: usize| &points[members[j] as usize];
+    // Without background (`k = +inf` everywhere) nothing gets here.
+    let root = |j: usize| fold.roots[members[j] as usize].unwrap_or(u64::MAX);
+    let folds = |j: usize, k: usize, hops: u64| fold.folds(at(j), at(k), root(j), hops);
     let pixels: Vec<(u32, u32)> = (0..n).map(|j| (at(j).y, at(j).x)).collect();
     let adjacency = Adjacency::new(&pixels);
-    // Does q (index k) fold p (index j), `hops` steps apart?
-    let folds = |j: usize, k: usize, hops: u64| {
-        let (p, q) = (at(j), at(k));
-        let Some(root) = fold.roots[members[k] as usize] else {
-            return false;
-        };
-        let d = fold.clearance_of(p);
-        let limit = if p.relieved { q.relaxed } else { q.reach };
-        let d2 = square_gap(p.x.into(), q.x.into()) + square_gap(p.y.into(), q.y.into());
-        d2 <= limit && 100 * hops > u64::from(fold.percent) * (d + root)
-    };
+    let widest = (0..n).map(|j| at(j).reach).max().unwrap_or(0);
     let (pos, cycle) = match path_positions(&adjacency) {
         Steps::Path(pos) => (pos, false),
         Steps::Cycle(pos) => (pos, true),
         Steps::Search => {
-            let root_max = (0..n)
-                .filter_map(|j| fold.roots[members[j] as usize])
-                .max()
-                .unwrap_or(0);
+            // Beyond `cap` steps every pair within reach folds: `c <= isqrt(widest)` there.
             let folded = (0..n).filter(|&j| {
-                let cap = u64::from(fold.percent) * (fold.clearance_of(at(j)) + root_max) / 100 + 1;
+                let chebyshev = isqrt(widest.into()).max(2u64.saturating_mul(root(j)));
+                let cap = u64::from(fold.percent).saturating_mul(chebyshev) / 100 + 1;
                 let steps = bounded_search(&adjacency, j, cap);
                 (0..n).any(|k| folds(j, k, u64::from(steps[k])))
             });
@@ -987,21 +980,27 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
     for (j, &i) in pos.iter().enumerate() {
         order[i as usize] = j;
     }
-    let widest = (0..n).map(|j| at(j).reach).max().unwrap_or(0);
     let reach = (widest as f64).sqrt();
     let per_step = 100.0 / f64::from(fold.percent);
-    let lead = fold.least_steps() as usize + 1;
+    // Along a straight run `c = h`, so for f >= 100 no pair within one folds.
+    let runs = (!cycle && fold.percent >= 100)
+        .then(|| StraightRuns::new(&order.iter().map(|&j| pixels[j]).collect::<Vec<_>>()));
     let mut folded = Vec::new();
     for (i, &j) in order.iter().enumerate() {
         let (py, px) = pixels[j];
-        // Outwards from i by `lead` steps: both ways along a path, once round a cycle.
-        let ways: [(usize, bool); 2] = if cycle {
-            [(n.saturating_sub(lead), true), (0, true)]
-        } else {
-            [(n - 1 - i, true), (i, false)]
+        let lead = fold.least_steps(root(j)) as usize + 1;
+        // Outwards from i by `lead` steps (or past i's straight runs): both ways along a path,
+        // once round a cycle.
+        let ways: [(usize, bool, usize); 2] = match &runs {
+            _ if cycle => [(n.saturating_sub(lead), true, lead), (0, true, lead)],
+            Some(runs) => [
+                (n - 1 - i, true, lead.max(runs.ahead[i] + 1)),
+                (i, false, lead.max(runs.behind[i] + 1)),
+            ],
+            None => [(n - 1 - i, true, lead), (i, false, lead)],
         };
-        let found = ways.iter().any(|&(last, forward)| {
-            let mut step = lead;
+        let found = ways.iter().any(|&(last, forward, first)| {
+            let mut step = first;
             while step <= last {
                 let at_pos = if forward { (i + step) % n } else { i - step };
                 let hops = if cycle { step.min(n - step) } else { step };
@@ -1011,14 +1010,13 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
                 }
                 let (qy, qx) = pixels[k];
                 let d2 = square_gap(py.into(), qy.into()) + square_gap(px.into(), qx.into());
-                let distance = (d2 as f64).sqrt();
-                // Ahead, the distance changes by at most sqrt 2 < 1.5 a step. No pixel folds p
-                // while it stays beyond the widest reach, nor while it stays at least
-                // `100 step / f + 1` (the reach `D + sqrt K*` is below `100 h / f + 1` where a
-                // pixel folds, and `h <= step`), which grows by `100 / f` a step. 1 px margins
-                // cover the rounding.
-                let beyond = (distance - reach - 1.0) / 1.5;
-                let outruns = (distance - per_step * step as f64 - 2.0) / (1.5 + per_step);
+                let chebyshev = f64::from(py.abs_diff(qy).max(px.abs_diff(qx)));
+                // No pixel `t` steps ahead folds p while the distance, down by at most
+                // `1.5 t`, stays beyond the widest reach, nor while the Chebyshev distance,
+                // down by at most `t`, stays at least `100 (step + t) / f` (`h <= step + t`).
+                // 1 px margins cover the rounding.
+                let beyond = ((d2 as f64).sqrt() - reach - 1.0) / 1.5;
+                let outruns = (chebyshev - per_step * step as f64 - 1.0) / (1.0 + per_step);
                 let ahead = beyond.max(outruns);
                 step += if ahead >= 2.0 { ahead as usize } else { 1 };
             }
@@ -1029,6 +1027,59 @@ fn fold_segment(points: &[Point], fold: &Fold<'_>, members: &[u32]) -> Vec<u32> 
         }
     }
     folded
+}
+
+/// For each position of a path, how many steps ahead of it and behind it stay on one straight
+/// run: steps that all share one nonzero `dx`, or one nonzero `dy`. Between two pixels of a
+/// run the Chebyshev distance equals the steps along it.
+struct StraightRuns {
+    ahead: Vec<usize>,
+    behind: Vec<usize>,
+}
+
+impl StraightRuns {
+    fn new(path: &[(u32, u32)]) -> Self {
+        let n = path.len();
+        let delta = |a: u32, b: u32| i64::from(b) - i64::from(a);
+        let steps: Vec<(i64, i64)> = path
+            .windows(2)
+            .map(|w| (delta(w[0].0, w[1].0), delta(w[0].1, w[1].1)))
+            .collect();
+        // Per component, the runs of equal nonzero values ending at each step, read forwards
+        // (behind the position after it) and backwards (ahead of the position before it).
+        let mut ahead = vec![0usize; n];
+        let mut behind = vec![0usize; n];
+        for c in [0, 1] {
+            let part = |s: &(i64, i64)| if c == 0 { s.0 } else { s.1 };
+            for (t, run) in run_lengths(steps.iter().map(part)).into_iter().enumerate() {
+                behind[t + 1] = behind[t + 1].max(run);
+            }
+            for (t, run) in run_lengths(steps.iter().rev().map(part))
+                .into_iter()
+                .enumerate()
+            {
+                let at = steps.len() - 1 - t;
+                ahead[at] = ahead[at].max(run);
+            }
+        }
+        Self { ahead, behind }
+    }
+}
+
+/// For each value, how many values up to it in a row equal it, 0 for a 0.
+fn run_lengths(values: impl Iterator<Item = i64>) -> Vec<usize> {
+    let mut last = (0, 0);
+    values
+        .map(|v| {
+            let run = match v {
+                0 => 0,
+                _ if v == last.0 => last.1 + 1,
+                _ => 1,
+            };
+            last = (v, run);
+            run
+        })
+        .collect()
 }
 
 /// Positions along the segment when it is a path or a cycle (every pixel with at most two
@@ -1839,6 +1890,22 @@ mod tests {
     }
 
     #[test]
+    fn straight_runs_reach_as_far_as_one_step_component_holds() {
+        // Right, right, down-right, down, down, up-left: dy holds 1 over steps 2..4, dx 1
+        // over 0..2; the last step turns back.
+        let path = [(0, 0), (0, 1), (0, 2), (1, 3), (2, 3), (3, 3), (2, 2)];
+        let runs = StraightRuns::new(&path);
+        assert_eq!(runs.ahead, [3, 2, 3, 2, 1, 1, 0]);
+        assert_eq!(runs.behind, [0, 1, 2, 3, 2, 3, 1]);
+        // Within a run the Chebyshev distance is the number of steps.
+        for (i, &a) in runs.ahead.iter().enumerate() {
+            let (y, x) = path[i];
+            let (qy, qx) = path[i + a];
+            assert_eq!(y.abs_diff(qy).max(x.abs_diff(qx)) as usize, a);
+        }
+    }
+
+    #[test]
     fn a_segment_that_turns_back_conflicts_with_itself_only_with_folds() {
         // Two bars 10 apart joined at the right end: one segment, a U lying on its side.
         let mut art = two_bars();
@@ -1863,7 +1930,7 @@ mod tests {
         };
         assert_eq!(conflicts(0), 0, "one segment has no other to conflict with");
         // Facing pixels are 10 apart (D + r = 7 + 3); along the U, 2 (50 - x) + 10 steps, past
-        // 2 x 10 = 20 for all but the bend.
+        // 2 max(c, w) = 2 x 10 for all but the bend.
         let folded = conflicts(200);
         assert!(folded > 60, "{folded}");
         assert!(conflicts(1000) < folded);

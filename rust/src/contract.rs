@@ -227,12 +227,13 @@ pub const PARAMS: &[Param] = &[
         kind: int(0, 1000),
         default: Value::Int(0),
         doc: "Medial clearance: a segment pixel also conflicts with a pixel of its own segment \
-              that is within reach and more than this percentage of ``D`` plus that pixel's \
-              radius away along the segment, where a segment turns back on itself (two close \
-              branches joined at one end), 0..1000 (0: never).",
+              that is within reach when the steps between them along the segment are more than \
+              this percentage of their Chebyshev distance and of the branch width, where a \
+              segment turns back on itself (two close branches joined at one end), 0..1000 \
+              (0: never).",
         help: "medial clearance: a segment that turns back within reach conflicts with itself \
-               where its two pixels are more than N % of D plus the radius apart along it (0: \
-               never)",
+               where the way between two pixels along it is more than N % of the way straight \
+               across and of the branch width (0: never)",
     },
 ];
 
