@@ -49,8 +49,9 @@ input scales against the pipeline's. ``--against JSON`` compares the run with an
 over the same scenes (another model, say): every setting's difference on both seed sets, paired
 the same way.
 
-The visible true mask also goes through the paper's filter, the product's default and some of
-the options (``CAPPED``): its junction precision and recall are the cap the matching sets.
+The visible true mask also goes through the paper's filter, the product's default, medial
+clearance without folds and some of the options (``CAPPED``): its junction precision and
+recall are the cap the matching sets.
 
 Run ``python benches/e2e_quality.py`` (126 frames at five input scales, about a quarter of an
 hour on two cores, most of it the network's; its masks are kept in ``--cache``, default
@@ -150,8 +151,8 @@ def setting(
     }
 
 
-#: The product's default filter (fixed sizes), also run on the true masks.
-DEFAULT = "clearance 30, pruned J, spur 20"
+#: Medial clearance at fixed sizes, without the options: the base the options are added to.
+BASE = "clearance 30, pruned J, spur 20"
 #: Hole filling with the width-relative spur limit, the pair the other options are tried with.
 _SPUR_HOLES = {"spur_width_percent": 50, "max_hole_area": 200}
 #: The options added to it, one at a time or together: label -> their values.
@@ -175,29 +176,31 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "columns, skeleton J (paper)": setting("columns", "skeleton", 30, 20),
     "clearance 30, skeleton J": setting("clearance", "skeleton", 30, 20),
     "clearance 20, pruned J, spur 20": setting("clearance", "pruned", 20, 20),
-    DEFAULT: setting("clearance", "pruned", 30, 20),
+    BASE: setting("clearance", "pruned", 30, 20),
     "clearance 40, pruned J, spur 20": setting("clearance", "pruned", 40, 20),
     "clearance 30, pruned J, spur 10": setting("clearance", "pruned", 30, 10),
     "clearance 30, pruned J, spur 40": setting("clearance", "pruned", 30, 40),
     **{
-        f"{DEFAULT}, {label}": setting("clearance", "pruned", 30, 20, **extra)
+        f"{BASE}, {label}": setting("clearance", "pruned", 30, 20, **extra)
         for label, extra in OPTIONS.items()
     },
 }
 PAPER = "columns, skeleton J (paper)"
+#: The product's default filter (its folds), also run on the true masks.
+DEFAULT = f"{BASE}, fold 150 %"
 #: Settings also run on the true masks.
 CAPPED = (
     PAPER,
+    BASE,
     DEFAULT,
-    f"{DEFAULT}, holes 50",
-    f"{DEFAULT}, spur +50 % w, holes 200",
-    f"{DEFAULT}, merge 50 % w",
-    f"{DEFAULT}, merge 100 % w",
-    f"{DEFAULT}, merge 50 % w, spur +50 % w, holes 200",
-    f"{DEFAULT}, fold 150 %",
+    f"{BASE}, holes 50",
+    f"{BASE}, spur +50 % w, holes 200",
+    f"{BASE}, merge 50 % w",
+    f"{BASE}, merge 100 % w",
+    f"{BASE}, merge 50 % w, spur +50 % w, holes 200",
 )
 #: The junction-merging settings the report's junction section sets beside the default.
-MERGED = (f"{DEFAULT}, merge 50 % w", f"{DEFAULT}, merge 100 % w")
+MERGED = (f"{BASE}, merge 50 % w", f"{BASE}, merge 100 % w")
 #: Disc of radius ``KEEP_RADIUS`` (Euclidean), for "a mask pixel within 2 px".
 DISC = (
     np.hypot(*np.mgrid[-KEEP_RADIUS : KEEP_RADIUS + 1, -KEEP_RADIUS : KEEP_RADIUS + 1])
@@ -1677,14 +1680,13 @@ def write_report(
         *([versus] if versus else []),
         junction_section(report, caps, kinds),
         losses_section(report, caps, kinds),
-        "## The options, before and after\n\nThe product's default (fixed sizes, no hole"
-        " filling) and the same with stage 2's hole filling (`max_hole_area`), medial"
+        "## The options, before and after\n\nMedial clearance at fixed sizes without"
+        f" options ({BASE}) and the same with stage 2's hole filling (`max_hole_area`), medial"
         " clearance's width-adaptive buffers (`spur_width_percent`, `clearance_width_percent`,"
-        " `junction_width_percent`) and junction merging (`junction_merge_percent`;"
-        " `docs/clearance.md`), on the report seeds.\n\n"
-        + settings_table(
-            report, kinds, chosen, weight, [DEFAULT, *(f"{DEFAULT}, {o}" for o in OPTIONS)]
-        ),
+        " `junction_width_percent`), junction merging (`junction_merge_percent`) and folds"
+        f" (`clearance_fold_percent`; `docs/clearance.md`), on the report seeds; {DEFAULT} is"
+        " the product's default.\n\n"
+        + settings_table(report, kinds, chosen, weight, [BASE, *(f"{BASE}, {o}" for o in OPTIONS)]),
         "## The network alone\n\nThe same under every setting.\n\n" + network_table(report, kinds),
         "## The filter on the true masks\n\nThe visible true mask in place of the network's, on"
         " the report seeds: the junction matching's own cap (a shallow fork's skeleton junction"

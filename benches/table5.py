@@ -298,10 +298,11 @@ class Kernel:
     quick_max_share: float = 1.0
 
 
-#: Medial clearance (``docs/clearance.md``) with the junctions of the pruned skeleton.
-CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned"}
-#: The width-adaptive options of medial clearance and its folds, each timed in alternation with
-#: the product default (medial clearance, pruned junctions, fixed sizes): label -> their values.
+#: Medial clearance (``docs/clearance.md``) with the junctions of the pruned skeleton, fixed
+#: sizes and no folds: the rule the options are measured against.
+CLEARANCE = {"overlap_rule": "clearance", "junction_source": "pruned", "clearance_fold_percent": 0}
+#: The width-adaptive options of medial clearance and its folds (the product's default adds
+#: folds at 150 %), each timed in alternation with :data:`CLEARANCE`: label -> their values.
 _MERGE = {"junction_merge_percent": 50}
 _WIDTHS = {
     "spur_width_percent": 50,
@@ -313,7 +314,7 @@ WIDTH_OPTIONS: dict[str, dict[str, int]] = {
     "merge 50 % w": _MERGE,
     "widths": _WIDTHS,
     "widths, merge 50 % w": {**_WIDTHS, **_MERGE},
-    "fold 150 %": {"clearance_fold_percent": 150},
+    "fold 150 % (default)": {"clearance_fold_percent": 150},
 }
 
 KERNELS = (
@@ -327,8 +328,10 @@ KERNELS = (
     ),
     Kernel(
         "filter_mask_clearance",
-        'branchfilter.reference.filter_mask(overlap_rule="clearance", junction_source="pruned")',
-        'branchfilter.filter_mask(overlap_rule="clearance", junction_source="pruned")',
+        'branchfilter.reference.filter_mask(overlap_rule="clearance", junction_source="pruned", '
+        "clearance_fold_percent=0)",
+        'branchfilter.filter_mask(overlap_rule="clearance", junction_source="pruned", '
+        "clearance_fold_percent=0)",
         lambda mask: partial(reference.filter_mask, mask, **CLEARANCE),
         lambda mask, threads: partial(bf.filter_mask, mask, threads=threads, **CLEARANCE),
         compare_filters,
@@ -531,7 +534,7 @@ def clearance_and_option(mask: Mask, extra: dict[str, int], threads: int) -> tup
     """Medial clearance with fixed sizes, and with the options ``extra``, timed in alternation."""
     return (
         KERNEL_BY_KEY["filter_mask_clearance"].fast(mask, threads),
-        partial(bf.filter_mask, mask, threads=threads, **CLEARANCE, **extra),
+        partial(bf.filter_mask, mask, threads=threads, **{**CLEARANCE, **extra}),
     )
 
 

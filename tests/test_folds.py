@@ -102,7 +102,7 @@ def hairpin(gap: int, width: int = 9, length: int = 150) -> np.ndarray:
 def test_a_hairpin_within_reach_folds_and_an_open_one_does_not() -> None:
     # Centre lines 18 px apart, radius 4 or 5: within D = 30, one segment.
     close = hairpin(9)
-    plain = branchfilter.filter_mask(close)
+    plain = branchfilter.filter_mask(close, clearance_fold_percent=0)
     assert plain.stats["clearance_conflicts"] == 0 and plain.mask_filtered.sum() > 2000
     folded = branchfilter.filter_mask(close, clearance_fold_percent=200)
     # Both limbs conflict but at the bend (fewer than 2 max(c, w) steps from a pixel within
@@ -170,9 +170,15 @@ def test_a_hook_folds_at_every_larger_clearance() -> None:
         assert not (far & ~near).any()
 
 
-def test_the_percentage_is_off_by_default_and_in_the_paper() -> None:
+def test_folds_are_on_by_default_and_off_in_the_paper() -> None:
     assert branchfilter.PRESETS["paper"]["clearance_fold_percent"] == 0
-    assert FilterParams().clearance_fold_percent == 0
+    assert FilterParams().clearance_fold_percent == 150
+    assert reference.DEFAULTS["clearance_fold_percent"] == 150
+    # The default folds the close hairpin as 150 % does, in the core and the reference.
+    default = branchfilter.filter_mask(hairpin(9))
+    explicit = branchfilter.filter_mask(hairpin(9), clearance_fold_percent=150)
+    assert default.stats == explicit.stats and default.stats["clearance_conflicts"] > 0
+    assert_same_result(default, reference.filter_mask(hairpin(9)))
 
 
 @pytest.mark.parametrize("bad", [-1, 1001, 2.5, "100"])
@@ -187,9 +193,9 @@ def test_cli_takes_the_percentage(tmp_path, capsys: pytest.CaptureFixture[str]) 
     path = tmp_path / "hairpin.png"
     cv2.imwrite(str(path), hairpin(9) * 255)
     argv = ["filter", str(path), "-o", str(tmp_path / "out")]
-    assert main([*argv]) == 0
+    assert main([*argv, "--clearance-fold-percent", "0"]) == 0
     assert "refined_length=294 " in capsys.readouterr().out
-    assert main([*argv, "--clearance-fold-percent", "200"]) == 0
+    assert main([*argv]) == 0
     assert "refined_length=294 " not in capsys.readouterr().out
     assert main([*argv, "--clearance-fold-percent", "1001"]) == 2
     assert "clearance_fold_percent" in capsys.readouterr().err

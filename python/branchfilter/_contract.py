@@ -207,7 +207,7 @@ junction_merge_percent : int, default 0
     Medial clearance: junctions joined by a skeleton piece of at most this percentage of the
     branch width at its junctions are one junction, the piece boxed with them (a crossing's two
     forks become one), 0..1000 (0: no merging).
-clearance_fold_percent : int, default 0
+clearance_fold_percent : int, default 150
     Medial clearance: a segment pixel also conflicts with a pixel of its own segment that is
     within reach when the steps between them along the segment are more than this percentage of
     their Chebyshev distance and of the branch width, where a segment turns back on itself (two
@@ -234,4 +234,4 @@ class ParamFields:
     junction_width_percent: int = 0
     spur_width_percent: int = 0
     junction_merge_percent: int = 0
-    clearance_fold_percent: int = 0
+    clearance_fold_percent: int = 150

@@ -164,7 +164,7 @@ DEFAULTS: dict[str, int | str] = {
     "junction_width_percent": 0,
     "spur_width_percent": 0,
     "junction_merge_percent": 0,
-    "clearance_fold_percent": 0,
+    "clearance_fold_percent": 150,
 }
 
 #: The presets as ``docs/filter.md`` states them, over :data:`DEFAULTS`: ``"paper"`` is the

@@ -225,7 +225,7 @@ pub const PARAMS: &[Param] = &[
     Param {
         name: "clearance_fold_percent",
         kind: int(0, 1000),
-        default: Value::Int(0),
+        default: Value::Int(150),
         doc: "Medial clearance: a segment pixel also conflicts with a pixel of its own segment \
               that is within reach when the steps between them along the segment are more than \
               this percentage of their Chebyshev distance and of the branch width, where a \

@@ -90,7 +90,8 @@ impl ParamValue for u32 {
 
 impl Default for FilterParams {
     /// The product's defaults (the `"default"` preset): the paper's values with medial clearance
-    /// in stage 5 and the junctions of the spur-pruned skeleton in stage 6 (`docs/clearance.md`).
+    /// in stage 5, folds at 150 %, and the junctions of the spur-pruned skeleton in stage 6
+    /// (`docs/clearance.md`).
     fn default() -> Self {
         Self::preset("default").expect("the contract's defaults are valid")
     }
@@ -885,6 +886,7 @@ mod tests {
             FilterParams {
                 overlap_rule: OverlapRule::Clearance,
                 junction_source: JunctionSource::Pruned,
+                clearance_fold_percent: 150,
                 ..paper
             }
         );
