@@ -855,7 +855,7 @@ impl Fold<'_> {
 
 /// For each point, whether a point `q` of its own segment is within its reach (as in
 /// [`conflicts`]) and more than `f` % of their Chebyshev distance (at least of the width at
-/// `q`) steps away along the segment: a segment that turns back on itself, as two close
+/// `p`) steps away along the segment: a segment that turns back on itself, as two close
 /// branches the mask joins at one end do, while a straight stretch is as many steps long as
 /// its Chebyshev length.
 ///
