@@ -122,23 +122,27 @@ def test_a_hairpin_within_reach_folds_and_an_open_one_does_not() -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(
+    data=st.data(),
     mask=fold_masks(),
     params=fold_params(),
     more=st.integers(1, 30),
     wider=st.integers(1, 200),
 )
-def test_more_clearance_or_width_with_folds_keeps_less(
-    mask: np.ndarray, params: dict[str, int | str], more: int, wider: int
+def test_more_clearance_or_width_or_less_relief_with_folds_keeps_less(
+    data: st.DataObject, mask: np.ndarray, params: dict[str, int | str], more: int, wider: int
 ) -> None:
-    # The fold's step limit depends on neither D nor the widened radius: a larger reach only
-    # adds folds, as it only adds conflicts between segments.
-    base = branchfilter.filter_mask(mask, **params)
+    # The fold's step limit depends on neither D, the relief nor the widened radius: a larger
+    # reach only adds folds, as it only adds conflicts between segments.
+    relief = data.draw(st.integers(0, 12))
+    hint = {"stable_hint": data.draw(stable_hints(mask)), "hint_relief": relief}
+    base = branchfilter.filter_mask(mask, **hint, **params)
     grown = {
         "clearance": min(65535, int(params["clearance"]) + more),
         "clearance_width_percent": min(1000, int(params["clearance_width_percent"]) + wider),
+        "hint_relief": max(0, relief - more),
     }
     for name, value in grown.items():
-        out = branchfilter.filter_mask(mask, **{**params, name: value})
+        out = branchfilter.filter_mask(mask, **{**hint, **params, name: value})
         assert out.stats["clearance_conflicts"] >= base.stats["clearance_conflicts"]
         assert not (out.skeleton_refined & ~base.skeleton_refined).any()
         assert not (out.mask_filtered & ~base.mask_filtered).any()
