@@ -10,7 +10,12 @@ measures are recall of what is labelled, and how much of the frame a model marks
   shoot labels (drawn as polylines of one fixed width, so only their centre lines are true)
   with a marked pixel within ``--tolerance`` px (3);
 * **marked**: the share of each frame marked as branch, averaged over the frames (and its
-  largest value).
+  largest value);
+* **after the filter**: the branch and shoot centre-line recall of the default filter's
+  ``mask_filtered`` (``branchfilter.filter_mask`` of the model's mask, every parameter at its
+  default), and the share of the network's skeleton the filter keeps as refined skeleton: what
+  a drone is told is safe, of what is labelled. Only the front tree is labelled, so nothing
+  says which of it is truly safe.
 
 Counts are pooled over all frames. The set carries no licence, so the contact sheet (photo |
 each model's mask) goes to ``--out`` (default ``bench-results/real``, git-ignored), never into
@@ -63,35 +68,61 @@ def default_data() -> Path:
     return REPO.parent.joinpath("shared", "data", "cherry-val")
 
 
+#: The classes drawn as centre lines, whose recall the filter's output is also measured by.
+LINES = ("branch", "shoot")
+
+
+def near_marked(pred: NDArray[np.bool_], tol: float) -> NDArray[np.bool_]:
+    """Pixels within ``tol`` px (Euclidean) of a marked pixel of ``pred``."""
+    distance = cv2.distanceTransform((~pred).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return distance <= tol
+
+
+def share(part: int, whole: int) -> float:
+    return part / whole if whole else 0.0
+
+
 @dataclass
 class Tally:
-    """Pooled counts of one model over the set."""
+    """Pooled counts of one model over the set, and of the default filter on its masks."""
 
     hits: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CLASSES, 0))
     totals: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CLASSES, 0))
     marked: list[float] = field(default_factory=list)
     seconds: float = 0.0
+    kept: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LINES, 0))
+    refined: int = 0
+    skeleton: int = 0
 
     def add(
         self, pred: NDArray[np.bool_], targets: dict[str, NDArray[np.bool_]], tol: float
     ) -> None:
-        # Distance from every pixel to the nearest marked pixel (0 on marked pixels).
-        near = cv2.distanceTransform((~pred).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        near = near_marked(pred, tol)
         for name, target in targets.items():
-            hit = pred & target if name == "trunk" else target & (near <= tol)
+            hit = pred & target if name == "trunk" else target & near
             self.hits[name] += int(hit.sum())
             self.totals[name] += int(target.sum())
         self.marked.append(float(pred.mean()))
 
+    def add_filtered(
+        self, result: bf.FilterResult, targets: dict[str, NDArray[np.bool_]], tol: float
+    ) -> None:
+        """The default filter's result on the mask :meth:`add` counted."""
+        near = near_marked(result.mask_filtered, tol)
+        for name in LINES:
+            self.kept[name] += int((targets[name] & near).sum())
+        self.refined += int(result.stats["refined_length"])
+        self.skeleton += int(result.stats["skeleton_length"])
+
     def summary(self) -> dict[str, float]:
-        out = {
-            f"{name}_recall": self.hits[name] / self.totals[name] if self.totals[name] else 0.0
-            for name in CLASSES
-        }
+        out = {f"{name}_recall": share(self.hits[name], self.totals[name]) for name in CLASSES}
         out["mean_recall"] = sum(out.values()) / len(CLASSES)
         out["marked_mean"] = float(np.mean(self.marked)) if self.marked else 0.0
         out["marked_max"] = float(np.max(self.marked)) if self.marked else 0.0
         out["ms_per_frame"] = 1e3 * self.seconds / max(len(self.marked), 1)
+        for name in LINES:
+            out[f"filtered_{name}_recall"] = share(self.kept[name], self.totals[name])
+        out["refined_share"] = share(self.refined, self.skeleton)
         return out
 
 
@@ -217,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
             pred = pipe.segment(rgb)
             tally.seconds += time.perf_counter() - start
             tally.add(pred, targets, args.tolerance)
+            tally.add_filtered(bf.filter_mask(pred), targets, args.tolerance)
             preds.append(pred)
         if step and k % step == 0 and len(sheet_rows) < args.sheet:
             sheet_rows.append([tile(rgb, None, 240)] + [tile(rgb, p, 240) for p in preds])
@@ -224,8 +256,11 @@ def main(argv: list[str] | None = None) -> int:
     print(file=sys.stderr)
     results = []
     print(f"cherry-val: {len(images)} photos, centre-line tolerance {args.tolerance:g} px")
-    print("| model (sha256) | input scale | trunk | branch | shoot | mean | marked (mean / max) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print(
+        "| model (sha256) | input scale | trunk | branch | shoot | mean | marked (mean / max) "
+        "| filtered: branch | shoot | refined share of the skeleton |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for info, pipe, tally in zip(infos, pipelines, tallies, strict=True):
         s = tally.summary()
         scale = pipe.input_scale
@@ -236,7 +271,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"| {info.path.name} ({info.sha256[:12]}) | {scale_text(scale)} | {recalls} | "
             f"{s['mean_recall']:.3f} "
-            f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} |"
+            f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} "
+            f"| {s['filtered_branch_recall']:.3f} | {s['filtered_shoot_recall']:.3f} "
+            f"| {s['refined_share']:.3f} |"
         )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "real.json").write_text(

@@ -9,6 +9,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -157,6 +158,10 @@ def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path)
         assert model["mean_recall"] == pytest.approx(
             (model["trunk_recall"] + model["branch_recall"] + model["shoot_recall"]) / 3
         )
+        # The filter's mask lies inside the model's (no hole filling by default).
+        for name in ("branch", "shoot"):
+            assert 0.0 <= model[f"filtered_{name}_recall"] <= model[f"{name}_recall"], name
+        assert 0.0 <= model["refined_share"] <= 1.0
     assert (out / "contact_sheet.jpg").is_file()
     done = subprocess.run(
         [sys.executable, str(BENCHES / "real.py"), "--data", str(tmp_path / "none")],
@@ -187,6 +192,15 @@ def test_real_photo_tally_counts_recall_with_the_tolerance(
     assert s["trunk_recall"] == 0.5
     assert 0.4 < s["branch_recall"] < 0.6 and s["shoot_recall"] == 0.0
     assert s["marked_mean"] == pred.mean()
+    # The filter's output counts the same way: the branch part of the prediction, kept.
+    kept = np.zeros((40, 40), bool)
+    kept[23, 5:20] = True
+    result = SimpleNamespace(
+        mask_filtered=kept, stats={"refined_length": 15, "skeleton_length": 60}
+    )
+    tally.add_filtered(result, {"trunk": trunk, "branch": label, "shoot": label & False}, 3.0)
+    s = tally.summary()
+    assert s["filtered_branch_recall"] == s["branch_recall"] and s["refined_share"] == 0.25
 
 
 def test_int8_bench_compares_both_precisions(tmp_path: Path) -> None:
