@@ -79,6 +79,7 @@ def near_marked(pred: NDArray[np.bool_], tol: float) -> NDArray[np.bool_]:
 
 
 def share(part: int, whole: int) -> float:
+    """``part / whole``, 0 for an empty whole."""
     return part / whole if whole else 0.0
 
 
