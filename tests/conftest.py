@@ -11,6 +11,20 @@ from types import ModuleType
 
 import pytest
 from hypothesis import HealthCheck, settings
+from hypothesis.internal.conjecture import providers
+
+# Hypothesis also draws constants that it finds in the project's imported modules, so the
+# derandomized examples of a test would change with the modules the run has imported before
+# it (a bench loaded by an earlier test, a file run alone) and with any new literal in the
+# package. Without them, a test's examples depend on the test alone. The hook is private:
+# constraints.txt pins Hypothesis, and this fails loudly if a new version moves it.
+if not callable(getattr(providers, "_get_local_constants", None)):
+    raise RuntimeError(
+        "hypothesis.internal.conjecture.providers._get_local_constants is gone: update "
+        "tests/conftest.py for this Hypothesis version"
+    )
+_NO_CONSTANTS = type(providers.GLOBAL_CONSTANTS)()
+providers._get_local_constants = lambda: _NO_CONSTANTS
 
 settings.register_profile(
     "ci",
