@@ -300,6 +300,12 @@ def test_bad_options_are_errors_before_any_work(
     }
     assert len(prints) == 3
     assert PipelineOptions(input_scale=[1.25, 2]).input_scale == (1.25, 2.0)
+    # So does the mirror, which reaches every worker's pipeline.
+    mirrored = PipelineOptions(model=model, mirror=True)
+    assert mirrored.fingerprint() != PipelineOptions(model=model).fingerprint()
+    assert mirrored.pipeline(threads=1).mirror
+    with pytest.raises(TypeError, match="mirror must be a bool"):
+        PipelineOptions(mirror=1)  # type: ignore[arg-type]
 
 
 def test_without_ray_the_error_names_the_extra(

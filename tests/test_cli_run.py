@@ -149,8 +149,19 @@ def test_run_averages_several_input_scales(tmp_path: Path, model: Path) -> None:
     options = ["--min-area", "5", "--threads", "1", "--input-scale", "1,1.5"]
     assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *options]) == 0
     record = json.loads((outdir / "bar.json").read_text(encoding="utf-8"))
-    assert record["input_scale"] == [1.0, 1.5]
+    assert record["input_scale"] == [1.0, 1.5] and record["mirror"] is False
     expected = Pipeline(model, threads=1, input_scale=(1.0, 1.5)).segment(scene())
+    np.testing.assert_array_equal(read_png(outdir / "bar_mask.png"), expected * np.uint8(255))
+
+
+def test_run_mirrors_on_request(tmp_path: Path, model: Path) -> None:
+    source = write_rgb(tmp_path / "bar.png", scene())
+    outdir = tmp_path / "out"
+    options = ["--min-area", "5", "--threads", "1", "--input-scale", "1", "--mirror"]
+    assert main(["run", str(source), "-o", str(outdir), "--model", str(model), *options]) == 0
+    record = json.loads((outdir / "bar.json").read_text(encoding="utf-8"))
+    assert record["mirror"] is True
+    expected = Pipeline(model, threads=1, input_scale=1.0, mirror=True).segment(scene())
     np.testing.assert_array_equal(read_png(outdir / "bar_mask.png"), expected * np.uint8(255))
 
 

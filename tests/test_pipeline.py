@@ -311,6 +311,27 @@ def test_several_input_scales_average_their_logits(model_path: Path) -> None:
     assert Pipeline(model_path, input_scale=np.array([1.25, 2.0])).input_scale == (1.25, 2.0)
 
 
+@pytest.mark.parametrize("scale", [1.0, (1.0, 1.5)])
+def test_mirror_averages_the_logits_of_the_mirrored_frame(
+    model_path: Path, scale: float | tuple[float, ...]
+) -> None:
+    image = random_rgb((40, 56))
+    plain = Pipeline(model_path, input_scale=scale)
+    assert not plain.mirror and "mirror=False" in repr(plain)
+    mirrored = Pipeline(model_path, input_scale=scale, mirror=True)
+    assert mirrored.mirror and "mirror=True" in repr(mirrored)
+    back = plain.logits(np.ascontiguousarray(image[:, ::-1]))[:, :, ::-1]
+    logits = mirrored.logits(image)
+    np.testing.assert_allclose(logits, (plain.logits(image) + back) / 2, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(mirrored.segment(image), mirrored.branch_mask(logits))
+    # A mirror-symmetric frame gives mirror-symmetric logits.
+    symmetric = np.concatenate([image, image[:, ::-1]], axis=1)
+    twice = mirrored.logits(symmetric)
+    np.testing.assert_allclose(twice, twice[:, :, ::-1], rtol=0, atol=1e-5)
+    with pytest.raises(TypeError, match="mirror must be a bool"):
+        Pipeline(model_path, mirror="yes")  # type: ignore[arg-type]
+
+
 def test_input_scale_defaults_to_the_measured_one(model_path: Path) -> None:
     assert Pipeline(model_path).input_scale == pipeline_module.DEFAULT_INPUT_SCALE == 1.5
     # A one-pixel frame still gives the network at least one pixel.

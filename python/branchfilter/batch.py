@@ -147,6 +147,7 @@ class PipelineOptions:
     trt_cache_dir: Path | None = None
     precision: str = "fp32"
     input_scale: InputScale = DEFAULT_INPUT_SCALE
+    mirror: bool = False
     #: videos are filtered temporally, as ``branchfilter run`` does; images never are
     temporal: bool = True
     params: FilterParams = field(default_factory=FilterParams)
@@ -160,6 +161,8 @@ class PipelineOptions:
             )
         check_choice("precision", self.precision, PRECISIONS)
         object.__setattr__(self, "input_scale", check_input_scale(self.input_scale))
+        if not isinstance(self.mirror, bool):
+            raise BranchfilterTypeError(f"mirror must be a bool, got {type(self.mirror).__name__}")
 
     @classmethod
     def create(cls, *, preset: str | None = None, **keywords: Any) -> PipelineOptions:

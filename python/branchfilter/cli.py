@@ -451,6 +451,12 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         "docs/e2e-quality.md)",
     )
     parser.add_argument(
+        "--mirror",
+        action="store_true",
+        help="also run the network on each frame mirrored left to right and average its "
+        "logits in (test-time augmentation, twice the network's work)",
+    )
+    parser.add_argument(
         "--no-temporal",
         dest="temporal",
         action="store_false",
@@ -506,6 +512,7 @@ def run_command(args: argparse.Namespace) -> int:
                 trt_cache_dir=args.trt_cache,
                 precision=args.precision,
                 input_scale=args.input_scale,
+                mirror=args.mirror,
                 temporal=temporal if kind == "video" and args.temporal else False,
                 **filter_options,
             )
@@ -614,6 +621,7 @@ class _RunOutputs:
             "providers": pipeline.providers,
             "threads": pipeline.threads,
             "input_scale": pipeline.input_scale,
+            "mirror": pipeline.mirror,
             "temporal": None if pipeline.temporal is None else pipeline.temporal.params.as_dict(),
             "versions": library_versions(),
         }

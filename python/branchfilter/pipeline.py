@@ -630,6 +630,10 @@ class Pipeline:
         Several distinct factors: the network runs at each, and the mask is the argmax of the
         mean of their logits, which keeps more safe branch end to end, at the sum of their
         costs (``(1.25, 2)``: 2.4 times the default's time).
+    mirror : bool
+        True: the network also runs on the frame mirrored left to right (at each input
+        scale), and its logits, mirrored back, are averaged in: test-time augmentation at
+        twice the network's work. Default False.
     **params
         The filter's parameters (:class:`branchfilter.FilterParams`).
 
@@ -644,6 +648,8 @@ class Pipeline:
     input_scale : float or tuple of float
         The factor the network's input is resized by, or the factors whose logits are
         averaged (two or more).
+    mirror : bool
+        Whether the mirrored frame's logits are averaged in.
     params : FilterParams
         The filter's parameters.
     temporal : TemporalFilter or None
@@ -688,9 +694,13 @@ class Pipeline:
         preset: str | None = None,
         temporal: bool | TemporalParams = False,
         input_scale: float | Sequence[float] = DEFAULT_INPUT_SCALE,
+        mirror: bool = False,
         **params: Any,
     ) -> None:
         self.input_scale: InputScale = check_input_scale(input_scale)
+        if not isinstance(mirror, (bool, np.bool_)):
+            raise BranchfilterTypeError(f"mirror must be a bool, got {type(mirror).__name__}")
+        self.mirror = bool(mirror)
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
         self.temporal: TemporalFilter | None = None
@@ -801,8 +811,8 @@ class Pipeline:
         ``inference`` and ``postprocess`` (so far) they took.
 
         The network runs on the frame resized by each ``input_scale`` (bilinear up, area
-        average down); its logits come back to the frame's size the other way round, and
-        several scales' are averaged.
+        average down), and with ``mirror`` on its mirror image too; its logits come back to
+        the frame's size the other way round (and mirrored back), and several are averaged.
         """
         last = time.perf_counter()
         frame = _check_rgb(image)
@@ -810,15 +820,19 @@ class Pipeline:
         scales = scale_factors(self.input_scale)
         spent = dict.fromkeys(("preprocess", "inference", "postprocess"), 0.0)
         total: NDArray[np.float32] | None = None
-        for scale in scales:
+        views = [(scale, flip) for scale in scales for flip in (False, True)[: 1 + self.mirror]]
+        for scale, flip in views:
             seen: NDArray[np.uint8] = frame
             if scale != 1.0:
                 size = (max(1, round(width * scale)), max(1, round(height * scale)))
                 resized = cv2.resize(frame, size, interpolation=_resampling(scale))
                 seen = np.asarray(resized, np.uint8)
-            batch, seen_height, seen_width = self._input(seen)
+            # _input copies the view into the network's buffer: mirroring costs no copy here.
+            batch, seen_height, seen_width = self._input(seen[:, ::-1] if flip else seen)
             normalized = time.perf_counter()
             scores = self._infer(batch)[0, :, :seen_height, :seen_width]
+            if flip:
+                scores = np.ascontiguousarray(scores[:, :, ::-1])
             inferred = time.perf_counter()
             if seen is not frame:
                 back = _resampling(1.0 / scale)
@@ -832,8 +846,8 @@ class Pipeline:
             spent["postprocess"] += (done - inferred) * 1e3
             last = done
         assert total is not None  # check_input_scale: at least one scale
-        if len(scales) > 1:
-            total *= np.float32(1.0 / len(scales))
+        if len(views) > 1:
+            total *= np.float32(1.0 / len(views))
             spent["postprocess"] += (time.perf_counter() - last) * 1e3
         return total, spent
 
@@ -1083,7 +1097,8 @@ class Pipeline:
     def __repr__(self) -> str:
         return (
             f"Pipeline({str(self.model.path)!r}, providers={self.providers!r}, "
-            f"threads={self.threads}, input_scale={self.input_scale!r}, params={self.params!r})"
+            f"threads={self.threads}, input_scale={self.input_scale!r}, mirror={self.mirror}, "
+            f"params={self.params!r})"
         )
 
 
