@@ -13,8 +13,10 @@ occluding leaves (the same frame but for the leaves).
 The network runs once per frame (``Pipeline.segment``, at ``--input-scale``, default the
 pipeline's); the filter then runs on its mask once per setting (``branchfilter.filter_mask``
 with every parameter passed explicitly, see ``SETTINGS``). The network also runs at each of
-``--input-scales`` (1, 1.25, 1.5, 2, and 1.25 and 2 averaged), each mask refined by the
-product's default filter, which compares the input scales. The truth comes from the geometry:
+``--input-scales`` (1, 1.25, 1.5, 2, and 1.25 and 2 averaged) and, with the logits of the
+frame's mirror image averaged in (``Pipeline(mirror=True)``), at each of ``--mirrored`` (1.5,
+and 1.25 and 2), each mask refined by the product's default filter, which compares the
+networks. The truth comes from the geometry:
 
 * the centre line is the skeleton of the true mask (all branches, leaves ignored); a centre-line
   pixel is **hazard** or **safe** as quality.py's ``ground_truth`` says (covered by two branches,
@@ -53,13 +55,13 @@ The visible true mask also goes through the paper's filter, the product's defaul
 clearance without folds and some of the options (``CAPPED``): its junction precision and
 recall are the cap the matching sets.
 
-Run ``python benches/e2e_quality.py`` (126 frames at five input scales, about a quarter of an
+Run ``python benches/e2e_quality.py`` (126 frames through seven networks, about half an
 hour on two cores, most of it the network's; its masks are kept in ``--cache``, default
 bench-results/e2e-masks, so a rerun that changes only the filter takes a few minutes,
 ``--no-cache`` turns that off); it prints progress to stderr, writes ``e2e-quality.md`` and
 its two figures to ``--figures`` (default docs) and ``e2e_quality.json`` to ``--out``
-(default bench-results). ``--seeds 1 --tune-seeds 1 --kinds crossings --input-scales 1`` is a
-quick check.
+(default bench-results). ``--seeds 1 --tune-seeds 1 --kinds crossings --input-scales 1
+--mirrored`` is a quick check.
 """
 
 from __future__ import annotations
@@ -112,6 +114,8 @@ TUNE_OFFSET = 1000
 DRAWS = 2000
 #: The network's input scales compared under the default filter (``--input-scales``).
 INPUT_SCALES: tuple[InputScale, ...] = (1.0, 1.25, 1.5, 2.0, AVERAGED_INPUT_SCALE)
+#: The input scales also compared with the mirror image's logits averaged in (``--mirrored``).
+MIRRORED: tuple[InputScale, ...] = (DEFAULT_INPUT_SCALE, AVERAGED_INPUT_SCALE)
 #: The paper's values of the parameters every setting shares, passed explicitly.
 PAPER_PARAMS: dict[str, int] = {
     "min_area": 150,
@@ -874,19 +878,32 @@ class Example:
 
 @dataclass(frozen=True)
 class Network:
-    """The network at one input scale (``Pipeline.segment``; its filter is not used) and the
-    folder of its cached masks (None: no cache)."""
+    """The network at one input scale, mirrored or not (``Pipeline.segment``; its filter is not
+    used), and the folder of its cached masks (None: no cache)."""
 
     pipeline: Pipeline
     cache: Path | None
 
     @property
+    def text(self) -> str:
+        """The input scale, and "mirrored" with the mirror image averaged in."""
+        scale = scale_text(self.pipeline.input_scale)
+        return f"{scale} mirrored" if self.pipeline.mirror else scale
+
+    @property
     def name(self) -> str:
-        return scale_name(self.pipeline.input_scale)
+        return f"input scale {self.text}"
 
+    @property
+    def call(self) -> str:
+        """The ``Pipeline`` arguments that make this network."""
+        mirror = ", mirror=True" if self.pipeline.mirror else ""
+        return f"input_scale={self.pipeline.input_scale!r}{mirror}"
 
-def scale_name(scale: InputScale) -> str:
-    return f"input scale {scale_text(scale)}"
+    @property
+    def cost(self) -> float:
+        """The pixels the network sees, as a multiple of the frame's."""
+        return scale_cost(self.pipeline.input_scale) * (2 if self.pipeline.mirror else 1)
 
 
 def scale_cost(scale: InputScale) -> float:
@@ -1000,11 +1017,15 @@ def segment(network: Network, rgb: Image) -> Mask:
 
 
 def cache_folder(
-    root: Path | None, info: ModelInfo, provider: str, scale: InputScale
+    root: Path | None, info: ModelInfo, provider: str, scale: InputScale, mirror: bool = False
 ) -> Path | None:
-    """``root``'s folder for one model (by its sha256), ONNX Runtime provider and input
-    scale."""
-    return None if root is None else root / f"{info.sha256[:12]}-{provider}-x{scale_text(scale)}"
+    """``root``'s folder for one model (by its sha256), ONNX Runtime provider, input scale and
+    mirroring."""
+    if root is None:
+        return None
+    return (
+        root / f"{info.sha256[:12]}-{provider}-x{scale_text(scale)}{'-mirrored' if mirror else ''}"
+    )
 
 
 def filter_frame(
@@ -1283,18 +1304,21 @@ def scale_section(
     report: Tallies,
     kinds: Sequence[str],
     weight: float,
-    scales: Sequence[InputScale],
-    used: InputScale,
+    networks: Sequence[Network],
 ) -> str:
-    """The default filter on the network at every input scale of ``scales`` (one factor, or
-    several whose logits are averaged), tune and report seeds, and the single scale and the
-    entry of the highest score on the tune seeds."""
-    ordered = sorted(set(scales), key=lambda s: (scale_cost(s), scale_text(s)))
+    """The default filter on every network of ``networks`` (one input scale or several whose
+    logits are averaged, mirrored or not), tune and report seeds, and the single scale and the
+    network of the highest score on the tune seeds; the first network is the tables' own."""
+    ordered = sorted(networks, key=lambda n: (n.cost, n.text))
 
-    def tuned(scale: InputScale) -> float:
-        return score(pooled(tune, scale_name(scale), kinds), weight)
+    def tuned(network: Network) -> float:
+        return score(pooled(tune, network.name, kinds), weight)
 
-    singles = [s for s in ordered if not isinstance(s, tuple)]
+    singles = [
+        n
+        for n in ordered
+        if not n.pipeline.mirror and not isinstance(n.pipeline.input_scale, tuple)
+    ]
     best = max(singles or ordered, key=tuned)
     top = max(ordered, key=tuned)
     headers = [
@@ -1310,19 +1334,19 @@ def scale_section(
         "junction recall",
     ]
     rows = []
-    for scale in ordered:
+    for network in ordered:
         for label, tallies in (("tune", tune), ("report", report)):
-            counts = pooled(tallies, scale_name(scale), kinds)
+            counts = pooled(tallies, network.name, kinds)
             m = counts.metrics()
-            name = scale_text(scale)
-            if label == "tune" and scale == best:
+            name = network.text
+            if label == "tune" and network is best:
                 name = f"**{name}** (best single scale on tune)"
-            elif label == "tune" and scale == top:
+            elif label == "tune" and network is top:
                 name = f"**{name}** (best on tune)"
             rows.append(
                 [
                     name,
-                    f"{scale_cost(scale):.2f}x",
+                    f"{network.cost:.2f}x",
                     label,
                     fmt(m["safe_retention"]),
                     fmt(m["hazard_leakage"]),
@@ -1334,21 +1358,23 @@ def scale_section(
                 ]
             )
     averaged = ""
-    if top != best:
+    if top is not best:
         averaged = (
-            f" Averaging the logits of input scales {scale_text(top)}"
-            f" (`Pipeline(input_scale={top!r})`) scores higher there, {fmt(tuned(top))} against"
-            f" {fmt(tuned(best))}, with the network seeing {scale_cost(top):.2f}x the frame's"
-            f" pixels against {scale_cost(best):.2f}x."
+            f" Input scale {top.text} (`Pipeline({top.call})`) scores higher there,"
+            f" {fmt(tuned(top))} against {fmt(tuned(best))}, with the network seeing"
+            f" {top.cost:.2f}x the frame's pixels against {best.cost:.2f}x."
         )
+    used = networks[0].pipeline.input_scale
     return (
         "## Input scale\n\n"
         "The network sees the frame resized by `input_scale` (`Pipeline(input_scale=...)`) and"
         " its logits come back to the frame's size; the cost grows with its square. With"
         " several scales (`1.25,2` below) the network runs at each and their logits are"
-        " averaged. Under the product's default filter"
-        f" ({DEFAULT}), the single input scale with the highest score on the tune seeds is"
-        f" **{scale_text(best)}**.{averaged} Every other table here is at {scale_text(used)}"
+        ' averaged; "mirrored" (`Pipeline(mirror=True)`) also runs it on the frame\'s mirror'
+        " image at each and averages those logits, mirrored back, in. Under the product's"
+        f" default filter ({DEFAULT}), the single input scale with the highest score on the"
+        f" tune seeds is **{best.text}**.{averaged} Every other table here is at"
+        f" {scale_text(used)}"
         + (", the pipeline's default" if used == DEFAULT_INPUT_SCALE else "")
         + ".\n\n"
         + markdown_table(headers, rows)
@@ -1571,6 +1597,7 @@ def write_report(
     info: ModelInfo,
     command: str,
     seconds: float,
+    networks: Sequence[Network],
     versus: str = "",
 ) -> str:
     """The markdown report, with links to the figures beside it.
@@ -1598,6 +1625,8 @@ def write_report(
         The command line, for the record.
     seconds : float
         The run's wall time.
+    networks : sequence of Network
+        The networks compared under the default filter, the tables' own first.
     versus : str
         :func:`against_section` when the run was compared with another (``--against``).
 
@@ -1668,13 +1697,7 @@ def write_report(
         f" recall {fmt(default['junction_recall'])}. On the true masks themselves it reaches"
         f" junction precision {fmt(cap['junction_precision'])} and recall"
         f" {fmt(cap['junction_recall'])}: the cap the junction matching sets on any network.",
-        scale_section(
-            *scaled,
-            kinds,
-            weight,
-            [options.input_scale, *options.input_scales],
-            options.input_scale,
-        ),
+        scale_section(*scaled, kinds, weight, networks),
         "## Pooled over every scene type\n\n" + settings_table(report, kinds, chosen, weight),
         sureness_section(sure, weight),
         *([versus] if versus else []),
@@ -1836,6 +1859,15 @@ def build_parser() -> argparse.ArgumentParser:
         + " ".join(scale_text(s) for s in INPUT_SCALES)
         + "; none: only --input-scale)",
     )
+    parser.add_argument(
+        "--mirrored",
+        type=input_scale_arg,
+        nargs="*",
+        default=list(MIRRORED),
+        metavar="FACTOR[,FACTOR...]",
+        help="input scales also compared with the logits of the frame's mirror image averaged "
+        "in (default: " + " ".join(scale_text(s) for s in MIRRORED) + "; none: no mirroring)",
+    )
     parser.add_argument("--provider", default="cpu", help="ONNX Runtime provider (default cpu)")
     parser.add_argument("--threads", type=int, default=None, help="network and filter threads")
     parser.add_argument("--out", type=Path, default=Path("bench-results"), help="JSON folder")
@@ -1883,14 +1915,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     info = read_model_info(options.model)
     root = None if options.no_cache else options.cache
     scales = [options.input_scale, *(s for s in options.input_scales if s != options.input_scale)]
+    variants = [(s, False) for s in scales] + [(s, True) for s in dict.fromkeys(options.mirrored)]
     networks = [
         Network(
             Pipeline(
-                options.model, provider=options.provider, threads=options.threads, input_scale=s
+                options.model,
+                provider=options.provider,
+                threads=options.threads,
+                input_scale=s,
+                mirror=mirror,
             ),
-            cache_folder(root, info, options.provider, s),
+            cache_folder(root, info, options.provider, s, mirror),
         )
-        for s in scales
+        for s, mirror in variants
     ]
     tune_seeds = range(TUNE_OFFSET, TUNE_OFFSET + options.tune_seeds)
     tune, _, tune_scaled, _ = evaluate(networks, options.kinds, tune_seeds, options, "tune")
@@ -1936,6 +1973,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         info,
         command,
         seconds,
+        networks,
         versus_section,
     )
     options.figures.mkdir(parents=True, exist_ok=True)

@@ -297,7 +297,7 @@ def small_run(out: Path, cache: Path, *extra: str) -> subprocess.CompletedProces
             sys.executable,
             str(BENCHES / "e2e_quality.py"),
             *("--seeds", "1", "--tune-seeds", "1", "--kinds", "crossings"),
-            *("--input-scales", "1", "0.5,1"),
+            *("--input-scales", "1", "0.5,1", "--mirrored", "1"),
             *("--out", str(out), "--figures", str(out), "--cache", str(cache)),
             *extra,
         ],
@@ -311,10 +311,10 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     done = small_run(tmp_path, tmp_path / "cache")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "report: 2/2 frames" in done.stderr
-    # One mask per frame, in the folder of the shipped model, the provider and the input
-    # scale; a second run reads them and counts the same.
+    # One mask per frame, in the folder of the shipped model, the provider, the input scale
+    # and the mirroring; a second run reads them and counts the same.
     info = read_model_info(default_model_path())
-    for scale in ("1.5", "1", "0.5,1"):
+    for scale in ("1.5", "1", "0.5,1", "1-mirrored"):
         stored = sorted((tmp_path / "cache" / f"{info.sha256[:12]}-cpu-x{scale}").glob("*.npy"))
         assert len(stored) == 4 and all(np.load(f).dtype == np.bool_ for f in stored)
     first_json = tmp_path / "e2e_quality.json"
@@ -339,6 +339,9 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     assert "## Pooled over every scene type" in report and "### crossings" in report
     assert "## Input scale" in report and "(best single scale on tune)" in report
     assert "| 0.5,1 | 1.25x |" in report or "| **0.5,1** (best on tune) | 1.25x |" in report
+    assert (
+        "| 1 mirrored | 2.00x |" in report or "| **1 mirrored** (best on tune) | 2.00x |" in report
+    )
     assert "## Where the default loses safe centre line and leaks hazard" in report
     assert all(f"| {name}" in report or f"| **{name}**" in report for name in eq.SETTINGS)
     assert "## How sure: bootstrap intervals" in report
@@ -348,7 +351,12 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
     # One report seed per scene type: nothing to resample, every interval is the score itself.
     sure = payload["intervals"]
     assert list(sure["settings"]) == [eq.DEFAULT, *(n for n in eq.SETTINGS if n != eq.DEFAULT)]
-    assert list(sure["input_scales"]) == ["input scale 1.5", "input scale 1", "input scale 0.5,1"]
+    assert list(sure["input_scales"]) == [
+        "input scale 1.5",
+        "input scale 1",
+        "input scale 0.5,1",
+        "input scale 1 mirrored",
+    ]
     for entries in sure.values():
         for e in entries.values():
             assert e["low"] == pytest.approx(e["score"]) == pytest.approx(e["high"])
@@ -375,7 +383,7 @@ def test_a_small_run_writes_its_report_json_and_figures(tmp_path: Path, eq: Any)
                 assert len(values) == 1, (key, seeds, version)
     # The input scales: the pipeline's own under the default filter is the main tables' run.
     scaled = payload["input_scales"]
-    names = {"input scale 1.5", "input scale 1", "input scale 0.5,1"}
+    names = {"input scale 1.5", "input scale 1", "input scale 0.5,1", "input scale 1 mirrored"}
     assert {t["network"] for t in scaled} == names
     assert len(scaled) == 2 * len(names) * len(eq.VERSIONS)
     for t in (t for t in scaled if t["network"] == "input scale 1.5"):
