@@ -1914,7 +1914,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(exc))
     info = read_model_info(options.model)
     root = None if options.no_cache else options.cache
-    scales = [options.input_scale, *(s for s in options.input_scales if s != options.input_scale)]
+    # Each network once, the tables' own first.
+    scales = dict.fromkeys([options.input_scale, *options.input_scales])
     variants = [(s, False) for s in scales] + [(s, True) for s in dict.fromkeys(options.mirrored)]
     networks = [
         Network(

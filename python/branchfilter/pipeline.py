@@ -820,34 +820,35 @@ class Pipeline:
         scales = scale_factors(self.input_scale)
         spent = dict.fromkeys(("preprocess", "inference", "postprocess"), 0.0)
         total: NDArray[np.float32] | None = None
-        views = [(scale, flip) for scale in scales for flip in (False, True)[: 1 + self.mirror]]
-        for scale, flip in views:
+        flips = (False, True) if self.mirror else (False,)
+        for scale in scales:
             seen: NDArray[np.uint8] = frame
             if scale != 1.0:
                 size = (max(1, round(width * scale)), max(1, round(height * scale)))
                 resized = cv2.resize(frame, size, interpolation=_resampling(scale))
                 seen = np.asarray(resized, np.uint8)
-            # _input copies the view into the network's buffer: mirroring costs no copy here.
-            batch, seen_height, seen_width = self._input(seen[:, ::-1] if flip else seen)
-            normalized = time.perf_counter()
-            scores = self._infer(batch)[0, :, :seen_height, :seen_width]
-            if flip:
-                scores = np.ascontiguousarray(scores[:, :, ::-1])
-            inferred = time.perf_counter()
-            if seen is not frame:
-                back = _resampling(1.0 / scale)
-                scores = np.stack(
-                    [cv2.resize(plane, (width, height), interpolation=back) for plane in scores]
-                )
-            total = scores if total is None else np.add(total, scores, out=total)
-            done = time.perf_counter()
-            spent["preprocess"] += (normalized - last) * 1e3
-            spent["inference"] += (inferred - normalized) * 1e3
-            spent["postprocess"] += (done - inferred) * 1e3
-            last = done
+            for flip in flips:
+                # _input copies the view into the network's buffer: mirroring costs no copy.
+                batch, seen_height, seen_width = self._input(seen[:, ::-1] if flip else seen)
+                normalized = time.perf_counter()
+                scores = self._infer(batch)[0, :, :seen_height, :seen_width]
+                if flip:
+                    scores = np.ascontiguousarray(scores[:, :, ::-1])
+                inferred = time.perf_counter()
+                if seen is not frame:
+                    back = _resampling(1.0 / scale)
+                    scores = np.stack(
+                        [cv2.resize(plane, (width, height), interpolation=back) for plane in scores]
+                    )
+                total = scores if total is None else np.add(total, scores, out=total)
+                done = time.perf_counter()
+                spent["preprocess"] += (normalized - last) * 1e3
+                spent["inference"] += (inferred - normalized) * 1e3
+                spent["postprocess"] += (done - inferred) * 1e3
+                last = done
         assert total is not None  # check_input_scale: at least one scale
-        if len(views) > 1:
-            total *= np.float32(1.0 / len(views))
+        if len(scales) * len(flips) > 1:
+            total *= np.float32(1.0 / (len(scales) * len(flips)))
             spent["postprocess"] += (time.perf_counter() - last) * 1e3
         return total, spent
 
