@@ -1848,26 +1848,29 @@ def build_parser() -> argparse.ArgumentParser:
         help="the network's input scale under every setting (default: the pipeline's, "
         f"{DEFAULT_INPUT_SCALE:g})",
     )
-    parser.add_argument(
-        "--input-scales",
-        type=input_scale_arg,
-        nargs="*",
-        default=list(INPUT_SCALES),
-        metavar="FACTOR[,FACTOR...]",
-        help="input scales compared under the default filter, each one factor or several "
-        "whose logits are averaged (default: "
-        + " ".join(scale_text(s) for s in INPUT_SCALES)
-        + "; none: only --input-scale)",
-    )
-    parser.add_argument(
-        "--mirrored",
-        type=input_scale_arg,
-        nargs="*",
-        default=list(MIRRORED),
-        metavar="FACTOR[,FACTOR...]",
-        help="input scales also compared with the logits of the frame's mirror image averaged "
-        "in (default: " + " ".join(scale_text(s) for s in MIRRORED) + "; none: no mirroring)",
-    )
+    for flag, scales, text, none in (
+        (
+            "--input-scales",
+            INPUT_SCALES,
+            "input scales compared under the default filter, each one factor or several whose "
+            "logits are averaged",
+            "only --input-scale",
+        ),
+        (
+            "--mirrored",
+            MIRRORED,
+            "input scales also compared with the logits of the frame's mirror image averaged in",
+            "no mirroring",
+        ),
+    ):
+        parser.add_argument(
+            flag,
+            type=input_scale_arg,
+            nargs="*",
+            default=list(scales),
+            metavar="FACTOR[,FACTOR...]",
+            help=f"{text} (default: {' '.join(scale_text(s) for s in scales)}; none: {none})",
+        )
     parser.add_argument("--provider", default="cpu", help="ONNX Runtime provider (default cpu)")
     parser.add_argument("--threads", type=int, default=None, help="network and filter threads")
     parser.add_argument("--out", type=Path, default=Path("bench-results"), help="JSON folder")
