@@ -97,6 +97,13 @@ def check_max_num_iter(max_num_iter: object) -> int | None:
     return None if value > 2**32 - 1 else value
 
 
+def check_bool(name: str, value: object) -> bool:
+    """Return ``value`` as a bool after checking that it is one (Python's or numpy's)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise BranchfilterTypeError(f"{name} must be a bool, got {type(value).__name__}")
+    return bool(value)
+
+
 def check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
     """Return ``value`` after checking that it is one of the strings ``choices``."""
     if not isinstance(value, str):

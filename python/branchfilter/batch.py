@@ -52,7 +52,7 @@ from . import __version__
 from ._api import default_threads
 from ._contract import STAT_NAMES
 from ._types import FilterParams
-from ._validation import check_choice, check_int
+from ._validation import check_bool, check_choice, check_int
 from .cli import (
     PROG,
     RUN_LAYERS,
@@ -161,8 +161,7 @@ class PipelineOptions:
             )
         check_choice("precision", self.precision, PRECISIONS)
         object.__setattr__(self, "input_scale", check_input_scale(self.input_scale))
-        if not isinstance(self.mirror, bool):
-            raise BranchfilterTypeError(f"mirror must be a bool, got {type(self.mirror).__name__}")
+        object.__setattr__(self, "mirror", check_bool("mirror", self.mirror))
 
     @classmethod
     def create(cls, *, preset: str | None = None, **keywords: Any) -> PipelineOptions:

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from ._api import Filter, default_threads
 from ._core import __version__
 from ._types import FilterResult
-from ._validation import check_choice, check_float, check_int, check_threads
+from ._validation import check_bool, check_choice, check_float, check_int, check_threads
 from .errors import BranchfilterTypeError, BranchfilterValueError, ModelError
 from .graph import BranchGraph
 from .overlay import BACKGROUND, render_overlay
@@ -698,9 +698,7 @@ class Pipeline:
         **params: Any,
     ) -> None:
         self.input_scale: InputScale = check_input_scale(input_scale)
-        if not isinstance(mirror, (bool, np.bool_)):
-            raise BranchfilterTypeError(f"mirror must be a bool, got {type(mirror).__name__}")
-        self.mirror = bool(mirror)
+        self.mirror = check_bool("mirror", mirror)
         checked = check_threads(threads)
         self.threads: int = default_threads() if checked is None else checked
         self.temporal: TemporalFilter | None = None
@@ -828,12 +826,13 @@ class Pipeline:
                 resized = cv2.resize(frame, size, interpolation=_resampling(scale))
                 seen = np.asarray(resized, np.uint8)
             for flip in flips:
-                # _input copies the view into the network's buffer: mirroring costs no copy.
+                # Mirrored views, never copies: _input copies into the network's buffer, and
+                # cv2.resize and np.add read strided arrays.
                 batch, seen_height, seen_width = self._input(seen[:, ::-1] if flip else seen)
                 normalized = time.perf_counter()
                 scores = self._infer(batch)[0, :, :seen_height, :seen_width]
                 if flip:
-                    scores = np.ascontiguousarray(scores[:, :, ::-1])
+                    scores = scores[:, :, ::-1]
                 inferred = time.perf_counter()
                 if seen is not frame:
                     back = _resampling(1.0 / scale)
@@ -847,8 +846,9 @@ class Pipeline:
                 spent["postprocess"] += (done - inferred) * 1e3
                 last = done
         assert total is not None  # check_input_scale: at least one scale
-        if len(scales) * len(flips) > 1:
-            total *= np.float32(1.0 / (len(scales) * len(flips)))
+        views = len(scales) * len(flips)
+        if views > 1:
+            total *= np.float32(1.0 / views)
             spent["postprocess"] += (time.perf_counter() - last) * 1e3
         return total, spent
 
