@@ -13,9 +13,13 @@ measures are recall of what is labelled, and how much of the frame a model marks
   largest value);
 * **after the filter**: the branch and shoot centre-line recall of the default filter's
   ``mask_filtered`` (``branchfilter.filter_mask`` of the model's mask, every parameter at its
-  default), and the share of the network's skeleton the filter keeps as refined skeleton: what
-  a drone is told is safe, of what is labelled. Only the front tree is labelled, so nothing
-  says which of it is truly safe.
+  default but ``--clearance``), and the share of the network's skeleton the filter keeps as
+  refined skeleton: what a drone is told is safe, of what is labelled. Only the front tree is
+  labelled, so nothing says which of it is truly safe;
+* **the labels themselves**: the same filter on the labelled mask as drawn (trunk, branch and
+  shoot together), in place of a model's: what perfect segmentation of the front tree would be
+  told is safe. With the trees behind unlabelled, it has fewer neighbours than the photo shows,
+  so it is an upper bound on what a model's mask should keep there.
 
 Counts are pooled over all frames. The set carries no licence, so the contact sheet (photo |
 each model's mask) goes to ``--out`` (default ``bench-results/real``, git-ignored), never into
@@ -127,9 +131,11 @@ class Tally:
         return out
 
 
-def read_pair(image: Path, mask: Path) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.bool_]]]:
-    """The RGB photo and, per class, what recall counts: the trunk's pixels, the centre lines of
-    the branch and shoot labels."""
+def read_pair(
+    image: Path, mask: Path
+) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.bool_]], NDArray[np.bool_]]:
+    """The RGB photo; per class, what recall counts (the trunk's pixels, the centre lines of
+    the branch and shoot labels); and every labelled pixel as drawn."""
     bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
     lab = cv2.imread(str(mask), cv2.IMREAD_COLOR)
     if bgr is None or lab is None:
@@ -144,7 +150,8 @@ def read_pair(image: Path, mask: Path) -> tuple[NDArray[np.uint8], dict[str, NDA
     }
     # Branches and shoots are polylines of one width: only their centre lines are true.
     targets = {name: m if name == "trunk" else bf.skeletonize(m) for name, m in labels.items()}
-    return np.ascontiguousarray(bgr[..., ::-1]), targets
+    drawn = np.logical_or.reduce(list(labels.values()))
+    return np.ascontiguousarray(bgr[..., ::-1]), targets, drawn
 
 
 def tile(rgb: NDArray[np.uint8], pred: NDArray[np.bool_] | None, height: int) -> NDArray[np.uint8]:
@@ -180,6 +187,17 @@ def write_jpeg(path: Path, rgb: NDArray[np.uint8]) -> None:
     cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
 
 
+def table_row(name: str, scale: str, s: dict[str, float]) -> str:
+    """One Markdown row of the report: recalls, the share marked, and the filter's."""
+    recalls = " | ".join(f"{s[k]:.3f}" for k in ("trunk_recall", "branch_recall", "shoot_recall"))
+    return (
+        f"| {name} | {scale} | {recalls} | {s['mean_recall']:.3f} "
+        f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} "
+        f"| {s['filtered_branch_recall']:.3f} | {s['filtered_shoot_recall']:.3f} "
+        f"| {s['refined_share']:.3f} |"
+    )
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
@@ -204,6 +222,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="where the JSON and the contact sheet go",
     )
     p.add_argument("--tolerance", type=float, default=3.0, help="centre-line tolerance in px (3)")
+    p.add_argument(
+        "--clearance",
+        type=int,
+        default=None,
+        metavar="D",
+        help="the filter's clearance in px (default the filter's own); set it to the free "
+        "space the drone needs at these photos' scale",
+    )
     p.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads")
     p.add_argument("--limit", type=int, default=None, help="only the first N photos (a quick look)")
     p.add_argument(
@@ -239,50 +265,59 @@ def main(argv: list[str] | None = None) -> int:
     pipelines = [Pipeline(m, provider="cpu", threads=args.threads, input_scale=s) for m, s in runs]
     infos = [read_model_info(m) for m, _ in runs]
     tallies = [Tally() for _ in runs]
+    labelled = Tally()
+    params = {} if args.clearance is None else {"clearance": args.clearance}
+    try:
+        bf.FilterParams(**params)
+    except ValueError as err:
+        raise SystemExit(f"real.py: {err}") from None
     step = max(1, len(images) // args.sheet) if args.sheet else 0
     sheet_rows: list[list[NDArray[np.uint8]]] = []
     for k, image in enumerate(images):
-        rgb, targets = read_pair(image, data / "masks" / (image.stem + ".png"))
+        rgb, targets, drawn = read_pair(image, data / "masks" / (image.stem + ".png"))
+        labelled.add(drawn, targets, args.tolerance)
+        labelled.add_filtered(bf.filter_mask(drawn, **params), targets, args.tolerance)
         preds = []
         for pipe, tally in zip(pipelines, tallies, strict=True):
             start = time.perf_counter()
             pred = pipe.segment(rgb)
             tally.seconds += time.perf_counter() - start
             tally.add(pred, targets, args.tolerance)
-            tally.add_filtered(bf.filter_mask(pred), targets, args.tolerance)
+            tally.add_filtered(bf.filter_mask(pred, **params), targets, args.tolerance)
             preds.append(pred)
         if step and k % step == 0 and len(sheet_rows) < args.sheet:
             sheet_rows.append([tile(rgb, None, 240)] + [tile(rgb, p, 240) for p in preds])
         print(f"\r{k + 1}/{len(images)} photos", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
-    results = []
-    print(f"cherry-val: {len(images)} photos, centre-line tolerance {args.tolerance:g} px")
+    clearance = args.clearance if args.clearance is not None else bf.FilterParams().clearance
+    print(
+        f"cherry-val: {len(images)} photos, centre-line tolerance {args.tolerance:g} px, "
+        f"filter clearance {clearance} px"
+    )
     print(
         "| model (sha256) | input scale | trunk | branch | shoot | mean | marked (mean / max) "
         "| filtered: branch | shoot | refined share of the skeleton |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    results = []
     for info, pipe, tally in zip(infos, pipelines, tallies, strict=True):
         s = tally.summary()
-        scale = pipe.input_scale
-        results.append({"model": str(info.path), "sha256": info.sha256, "input_scale": scale, **s})
-        recalls = " | ".join(
-            f"{s[k]:.3f}" for k in ("trunk_recall", "branch_recall", "shoot_recall")
+        results.append(
+            {"model": str(info.path), "sha256": info.sha256, "input_scale": pipe.input_scale, **s}
         )
-        print(
-            f"| {info.path.name} ({info.sha256[:12]}) | {scale_text(scale)} | {recalls} | "
-            f"{s['mean_recall']:.3f} "
-            f"| {s['marked_mean']:.3f} / {s['marked_max']:.3f} "
-            f"| {s['filtered_branch_recall']:.3f} | {s['filtered_shoot_recall']:.3f} "
-            f"| {s['refined_share']:.3f} |"
-        )
+        print(table_row(f"{info.path.name} ({info.sha256[:12]})", scale_text(pipe.input_scale), s))
+    labels = labelled.summary()
+    del labels["ms_per_frame"]
+    print(table_row("the labels as drawn", "–", labels))
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "real.json").write_text(
-        json.dumps(
-            {"photos": len(images), "tolerance": args.tolerance, "models": results}, indent=2
-        )
-        + "\n"
-    )
+    report = {
+        "photos": len(images),
+        "tolerance": args.tolerance,
+        "clearance": clearance,
+        "models": results,
+        "labels": labels,
+    }
+    (args.out / "real.json").write_text(json.dumps(report, indent=2) + "\n")
     if sheet_rows:
         write_jpeg(
             args.out / "contact_sheet.jpg", contact_sheet(sheet_rows, 2 if len(runs) > 1 else 3)

@@ -162,6 +162,11 @@ def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path)
         for name in ("branch", "shoot"):
             assert 0.0 <= model[f"filtered_{name}_recall"] <= model[f"{name}_recall"], name
         assert 0.0 <= model["refined_share"] <= 1.0
+    # The labels through the filter: every label found by itself, the filter's share of it.
+    labels = report["labels"]
+    assert report["clearance"] == 30  # the filter's default
+    assert labels["trunk_recall"] == labels["branch_recall"] == labels["shoot_recall"] == 1.0
+    assert 0.0 < labels["marked_mean"] < 0.5 and 0.0 <= labels["filtered_branch_recall"] <= 1.0
     assert (out / "contact_sheet.jpg").is_file()
     done = subprocess.run(
         [sys.executable, str(BENCHES / "real.py"), "--data", str(tmp_path / "none")],
@@ -171,6 +176,31 @@ def test_real_photo_bench_reports_recalls_and_skips_without_data(tmp_path: Path)
     )
     assert done.returncode == 0 and "skipping" in done.stdout
     assert not (tmp_path / "none").exists()
+
+
+def test_real_photo_bench_filters_at_the_clearance_given(tmp_path: Path) -> None:
+    data = tmp_path / "cherry"
+    _real_photo_set(data)
+    kept = {}
+    for clearance in (0, 200):
+        out = tmp_path / f"out{clearance}"
+        _run(
+            "real.py",
+            *("--data", str(data), "--out", str(out), "--threads", "1", "--sheet", "0"),
+            *("--input-scale", "1", "--clearance", str(clearance)),
+        )
+        report = json.loads((out / "real.json").read_text())
+        assert report["clearance"] == clearance
+        kept[clearance] = report["labels"]["filtered_branch_recall"]
+    # The branch leaves the trunk: at 200 px all of it is near the trunk, at 0 px most is not.
+    assert kept[200] < 0.5 < kept[0]
+    done = subprocess.run(
+        [sys.executable, str(BENCHES / "real.py"), "--data", str(data), "--clearance", "-1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1 and "clearance must be an integer" in done.stderr
 
 
 def test_real_photo_tally_counts_recall_with_the_tolerance(
