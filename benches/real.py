@@ -266,9 +266,11 @@ def main(argv: list[str] | None = None) -> int:
     infos = [read_model_info(m) for m, _ in runs]
     tallies = [Tally() for _ in runs]
     labelled = Tally()
-    params = {} if args.clearance is None else {"clearance": args.clearance}
     try:
-        bf.FilterParams(**params)
+        keep = bf.Filter(
+            layers=["mask_filtered"],
+            **({} if args.clearance is None else {"clearance": args.clearance}),
+        )
     except ValueError as err:
         raise SystemExit(f"real.py: {err}") from None
     step = max(1, len(images) // args.sheet) if args.sheet else 0
@@ -276,20 +278,20 @@ def main(argv: list[str] | None = None) -> int:
     for k, image in enumerate(images):
         rgb, targets, drawn = read_pair(image, data / "masks" / (image.stem + ".png"))
         labelled.add(drawn, targets, args.tolerance)
-        labelled.add_filtered(bf.filter_mask(drawn, **params), targets, args.tolerance)
+        labelled.add_filtered(keep(drawn), targets, args.tolerance)
         preds = []
         for pipe, tally in zip(pipelines, tallies, strict=True):
             start = time.perf_counter()
             pred = pipe.segment(rgb)
             tally.seconds += time.perf_counter() - start
             tally.add(pred, targets, args.tolerance)
-            tally.add_filtered(bf.filter_mask(pred, **params), targets, args.tolerance)
+            tally.add_filtered(keep(pred), targets, args.tolerance)
             preds.append(pred)
         if step and k % step == 0 and len(sheet_rows) < args.sheet:
             sheet_rows.append([tile(rgb, None, 240)] + [tile(rgb, p, 240) for p in preds])
         print(f"\r{k + 1}/{len(images)} photos", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
-    clearance = args.clearance if args.clearance is not None else bf.FilterParams().clearance
+    clearance = keep.params.clearance
     print(
         f"cherry-val: {len(images)} photos, centre-line tolerance {args.tolerance:g} px, "
         f"filter clearance {clearance} px"
